@@ -1,0 +1,32 @@
+# Every target creates .venv on a fresh machine and installs what it needs.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-quick bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV) || python3 -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+# torch is pinned here (the CPU wheel on this machine's disk); pyproject carries a range.
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e ".[test]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/mpigen generate
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+test-quick: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow and not ray" tests
+
+bench: $(STAMP)
+	$(BIN)/python bench/robot.py
+
+clean:
+	rm -rf $(VENV) data build *.egg-info

@@ -1,0 +1,96 @@
+"""The `mpigen` command line: a thin shell that dispatches to each stage's command module.
+
+Each command lives in the package that owns it and exposes two functions:
+
+    add_arguments(parser: argparse.ArgumentParser) -> None
+    run(args: argparse.Namespace) -> int
+
+A command is listed only when its module exists, so `mpigen --help` never shows a command that is
+not built yet. Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints
+one line on stderr and exits with code 2.
+
+OMPL 1.7.0 crashes in interpreter teardown after planning correctly; a process that imported
+`ompl` therefore leaves through `os._exit` after flushing, so the exit code survives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import os
+import sys
+from collections.abc import Sequence
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "generate": ("datagen.commands.generate", "generate a dataset on Ray (no arguments: the demo job)"),
+    "stats": ("datagen.commands.stats", "statistics of a dataset's committed shards"),
+    "validate": ("datagen.commands.validate", "check a dataset: schema, checksums, re-verification"),
+    "render": ("mpigen.render", "render a PNG of the robot, a scene or a trajectory"),
+    "plan": ("experts.commands.plan", "run an expert on problems from a JSON file"),
+    "train": ("training.commands.train", "train the MπNets policy from a dataset"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    out = {}
+    for name, (module, help_) in COMMANDS.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:
+            found = False
+        if found:
+            out[name] = (module, help_)
+    return out
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    from mpigen import __version__
+
+    parser = argparse.ArgumentParser(prog="mpigen", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"mpigen {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    modules: dict[str, object] = {}
+    for name, (module_name, help_) in _available().items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_, description=help_)
+        module.add_arguments(p)
+        modules[name] = module
+    return parser, modules
+
+
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    from mpigen.errors import UsageError
+
+    parser, modules = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on bad flags, 0 on --help
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except (UsageError, ValueError, FileNotFoundError) as exc:
+        print(f"mpigen {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mpigen {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    code = _run(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "ompl" in sys.modules or "ompl.base" in sys.modules:
+        os._exit(code)  # see module docstring: OMPL 1.7.0 crashes in teardown
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

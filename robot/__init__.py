@@ -1,0 +1,1 @@
+"""The Franka Panda: constants, kinematics, IK, collision checkers, surface points."""

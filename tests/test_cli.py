@@ -1,0 +1,50 @@
+"""The command-line shell: listing, bad input, and exit codes that survive OMPL's teardown crash."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+
+from mpigen.cli import COMMANDS, build_parser
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mpigen", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_help_lists_exactly_the_commands_that_exist():
+    out = _run("--help")
+    assert out.returncode == 0
+    for name, (module, _) in COMMANDS.items():
+        exists = importlib.util.find_spec(module.rsplit(".", 1)[0]) is not None and _spec(module)
+        assert (name in out.stdout) == exists, (name, exists)
+
+
+def _spec(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def test_unknown_command_exits_2_with_one_line():
+    out = _run("no-such-command")
+    assert out.returncode == 2
+    assert "invalid choice" in out.stderr
+
+
+def test_exit_code_survives_ompl_teardown():
+    # A process that imported ompl 1.7.0 crashes at teardown unless it leaves via os._exit.
+    code = "import ompl.base, ompl.geometric; from mpigen.cli import main; import sys; sys.exit(main(['--version']))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "mpigen" in out.stdout
+    code = "import ompl.base; from mpigen.cli import main; import sys; sys.exit(main(['nope']))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+
+
+def test_parser_builds():
+    parser, modules = build_parser()
+    assert parser.prog == "mpigen"

@@ -1,0 +1,219 @@
+"""Analytic IK of the Panda (robot.ik): round trips through FK, verification, limits, bad input,
+collision-free IK with a real geometric checker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot.constants import NEUTRAL_CONFIG, REAL_JOINT_LIMITS
+from robot.ik import (
+    BRANCHES,
+    POSITION_TOLERANCE,
+    ROTATION_TOLERANCE,
+    _newton,
+    collision_free_ik,
+    collision_free_ik_many,
+    ik,
+    ik_batch,
+)
+from robot.kinematics import eef_pose, fk
+from robot.transforms import make_pose, rotation_angle, rot_z
+
+LO, HI = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+
+
+def _random_configs(rng: np.random.Generator, n: int) -> np.ndarray:
+    return rng.uniform(LO, HI, size=(n, 7))
+
+
+def _assert_solutions_reach(sols: np.ndarray, poses: np.ndarray) -> None:
+    """Independent check: FK(sols) == poses within tolerance and sols within the real limits."""
+    got = eef_pose(sols)
+    dp = np.linalg.norm(got[:, :3, 3] - poses[:, :3, 3], axis=-1)
+    # rotation error via the Frobenius chord (exact near zero): angle = 2 asin(|ΔR|_F / (2√2)).
+    chord = np.linalg.norm(got[:, :3, :3] - poses[:, :3, :3], axis=(-2, -1))
+    dr = 2 * np.arcsin(np.minimum(chord / (2 * np.sqrt(2)), 1.0))
+    assert dp.max(initial=0) <= POSITION_TOLERANCE, dp.max()
+    assert dr.max(initial=0) <= ROTATION_TOLERANCE, dr.max()
+    assert np.all(sols >= LO) and np.all(sols <= HI)
+
+
+def test_round_trip_10000_random_configurations():
+    rng = np.random.default_rng(20240601)
+    q = _random_configs(rng, 10_000)
+    poses = eef_pose(q)
+    sols, valid = ik_batch(poses, q[:, 6:7])
+    assert sols.shape == (10_000, 1, BRANCHES, 7) and valid.shape == (10_000, 1, BRANCHES)
+    reached = valid.any(axis=(1, 2))
+    fail = 1.0 - reached.mean()
+    dist = np.where(valid[:, 0], np.abs(np.nan_to_num(sols[:, 0]) - q[:, None]).max(-1), np.inf).min(-1)
+    original = dist < 1e-6
+    print(f"\nIK(FK(q)) misses: {fail:.4%} of poses; original q not among solutions: {1 - original.mean():.4%}")
+    if (~original).any():
+        miss = q[~original]
+        print("  configs whose own q was not returned (|sin q2|, q4, q6):")
+        print(np.c_[np.abs(np.sin(miss[:5, 1])), miss[:5, 3], miss[:5, 5]].round(4))
+    assert reached.mean() >= 0.99
+    assert original.mean() >= 0.98
+    # Every returned solution reproduces its pose and is within limits.
+    pi = np.nonzero(valid)[0]
+    _assert_solutions_reach(sols[valid], poses[pi])
+    # Invalid slots are NaN, valid ones finite.
+    assert np.all(np.isnan(sols[~valid])) and np.all(np.isfinite(sols[valid]))
+
+
+def test_several_q7_values_and_branches():
+    pose = eef_pose(NEUTRAL_CONFIG)
+    q7 = np.linspace(LO[6], HI[6], 9)
+    sols = ik(pose, q7)
+    assert sols.ndim == 2 and sols.shape[1] == 7 and sols.shape[0] >= 5
+    _assert_solutions_reach(sols, np.broadcast_to(pose, (len(sols), 4, 4)))
+    # each returned q7 is one of the requested ones (refinement moves it by far less than 1e-3)
+    assert np.all(np.abs(sols[:, 6, None] - q7[None]).min(-1) < 1e-3)
+    # the neutral configuration is among the solutions for its own q7
+    own = ik(pose, NEUTRAL_CONFIG[6])
+    assert np.abs(own - NEUTRAL_CONFIG).max(-1).min() < 1e-9
+    # distinct branches for one q7 are distinct configurations
+    d = np.abs(own[:, None] - own[None]).max(-1) + np.eye(len(own))
+    assert d.min() > 1e-9
+
+
+@pytest.mark.parametrize(
+    "joint, value",
+    [(1, 0.0), (1, 1e-8), (3, REAL_JOINT_LIMITS[3, 1]), (3, REAL_JOINT_LIMITS[3, 0]), (5, REAL_JOINT_LIMITS[5, 0]), (5, np.pi)],
+)
+def test_singular_and_limit_configurations(joint, value):
+    """Shoulder singularity (q2 = 0), elbow and wrist at their limits: the pose is still reached."""
+    rng = np.random.default_rng(joint)
+    q = _random_configs(rng, 500)
+    q[:, joint] = value
+    poses = eef_pose(q)
+    sols, valid = ik_batch(poses, q[:, 6:7])
+    reached = valid.any(axis=(1, 2))
+    assert reached.mean() >= 0.99, reached.mean()
+    _assert_solutions_reach(sols[valid], poses[np.nonzero(valid)[0]])
+
+
+def test_unreachable_pose_gives_no_solution():
+    far = make_pose(np.eye(3), np.array([2.0, 0.0, 0.5]))
+    assert ik(far, np.linspace(-2.0, 2.0, 5)).shape == (0, 7)
+    sols, valid = ik_batch(far[None], np.zeros((1, 3)))
+    assert not valid.any() and np.all(np.isnan(sols))
+
+
+def test_newton_refinement_converges_from_a_perturbed_branch():
+    rng = np.random.default_rng(3)
+    q = _random_configs(rng, 200)
+    q[:, 1] = np.clip(q[:, 1], -1.5, 1.5)
+    poses = eef_pose(q)
+    start = q + rng.normal(scale=1e-3, size=q.shape)
+    refined = _newton(start, poses)
+    got = eef_pose(refined)
+    dp = np.linalg.norm(got[:, :3, 3] - poses[:, :3, 3], axis=-1)
+    dr = rotation_angle(got[:, :3, :3], poses[:, :3, :3])
+    assert np.mean((dp < 1e-9) & (dr < 1e-7)) > 0.97
+
+
+@pytest.mark.parametrize(
+    "pose, message",
+    [
+        (np.eye(3), "shape"),
+        (np.full((4, 4), np.nan), "NaN"),
+        (make_pose(np.diag([1.0, 1.0, -1.0]), np.zeros(3)), "not a rotation"),
+        (make_pose(2.0 * np.eye(3), np.zeros(3)), "not a rotation"),
+        (np.ones((4, 4)), "bottom row"),
+    ],
+)
+def test_bad_pose_raises(pose, message):
+    with pytest.raises(ValueError, match=message):
+        ik(pose, 0.0)
+    with pytest.raises(ValueError, match=message if message != "shape" else "shape"):
+        ik_batch(np.asarray(pose)[None], np.zeros((1, 1)))
+
+
+def test_bad_q7_raises():
+    pose = eef_pose(NEUTRAL_CONFIG)
+    with pytest.raises(ValueError, match="NaN"):
+        ik(pose, np.array([0.0, np.nan]))
+    with pytest.raises(ValueError, match="limits"):
+        ik(pose, 3.5)
+    with pytest.raises(ValueError, match=r"\(P, K\)"):
+        ik_batch(pose[None], np.zeros(3))
+    with pytest.raises(ValueError, match="shape"):
+        ik_batch(np.stack([pose, pose]), np.zeros((3, 1)))
+
+
+class HalfSpaceChecker:
+    """A real geometric predicate: in collision when any frame origin of panda_link2 .. right_gripper
+    lies in the half-space normal · x > offset (a floor: normal −z; a ceiling: normal +z). The base
+    links, which stand on the floor, are ignored."""
+
+    def __init__(self, normal, offset: float):
+        self.normal = np.asarray(normal, dtype=np.float64)
+        self.offset = offset
+        self.calls = 0
+
+    def in_collision(self, q: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        origins = fk(np.asarray(q))[:, 2:, :3, 3]
+        return np.any(origins @ self.normal > self.offset, axis=-1)
+
+
+def _ceiling(height: float = 0.6) -> HalfSpaceChecker:
+    return HalfSpaceChecker([0.0, 0.0, 1.0], height)
+
+
+def _floor(height: float) -> HalfSpaceChecker:
+    return HalfSpaceChecker([0.0, 0.0, -1.0], -height)
+
+
+def _low_pose() -> np.ndarray:
+    """A downward-pointing grasp 12 cm above the floor; elbow-up branches rise above 0.6 m."""
+    rot = np.diag([1.0, -1.0, -1.0]) @ rot_z(0.3)
+    return make_pose(rot, np.array([0.45, 0.15, 0.12]))
+
+
+def test_collision_free_ik_returns_a_free_verified_config():
+    pose = _low_pose()
+    checker = _ceiling()
+    all_sols = ik(pose, np.linspace(LO[6], HI[6], 41))
+    hits = checker.in_collision(all_sols)
+    assert hits.any() and (~hits).any(), "the scene must make the choice non-trivial"
+    q = collision_free_ik(None, pose, np.random.default_rng(7), retries=200, checker=checker)
+    assert q is not None and q.shape == (7,)
+    assert not checker.in_collision(q[None])[0]
+    _assert_solutions_reach(q[None], pose[None])
+    # deterministic given the rng state
+    again = collision_free_ik(None, pose, np.random.default_rng(7), retries=200, checker=_ceiling())
+    np.testing.assert_array_equal(q, again)
+
+
+def test_collision_free_ik_none_when_everything_collides():
+    pose = _low_pose()
+    checker = _floor(0.2)  # the gripper (at 0.12 m) is always below it
+    assert collision_free_ik(None, pose, np.random.default_rng(0), retries=100, checker=checker, batch=32) is None
+    assert checker.calls >= 3  # it did check solutions in (almost) every round: the pose is reachable
+
+
+def test_collision_free_ik_many_solves_each_pose():
+    rng = np.random.default_rng(11)
+    q = _random_configs(rng, 12)
+    poses = eef_pose(q)
+    checker = _floor(0.0)
+    configs, found = collision_free_ik_many(None, poses, np.random.default_rng(5), retries=256, checker=checker)
+    free_pose = ~checker.in_collision(q)  # the original config proves those poses have a free solution
+    assert found[free_pose].mean() >= 0.9
+    assert np.all(np.isnan(configs[~found]))
+    _assert_solutions_reach(configs[found], poses[found])
+    assert not checker.in_collision(configs[found]).any()
+
+
+def test_collision_free_ik_bad_arguments():
+    pose = _low_pose()
+    with pytest.raises(ValueError, match="retries"):
+        collision_free_ik(None, pose, np.random.default_rng(0), retries=0, checker=_floor(0.0))
+    with pytest.raises(ValueError, match="rng"):
+        collision_free_ik(None, pose, 0, checker=_floor(0.0))
+    with pytest.raises(ValueError, match="shape"):
+        collision_free_ik(None, np.eye(3), np.random.default_rng(0), checker=_floor(0.0))

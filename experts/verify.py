@@ -1,0 +1,181 @@
+"""Verification of a 50-step trajectory against its planning problem: the gate before anything is kept.
+
+:func:`verify` returns every error code that applies (an empty tuple means accepted):
+
+- ``env_collision``: any configuration in collision with the obstacles, at the 50 waypoints *and*
+  between them (the polyline is sampled at ≤ 3° per joint). The mesh checkers of
+  :class:`robot.collision.ensemble.CollisionEnsemble` decide in ``mode="any"`` (strict: a collision
+  if any mesh checker reports one). The sphere checker only *screens*: a configuration whose sphere
+  clearance exceeds ``screen_margin_m`` is taken as free without the mesh check. This is sound only
+  when the sphere model covers the link meshes to within that margin; ``screen_margin_m=None``
+  disables screening.
+- ``self_collision``: the ensemble's self-collision check at the same configurations.
+- ``joint_limit``: any waypoint outside REAL_JOINT_LIMITS by more than 1e-5 rad (the polyline between
+  in-limit waypoints stays in the box).
+- ``miss_position`` (> 1 cm) and ``miss_orientation`` (> 15°): final `right_gripper` pose vs the
+  requested target pose. When the goal has no pose (configurations only), the target is the FK of
+  the goal configuration nearest to the final configuration.
+- ``wrong_volume``: the final `right_gripper` origin outside the goal's support volume, or inside one
+  of its negative volumes (skipped when the goal has no volume and no negative volumes).
+- ``high_jerk``: max |third difference| of the 50 waypoints > 0.15 rad (the reference's test).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from experts import result as rc
+from experts.metrics import max_jerk, pose_errors
+from experts.smoothing import interpolate_path
+from robot.constants import LIMIT_TOLERANCE, REAL_JOINT_LIMITS
+from robot.kinematics import eef_pose
+from robot.transforms import quat_to_matrix
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """Thresholds of :func:`verify` (defaults: the paper's and the reference's)."""
+
+    # largest joint step [rad] between configurations checked for collision (3°)
+    collision_resolution_rad: float = float(np.radians(3.0))
+    # sphere clearance [m] above which a configuration is free without the mesh check; None: no screening
+    screen_margin_m: float | None = None
+    position_tolerance_m: float = 0.01
+    orientation_tolerance_deg: float = 15.0
+    jerk_threshold_rad: float = 0.15
+    limit_tolerance_rad: float = LIMIT_TOLERANCE
+
+    def __post_init__(self) -> None:
+        if not 0 < self.collision_resolution_rad <= 0.5:
+            raise ValueError(f"collision_resolution_rad must be in (0, 0.5], got {self.collision_resolution_rad!r}")
+        if self.screen_margin_m is not None and self.screen_margin_m < 0:
+            raise ValueError(f"screen_margin_m must be >= 0 or None, got {self.screen_margin_m!r}")
+        for name in ("position_tolerance_m", "orientation_tolerance_deg", "jerk_threshold_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+
+def within_limits(q: np.ndarray, tol: float = LIMIT_TOLERANCE) -> np.ndarray:
+    """bool (B,): every joint of each configuration (B, 7) within REAL_JOINT_LIMITS ± tol."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    return np.all((q >= REAL_JOINT_LIMITS[:, 0] - tol) & (q <= REAL_JOINT_LIMITS[:, 1] + tol), axis=1)
+
+
+def points_in_cuboid(points: np.ndarray, cuboid) -> np.ndarray:
+    """bool (P,): points (P, 3) [m, base frame] inside an oriented cuboid (center, dims, quat wxyz)."""
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    R = quat_to_matrix(np.asarray(cuboid.quat, dtype=np.float64))
+    local = (points - np.asarray(cuboid.center, dtype=np.float64)) @ R  # Rᵀ (p − c)
+    half = 0.5 * np.asarray(cuboid.dims, dtype=np.float64)
+    return np.all(np.abs(local) <= half, axis=1)
+
+
+def target_pose_for(problem, final_config: np.ndarray) -> np.ndarray:
+    """The requested `T_target_in_base` (4, 4): the goal's pose, else the FK of the nearest goal config."""
+    goal = problem.goal
+    pose = getattr(goal, "pose", None)
+    if pose is not None:
+        return np.asarray(pose, dtype=np.float64)
+    configs = goal_configs_of(problem)
+    if configs.shape[0] == 0:
+        raise ValueError("the goal has neither a pose nor configurations")
+    nearest = configs[np.argmin(np.abs(configs - final_config).max(axis=1))]
+    return eef_pose(nearest[None])[0]
+
+
+def goal_configs_of(problem) -> np.ndarray:
+    """(K, 7) goal configurations of a problem: its goal_configs, else the goal candidate's config."""
+    configs = getattr(problem, "goal_configs", None)
+    if configs is not None and np.asarray(configs).size:
+        return np.asarray(configs, dtype=np.float64).reshape(-1, 7)
+    config = getattr(problem.goal, "config", None)
+    if config is not None:
+        return np.asarray(config, dtype=np.float64).reshape(-1, 7)
+    return np.zeros((0, 7))
+
+
+def collision_codes(
+    configs: np.ndarray,
+    obstacles,
+    *,
+    ensemble=None,
+    spheres=None,
+    screen_margin_m: float | None = None,
+) -> tuple[str, ...]:
+    """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble."""
+    if ensemble is None:
+        from robot.collision.ensemble import CollisionEnsemble
+
+        ensemble = CollisionEnsemble(obstacles)
+    codes = []
+    to_check = configs
+    if screen_margin_m is not None:
+        if spheres is None:
+            from robot.collision.spheres import SphereChecker
+
+            spheres = SphereChecker(obstacles)
+        clearance = np.asarray(spheres.min_distance(configs))
+        to_check = configs[~(clearance > screen_margin_m)]
+    if to_check.shape[0] and np.any(ensemble.env_collision(to_check, mode="any")):
+        codes.append(rc.ENV_COLLISION)
+    if np.any(ensemble.self_collision(configs)):
+        codes.append(rc.SELF_COLLISION)
+    return tuple(codes)
+
+
+def verify(
+    trajectory: np.ndarray,
+    problem,
+    *,
+    config: VerifyConfig | None = None,
+    ensemble=None,
+    spheres=None,
+) -> tuple[str, ...]:
+    """Every error code that applies to a trajectory for a problem (empty: accepted).
+
+    Args:
+        trajectory: (50, 7) joint positions [rad] (any T ≥ 1 works).
+        problem: a :class:`scenes.problem.PlanningProblem` (start_config, goal: Candidate with
+            pose (4, 4) or None, volume, negative_volumes; obstacles; goal_configs (K, 7)).
+        config: :class:`VerifyConfig`.
+        ensemble: a prebuilt CollisionEnsemble for `problem.obstacles` (built when None).
+        spheres: a prebuilt SphereChecker (only used when screening is enabled).
+
+    Returns:
+        Error codes sorted as :data:`experts.result.ERROR_CODES`.
+    """
+    config = config or VerifyConfig()
+    traj = np.asarray(trajectory, dtype=np.float64)
+    if traj.ndim != 2 or traj.shape[1] != 7:
+        raise ValueError(f"trajectory must have shape (T, 7), got {traj.shape}")
+    codes: list[str] = []
+    if not np.all(within_limits(traj, config.limit_tolerance_rad)):
+        codes.append(rc.JOINT_LIMIT)
+    dense = interpolate_path(traj, config.collision_resolution_rad)
+    codes.extend(
+        collision_codes(
+            dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m
+        )
+    )
+    final_pose = eef_pose(traj[-1:])[0]
+    target = target_pose_for(problem, traj[-1])
+    pos_err, rot_err = pose_errors(final_pose, target)
+    if pos_err > config.position_tolerance_m:
+        codes.append(rc.MISS_POSITION)
+    if rot_err > config.orientation_tolerance_deg:
+        codes.append(rc.MISS_ORIENTATION)
+    if _wrong_volume(final_pose[:3, 3], problem.goal):
+        codes.append(rc.WRONG_VOLUME)
+    if max_jerk(traj) > config.jerk_threshold_rad:
+        codes.append(rc.HIGH_JERK)
+    return rc.sort_codes(codes)
+
+
+def _wrong_volume(hand_position: np.ndarray, goal) -> bool:
+    volume = getattr(goal, "volume", None)
+    negatives = tuple(getattr(goal, "negative_volumes", ()) or ())
+    if volume is not None and not points_in_cuboid(hand_position, volume)[0]:
+        return True
+    return any(points_in_cuboid(hand_position, v)[0] for v in negatives)

@@ -349,31 +349,41 @@ def ik_batch(poses: np.ndarray, q7: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     flat_poses = np.repeat(poses, k, axis=0)  # (P·K, 4, 4)
     sols = _wrap_into_limits(_closed_form(flat_poses, q7.reshape(-1)))  # (P·K, 8, 7)
     sols = sols.reshape(-1, DOF)
-    target = np.repeat(flat_poses, BRANCHES, axis=0)  # (P·K·8, 4, 4)
     valid = _within_limits(sols)
     idx = np.flatnonzero(valid)
     if idx.size:
-        dp, dr = pose_error(sols[idx], target[idx])
+        target = flat_poses[idx // BRANCHES]
+        dp, dr = pose_error(sols[idx], target)
         good = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE)
         near = ~good & (dp < _REFINE_POSITION) & (dr < _REFINE_ROTATION)
         valid[idx[~good]] = False
         fix = idx[near]
         if fix.size:
-            refined = _wrap_into_limits(_newton(sols[fix], target[fix]))
-            dp, dr = pose_error(refined, target[fix])
+            refined = _wrap_into_limits(_newton(sols[fix], target[near]))
+            dp, dr = pose_error(refined, target[near])
             ok = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE) & _within_limits(refined)
             sols[fix] = refined
             valid[fix[ok]] = True
-    sols = sols.reshape(p, k, BRANCHES, DOF)
-    valid = valid.reshape(p, k, BRANCHES)
-    # Drop branches that coincide with an earlier valid branch of the same (pose, q7).
-    diff = np.abs(sols[:, :, :, None, :] - sols[:, :, None, :, :]).max(-1)  # (P, K, 8, 8)
+    sols = sols.reshape(p * k, BRANCHES, DOF)
+    valid = valid.reshape(p * k, BRANCHES)
+    _drop_duplicates(sols, valid)
+    sols[~valid] = np.nan
+    return sols.reshape(p, k, BRANCHES, DOF), valid.reshape(p, k, BRANCHES)
+
+
+def _drop_duplicates(sols: np.ndarray, valid: np.ndarray) -> None:
+    """Invalidate, in place, branches equal to an earlier valid branch: sols (N, 8, 7), valid (N, 8)."""
+    rows = np.flatnonzero(valid.sum(axis=1) >= 2)
+    if rows.size == 0:
+        return
+    s, v = sols[rows], valid[rows]
+    later, earlier = np.tril_indices(BRANCHES, k=-1)  # the 28 pairs (i, j) with j < i
     with np.errstate(invalid="ignore"):
-        same = (diff < _DUPLICATE_TOL) & valid[:, :, None, :] & valid[:, :, :, None]
-    earlier = np.tril(np.ones((BRANCHES, BRANCHES), dtype=bool), k=-1)  # [i, j]: j < i
-    valid &= ~np.any(same & earlier, axis=-1)
-    sols = np.where(valid[..., None], sols, np.nan)
-    return sols, valid
+        same = np.abs(s[:, later] - s[:, earlier]).max(-1) < _DUPLICATE_TOL  # (R, 28)
+    same &= v[:, later] & v[:, earlier]
+    if same.any():
+        r, pair = np.nonzero(same)
+        valid[rows[r], later[pair]] = False
 
 
 def ik(pose: np.ndarray, q7: np.ndarray | float) -> np.ndarray:

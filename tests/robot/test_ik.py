@@ -52,8 +52,9 @@ def test_round_trip_10000_random_configurations():
     print(f"\nIK(FK(q)) misses: {fail:.4%} of poses; original q not among solutions: {1 - original.mean():.4%}")
     if (~original).any():
         miss = q[~original]
-        print("  configs whose own q was not returned (|sin q2|, q4, q6):")
-        print(np.c_[np.abs(np.sin(miss[:5, 1])), miss[:5, 3], miss[:5, 5]].round(4))
+        # Seen so far: q5 ≈ ±π/2, where the two q6 roots merge; a solution within ~1e-5 rad is returned.
+        print("  configs whose own q was not returned (distance to nearest solution, |sin q2|, q4, q5, q6):")
+        print(np.c_[dist[~original][:5], np.abs(np.sin(miss[:5, 1])), miss[:5, 3:6]])
     assert reached.mean() >= 0.99
     assert original.mean() >= 0.98
     # Every returned solution reproduces its pose and is within limits.
@@ -217,3 +218,19 @@ def test_collision_free_ik_bad_arguments():
         collision_free_ik(None, pose, 0, checker=_floor(0.0))
     with pytest.raises(ValueError, match="shape"):
         collision_free_ik(None, np.eye(3), np.random.default_rng(0), checker=_floor(0.0))
+
+
+def test_collision_free_ik_with_the_default_collision_ensemble():
+    """checker=None builds robot.collision.ensemble.CollisionEnsemble(obstacles) (env or self collision)."""
+    ensemble = pytest.importorskip("robot.collision.ensemble")
+    from robot.primitives import Cuboid, Obstacles
+
+    table = Cuboid(center=np.array([0.6, 0.0, 0.1]), dims=np.array([0.4, 1.0, 0.2]), quat=np.array([1.0, 0, 0, 0]))
+    obstacles = Obstacles.from_primitives([table])
+    rot = np.diag([1.0, -1.0, -1.0]) @ rot_z(0.4)
+    pose = make_pose(rot, np.array([0.55, 0.05, 0.36]))  # 16 cm above the table top, pointing down
+    q = collision_free_ik(obstacles, pose, np.random.default_rng(2), retries=200)
+    assert q is not None
+    _assert_solutions_reach(q[None], pose[None])
+    checker = ensemble.CollisionEnsemble(obstacles)
+    assert not (np.asarray(checker.env_collision(q[None])) | np.asarray(checker.self_collision(q[None])))[0]

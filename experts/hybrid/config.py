@@ -1,0 +1,228 @@
+"""Configuration of the Hybrid expert: the SE(3) planner, the fabric controller and the whole solve.
+
+Every config is a frozen dataclass that validates itself; :class:`HybridConfig` nests the other two.
+Defaults are the project's choice (fast); the reference's values are named next to each field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from experts.exceptions import ExpertConfigError
+
+
+def _positive(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value > 0:
+            raise ExpertConfigError(f"{owner}.{name} must be > 0, got {value!r}")
+
+
+def _non_negative(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if not value >= 0:
+            raise ExpertConfigError(f"{owner}.{name} must be >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SE3PlannerConfig:
+    """OMPL AIT* for the floating gripper in SE(3).
+
+    Attributes:
+        budget_s: wall-clock budget of AIT* [s] (reference 5 s, paper 2 s).
+        min_time_s: once an exact solution exists, keep improving it at least this long [s].
+        convergence_patience_s: stop when the best cost has not improved by `convergence_epsilon`
+            (relative) for this long after an exact solution [s].
+        convergence_epsilon: relative cost improvement that counts as progress.
+        xyz_low / xyz_high: position bounds of the gripper [m] (reference [−1, 1]³).
+        waypoints: number of poses the solution path is interpolated to (reference 300).
+        edge_resolution_m: interpolation step when an edge is collision checked [m] ...
+        edge_resolution_rad: ... and [rad]; the finer of the two decides.
+        batch_size: AIT* samples per batch.
+        simplify: shortcut / smooth the SE(3) path with OMPL's PathSimplifier before interpolating.
+    """
+
+    budget_s: float = 1.0
+    min_time_s: float = 0.0
+    convergence_patience_s: float = 0.05
+    convergence_epsilon: float = 0.01
+    xyz_low: tuple[float, float, float] = (-1.0, -1.0, -1.0)
+    xyz_high: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    waypoints: int = 300
+    edge_resolution_m: float = 0.01
+    edge_resolution_rad: float = 0.05
+    batch_size: int = 100
+    simplify: bool = True
+
+    def __post_init__(self) -> None:
+        _positive(
+            "SE3PlannerConfig",
+            budget_s=self.budget_s,
+            convergence_patience_s=self.convergence_patience_s,
+            edge_resolution_m=self.edge_resolution_m,
+            edge_resolution_rad=self.edge_resolution_rad,
+        )
+        _non_negative("SE3PlannerConfig", min_time_s=self.min_time_s, convergence_epsilon=self.convergence_epsilon)
+        if self.waypoints < 2:
+            raise ExpertConfigError(f"SE3PlannerConfig.waypoints must be >= 2, got {self.waypoints!r}")
+        if self.batch_size < 1:
+            raise ExpertConfigError(f"SE3PlannerConfig.batch_size must be >= 1, got {self.batch_size!r}")
+        if len(self.xyz_low) != 3 or len(self.xyz_high) != 3 or any(
+            lo >= hi for lo, hi in zip(self.xyz_low, self.xyz_high)
+        ):
+            raise ExpertConfigError(
+                f"SE3PlannerConfig xyz bounds must be 3 values with low < high, got {self.xyz_low!r}, {self.xyz_high!r}"
+            )
+
+
+@dataclass(frozen=True)
+class FabricConfig:
+    """Geometric fabric controller (see docs/derivations.md for the equations).
+
+    Attributes:
+        dt: integration step [s] (reference 5 ms).
+        initial_speed: magnitude of the initial joint velocity [rad/s], along the first attractor
+            direction (reference 0.01).
+        attractor_gain: gain k of the soft-normalised end-effector attractor [m/s²] (reference 80).
+        attractor_sharpness: α of the soft normalisation tanh(α‖x‖) [1/m].
+        orientation_gain: gain of each of the two hand-point attractors that carry orientation [m/s²].
+        hand_point_offset: distance of the two orientation points from the tool frame [m].
+        attractor_metric_far / attractor_metric_near: attractor metric far from / at the goal.
+        attractor_metric_radius: length scale of the metric's growth near the goal [m].
+        damping_near: joint-space damping within `damping_radius` of the goal [1/s] (reference 80).
+        damping_far: joint-space damping far from the goal [1/s].
+        damping_radius: [m] (reference 0.2).
+        speed_target: end-effector speed above which speed control adds damping [m/s] (reference 0.75).
+        speed_gain: extra damping per unit of relative overspeed [1/s].
+        barrier_gain: obstacle barrier geometry gain k_b in ẍ = k_b ẋ²/x^p (reference 10).
+        barrier_power: p.
+        barrier_metric: λ of the barrier metric λ/x [·m].
+        barrier_cutoff: obstacle leaves beyond this distance are off [m].
+        barrier_margin: safety margin subtracted from every sphere-obstacle distance [m].
+        proximity_damping: damping of the approach speed of spheres near obstacles [1/s] (reference 15).
+        proximity_radius: [m] (reference 0.2).
+        limit_gain / limit_metric / limit_cutoff / limit_margin: the same for joint-limit barriers
+            ([rad] distances).
+        base_inertia: the identity added to the pulled-back metric.
+        speed_limit: joint-space speed limit, max |q̇_j| [rad/s] (reference 1.7).
+        curvature_clip: bound on each finite-difference J̇q̇ term [m/s²].
+        lookahead: a waypoint counts as reached when every hand point is within this distance [m]
+            (reference 0.15).
+        waypoint_timeout_s: at most this long on one waypoint [s] (reference 0.5).
+        settle_timeout_s: at most this long settling on the final pose [s] (reference 4, always run
+            in full there; here it stops once converged).
+        settle_position_tol: settle ends when the position error is below this [m] (reference 5 mm) ...
+        settle_rotation_tol: ... and the rotation error below this [rad].
+        settle_speed_tol: ... and max |q̇_j| below this [rad/s].
+        collision_abort: stop the rollout when a sphere penetrates an obstacle deeper than this [m].
+    """
+
+    dt: float = 0.005
+    initial_speed: float = 0.01
+    attractor_gain: float = 80.0
+    attractor_sharpness: float = 10.0
+    orientation_gain: float = 120.0
+    hand_point_offset: float = 0.1
+    attractor_metric_far: float = 1.0
+    attractor_metric_near: float = 2.0
+    attractor_metric_radius: float = 0.1
+    damping_near: float = 20.0
+    damping_far: float = 20.0
+    damping_radius: float = 0.2
+    speed_target: float = 0.75
+    speed_gain: float = 20.0
+    barrier_gain: float = 10.0
+    barrier_power: float = 1.0
+    barrier_metric: float = 0.5
+    barrier_cutoff: float = 0.25
+    barrier_margin: float = 0.01
+    proximity_damping: float = 15.0
+    proximity_radius: float = 0.2
+    limit_gain: float = 10.0
+    limit_metric: float = 0.5
+    limit_cutoff: float = 0.3
+    limit_margin: float = 0.01
+    base_inertia: float = 0.05
+    speed_limit: float = 1.7
+    curvature_clip: float = 50.0
+    lookahead: float = 0.15
+    waypoint_timeout_s: float = 0.5
+    settle_timeout_s: float = 4.0
+    settle_position_tol: float = 0.005
+    settle_rotation_tol: float = 0.05
+    settle_speed_tol: float = 0.5
+    collision_abort: float = 0.02
+
+    def __post_init__(self) -> None:
+        _positive(
+            "FabricConfig",
+            dt=self.dt,
+            attractor_gain=self.attractor_gain,
+            attractor_sharpness=self.attractor_sharpness,
+            hand_point_offset=self.hand_point_offset,
+            attractor_metric_far=self.attractor_metric_far,
+            attractor_metric_near=self.attractor_metric_near,
+            attractor_metric_radius=self.attractor_metric_radius,
+            damping_radius=self.damping_radius,
+            speed_target=self.speed_target,
+            barrier_power=self.barrier_power,
+            barrier_cutoff=self.barrier_cutoff,
+            proximity_radius=self.proximity_radius,
+            limit_cutoff=self.limit_cutoff,
+            base_inertia=self.base_inertia,
+            speed_limit=self.speed_limit,
+            curvature_clip=self.curvature_clip,
+            lookahead=self.lookahead,
+            waypoint_timeout_s=self.waypoint_timeout_s,
+            settle_timeout_s=self.settle_timeout_s,
+            settle_position_tol=self.settle_position_tol,
+            settle_rotation_tol=self.settle_rotation_tol,
+            settle_speed_tol=self.settle_speed_tol,
+        )
+        _non_negative(
+            "FabricConfig",
+            initial_speed=self.initial_speed,
+            orientation_gain=self.orientation_gain,
+            damping_near=self.damping_near,
+            damping_far=self.damping_far,
+            speed_gain=self.speed_gain,
+            barrier_gain=self.barrier_gain,
+            barrier_metric=self.barrier_metric,
+            barrier_margin=self.barrier_margin,
+            proximity_damping=self.proximity_damping,
+            limit_gain=self.limit_gain,
+            limit_metric=self.limit_metric,
+            limit_margin=self.limit_margin,
+            collision_abort=self.collision_abort,
+        )
+        if self.dt > 0.05:
+            raise ExpertConfigError(f"FabricConfig.dt must be <= 0.05 s for explicit integration, got {self.dt!r}")
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """The whole Hybrid solve.
+
+    Attributes:
+        planner: the SE(3) AIT* settings.
+        fabric: the fabric controller settings.
+        timeout_s: hard wall-clock limit of one direction's solve [s] (checked between stages; the
+            planner's own termination condition is bounded by what is left of it).
+        smoothing_points: fabric configurations handed to the spline smoother (evenly in arc length).
+        reuse_plan_backward: in `solve_pair`, follow the forward SE(3) path reversed for the backward
+            direction instead of planning again (the SE(3) problem is symmetric).
+    """
+
+    planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
+    fabric: FabricConfig = field(default_factory=FabricConfig)
+    timeout_s: float = 10.0
+    smoothing_points: int = 40
+    reuse_plan_backward: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.planner, SE3PlannerConfig):
+            raise ExpertConfigError(f"HybridConfig.planner must be an SE3PlannerConfig, got {type(self.planner).__name__}")
+        if not isinstance(self.fabric, FabricConfig):
+            raise ExpertConfigError(f"HybridConfig.fabric must be a FabricConfig, got {type(self.fabric).__name__}")
+        _positive("HybridConfig", timeout_s=self.timeout_s)
+        if self.smoothing_points < 4:
+            raise ExpertConfigError(f"HybridConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")

@@ -1,0 +1,128 @@
+"""Leaf terms of the geometric fabric, compiled with numba (one scalar or one 3-vector per call).
+
+Each leaf i is a task map x_i = φ_i(q) with Jacobian J_i, a metric m_i (scalar or isotropic) and a
+force f_i in `m_i ẍ + f_i = 0`; :mod:`experts.hybrid.fabric` pulls them back to joint space. The
+functions here are the task-space parts only (docs/derivations.md gives the equations):
+
+* :func:`box_distance` / :func:`cylinder_distance`: signed distance [m] from a point to a primitive and
+  its unit gradient (the outward surface normal at the closest point), base frame.
+* :func:`barrier_leaf`: obstacle / joint-limit barrier on a distance x > 0: active only while
+  approaching (ẋ < 0); metric m = λ w(x) / x with w(x) = (1 − x/x_c)² below the cut-off x_c, and the
+  geometry ẍ = k ẋ² / x^p (pushes away, homogeneous of degree 2 in ẋ).
+* :func:`attractor_leaf`: soft-normalised attractor ∇ψ = k tanh(α‖x‖) x/‖x‖ with the metric
+  m(‖x‖) = (m_near − m_far) exp(−(‖x‖/σ)²) + m_far.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Distances below this are clamped when they divide [m].
+MIN_DISTANCE = 1e-4
+
+
+@njit(cache=True)
+def box_distance(p, center, rot, half, grad):  # pragma: no cover - compiled
+    """Signed distance from p (3,) to a box (centre (3,), `R_box_in_base` (3, 3), half sides (3,)).
+
+    Writes the unit gradient (base frame) into grad (3,); returns the distance [m] (< 0 inside).
+    """
+    loc = np.empty(3)
+    for a in range(3):
+        s = 0.0
+        for b in range(3):
+            s += rot[b, a] * (p[b] - center[b])
+        loc[a] = s
+    qx = np.abs(loc[0]) - half[0]
+    qy = np.abs(loc[1]) - half[1]
+    qz = np.abs(loc[2]) - half[2]
+    g = np.zeros(3)
+    mx = max(qx, max(qy, qz))
+    if mx > 0.0:
+        ox = max(qx, 0.0)
+        oy = max(qy, 0.0)
+        oz = max(qz, 0.0)
+        d = np.sqrt(ox * ox + oy * oy + oz * oz)
+        g[0] = np.sign(loc[0]) * ox / d
+        g[1] = np.sign(loc[1]) * oy / d
+        g[2] = np.sign(loc[2]) * oz / d
+    else:
+        d = mx
+        if qx >= qy and qx >= qz:
+            g[0] = 1.0 if loc[0] >= 0 else -1.0
+        elif qy >= qz:
+            g[1] = 1.0 if loc[1] >= 0 else -1.0
+        else:
+            g[2] = 1.0 if loc[2] >= 0 else -1.0
+    for a in range(3):
+        grad[a] = rot[a, 0] * g[0] + rot[a, 1] * g[1] + rot[a, 2] * g[2]
+    return d
+
+
+@njit(cache=True)
+def cylinder_distance(p, center, rot, radius, half_height, grad):  # pragma: no cover - compiled
+    """Signed distance from p (3,) to a cylinder (axis = local z); unit gradient into grad (3,)."""
+    loc = np.empty(3)
+    for a in range(3):
+        s = 0.0
+        for b in range(3):
+            s += rot[b, a] * (p[b] - center[b])
+        loc[a] = s
+    rho = np.sqrt(loc[0] * loc[0] + loc[1] * loc[1])
+    if rho > 1e-12:
+        ux = loc[0] / rho
+        uy = loc[1] / rho
+    else:
+        ux = 1.0
+        uy = 0.0
+    qr = rho - radius
+    qz = np.abs(loc[2]) - half_height
+    sz = 1.0 if loc[2] >= 0 else -1.0
+    gr = 0.0
+    gz = 0.0
+    if qr > 0.0 or qz > 0.0:
+        orr = max(qr, 0.0)
+        oz = max(qz, 0.0)
+        d = np.sqrt(orr * orr + oz * oz)
+        gr = orr / d
+        gz = sz * oz / d
+    else:
+        if qr >= qz:
+            d = qr
+            gr = 1.0
+        else:
+            d = qz
+            gz = sz
+    g0 = gr * ux
+    g1 = gr * uy
+    for a in range(3):
+        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * gz
+    return d
+
+
+@njit(cache=True)
+def barrier_leaf(x, xd, gain, power, metric, cutoff):  # pragma: no cover - compiled
+    """Barrier on a distance x [m or rad] with rate xd: returns (m, f) of `m ẍ + f = 0`.
+
+    Off (0, 0) when x ≥ cutoff or xd ≥ 0 (not approaching). Otherwise m = metric·w/x and
+    f = −m·gain·xd²/x^power, i.e. the leaf geometry ẍ = gain·xd²/x^power.
+    """
+    if x >= cutoff or xd >= 0.0:
+        return 0.0, 0.0
+    xc = max(x, MIN_DISTANCE)
+    w = (1.0 - x / cutoff) ** 2
+    m = metric * w / xc
+    f = -m * gain * xd * xd / xc**power
+    return m, f
+
+
+@njit(cache=True)
+def attractor_leaf(r, gain, sharpness, m_far, m_near, sigma):  # pragma: no cover - compiled
+    """Attractor on a displacement of norm r [m]: returns (m, s) with ∇ψ = s·x (s = k tanh(α r)/r)."""
+    m = (m_near - m_far) * np.exp(-((r / sigma) ** 2)) + m_far
+    if r > 1e-9:
+        s = gain * np.tanh(sharpness * r) / r
+    else:
+        s = gain * sharpness
+    return m, s

@@ -12,13 +12,14 @@ from robot.ik import (
     POSITION_TOLERANCE,
     ROTATION_TOLERANCE,
     _newton,
+    _rotation_log,
     collision_free_ik,
     collision_free_ik_many,
     ik,
     ik_batch,
 )
-from robot.kinematics import eef_pose, fk
-from robot.transforms import make_pose, rotation_angle, rot_z
+from robot.kinematics import eef_jacobian, eef_pose, fk
+from robot.transforms import make_pose, quat_to_matrix, rotation_angle, rot_z
 
 LO, HI = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
 
@@ -80,6 +81,33 @@ def test_several_q7_values_and_branches():
     assert d.min() > 1e-9
 
 
+def test_every_in_limit_branch_is_returned():
+    """Completeness oracle: damped Newton (q7 held fixed) from random starts finds in-limit
+    solutions of the same pose; each of them must be among ik_batch's branches."""
+    rng = np.random.default_rng(9)
+    n, starts = 120, 20
+    q = _random_configs(rng, n)
+    poses = eef_pose(q)
+    sols, valid = ik_batch(poses, q[:, 6:7])
+    x = _random_configs(rng, n * starts)
+    x[:, 6] = np.repeat(q[:, 6], starts)
+    target = np.repeat(poses, starts, axis=0)
+    for _ in range(60):
+        cur = eef_pose(x)
+        err = np.concatenate([target[:, :3, 3] - cur[:, :3, 3], _rotation_log(target[:, :3, :3] @ np.swapaxes(cur[:, :3, :3], -1, -2))], -1)
+        jac = eef_jacobian(x)[:, :, :6]
+        step = np.einsum("bji,bj->bi", jac, np.linalg.solve(jac @ np.swapaxes(jac, -1, -2) + 1e-4 * np.eye(6), err[..., None])[..., 0])
+        x[:, :6] += step * np.minimum(1.0, 0.5 / np.maximum(np.linalg.norm(step, axis=-1, keepdims=True), 1e-12))
+    x = LO + np.mod(x - LO, 2 * np.pi)
+    cur = eef_pose(x)
+    err = np.linalg.norm(target[:, :3, 3] - cur[:, :3, 3], axis=-1) + rotation_angle(target[:, :3, :3], cur[:, :3, :3])
+    found = (err < 1e-9) & np.all((x >= LO) & (x <= HI), axis=-1)
+    assert found.mean() > 0.2  # the oracle found something to compare against
+    owner = np.repeat(np.arange(n), starts)
+    dist = np.nan_to_num(np.abs(sols[owner, 0] - x[:, None]).max(-1), nan=np.inf).min(-1)
+    assert np.all(dist[found] < 1e-6), np.sort(dist[found])[-5:]
+
+
 @pytest.mark.parametrize(
     "joint, value",
     [(1, 0.0), (1, 1e-8), (3, REAL_JOINT_LIMITS[3, 1]), (3, REAL_JOINT_LIMITS[3, 0]), (5, REAL_JOINT_LIMITS[5, 0]), (5, np.pi)],
@@ -94,6 +122,20 @@ def test_singular_and_limit_configurations(joint, value):
     reached = valid.any(axis=(1, 2))
     assert reached.mean() >= 0.99, reached.mean()
     _assert_solutions_reach(sols[valid], poses[np.nonzero(valid)[0]])
+
+
+def test_random_workspace_poses_only_verified_solutions():
+    """Poses not made by FK (uniform positions, uniform rotations), 16 q7 values each."""
+    rng = np.random.default_rng(4)
+    n = 500
+    quat = rng.normal(size=(n, 4))
+    poses = make_pose(quat_to_matrix(quat), rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.1], size=(n, 3)))
+    q7 = rng.uniform(LO[6], HI[6], size=(n, 16))
+    sols, valid = ik_batch(poses, q7)
+    assert valid.any(axis=(1, 2)).mean() > 0.3  # a good share of this box is reachable
+    _assert_solutions_reach(sols[valid], poses[np.nonzero(valid)[0]])
+    # the closed form keeps q7; only Newton-refined branches may move it, and by very little
+    assert np.abs(sols[valid][:, 6] - np.broadcast_to(q7[..., None], valid.shape)[valid]).max() < 1e-3
 
 
 def test_unreachable_pose_gives_no_solution():

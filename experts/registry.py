@@ -6,9 +6,8 @@ Every expert is a class built from one frozen config dataclass and offers
     solve_pair(pair: scenes.problem.ProblemPair, rng) -> (forward: ExpertOutcome, backward: ExpertOutcome)
 
 Classes are resolved lazily from their module path, so importing this module imports neither OMPL
-nor any expert. Every expert config has the fields ``planner_budget_s`` (the planner's time budget
-[s]) and ``time_limit_s`` (the hard wall-clock limit of one solve [s]); :func:`with_budget` sets the
-first (and raises the second when needed).
+nor any expert. An expert config sets its planner budget through a ``with_budget(seconds)`` method
+(or, without one, a ``planner_budget_s`` field); :func:`with_budget` applies either.
 """
 
 from __future__ import annotations
@@ -91,9 +90,17 @@ def get_expert(name: str, config: Any = None):
 
 
 def with_budget(config, budget_s: float):
-    """A copy of an expert config with ``planner_budget_s = budget_s`` (time_limit_s raised to fit)."""
-    if not budget_s > 0:
+    """A copy of an expert config with its planner budget set to `budget_s` [s].
+
+    Uses ``config.with_budget(budget_s)`` when the config defines it; otherwise sets the field
+    ``planner_budget_s`` (raising ``time_limit_s`` to fit).
+    """
+    if not (isinstance(budget_s, (int, float)) and budget_s > 0):
         raise ExpertConfigError(f"budget must be positive [s], got {budget_s!r}")
+    if hasattr(config, "with_budget"):
+        return config.with_budget(float(budget_s))
+    if not hasattr(config, "planner_budget_s"):
+        raise ExpertConfigError(f"{type(config).__name__} has no planner budget to set")
     changes: dict[str, float] = {"planner_budget_s": float(budget_s)}
     limit = getattr(config, "time_limit_s", None)
     if limit is not None and limit < budget_s:

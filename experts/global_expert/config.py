@@ -1,0 +1,92 @@
+"""Configuration of the Global expert."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from experts.exceptions import ExpertConfigError
+from experts.smoothing import SmoothingConfig
+from experts.verify import VerifyConfig
+
+
+@dataclass(frozen=True)
+class GlobalExpertConfig:
+    """IK → AIT* (joint space) → shortcutting → collision-aware spline → 50 steps → verification.
+
+    Attributes:
+        planner_budget_s: AIT* budget [s]; the search ends earlier on cost convergence.
+        min_time_s: once an exact solution exists, keep improving at least until this time [s].
+        convergence_patience_s: stop when the best cost has not improved by `convergence_epsilon`
+            (relative) for this long [s].
+        convergence_epsilon: relative cost improvement that counts as progress.
+        time_limit_s: hard wall-clock limit of one solve (IK, plan, smoothing, verification) [s].
+        collision_resolution_rad: joint step [rad] at which edges and splines are checked (3°).
+        bound_margin_rad: the sampling box is REAL_JOINT_LIMITS tightened by this [rad].
+        batch_size: AIT* samples per batch.
+        rewire_factor: AIT* rewire factor.
+        shortcut_rounds: rounds of rope + partial shortcutting (0: none).
+        ik_goals: goal configurations to plan to when the goal is given as a pose.
+        ik_retries: q7 draws for the collision-free IK of a pose goal.
+        checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
+        smoothing: spline smoothing and retiming settings.
+        verify: verification thresholds.
+    """
+
+    planner_budget_s: float = 1.0
+    min_time_s: float = 0.0
+    convergence_patience_s: float = 0.1
+    convergence_epsilon: float = 0.01
+    time_limit_s: float = 10.0
+    collision_resolution_rad: float = float(np.radians(3.0))
+    bound_margin_rad: float = 1e-3
+    batch_size: int = 100
+    rewire_factor: float = 1.1
+    shortcut_rounds: int = 1
+    ik_goals: int = 4
+    ik_retries: int = 200
+    checker: str = "spheres"
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")
+        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise ExpertConfigError(f"GlobalExpertConfig.{name} must be >= 0, got {v!r}")
+        if self.time_limit_s < self.planner_budget_s:
+            raise ExpertConfigError(
+                f"GlobalExpertConfig.time_limit_s ({self.time_limit_s!r}) must be >= planner_budget_s ({self.planner_budget_s!r})"
+            )
+        for name in ("batch_size", "ik_goals", "ik_retries"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a positive integer, got {v!r}")
+        if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
+            raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
+        if not self.rewire_factor > 0:
+            raise ExpertConfigError(f"GlobalExpertConfig.rewire_factor must be positive, got {self.rewire_factor!r}")
+        if self.checker not in PLANNING_CHECKERS:
+            raise ExpertConfigError(
+                f"GlobalExpertConfig.checker must be one of {', '.join(PLANNING_CHECKERS)}, got {self.checker!r}"
+            )
+        if isinstance(self.smoothing, dict):
+            object.__setattr__(self, "smoothing", SmoothingConfig(**self.smoothing))
+        if isinstance(self.verify, dict):
+            object.__setattr__(self, "verify", VerifyConfig(**self.verify))
+
+    def with_budget(self, budget_s: float) -> "GlobalExpertConfig":
+        """A copy with planner_budget_s = budget_s (time_limit_s raised when needed)."""
+        import dataclasses
+
+        limit = max(self.time_limit_s, budget_s + (self.time_limit_s - self.planner_budget_s))
+        return dataclasses.replace(self, planner_budget_s=float(budget_s), time_limit_s=float(limit))
+
+
+#: planning checker name -> "module:Class"; the class is built as Class(obstacles).
+PLANNING_CHECKERS = {"spheres": "robot.collision.spheres:SphereChecker"}

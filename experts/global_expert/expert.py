@@ -1,0 +1,264 @@
+"""The Global expert: collision-free IK → AIT* in joint space → shortcutting → collision-aware
+cubic spline under the velocity/acceleration limits → 50 steps evenly in time → full verification.
+
+Stages and where their time goes are described in docs/experts.md. Every solve runs under the hard
+wall-clock limit ``time_limit_s``: the planner's termination condition never passes it, and the
+stages after the planner check it before they start; a solve past it is recorded as ``timeout``.
+A C++ call that does not return cannot be interrupted from inside the process: datagen's task-level
+watchdog covers that case.
+
+``solve_pair`` plans once (forward start → forward goal configuration) and produces both
+directions from that plan: the forward path and the reversed path are shortcut (randomised) and
+smoothed separately and each is verified against its own problem, as the reference does.
+
+Timing fields: ``plan_time_s`` is the planner's wall time (the same for both outcomes of a pair);
+``total_time_s`` is each outcome's share of the work: half of the shared part (checker setup, IK,
+planning) plus its own shortcutting, smoothing and verification, so the sum over the rows of an
+index is the compute spent.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from experts import result as rc
+from experts.global_expert.config import PLANNING_CHECKERS, GlobalExpertConfig
+from experts.global_expert.ompl_joint import JointPlanner, PlanResult
+from experts.metrics import trajectory_metrics
+from experts.result import ExpertOutcome
+from experts.smoothing import smooth_path
+from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
+from robot.constants import REAL_JOINT_LIMITS
+from robot.ik import ik_batch
+
+
+def _problem(pair, direction: str):
+    """pair.direction(d) (architecture doc) or pair.problem(d)."""
+    for name in ("direction", "problem"):
+        fn = getattr(pair, name, None)
+        if callable(fn):
+            return fn(direction)
+    raise TypeError(f"{type(pair).__name__} has neither direction() nor problem()")
+
+
+@dataclass
+class _Scene:
+    """Checkers for one obstacle set, shared by the directions of a pair."""
+
+    obstacles: object
+    checker: object
+    ensemble: object | None = None
+
+    def is_valid(self, q: np.ndarray) -> np.ndarray:
+        q = np.atleast_2d(q)
+        ok = within_limits(q)
+        if ok.any():
+            ok[ok] = ~np.asarray(self.checker.in_collision(q[ok]), dtype=bool)
+        return ok
+
+    def get_ensemble(self):
+        if self.ensemble is None:
+            from robot.collision.ensemble import CollisionEnsemble
+
+            self.ensemble = CollisionEnsemble(self.obstacles)
+        return self.ensemble
+
+    def strictly_valid(self, q: np.ndarray) -> np.ndarray:
+        """Within limits, and free by the planning checker and by the mesh ensemble ("any")."""
+        q = np.atleast_2d(q)
+        ok = self.is_valid(q)
+        if ok.any():
+            ens = self.get_ensemble()
+            sub = q[ok]
+            bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
+            ok[ok] = ~bad
+        return ok
+
+
+class GlobalExpert:
+    """The Global expert (registered as ``global``).
+
+    Args:
+        config: :class:`GlobalExpertConfig` (defaults when None).
+    """
+
+    name = "global"
+
+    def __init__(self, config: GlobalExpertConfig | None = None) -> None:
+        self.config = config or GlobalExpertConfig()
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _scene(self, obstacles) -> _Scene:
+        module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
+        checker = getattr(importlib.import_module(module), cls)(obstacles)
+        return _Scene(obstacles, checker)
+
+    def _planner(self, scene: _Scene) -> JointPlanner:
+        c = self.config
+        return JointPlanner(
+            scene.is_valid,
+            resolution_rad=c.collision_resolution_rad,
+            bound_margin_rad=c.bound_margin_rad,
+            batch_size=c.batch_size,
+            rewire_factor=c.rewire_factor,
+        )
+
+    def _ik_goals(self, pose: np.ndarray, scene: _Scene, rng: np.random.Generator) -> np.ndarray:
+        """Up to `ik_goals` collision-free IK solutions (K, 7) of a `right_gripper` pose."""
+        c = self.config
+        lo, hi = REAL_JOINT_LIMITS[6]
+        found: list[np.ndarray] = []
+        drawn = 0
+        batch = 32
+        while drawn < c.ik_retries and len(found) < c.ik_goals:
+            k = min(batch, c.ik_retries - drawn)
+            drawn += k
+            sols, valid = ik_batch(np.asarray(pose, dtype=np.float64)[None], rng.uniform(lo, hi, size=(1, k)))
+            cand = sols[valid]
+            if cand.shape[0] == 0:
+                continue
+            cand = cand[rng.permutation(cand.shape[0])]
+            cand = cand[scene.strictly_valid(cand)]
+            for q in cand:
+                # keep goals that differ (≥ 0.2 rad on some joint) so AIT* has real alternatives
+                if all(np.abs(q - f).max() > 0.2 for f in found):
+                    found.append(q)
+                if len(found) >= c.ik_goals:
+                    break
+        return np.array(found).reshape(-1, 7)
+
+    def _seed(self, rng: np.random.Generator) -> int:
+        return int(rng.integers(1, 2**31 - 1))
+
+    def _goals(self, problem, scene: _Scene, rng) -> tuple[np.ndarray | None, str | None]:
+        """Goal configurations, or (None, code) for goal_invalid / no_ik."""
+        configs = goal_configs_of(problem)
+        if configs.shape[0]:
+            configs = configs[scene.strictly_valid(configs)]
+            return (configs, None) if configs.shape[0] else (None, rc.GOAL_INVALID)
+        pose = getattr(problem.goal, "pose", None)
+        if pose is None:
+            return None, rc.GOAL_INVALID
+        goals = self._ik_goals(pose, scene, rng)
+        return (goals, None) if goals.shape[0] else (None, rc.NO_IK)
+
+    def _finish(self, direction, raw_path, problem, scene, plan: PlanResult, shared_s, deadline, rng) -> ExpertOutcome:
+        """Shortcut, smooth, verify one direction of a plan."""
+        c = self.config
+        t0 = time.perf_counter()
+
+        def fail(code, traj=None, metrics=None):
+            return ExpertOutcome.failure(
+                direction, code, plan_time_s=plan.time_s, total_time_s=shared_s + time.perf_counter() - t0,
+                trajectory=traj, metrics=metrics,
+            )
+
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT)
+        path = raw_path
+        if c.shortcut_rounds:
+            path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds)
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT)
+        smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT)
+        traj = smoothed.trajectory
+        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble())
+        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT, traj, metrics)
+        if codes:
+            return fail(codes, traj, metrics)
+        return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics)
+
+    def _start_code(self, problem, scene: _Scene) -> str | None:
+        start = np.asarray(problem.start_config, dtype=np.float64)
+        if start.shape != (7,) or not np.all(np.isfinite(start)) or not scene.strictly_valid(start[None])[0]:
+            return rc.START_INVALID
+        return None
+
+    # -- public API ------------------------------------------------------------------------------
+    def solve(self, problem, rng: np.random.Generator, direction: str = "forward") -> ExpertOutcome:
+        """Solve one planning problem (one direction).
+
+        Args:
+            problem: a PlanningProblem (start_config (7,), goal Candidate, obstacles, goal_configs).
+            rng: numpy Generator; IK draws and the OMPL seeds come from it.
+            direction: the direction recorded in the outcome.
+        """
+        t0 = time.perf_counter()
+        deadline = t0 + self.config.time_limit_s
+        scene = self._scene(problem.obstacles)
+        code = self._start_code(problem, scene)
+        goals = None
+        if code is None:
+            goals, code = self._goals(problem, scene, rng)
+        if code is not None:
+            return ExpertOutcome.failure(direction, code, total_time_s=time.perf_counter() - t0)
+        plan = self._plan(problem.start_config, goals, scene, rng, deadline)
+        if plan.path is None:
+            code = rc.TIMEOUT if plan.hit_deadline else rc.NO_PLAN
+            return ExpertOutcome.failure(direction, code, plan_time_s=plan.time_s, total_time_s=time.perf_counter() - t0)
+        return self._finish(direction, plan.path, problem, scene, plan, time.perf_counter() - t0, deadline, rng)
+
+    def _plan(self, start, goals, scene, rng, deadline) -> PlanResult:
+        c = self.config
+        return self._planner(scene).plan(
+            np.asarray(start, dtype=np.float64),
+            goals,
+            budget_s=c.planner_budget_s,
+            seed=self._seed(rng),
+            min_time_s=c.min_time_s,
+            patience_s=c.convergence_patience_s,
+            epsilon=c.convergence_epsilon,
+            deadline=deadline,
+        )
+
+    def solve_pair(self, pair, rng: np.random.Generator) -> tuple[ExpertOutcome, ExpertOutcome]:
+        """Forward and backward outcomes of a ProblemPair from one plan (see the module docstring)."""
+        t0 = time.perf_counter()
+        deadline = t0 + self.config.time_limit_s
+        forward, backward = _problem(pair, "forward"), _problem(pair, "backward")
+        scene = self._scene(forward.obstacles)
+        code = self._start_code(forward, scene)
+        goals = None
+        if code is None:
+            goal_config = getattr(forward.goal, "config", None)
+            if goal_config is not None:  # plan to the pair's own goal so the reversed path fits backward
+                goals = np.asarray(goal_config, dtype=np.float64).reshape(1, 7)
+                if not scene.strictly_valid(goals)[0]:
+                    goals, code = None, rc.GOAL_INVALID
+            else:
+                goals, code = self._goals(forward, scene, rng)
+        if code is not None:
+            # the two directions swap start and goal: forward's goal_invalid is backward's start_invalid
+            swap = {rc.START_INVALID: rc.GOAL_INVALID, rc.GOAL_INVALID: rc.START_INVALID}
+            half = (time.perf_counter() - t0) / 2
+            return (
+                ExpertOutcome.failure("forward", code, total_time_s=half),
+                ExpertOutcome.failure("backward", swap.get(code, code), total_time_s=half),
+            )
+        plan = self._plan(forward.start_config, goals, scene, rng, deadline)
+        if plan.path is None:
+            code = rc.TIMEOUT if plan.hit_deadline else rc.NO_PLAN
+            half = (time.perf_counter() - t0) / 2
+            return tuple(
+                ExpertOutcome.failure(d, code, plan_time_s=plan.time_s, total_time_s=half) for d in ("forward", "backward")
+            )
+        shared = (time.perf_counter() - t0) / 2
+        fwd = self._finish("forward", plan.path, forward, scene, plan, shared, deadline, rng)
+        reverse = plan.path[::-1].copy()
+        if np.abs(reverse[0] - np.asarray(backward.start_config)).max() > 1e-6:
+            # the plan ended elsewhere than the backward start: solve backward on its own
+            bwd = self.solve(backward, rng, direction="backward")
+        else:
+            bwd = self._finish("backward", reverse, backward, scene, plan, shared, deadline, rng)
+        return fwd, bwd
+
+
+__all__ = ["GlobalExpert", "GlobalExpertConfig"]

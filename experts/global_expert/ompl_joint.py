@@ -1,0 +1,272 @@
+"""AIT* in the Panda's 7-D joint space through OMPL 1.7.0, with batched edge validation.
+
+Per-state Python callbacks are slow, so a whole edge is checked in one call: the custom
+:class:`BatchMotionValidator` (an ``ompl.base.MotionValidator``) discretises the straight segment
+at ≤ `resolution_rad` per joint and hands every configuration to the batched validity function at
+once. Single sampled states still go through a ``StateValidityCheckerFn`` (one configuration each).
+
+Termination (:meth:`JointPlanner.plan`): the planner stops at the first of
+ - the budget (or the caller's hard deadline, whichever is earlier), without an exact solution: failure;
+ - an exact solution exists, at least `min_time_s` passed, and the best cost did not improve by
+   more than the relative `epsilon` for `patience_s` (cost convergence), or the budget is spent.
+The check is a Python ``PlannerTerminationConditionFn`` evaluated by the planner between iterations.
+
+Determinism: :meth:`JointPlanner.plan` seeds OMPL's global seed generator (``ompl.util.RNG.setSeed``)
+before it builds the planner, so the same seed gives the same samples. The number of iterations
+depends on wall time (budget, convergence patience), so results are reproducible only while the
+planner ends for the same reason at the same iteration; shortcutting uses OMPL's RNG as well.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot.constants import REAL_JOINT_LIMITS
+
+ValidityFn = Callable[[np.ndarray], np.ndarray]
+DOF = 7
+
+
+def _ompl():
+    from ompl import base as ob, geometric as og, util as ou
+
+    return ob, og, ou
+
+
+def state_to_array(state) -> np.ndarray:
+    """(7,) float64 from an OMPL RealVectorStateSpace state."""
+    return np.array([state[i] for i in range(DOF)], dtype=np.float64)
+
+
+def segment_configs(a: np.ndarray, b: np.ndarray, resolution_rad: float) -> np.ndarray:
+    """Configurations (n, 7) along a→b with ≤ resolution per joint, excluding a, including b."""
+    n = max(1, int(np.ceil(np.abs(b - a).max() / resolution_rad)))
+    t = np.arange(1, n + 1, dtype=np.float64)[:, None] / n
+    return a + t * (b - a)
+
+
+def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float):
+    """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL)."""
+    ob, _, _ = _ompl()
+
+    class BatchMotionValidator(ob.MotionValidator):
+        """Checks a whole straight edge with one batched validity call."""
+
+        def __init__(self, space_information):
+            super().__init__(space_information)
+            self.edges_checked = 0
+            self.configs_checked = 0
+
+        def checkMotion(self, s1, s2, *last_valid):  # noqa: N802 (OMPL's name)
+            a, b = state_to_array(s1), state_to_array(s2)
+            q = segment_configs(a, b, resolution_rad)
+            ok = np.asarray(is_valid(q), dtype=bool)
+            self.edges_checked += 1
+            self.configs_checked += q.shape[0]
+            if ok.all():
+                return True
+            if last_valid:  # (State*, double) pair: fraction of the last valid configuration
+                first_bad = int(np.argmin(ok))
+                try:
+                    last_valid[0].second = first_bad / q.shape[0]
+                except (AttributeError, TypeError):  # pragma: no cover - binding without the pair
+                    pass
+            return False
+
+    return BatchMotionValidator(si)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Result of :meth:`JointPlanner.plan`.
+
+    Attributes:
+        path: (N, 7) [rad] from start to a goal, or None without an exact solution.
+        time_s: wall time of the planner's solve [s].
+        cost: path length of the solution (OMPL cost), inf without one.
+        first_solution_s: time to the first exact solution [s] (inf without one).
+        improvements: number of times the best cost improved.
+        hit_deadline: the hard deadline (not the budget) ended the search.
+    """
+
+    path: np.ndarray | None
+    time_s: float
+    cost: float
+    first_solution_s: float
+    improvements: int
+    hit_deadline: bool
+
+
+class JointPlanner:
+    """AIT* in joint space for one scene (one validity function).
+
+    Args:
+        is_valid: batched validity ((B, 7) [rad] -> bool (B,) True where free).
+        resolution_rad: edge discretisation [rad per joint].
+        bound_margin_rad: the sampling box is REAL_JOINT_LIMITS tightened by this on both sides
+            (widened where the start or a goal lies closer to a limit).
+        batch_size: AIT* samples per batch.
+        rewire_factor: AIT*'s rewire factor.
+    """
+
+    def __init__(
+        self,
+        is_valid: ValidityFn,
+        *,
+        resolution_rad: float = float(np.radians(3.0)),
+        bound_margin_rad: float = 1e-3,
+        batch_size: int = 100,
+        rewire_factor: float = 1.1,
+    ) -> None:
+        self.is_valid = is_valid
+        self.resolution_rad = float(resolution_rad)
+        self.bound_margin_rad = float(bound_margin_rad)
+        self.batch_size = int(batch_size)
+        self.rewire_factor = float(rewire_factor)
+
+    # -- setup -----------------------------------------------------------------------------------
+    def _space_information(self, endpoints: np.ndarray):
+        ob, _, _ = _ompl()
+        lo = np.minimum(REAL_JOINT_LIMITS[:, 0] + self.bound_margin_rad, endpoints.min(axis=0))
+        hi = np.maximum(REAL_JOINT_LIMITS[:, 1] - self.bound_margin_rad, endpoints.max(axis=0))
+        space = ob.RealVectorStateSpace(DOF)
+        bounds = ob.RealVectorBounds(DOF)
+        for i in range(DOF):
+            bounds.setLow(i, float(lo[i]))
+            bounds.setHigh(i, float(hi[i]))
+        space.setBounds(bounds)
+        si = ob.SpaceInformation(space)
+        is_valid = self.is_valid
+
+        def valid_state(state) -> bool:
+            return bool(is_valid(state_to_array(state)[None])[0])
+
+        checker = ob.StateValidityCheckerFn(valid_state)
+        si.setStateValidityChecker(checker)
+        validator = make_motion_validator(si, is_valid, self.resolution_rad)
+        si.setMotionValidator(validator)
+        si.setup()
+        # keep the Python objects alive as long as the SpaceInformation
+        return si, space, (checker, validator, valid_state)
+
+    @staticmethod
+    def _state(space, q: np.ndarray):
+        ob, _, _ = _ompl()
+        s = ob.State(space)
+        for i in range(DOF):
+            s[i] = float(q[i])
+        return s
+
+    # -- planning --------------------------------------------------------------------------------
+    def plan(
+        self,
+        start: np.ndarray,
+        goals: np.ndarray,
+        *,
+        budget_s: float,
+        seed: int,
+        min_time_s: float = 0.0,
+        patience_s: float = 0.1,
+        epsilon: float = 0.01,
+        deadline: float | None = None,
+    ) -> PlanResult:
+        """Plan from `start` (7,) to any of `goals` (K, 7) [rad]; see the module docstring.
+
+        Args:
+            budget_s: planner budget [s].
+            seed: OMPL seed (≥ 1).
+            min_time_s: keep improving at least this long after the start [s].
+            patience_s, epsilon: cost convergence (relative improvement < epsilon for patience_s).
+            deadline: absolute ``time.perf_counter()`` value the search never passes.
+        """
+        ob, og, ou = _ompl()
+        start = np.asarray(start, dtype=np.float64)
+        goals = np.atleast_2d(np.asarray(goals, dtype=np.float64))
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)  # setSeed logs an error once sampling has started
+        try:
+            ou.RNG.setSeed(int(seed))
+            si, space, keep = self._space_information(np.vstack([start[None], goals]))
+            pdef = ob.ProblemDefinition(si)
+            pdef.addStartState(self._state(space, start))
+            goal = ob.GoalStates(si)
+            goal_states = [self._state(space, g) for g in goals]
+            for g in goal_states:
+                goal.addState(g)
+            pdef.setGoal(goal)
+            pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+            planner = og.AITstar(si)
+            planner.setBatchSize(self.batch_size)
+            planner.setRewireFactor(self.rewire_factor)
+            planner.setMaxNumberOfGoals(max(1, len(goals)))
+            planner.setProblemDefinition(pdef)
+            planner.setup()
+
+            t0 = time.perf_counter()
+            end = t0 + budget_s if deadline is None else min(t0 + budget_s, deadline)
+            track = {"best": np.inf, "since": t0, "first": np.inf, "improvements": 0, "deadline": False}
+
+            def done() -> bool:
+                now = time.perf_counter()
+                if now >= end:
+                    track["deadline"] = deadline is not None and now >= deadline
+                    return True
+                if not pdef.hasExactSolution():
+                    return False
+                cost = planner.bestCost().value()
+                if not np.isfinite(track["first"]):
+                    track["first"] = now - t0
+                if cost < track["best"] * (1.0 - epsilon):
+                    track["best"], track["since"] = cost, now
+                    track["improvements"] += 1
+                return now - t0 >= min_time_s and now - track["since"] >= patience_s
+
+            ptc = ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done))
+            planner.solve(ptc)
+            elapsed = time.perf_counter() - t0
+            if not pdef.hasExactSolution():
+                return PlanResult(None, elapsed, np.inf, np.inf, 0, bool(track["deadline"]))
+            sol = pdef.getSolutionPath()
+            path = np.array([state_to_array(sol.getState(i)) for i in range(sol.getStateCount())])
+            path[0] = start
+            # snap the end onto the exact goal configuration it reached
+            k = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
+            path[-1] = goals[k]
+            del keep
+            return PlanResult(path, elapsed, float(sol.length()), float(track["first"]), int(track["improvements"]), bool(track["deadline"]))
+        finally:
+            ou.setLogLevel(level)
+
+    def shortcut(self, path: np.ndarray, *, seed: int, rounds: int = 1, max_steps: int = 0) -> np.ndarray:
+        """Rope shortcutting then partial shortcutting of a path (N, 7) with the batched validator.
+
+        The endpoints are kept exactly. Uses OMPL's RNG (seeded by `seed`).
+        """
+        ob, og, ou = _ompl()
+        path = np.asarray(path, dtype=np.float64)
+        if path.shape[0] < 3:
+            return path.copy()
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        try:
+            ou.RNG.setSeed(int(seed))
+            si, space, keep = self._space_information(path)
+            geo = og.PathGeometric(si)
+            states = [self._state(space, q) for q in path]
+            for s in states:
+                geo.append(s())
+            simplifier = og.PathSimplifier(si)
+            for _ in range(rounds):
+                simplifier.ropeShortcutPath(geo)
+                simplifier.partialShortcutPath(geo, max_steps)
+                simplifier.ropeShortcutPath(geo)
+            out = np.array([state_to_array(geo.getState(i)) for i in range(geo.getStateCount())])
+            out[0], out[-1] = path[0], path[-1]
+            del keep
+            return out
+        finally:
+            ou.setLogLevel(level)

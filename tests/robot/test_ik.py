@@ -11,13 +11,12 @@ from robot.ik import (
     BRANCHES,
     POSITION_TOLERANCE,
     ROTATION_TOLERANCE,
-    _newton,
-    _rotation_log,
     collision_free_ik,
     collision_free_ik_many,
     ik,
     ik_batch,
 )
+from robot.ik_refine import newton_refine, rotation_log
 from robot.kinematics import eef_jacobian, eef_pose, fk
 from robot.transforms import make_pose, quat_to_matrix, rotation_angle, rot_z
 
@@ -94,7 +93,7 @@ def test_every_in_limit_branch_is_returned():
     target = np.repeat(poses, starts, axis=0)
     for _ in range(60):
         cur = eef_pose(x)
-        err = np.concatenate([target[:, :3, 3] - cur[:, :3, 3], _rotation_log(target[:, :3, :3] @ np.swapaxes(cur[:, :3, :3], -1, -2))], -1)
+        err = np.concatenate([target[:, :3, 3] - cur[:, :3, 3], rotation_log(target[:, :3, :3] @ np.swapaxes(cur[:, :3, :3], -1, -2))], -1)
         jac = eef_jacobian(x)[:, :, :6]
         step = np.einsum("bji,bj->bi", jac, np.linalg.solve(jac @ np.swapaxes(jac, -1, -2) + 1e-4 * np.eye(6), err[..., None])[..., 0])
         x[:, :6] += step * np.minimum(1.0, 0.5 / np.maximum(np.linalg.norm(step, axis=-1, keepdims=True), 1e-12))
@@ -151,7 +150,7 @@ def test_newton_refinement_converges_from_a_perturbed_branch():
     q[:, 1] = np.clip(q[:, 1], -1.5, 1.5)
     poses = eef_pose(q)
     start = q + rng.normal(scale=1e-3, size=q.shape)
-    refined = _newton(start, poses)
+    refined = newton_refine(start, poses)
     got = eef_pose(refined)
     dp = np.linalg.norm(got[:, :3, 3] - poses[:, :3, 3], axis=-1)
     dr = rotation_angle(got[:, :3, :3], poses[:, :3, :3])

@@ -34,7 +34,8 @@ Steps (per pose, per q7, vectorised over both)
    ``C_1ᵀ R_3 = Rz(q1) C_2 Rz(q2) C_3 Rz(q3)``; with ``C_2 C_3 = I`` the middle factor is a rotation
    about ``n = C_2 ẑ`` (the URDF's y axis), so this is a ZYZ Euler decomposition with the two
    shoulder branches (q2, −q2 with q1 + π, q3 + π). At ``sin q2 = 0`` only q1 + q3 is defined; it is
-   split evenly (q1 = q3 + 2ψ, both within ±π/2); below sin q2 = 1e-7 that split is used too.
+   split evenly (q1 + ψ = q3 − ψ, within ±π/2 for the Panda's ψ = 0); below sin q2 = 1e-7 that
+   split is used with q2 = 0.
 
 Two roots each for q4, q6 and the shoulder give the 8 branches, indexed ``4·i4 + 2·i6 + i_shoulder``.
 Every angle is wrapped into ``[lower, lower + 2π)`` of its real limit (joint 6 spans more than π above
@@ -190,14 +191,15 @@ def closed_form(poses: np.ndarray, q7: np.ndarray) -> np.ndarray:
     gamma = np.arctan2(m[..., 2, 1], -m[..., 2, 0])
     singular = sb < _SHOULDER_SINGULAR
     # At sin q2 = 0 only α + γ is defined: split it evenly, which keeps q1 and q3 within ±π/2
-    # (near it, α and γ alone are noise; the split is off by O(sin q2) and Newton refines it).
+    # (near it, α and γ alone are noise; the split is off by O(sin q2) < 1e-7).
     half = 0.5 * np.arctan2(m[..., 1, 0], m[..., 0, 0])
     alpha = np.where(singular, half, alpha)
     gamma = np.where(singular, half, gamma)
+    beta = np.where(singular, 0.0, beta)  # off by < 1e-7 rad, far inside the FK tolerance
     q1 = np.stack([alpha, alpha + np.pi], -1) - g.psi
     q2 = np.stack([beta, -beta], -1)
     q3 = np.stack([gamma, gamma + np.pi], -1) + g.psi
-    # In the singular case both shoulder branches are the same (q2 = ±0): one is reported.
+    # In the singular case both shoulder branches are the same configuration: one is reported.
     q3 = np.where(singular[..., None], np.stack([gamma, gamma], -1) + g.psi, q3)
     q1 = np.where(singular[..., None], np.stack([alpha, alpha], -1) - g.psi, q1)
     shape = (n, 2, 2, 2)

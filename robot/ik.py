@@ -34,6 +34,7 @@ __all__ = [
     "check_poses",
     "collision_free_ik",
     "collision_free_ik_many",
+    "collision_free_ik_solutions",
     "ik",
     "ik_batch",
     "pose_error",
@@ -197,6 +198,29 @@ def _default_checker(obstacles):
     return CollisionEnsemble(obstacles)
 
 
+def _check_search_args(rng, **positive: int) -> None:
+    for name, value in positive.items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+
+
+def _shuffled_round(poses: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One round: k q7 draws per pose, all branches, branch order permuted per draw.
+
+    Returns solutions (P, k·8, 7) and valid (P, k·8) in (draw, permuted branch) order.
+    """
+    lo, hi = REAL_JOINT_LIMITS[6]
+    p = poses.shape[0]
+    q7 = rng.uniform(lo, hi, size=(p, k))
+    order = np.argsort(rng.random((p, k, BRANCHES)), axis=-1)
+    sols, valid = ik_batch(poses, q7)
+    sols = np.take_along_axis(sols, order[..., None], axis=2).reshape(p, k * BRANCHES, DOF)
+    valid = np.take_along_axis(valid, order, axis=2).reshape(p, k * BRANCHES)
+    return sols, valid
+
+
 def collision_free_ik_many(
     obstacles,
     poses: np.ndarray,
@@ -226,28 +250,18 @@ def collision_free_ik_many(
         configs (P, 7) [rad] (NaN where none was found) and found (P,) bool.
     """
     poses = check_poses(poses, "poses")
-    if not isinstance(retries, (int, np.integer)) or retries < 1:
-        raise ValueError(f"retries must be a positive integer, got {retries!r}")
-    if not isinstance(batch, (int, np.integer)) or batch < 1:
-        raise ValueError(f"batch must be a positive integer, got {batch!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    _check_search_args(rng, retries=retries, batch=batch)
     if checker is None:
         checker = _default_checker(obstacles)
     p = poses.shape[0]
     configs = np.full((p, DOF), np.nan)
     found = np.zeros(p, dtype=bool)
-    lo, hi = REAL_JOINT_LIMITS[6]
     drawn = 0
     while drawn < retries and not found.all():
         k = min(batch, retries - drawn)
         drawn += k
         todo = np.flatnonzero(~found)
-        q7 = rng.uniform(lo, hi, size=(todo.size, k))
-        order = np.argsort(rng.random((todo.size, k, BRANCHES)), axis=-1)
-        sols, valid = ik_batch(poses[todo], q7)
-        sols = np.take_along_axis(sols, order[..., None], axis=2).reshape(todo.size, k * BRANCHES, DOF)
-        valid = np.take_along_axis(valid, order, axis=2).reshape(todo.size, k * BRANCHES)
+        sols, valid = _shuffled_round(poses[todo], k, rng)
         pi, si = np.nonzero(valid)
         free = np.zeros_like(valid)
         free[pi, si] = ~_collision_mask(checker, sols[pi, si])
@@ -284,3 +298,54 @@ def collision_free_ik(
         raise ValueError(f"pose must have shape (4, 4), got {np.shape(pose)}")
     configs, found = collision_free_ik_many(obstacles, pose, rng, retries=retries, checker=checker, batch=batch)
     return configs[0].copy() if found[0] else None
+
+
+def collision_free_ik_solutions(
+    obstacles,
+    pose: np.ndarray,
+    rng: np.random.Generator,
+    count: int,
+    retries: int = 1000,
+    checker=None,
+    batch: int = 64,
+    min_distance: float = 1e-3,
+) -> np.ndarray:
+    """Up to `count` distinct collision-free IK solutions of one pose (e.g. a planner's goal set).
+
+    Rounds of `batch` random q7 draws as in :func:`collision_free_ik`; free solutions are kept in
+    (draw, permuted branch) order, skipping any within `min_distance` (max-norm, rad) of one already
+    kept, until `count` are kept or `retries` q7 values were drawn.
+
+    Args:
+        obstacles: the scene; used only when `checker` is None.
+        pose: T_gripper_in_base, (4, 4).
+        rng: numpy Generator (deterministic given its state).
+        count: how many solutions are wanted, ≥ 1.
+        retries: at most this many q7 draws.
+        checker: object with `in_collision(q (B, 7)) -> bool (B,)`; default CollisionEnsemble.
+        batch: q7 values drawn and solved per round.
+        min_distance: solutions closer than this to a kept one are skipped [rad].
+
+    Returns:
+        (M, 7) [rad], M ≤ count (M = 0 when none was found).
+    """
+    if np.shape(pose) != (4, 4):
+        raise ValueError(f"pose must have shape (4, 4), got {np.shape(pose)}")
+    poses = check_poses(pose, "pose")
+    _check_search_args(rng, count=count, retries=retries, batch=batch)
+    if checker is None:
+        checker = _default_checker(obstacles)
+    kept = np.zeros((0, DOF))
+    drawn = 0
+    while drawn < retries and len(kept) < count:
+        k = min(batch, retries - drawn)
+        drawn += k
+        sols, valid = _shuffled_round(poses, k, rng)
+        cand = sols[0][valid[0]]
+        cand = cand[~_collision_mask(checker, cand)]
+        if len(kept):
+            cand = cand[np.abs(cand[:, None] - kept[None]).max(-1).min(-1) >= min_distance]
+        while len(cand) and len(kept) < count:  # ≤ count iterations: keep the first, drop its near copies
+            kept = np.vstack([kept, cand[0]])
+            cand = cand[1:][np.abs(cand[1:] - cand[0]).max(-1) >= min_distance]
+    return kept

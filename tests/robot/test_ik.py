@@ -13,6 +13,7 @@ from robot.ik import (
     ROTATION_TOLERANCE,
     collision_free_ik,
     collision_free_ik_many,
+    collision_free_ik_solutions,
     ik,
     ik_batch,
 )
@@ -275,3 +276,20 @@ def test_collision_free_ik_with_the_default_collision_ensemble():
     _assert_solutions_reach(q[None], pose[None])
     checker = ensemble.CollisionEnsemble(obstacles)
     assert not (np.asarray(checker.env_collision(q[None])) | np.asarray(checker.self_collision(q[None])))[0]
+
+
+def test_collision_free_ik_solutions_gives_distinct_free_goal_set():
+    pose = _low_pose()
+    checker = _ceiling()
+    sols = collision_free_ik_solutions(None, pose, np.random.default_rng(1), count=6, retries=300, checker=checker)
+    assert sols.shape == (6, 7)
+    assert not checker.in_collision(sols).any()
+    _assert_solutions_reach(sols, np.broadcast_to(pose, (6, 4, 4)))
+    gaps = np.abs(sols[:, None] - sols[None]).max(-1) + np.eye(6)
+    assert gaps.min() >= 1e-3
+    again = collision_free_ik_solutions(None, pose, np.random.default_rng(1), count=6, retries=300, checker=_ceiling())
+    np.testing.assert_array_equal(sols, again)
+    none = collision_free_ik_solutions(None, pose, np.random.default_rng(1), count=3, retries=50, checker=_floor(0.2))
+    assert none.shape == (0, 7)
+    with pytest.raises(ValueError, match="count"):
+        collision_free_ik_solutions(None, pose, np.random.default_rng(1), count=0, checker=checker)

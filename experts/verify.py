@@ -13,8 +13,9 @@
 - ``joint_limit``: any waypoint outside REAL_JOINT_LIMITS by more than 1e-5 rad (the polyline between
   in-limit waypoints stays in the box).
 - ``miss_position`` (> 1 cm) and ``miss_orientation`` (> 15°): final `right_gripper` pose vs the
-  requested target pose. When the goal has no pose (configurations only), the target is the FK of
-  the goal configuration nearest to the final configuration.
+  requested target pose. When the goal has no pose, or is "any of several configurations"
+  (``problem.target_from_configs``), the target is the FK of the goal configuration nearest to
+  the final configuration.
 - ``wrong_volume``: the final `right_gripper` origin outside the goal's support volume, or inside one
   of its negative volumes (skipped when the goal has no volume and no negative volumes).
 - ``high_jerk``: max |third difference| of the 50 waypoints > 0.15 rad (the reference's test).
@@ -73,10 +74,14 @@ def points_in_cuboid(points: np.ndarray, cuboid) -> np.ndarray:
 
 
 def target_pose_for(problem, final_config: np.ndarray) -> np.ndarray:
-    """The requested `T_target_in_base` (4, 4): the goal's pose, else the FK of the nearest goal config."""
+    """The requested `T_target_in_base` (4, 4): the goal's pose, else the FK of the nearest goal config.
+
+    A problem with ``target_from_configs`` True (a goal of several configurations, any of them) is
+    judged against the FK of the goal configuration nearest (max joint difference) to the final one.
+    """
     goal = problem.goal
     pose = getattr(goal, "pose", None)
-    if pose is not None:
+    if pose is not None and not getattr(problem, "target_from_configs", False):
         return np.asarray(pose, dtype=np.float64)
     configs = goal_configs_of(problem)
     if configs.shape[0] == 0:

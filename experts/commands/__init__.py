@@ -1,0 +1,3 @@
+"""Command modules of experts/ (`mpigen plan`)."""
+
+__all__: list[str] = []

@@ -1,0 +1,212 @@
+"""`mpigen plan FILE --expert global|hybrid`: the experts as a planner for problems a user brings.
+
+Each problem of the JSON file (schemas/problem_file.schema.json) is checked (a start or goal
+configuration out of limits or in collision is reported as ``start_invalid`` / ``goal_invalid`` and
+not planned), solved by the expert under its hard time limit, verified and measured. In-process
+for ``--workers 1``; with ``--workers N > 1`` the problems are Ray tasks on a local Ray started on
+127.0.0.1 with N CPUs. One failing problem never stops the others. The result file holds, per
+problem: status ("solved" or "failed"), error codes, the 50-step trajectory, plan and total time
+and the metrics; a summary table (solved %, median and p95 time, failure modes) ends the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experts import result as rc
+from experts.exceptions import ProblemFileError
+from mpigen.errors import UsageError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from experts.registry import expert_names
+
+    parser.add_argument("file", metavar="FILE", help="JSON problem file (see schemas/SCHEMA.md)")
+    parser.add_argument("--expert", required=True, help=f"expert: {' | '.join(expert_names())}")
+    parser.add_argument("--budget", type=float, default=None, metavar="S", help="planner budget per problem [s]")
+    parser.add_argument("--out", default=None, metavar="RESULT.json", help="write the results here")
+    parser.add_argument("--render", default=None, metavar="DIR", help="write a PNG per problem into DIR")
+    parser.add_argument("--workers", type=int, default=1, metavar="N", help="parallel workers (Ray when > 1)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the problems' random streams")
+
+
+def configs_invalid(configs: np.ndarray, obstacles, ensemble=None) -> np.ndarray:
+    """bool (K,): configurations (K, 7) out of REAL_JOINT_LIMITS or in collision (ensemble, "any")."""
+    from experts.verify import within_limits
+
+    configs = np.atleast_2d(np.asarray(configs, dtype=np.float64))
+    bad = ~within_limits(configs)
+    ok = ~bad
+    if ok.any():
+        if ensemble is None:
+            from robot.collision.ensemble import CollisionEnsemble
+
+            ensemble = CollisionEnsemble(obstacles)
+        sub = configs[ok]
+        hit = np.asarray(ensemble.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ensemble.self_collision(sub), dtype=bool)
+        bad[np.flatnonzero(ok)[hit]] = True
+    return bad
+
+
+def precheck(problem) -> tuple[str, ...]:
+    """start_invalid / goal_invalid of a problem (a goal given as configurations: all invalid)."""
+    from robot.collision.ensemble import CollisionEnsemble
+
+    ensemble = CollisionEnsemble(problem.obstacles)
+    codes = []
+    if configs_invalid(problem.start_config, problem.obstacles, ensemble)[0]:
+        codes.append(rc.START_INVALID)
+    configs = np.asarray(problem.goal_configs).reshape(-1, 7)
+    if configs.shape[0] and configs_invalid(configs, problem.obstacles, ensemble).all():
+        codes.append(rc.GOAL_INVALID)
+    return tuple(codes)
+
+
+def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dict[str, Any]:
+    """Check, solve and verify one problem; the result entry (JSON-ready)."""
+    from experts.registry import get_expert, make_config, with_budget
+
+    t0 = time.perf_counter()
+    entry: dict[str, Any] = {"name": problem.name, "expert": expert_name}
+    try:
+        codes = precheck(problem)
+        if codes:
+            outcome = rc.ExpertOutcome.failure("forward", codes, total_time_s=time.perf_counter() - t0)
+        else:
+            config = make_config(expert_name)
+            if budget is not None:
+                config = with_budget(config, budget)
+            outcome = get_expert(expert_name, config).solve(problem, np.random.default_rng(seed))
+    except Exception as exc:  # noqa: BLE001 - a failure of one problem never stops the others
+        entry.update(status="error", error_codes=[], error=f"{type(exc).__name__}: {exc}",
+                     trajectory=None, plan_time_s=0.0, total_time_s=time.perf_counter() - t0, metrics={})
+        return entry
+    d = outcome.to_dict()
+    entry.update(
+        status="solved" if outcome.accepted else "failed",
+        error_codes=d["error_codes"],
+        trajectory=d["trajectory"],
+        plan_time_s=d["plan_time_s"],
+        total_time_s=d["total_time_s"],
+        metrics=d["metrics"],
+    )
+    return entry
+
+
+def _problem_seeds(seed: int, n: int) -> list[int]:
+    return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def _solve_ray(file_doc: dict, expert: str, budget, seeds: list[int], workers: int) -> list[dict]:
+    """Each problem as a Ray task on a local cluster (127.0.0.1, `workers` CPUs)."""
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1",
+                 log_to_driver=False, configure_logging=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1)(_ray_task)
+        refs = [task.remote({"problems": [p]}, expert, budget, s) for p, s in zip(file_doc["problems"], seeds)]
+        return list(ray.get(refs))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_task(doc: dict, expert: str, budget, seed: int) -> dict:
+    from experts.problem_file import parse_problems
+
+    return solve_one(parse_problems(doc)[0], expert, budget, seed)
+
+
+def summarize(entries: list[dict]) -> dict[str, Any]:
+    """Solved %, median / p95 total time [s] and failure modes of result entries."""
+    n = len(entries)
+    solved = sum(e["status"] == "solved" for e in entries)
+    times = np.array([e["total_time_s"] for e in entries], dtype=np.float64)
+    modes = Counter(c for e in entries for c in e["error_codes"])
+    errors = sum(e["status"] == "error" for e in entries)
+    return {
+        "problems": n,
+        "solved": solved,
+        "solved_pct": 100.0 * solved / n if n else 0.0,
+        "median_time_s": float(np.median(times)) if n else float("nan"),
+        "p95_time_s": float(np.percentile(times, 95)) if n else float("nan"),
+        "failure_modes": dict(sorted(modes.items())),
+        "errors": errors,
+    }
+
+
+def format_table(summary: dict[str, Any], entries: list[dict]) -> str:
+    lines = ["| problem | status | codes | total s | pos err cm | rot err ° |", "|---|---|---|---|---|---|"]
+    for e in entries:
+        m = e.get("metrics") or {}
+        pe, re_ = m.get("final_position_error_m"), m.get("final_rotation_error_deg")
+        lines.append(
+            f"| {e['name']} | {e['status']} | {' '.join(e['error_codes']) or '-'} | {e['total_time_s']:.2f} | "
+            f"{'-' if pe is None else f'{100 * pe:.2f}'} | {'-' if re_ is None else f'{re_:.2f}'} |"
+        )
+    modes = ", ".join(f"{k} {v}" for k, v in summary["failure_modes"].items()) or "none"
+    lines += [
+        "",
+        f"solved {summary['solved']}/{summary['problems']} ({summary['solved_pct']:.1f} %), "
+        f"time median {summary['median_time_s']:.2f} s, p95 {summary['p95_time_s']:.2f} s; failure modes: {modes}"
+        + (f"; {summary['errors']} crashed" if summary["errors"] else ""),
+    ]
+    return "\n".join(lines)
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)[:100] or "problem"
+
+
+def run(args: argparse.Namespace) -> int:
+    from experts.problem_file import load_problems
+    from experts.registry import expert_names, make_config, with_budget
+
+    if args.expert not in expert_names():
+        raise UsageError(f"--expert must be one of {', '.join(expert_names())}, got {args.expert!r}")
+    if args.budget is not None and not args.budget > 0:
+        raise UsageError(f"--budget must be positive [s], got {args.budget!r}")
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers!r}")
+    config = make_config(args.expert)  # fails early on an unbuildable expert
+    if args.budget is not None:
+        with_budget(config, args.budget)
+    problems = load_problems(args.file)  # ProblemFileError (UsageError) on a malformed file
+    seeds = _problem_seeds(args.seed, len(problems))
+    if args.workers > 1 and len(problems) > 1:
+        doc = json.loads(Path(args.file).read_text())
+        entries = _solve_ray(doc, args.expert, args.budget, seeds, min(args.workers, len(problems)))
+    else:
+        entries = [solve_one(p, args.expert, args.budget, s) for p, s in zip(problems, seeds)]
+    summary = summarize(entries)
+    if args.render:
+        from experts.commands.plan_render import render_problem
+
+        out_dir = Path(args.render)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for p, e in zip(problems, entries):
+            traj = None if e["trajectory"] is None else np.asarray(e["trajectory"])
+            title = f"{p.name}: {e['status']} {' '.join(e['error_codes'])}"
+            render_problem(out_dir / f"{_safe_name(p.name)}.png", p, traj, title)
+    if args.out:
+        Path(args.out).write_text(json.dumps({"expert": args.expert, "budget_s": args.budget, "seed": args.seed,
+                                              "summary": summary, "problems": entries}, indent=1))
+    print(format_table(summary, entries))
+    sys.stdout.flush()
+    return 0
+
+
+__all__ = ["add_arguments", "run", "solve_one", "summarize", "precheck", "ProblemFileError"]

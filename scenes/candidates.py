@@ -1,0 +1,277 @@
+"""Start/target candidates: task-oriented target poses per scene type and neutral configurations,
+each with a collision-free configuration (robot.ik.collision_free_ik_many) and a collision-free
+floating gripper at its pose.
+
+Target orientations (``right_gripper`` frame; its z axis is the approach direction):
+- tabletop: rpy with roll U(3π/4, 5π/4), pitch U(±π/8), yaw U(±π/2) (a grasp from above) at a
+  point over the task region, lifted onto an object's top when within 1 cm of its footprint, plus
+  a height low + (high − low)(1 − √U) above the surface;
+- cubby pocket: z = (cos θ, sin θ, 0), x = (0, 0, −1) in the cubby frame, θ ~ U(±π/4), position
+  uniform in the pocket (pointing into it);
+- drawer: z = (0, 0, −1), x = (cos θ, sin θ, 0) in the dresser frame, θ ~ U(±π/4), position
+  uniform in the exposed interior shrunk by 5 cm (pointing down into it).
+
+Neutral candidates: NEUTRAL_CONFIG + U(neutral_noise) per joint (symmetric by default; the
+reference's one-sided U(0, 0.25) is a known flaw), clipped to the real limits.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Callable
+
+import numpy as np
+
+from robot.constants import NEUTRAL_CONFIG, REAL_JOINT_LIMITS
+from robot.kinematics import eef_pose
+from robot.transforms import make_pose, quat_to_matrix, rpy_to_matrix
+from scenes.config import CandidateConfig, TabletopConfig
+from scenes.problem import Candidate, Scene
+from scenes.volumes import sample_in
+
+__all__ = [
+    "TARGET_SAMPLERS",
+    "sample_target_poses",
+    "task_candidates",
+    "neutral_candidates",
+    "default_checker",
+    "CandidateChecks",
+]
+
+
+# ---- target pose samplers: (scene, region index or None, n, rng) -> (n, 4, 4) ---------------------
+def _footprint_distance(objects: list[dict], xy: np.ndarray) -> np.ndarray:
+    """Horizontal distance [m] of points xy (n, 2) to each object's footprint -> (n, k)."""
+    out = np.empty((len(xy), len(objects)))
+    for j, o in enumerate(objects):
+        d = xy - np.asarray(o["center"][:2])
+        if o["kind"] == "cylinder":
+            out[:, j] = np.maximum(np.linalg.norm(d, axis=1) - o["radius"], 0.0)
+        else:
+            c, s = np.cos(o["yaw"]), np.sin(o["yaw"])
+            local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+            out[:, j] = np.linalg.norm(np.maximum(np.abs(local) - o["side"] / 2, 0.0), axis=1)
+    return out
+
+
+def _tabletop_poses(scene: Scene, region: int | None, n: int, rng: np.random.Generator) -> np.ndarray:
+    cfg = scene.config if isinstance(scene.config, TabletopConfig) else TabletopConfig()
+    p = scene.params
+    x0, x1, y0, y1 = p["task_region"]
+    xy = np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)], axis=1)
+    base = np.full(n, float(p["height"]))
+    objects = p["objects"]
+    if objects:
+        dist = _footprint_distance(objects, xy)
+        tops = np.array([o["center"][2] + o["height"] / 2 for o in objects])
+        near = dist <= cfg.target_lift_distance
+        lifted = np.where(near, tops[None, :], -np.inf).max(axis=1)
+        base = np.where(near.any(axis=1), lifted, base)
+    lo, hi = cfg.target_height
+    z = base + lo + (hi - lo) * (1.0 - np.sqrt(rng.random(n)))
+    rpy = np.stack(
+        [
+            rng.uniform(*cfg.target_roll, n),
+            rng.uniform(*cfg.target_pitch, n),
+            rng.uniform(*cfg.target_yaw, n),
+        ],
+        axis=1,
+    )
+    return make_pose(rpy_to_matrix(rpy), np.concatenate([xy, z[:, None]], axis=1))
+
+
+def _regions_for(scene: Scene, region: int | None, n: int, rng: np.random.Generator) -> np.ndarray:
+    if region is not None:
+        return np.full(n, int(region))
+    return rng.integers(len(scene.regions), size=n)
+
+
+def _frames_from_axes(x_axis: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
+    y_axis = np.cross(z_axis, x_axis)
+    return np.stack([x_axis, y_axis, z_axis], axis=-1)
+
+
+def _pocket_poses(scene: Scene, region: int | None, n: int, rng: np.random.Generator) -> np.ndarray:
+    cfg = scene.config
+    which = _regions_for(scene, region, n, rng)
+    theta = rng.uniform(cfg.target_theta[0], cfg.target_theta[1], n)
+    pos = np.empty((n, 3))
+    rot = np.empty((n, 3, 3))
+    z = np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+    x = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 3))
+    local = _frames_from_axes(x, z)
+    for r in np.unique(which):
+        m = which == r
+        box = scene.regions[r].box
+        pos[m] = sample_in(box, int(m.sum()), rng)
+        rot[m] = quat_to_matrix(box.quat) @ local[m]
+    return make_pose(rot, pos)
+
+
+def _drawer_poses(scene: Scene, region: int | None, n: int, rng: np.random.Generator) -> np.ndarray:
+    cfg = scene.config
+    which = _regions_for(scene, region, n, rng)
+    theta = rng.uniform(cfg.target_theta[0], cfg.target_theta[1], n)
+    x = np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+    z = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 3))
+    local = _frames_from_axes(x, z)
+    pos = np.empty((n, 3))
+    rot = np.empty((n, 3, 3))
+    for r in np.unique(which):
+        m = which == r
+        box = scene.regions[r].box
+        pos[m] = sample_in(box, int(m.sum()), rng)
+        rot[m] = quat_to_matrix(box.quat) @ local[m]
+    return make_pose(rot, pos)
+
+
+TARGET_SAMPLERS: "MappingProxyType[str, Callable[..., np.ndarray]]" = MappingProxyType(
+    {
+        "tabletop": _tabletop_poses,
+        "cubby": _pocket_poses,
+        "merged_cubby": _pocket_poses,
+        "dresser": _drawer_poses,
+    }
+)
+
+
+def sample_target_poses(scene: Scene, n: int, rng: np.random.Generator, region: int | None = None) -> np.ndarray:
+    """n task-oriented target poses T_right_gripper_in_base (n, 4, 4) in `region` (an index into
+    scene.regions; None: a random region per pose; ignored for tabletop)."""
+    return TARGET_SAMPLERS[scene.scene_type](scene, region, n, rng)
+
+
+# ---- collision checks ----------------------------------------------------------------------------
+class CandidateChecks:
+    """The checks a candidate must pass, against one scene's obstacles.
+
+    ``fast`` (the sphere model: arm and floating gripper) screens every draw; ``ensemble`` (pybullet
+    + FCL meshes) re-checks the survivors when ``verify`` is set.
+    """
+
+    def __init__(self, obstacles, verify: bool = True, fast=None):
+        from robot.collision.spheres import SphereChecker
+
+        self.obstacles = obstacles
+        self.fast = fast if fast is not None else SphereChecker(obstacles)
+        self.verify = verify
+        self._ensemble = None
+
+    @property
+    def ensemble(self):
+        if self._ensemble is None:
+            from robot.collision.ensemble import CollisionEnsemble
+
+            self._ensemble = CollisionEnsemble(self.obstacles)
+        return self._ensemble
+
+    def gripper_free(self, poses: np.ndarray) -> np.ndarray:
+        """bool (B,): the floating gripper at poses (B, 4, 4) touches nothing."""
+        if len(poses) == 0:
+            return np.zeros(0, dtype=bool)
+        return ~np.asarray(self.fast.gripper_collision(poses), dtype=bool)
+
+    def arm_free(self, q: np.ndarray) -> np.ndarray:
+        """bool (B,): configurations (B, 7) free of environment and self collision (fast model)."""
+        if len(q) == 0:
+            return np.zeros(0, dtype=bool)
+        return ~np.asarray(self.fast.in_collision(q), dtype=bool)
+
+    def verified(self, q: np.ndarray) -> np.ndarray:
+        """bool (B,): free by every checker of the ensemble (or True when verify is off)."""
+        if not self.verify or len(q) == 0:
+            return np.ones(len(q), dtype=bool)
+        ens = self.ensemble
+        hit = np.asarray(ens.env_collision(q, mode="any"), dtype=bool) | np.asarray(ens.self_collision(q), dtype=bool)
+        return ~hit
+
+
+def default_checker(obstacles, verify: bool = True) -> CandidateChecks:
+    return CandidateChecks(obstacles, verify=verify)
+
+
+# ---- candidate sets -------------------------------------------------------------------------------
+def task_candidates(
+    scene: Scene,
+    n: int,
+    rng: np.random.Generator,
+    region: int | None = None,
+    checks: CandidateChecks | None = None,
+    config: CandidateConfig | None = None,
+) -> list[Candidate]:
+    """Up to n task-oriented candidates in `region` (None: any region of the scene).
+
+    Each round draws ``config.batch`` poses, keeps those where the floating gripper is free, solves
+    collision-free IK for them at once and keeps the ensemble-verified solutions; at most
+    ``config.max_rounds`` rounds. Every candidate's position lies in its region's box, so inside its
+    support volume.
+    """
+    from robot.ik import collision_free_ik_many
+
+    cfg = config or CandidateConfig()
+    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble)
+    out: list[Candidate] = []
+    for _ in range(cfg.max_rounds):
+        if len(out) >= n:
+            break
+        which = _regions_for(scene, region, cfg.batch, rng) if scene.regions else np.full(cfg.batch, -1)
+        poses = np.empty((cfg.batch, 4, 4))
+        for r in np.unique(which):
+            m = which == r
+            poses[m] = sample_target_poses(scene, int(m.sum()), rng, None if r < 0 else int(r))
+        keep = checks.gripper_free(poses)
+        poses, which = poses[keep], which[keep]
+        if len(poses) == 0:
+            continue
+        configs, found = collision_free_ik_many(
+            scene.obstacles, poses, rng, retries=cfg.ik_retries, checker=checks.fast
+        )
+        poses, which, configs = poses[found], which[found], configs[found]
+        ok = checks.verified(configs)
+        for pose, r, q in zip(poses[ok], which[ok], configs[ok]):
+            if len(out) >= n:
+                break
+            if r < 0:
+                out.append(Candidate(q, pose, kind="task"))
+            else:
+                reg = scene.regions[int(r)]
+                out.append(
+                    Candidate(
+                        q,
+                        pose,
+                        volume=scene.volumes[reg.volume],
+                        negative_volumes=scene.negative_volumes(reg.volume),
+                        kind="task",
+                        region=reg.name,
+                    )
+                )
+    return out
+
+
+def neutral_candidates(
+    scene: Scene,
+    n: int,
+    rng: np.random.Generator,
+    checks: CandidateChecks | None = None,
+    config: CandidateConfig | None = None,
+) -> list[Candidate]:
+    """Up to n neutral candidates: NEUTRAL_CONFIG + U(config.neutral_noise) per joint, clipped to
+    the real limits, free of collision (arm and gripper), verified by the ensemble."""
+    cfg = config or CandidateConfig()
+    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    out: list[Candidate] = []
+    for _ in range(cfg.max_rounds):
+        if len(out) >= n:
+            break
+        q = NEUTRAL_CONFIG + rng.uniform(cfg.neutral_noise[0], cfg.neutral_noise[1], (cfg.batch, 7))
+        q = np.clip(q, lo, hi)
+        poses = eef_pose(q)
+        keep = checks.arm_free(q) & checks.gripper_free(poses)
+        q, poses = q[keep], poses[keep]
+        ok = checks.verified(q)
+        for qi, pose in zip(q[ok], poses[ok]):
+            if len(out) >= n:
+                break
+            out.append(Candidate(qi, pose, kind="neutral"))
+    return out

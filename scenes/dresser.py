@@ -1,0 +1,181 @@
+"""Dresser scenes: a dresser on the ground facing the robot, drawers from a recursive split of its
+front, two drawers opened (the start drawer fully, the target drawer partly).
+
+Dresser frame: origin at the centre of its footprint on the ground, x along the width, y along the
+depth with the drawers sliding out towards +y, z up. T_dresser_in_base = (Rz(yaw), (x, y, 0));
+yaw ≈ π/2 turns +y towards −x, i.e. towards the robot.
+
+Boxes: 5 dresser walls (sides, top, bottom, back; ``wall_thickness``) and 5 per drawer (face
+``face_thickness``; bottom, sides and back ``drawer_wall_thickness``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot.transforms import make_pose, rot_z
+from scenes.config import DresserConfig
+from scenes.primitives import Cuboid, Obstacles
+from scenes.problem import Region, Scene
+from scenes.volumes import box_from_bounds
+
+__all__ = ["generate_dresser", "split_cells"]
+
+
+def _u(rng: np.random.Generator, r: tuple[float, float]) -> float:
+    return float(rng.uniform(r[0], r[1]))
+
+
+def split_cells(cfg: DresserConfig, cell: tuple[float, float, float, float], rng: np.random.Generator,
+                level: int = 0) -> list[tuple[float, float, float, float]]:
+    """Recursive split of the front rectangle (x0, x1, z0, z1) into drawer cells.
+
+    A cell splits with probability ``p_split · split_decay**level`` unless both its width and height
+    are below ``min_split_size``; the direction is drawn among the extents ≥ min_split_size, the
+    position at U(split_fraction) of that extent.
+    """
+    x0, x1, z0, z1 = cell
+    w, h = x1 - x0, z1 - z0
+    allowed = [d for d, ext in (("x", w), ("z", h)) if ext >= cfg.min_split_size]
+    p = cfg.p_split * cfg.split_decay**level
+    if not allowed or rng.random() >= p:
+        return [cell]
+    direction = allowed[int(rng.integers(len(allowed)))]
+    f = _u(rng, cfg.split_fraction)
+    if direction == "x":
+        xm = x0 + f * w
+        parts = [(x0, xm, z0, z1), (xm, x1, z0, z1)]
+    else:
+        zm = z0 + f * h
+        parts = [(x0, x1, z0, zm), (x0, x1, zm, z1)]
+    return [c for part in parts for c in split_cells(cfg, part, rng, level + 1)]
+
+
+def _covers(upper, lower) -> bool:
+    """Whether cell `upper` lies above cell `lower` with overlapping x extents (an open upper
+    drawer would then hang over the lower one's opening)."""
+    return upper[2] >= lower[3] - 1e-9 and min(upper[1], lower[1]) - max(upper[0], lower[0]) > 1e-9
+
+
+def _drawer_bounds(cfg: DresserConfig, cell, depth: float, opening: float):
+    """Bounds (lo (3,), hi (3,)) in the dresser frame of the 5 boxes and the interior of the drawer
+    in cell (x0, x1, z0, z1), pulled out by `opening` [m] along +y."""
+    c, w, f = cfg.drawer_clearance, cfg.drawer_wall_thickness, cfg.face_thickness
+    x0, x1, z0, z1 = cell[0] + c, cell[1] - c, cell[2] + c, cell[3] - c
+    front = depth / 2 + opening  # outer surface of the face
+    yb1 = front - f  # body front (behind the face)
+    yb0 = yb1 - (cfg.drawer_depth_fraction * depth - f)  # body back
+    boxes = [
+        ([x0, front - f, z0], [x1, front, z1]),  # face
+        ([x0, yb0, z0], [x1, yb1, z0 + w]),  # bottom
+        ([x0, yb0, z0], [x0 + w, yb1, z1]),  # left wall
+        ([x1 - w, yb0, z0], [x1, yb1, z1]),  # right wall
+        ([x0 + w, yb0, z0 + w], [x1 - w, yb0 + w, z1]),  # back wall
+    ]
+    interior = ([x0 + w, yb0 + w, z0 + w], [x1 - w, yb1, z1])
+    return boxes, interior
+
+
+def _exposed_bounds(cfg: DresserConfig, cell, depth: float, opening: float, hidden_to: float | None):
+    """Bounds in the dresser frame where targets of this drawer are drawn, or None if empty: the
+    interior in front of the dresser (and in front of y = `hidden_to`, the front of an open drawer
+    hanging over it), shrunk by target_margin horizontally, at target_height above the floor and
+    below the rim."""
+    (ilo, ihi) = _drawer_bounds(cfg, cell, depth, opening)[1]
+    m = cfg.target_margin
+    y_from = depth / 2 if hidden_to is None else max(depth / 2, hidden_to)
+    lo = np.array([ilo[0] + m, max(ilo[1], y_from) + m, ilo[2] + cfg.target_height[0]])
+    hi = np.array([ihi[0] - m, ihi[1] - m, min(ihi[2], ilo[2] + cfg.target_height[1])])
+    return (lo, hi) if np.all(hi >= lo) else None
+
+
+def generate_dresser(config: DresserConfig, rng: np.random.Generator) -> Scene:
+    """A dresser scene, a pure function of (config, rng state).
+
+    Returns:
+        Scene with one support volume per drawer (its interior, ``drawer_i``), two regions (the start
+        drawer, fully open, and the target drawer, open by U(target_open_fraction) of its travel),
+        and params: width, depth, height, x, y, yaw, cells [[x0, x1, z0, z1], ...] (dresser frame),
+        start_drawer, target_drawer, openings, layout_draws.
+
+    Raises:
+        SceneRejected: no layout with min_drawers drawers, or no two drawers with room for targets.
+    """
+    from scenes.exceptions import SceneRejected
+
+    cfg = config
+    W, D, H = _u(rng, cfg.width), _u(rng, cfg.depth), _u(rng, cfg.height)
+    x, y, yaw = _u(rng, cfg.x), _u(rng, cfg.y), _u(rng, cfg.yaw)
+    t = cfg.wall_thickness
+    inner = (-W / 2 + t, W / 2 - t, t, H - t)
+    for draw in range(cfg.layout_attempts):
+        cells = split_cells(cfg, inner, rng)
+        if len(cells) >= cfg.min_drawers:
+            break
+    else:
+        raise SceneRejected("too_few_drawers", f"no layout with {cfg.min_drawers} drawers in {cfg.layout_attempts} draws")
+    frame = make_pose(rot_z(yaw), np.array([x, y, 0.0]))
+    walls = [
+        box_from_bounds([-W / 2, -D / 2, 0], [-W / 2 + t, D / 2, H], frame),
+        box_from_bounds([W / 2 - t, -D / 2, 0], [W / 2, D / 2, H], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, H - t], [W / 2 - t, D / 2, H], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, 0], [W / 2 - t, D / 2, t], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, t], [W / 2 - t, -D / 2 + t, H - t], frame),
+    ]
+    travel = cfg.drawer_depth_fraction * D - cfg.face_thickness  # full opening = the body's depth
+    n = len(cells)
+
+    def exposed(i: int, opening: float, other: int, other_opening: float):
+        hidden = D / 2 + other_opening if _covers(cells[other], cells[i]) else None
+        return _exposed_bounds(cfg, cells[i], D, opening, hidden)
+
+    def admissible(a: int, b: int, frac: float) -> bool:
+        return exposed(a, travel, b, frac * travel) is not None and exposed(b, frac * travel, a, travel) is not None
+
+    # The start drawer opens fully, the target drawer by a fraction of its travel. The pair is drawn
+    # uniformly among the ordered pairs that leave room for targets in both drawers at some fraction
+    # of target_open_fraction (a grid of 11), then the fraction by rejection from U(target_open_fraction).
+    grid = np.linspace(cfg.target_open_fraction[0], cfg.target_open_fraction[1], 11)
+    pairs = [(a, b) for a in range(n) for b in range(n) if a != b and any(admissible(a, b, f) for f in grid)]
+    if not pairs:
+        raise SceneRejected("no_open_drawers", f"no two of {n} drawers leave room for targets when open")
+    start, target = pairs[int(rng.integers(len(pairs)))]
+    for _ in range(100):
+        frac = _u(rng, cfg.target_open_fraction)
+        if admissible(start, target, frac):
+            break
+    else:
+        frac = float(next(f for f in grid if admissible(start, target, f)))
+    openings = [0.0] * n
+    openings[start], openings[target] = travel, frac * travel
+    boxes: list[Cuboid] = list(walls)
+    volumes, names = [], []
+    for i, cell in enumerate(cells):
+        parts, (ilo, ihi) = _drawer_bounds(cfg, cell, D, openings[i])
+        boxes += [box_from_bounds(lo, hi, frame) for lo, hi in parts]
+        volumes.append(box_from_bounds(ilo, ihi, frame))
+        names.append(f"drawer_{i}")
+    ex_start = exposed(start, openings[start], target, openings[target])
+    ex_target = exposed(target, openings[target], start, openings[start])
+    regions = (
+        Region(name=f"drawer_{start}", box=box_from_bounds(*ex_start, frame), volume=start),
+        Region(name=f"drawer_{target}", box=box_from_bounds(*ex_target, frame), volume=target),
+    )
+    params = {
+        "width": W, "depth": D, "height": H, "x": x, "y": y, "yaw": yaw,
+        "cells": [list(map(float, c)) for c in cells],
+        "num_drawers": n,
+        "start_drawer": start, "target_drawer": target,
+        "openings": openings, "target_open_fraction": frac,
+        "layout_draws": draw + 1,
+    }
+    return Scene(
+        "dresser",
+        Obstacles.from_primitives(boxes),
+        params,
+        volumes=tuple(volumes),
+        volume_names=tuple(names),
+        regions=regions,
+        task_regions=(0, 1),
+        config=cfg,
+    )

@@ -293,3 +293,22 @@ def test_collision_free_ik_solutions_gives_distinct_free_goal_set():
     assert none.shape == (0, 7)
     with pytest.raises(ValueError, match="count"):
         collision_free_ik_solutions(None, pose, np.random.default_rng(1), count=0, checker=checker)
+
+
+def test_collision_free_ik_with_the_sphere_checker_under_a_shelf():
+    """A real collision checker (robot.collision.spheres): a table and a shelf board 70 cm up, so
+    the elbow-up branches hit the shelf and collision_free_ik has to pick among the branches."""
+    spheres = pytest.importorskip("robot.collision.spheres")
+    from robot.primitives import Cuboid, Obstacles
+
+    unit = np.array([1.0, 0.0, 0.0, 0.0])
+    table = Cuboid(center=np.array([0.6, 0.0, 0.1]), dims=np.array([0.4, 1.0, 0.2]), quat=unit)
+    shelf = Cuboid(center=np.array([0.45, 0.0, 0.725]), dims=np.array([0.5, 1.2, 0.05]), quat=unit)
+    obstacles = Obstacles.from_primitives([table, shelf])
+    checker = spheres.SphereChecker(obstacles)
+    pose = make_pose(np.diag([1.0, -1.0, -1.0]) @ rot_z(0.4), np.array([0.55, 0.05, 0.36]))
+    hits = checker.in_collision(ik(pose, np.linspace(LO[6], HI[6], 41)))
+    assert hits.any() and (~hits).any()
+    q = collision_free_ik(obstacles, pose, np.random.default_rng(2), retries=200, checker=checker)
+    assert q is not None and not checker.in_collision(q[None])[0]
+    _assert_solutions_reach(q[None], pose[None])

@@ -1,0 +1,280 @@
+"""numba kernels of the sphere checker: fused FK -> sphere centres, sphere vs box/cylinder SDF.
+
+Everything is float64, `fastmath=False`, serial (`parallel=False`): one configuration per outer
+iteration, so a Ray worker uses one core. Shapes:
+
+- chain: parents (K,) int, kinds (K,) int (0 fixed, 1 revolute, 2 prismatic), origins (K, 4, 4),
+  shifts (K, 3) (prismatic offset in the child frame), children (K,) int -- K steps of robot.kinematics.
+- spheres: link (S,) int, local centres (S, 3), radii (S,), sorted by link; groups: start (G+1,) int
+  (spheres of group g are start[g]:start[g+1]), group bound radius (G,) around the mean centre.
+- primitives: kind (P,) int (0 box, 1 cylinder), centre (P, 3), R_prim_in_base (P, 3, 3),
+  size (P, 3) = half extents (box) or (radius, half height, 0) (cylinder), bound radius (P,).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+KIND_FIXED, KIND_REVOLUTE, KIND_PRISMATIC = 0, 1, 2
+PRIM_BOX, PRIM_CYLINDER = 0, 1
+
+
+@njit(cache=True, fastmath=False)
+def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_link, sph_local):
+    """Sphere centres in the base frame for configurations q (B, 7) -> (B, S, 3)."""
+    b_n = q.shape[0]
+    s_n = sph_link.shape[0]
+    out = np.empty((b_n, s_n, 3))
+    frames = np.zeros((n_frames, 4, 4))
+    tmp = np.zeros((4, 4))
+    for b in range(b_n):
+        for i in range(4):
+            for j in range(4):
+                frames[0, i, j] = 1.0 if i == j else 0.0
+        ji = 0
+        for k in range(parents.shape[0]):
+            p = parents[k]
+            c = children[k]
+            # tmp = frames[p] @ origins[k]
+            for i in range(4):
+                for j in range(4):
+                    acc = 0.0
+                    for m in range(4):
+                        acc += frames[p, i, m] * origins[k, m, j]
+                    tmp[i, j] = acc
+            if kinds[k] == KIND_REVOLUTE:
+                cq = np.cos(q[b, ji])
+                sq = np.sin(q[b, ji])
+                ji += 1
+                for i in range(4):
+                    x = tmp[i, 0]
+                    y = tmp[i, 1]
+                    frames[c, i, 0] = x * cq + y * sq
+                    frames[c, i, 1] = -x * sq + y * cq
+                    frames[c, i, 2] = tmp[i, 2]
+                    frames[c, i, 3] = tmp[i, 3]
+            else:
+                for i in range(4):
+                    for j in range(4):
+                        frames[c, i, j] = tmp[i, j]
+                if kinds[k] == KIND_PRISMATIC:
+                    for i in range(3):
+                        frames[c, i, 3] += (
+                            tmp[i, 0] * shifts[k, 0] + tmp[i, 1] * shifts[k, 1] + tmp[i, 2] * shifts[k, 2]
+                        )
+        for s in range(s_n):
+            l = sph_link[s]
+            for i in range(3):
+                out[b, s, i] = (
+                    frames[l, i, 0] * sph_local[s, 0]
+                    + frames[l, i, 1] * sph_local[s, 1]
+                    + frames[l, i, 2] * sph_local[s, 2]
+                    + frames[l, i, 3]
+                )
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
+    """Signed distance of point (x, y, z) to one primitive; gradient (base frame) into out_grad."""
+    dx = x - centre[0]
+    dy = y - centre[1]
+    dz = z - centre[2]
+    # local = R^T (p - c)
+    lx = rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz
+    ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
+    lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
+    if kind == PRIM_BOX:
+        qx = abs(lx) - size[0]
+        qy = abs(ly) - size[1]
+        qz = abs(lz) - size[2]
+        ox = max(qx, 0.0)
+        oy = max(qy, 0.0)
+        oz = max(qz, 0.0)
+        outside = np.sqrt(ox * ox + oy * oy + oz * oz)
+        inside = min(max(qx, max(qy, qz)), 0.0)
+        d = outside + inside
+        if want_grad:
+            if outside > 0.0:
+                gx = ox / outside * (1.0 if lx >= 0 else -1.0)
+                gy = oy / outside * (1.0 if ly >= 0 else -1.0)
+                gz = oz / outside * (1.0 if lz >= 0 else -1.0)
+            elif qx >= qy and qx >= qz:
+                gx = 1.0 if lx >= 0 else -1.0
+            elif qy >= qz:
+                gy = 1.0 if ly >= 0 else -1.0
+            else:
+                gz = 1.0 if lz >= 0 else -1.0
+    else:
+        rho = np.sqrt(lx * lx + ly * ly)
+        dr = rho - size[0]
+        dh = abs(lz) - size[1]
+        ox = max(dr, 0.0)
+        oz = max(dh, 0.0)
+        outside = np.sqrt(ox * ox + oz * oz)
+        inside = min(max(dr, dh), 0.0)
+        d = outside + inside
+        if want_grad:
+            ux = 1.0
+            uy = 0.0
+            if rho > 1e-12:
+                ux = lx / rho
+                uy = ly / rho
+            sz = 1.0 if lz >= 0 else -1.0
+            if outside > 0.0:
+                gr = ox / outside
+                gx = gr * ux
+                gy = gr * uy
+                gz = oz / outside * sz
+            elif dr >= dh:
+                gx = ux
+                gy = uy
+            else:
+                gz = sz
+    if want_grad:
+        # back to the base frame: R g
+        out_grad[0] = rot[0, 0] * gx + rot[0, 1] * gy + rot[0, 2] * gz
+        out_grad[1] = rot[1, 0] * gx + rot[1, 1] * gy + rot[1, 2] * gz
+        out_grad[2] = rot[2, 0] * gx + rot[2, 1] * gy + rot[2, 2] * gz
+    return d
+
+
+@njit(cache=True, fastmath=False)
+def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
+    """True per row of centres (B, S, 3) where a sphere penetrates a primitive (sdf < radius)."""
+    b_n = centres.shape[0]
+    g_n = group_bound.shape[0]
+    p_n = pk.shape[0]
+    out = np.zeros(b_n, dtype=np.bool_)
+    dummy = np.zeros(3)
+    for b in range(b_n):
+        hit = False
+        for g in range(g_n):
+            s0 = group_start[g]
+            s1 = group_start[g + 1]
+            mx = 0.0
+            my = 0.0
+            mz = 0.0
+            for s in range(s0, s1):
+                mx += centres[b, s, 0]
+                my += centres[b, s, 1]
+                mz += centres[b, s, 2]
+            inv = 1.0 / (s1 - s0)
+            mx *= inv
+            my *= inv
+            mz *= inv
+            for p in range(p_n):
+                ddx = mx - pc[p, 0]
+                ddy = my - pc[p, 1]
+                ddz = mz - pc[p, 2]
+                reach = group_bound[g] + pb[p]
+                if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
+                    continue
+                for s in range(s0, s1):
+                    x = centres[b, s, 0]
+                    y = centres[b, s, 1]
+                    z = centres[b, s, 2]
+                    ex = x - pc[p, 0]
+                    ey = y - pc[p, 1]
+                    ez = z - pc[p, 2]
+                    rr = radii[s] + pb[p]
+                    if ex * ex + ey * ey + ez * ez > rr * rr:
+                        continue
+                    if _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        out[b] = hit
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def sphere_distance(centres, radii, pk, pc, pr, ps, want_grad):
+    """Per sphere: min over primitives of sdf(centre) − radius (B, S), and its gradient (B, S, 3).
+
+    With no primitives the distance is +inf and the gradient zero.
+    """
+    b_n = centres.shape[0]
+    s_n = centres.shape[1]
+    p_n = pk.shape[0]
+    dist = np.full((b_n, s_n), np.inf)
+    grad = np.zeros((b_n, s_n, 3))
+    g = np.zeros(3)
+    for b in range(b_n):
+        for s in range(s_n):
+            best = np.inf
+            for p in range(p_n):
+                d = _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], g, want_grad)
+                if d < best:
+                    best = d
+                    if want_grad:
+                        grad[b, s, 0] = g[0]
+                        grad[b, s, 1] = g[1]
+                        grad[b, s, 2] = g[2]
+            dist[b, s] = best - radii[s]
+    return dist, grad
+
+
+@njit(cache=True, fastmath=False)
+def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
+    """min over spheres and primitives of sdf(centre) − radius, per row (B,); culls far groups."""
+    b_n = centres.shape[0]
+    g_n = group_bound.shape[0]
+    p_n = pk.shape[0]
+    out = np.full(b_n, np.inf)
+    dummy = np.zeros(3)
+    for b in range(b_n):
+        best = np.inf
+        for g in range(g_n):
+            s0 = group_start[g]
+            s1 = group_start[g + 1]
+            mx = 0.0
+            my = 0.0
+            mz = 0.0
+            for s in range(s0, s1):
+                mx += centres[b, s, 0]
+                my += centres[b, s, 1]
+                mz += centres[b, s, 2]
+            inv = 1.0 / (s1 - s0)
+            mx *= inv
+            my *= inv
+            mz *= inv
+            for p in range(p_n):
+                ddx = mx - pc[p, 0]
+                ddy = my - pc[p, 1]
+                ddz = mz - pc[p, 2]
+                lower = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) - group_bound[g] - pb[p]
+                if lower > best:
+                    continue
+                for s in range(s0, s1):
+                    d = _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) - radii[s]
+                    if d < best:
+                        best = d
+        out[b] = best
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def pairs_overlap(centres, radii, pair_a, pair_b):
+    """True per row of centres (B, S, 3) where a listed sphere pair overlaps (distance < r_a + r_b)."""
+    b_n = centres.shape[0]
+    out = np.zeros(b_n, dtype=np.bool_)
+    for b in range(b_n):
+        for k in range(pair_a.shape[0]):
+            i = pair_a[k]
+            j = pair_b[k]
+            dx = centres[b, i, 0] - centres[b, j, 0]
+            dy = centres[b, i, 1] - centres[b, j, 1]
+            dz = centres[b, i, 2] - centres[b, j, 2]
+            rr = radii[i] + radii[j]
+            if dx * dx + dy * dy + dz * dz < rr * rr:
+                out[b] = True
+                break
+    return out

@@ -1,0 +1,240 @@
+"""Mesh collision checks with pybullet (the URDF's collision meshes, as pybullet's convex hulls).
+
+One DIRECT client per process, created on first use by :func:`shared_client` and reused; the Panda
+is loaded into it once (fixed base at the origin, fingers at FINGER_WIDTH). A checker owns one
+obstacle body (a compound of all its boxes and cylinders) that `set_obstacles` replaces without
+touching the client, so many checkers can live in one process.
+
+In collision if: pybullet's closest points between the robot's links and an obstacle (or between
+two links not in :data:`SELF_COLLISION_IGNORE`) include a point with distance < 0 (penetration);
+touching at distance exactly 0 is free.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from robot.constants import FINGER_WIDTH, urdf_path
+from robot.kinematics import as_batch
+from robot.primitives import Obstacles
+
+__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE"]
+
+#: Link pairs not checked for self collision: links joined by a joint (link7-link8-hand counts as
+#: one joint, link8 has no geometry), the gripper's own parts, and link7-hand as in the reference
+#: (its "link6-link8" in pybullet's 0-based link indices).
+SELF_COLLISION_IGNORE: frozenset[frozenset[str]] = frozenset(
+    frozenset(p)
+    for p in [
+        ("panda_link0", "panda_link1"),
+        ("panda_link1", "panda_link2"),
+        ("panda_link2", "panda_link3"),
+        ("panda_link3", "panda_link4"),
+        ("panda_link4", "panda_link5"),
+        ("panda_link5", "panda_link6"),
+        ("panda_link6", "panda_link7"),
+        ("panda_link7", "panda_link8"),
+        ("panda_link8", "panda_hand"),
+        ("panda_link7", "panda_hand"),
+        ("panda_hand", "panda_leftfinger"),
+        ("panda_hand", "panda_rightfinger"),
+        ("panda_leftfinger", "panda_rightfinger"),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class _Client:
+    """The process's pybullet DIRECT client with the Panda loaded."""
+
+    pid: int
+    client: int
+    robot: int
+    arm_joints: tuple[int, ...]  # pybullet joint indices of panda_joint1..7
+    link_index: dict  # link name -> pybullet link index (-1 = base, panda_link0)
+    collision_links: tuple[int, ...]  # pybullet link indices that have collision geometry
+
+
+@lru_cache(maxsize=None)
+def _client_for(pid: int) -> _Client:
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    robot = p.loadURDF(str(urdf_path()), basePosition=[0, 0, 0], useFixedBase=True, physicsClientId=cid)
+    link_index = {p.getBodyInfo(robot, physicsClientId=cid)[0].decode(): -1}
+    arm, fingers = [], []
+    for j in range(p.getNumJoints(robot, physicsClientId=cid)):
+        info = p.getJointInfo(robot, j, physicsClientId=cid)
+        name, link = info[1].decode(), info[12].decode()
+        link_index[link] = j
+        if name.startswith("panda_joint") and info[2] == p.JOINT_REVOLUTE:
+            arm.append((int(name.removeprefix("panda_joint")), j))
+        elif info[2] == p.JOINT_PRISMATIC:
+            fingers.append(j)
+    arm_joints = tuple(j for _, j in sorted(arm))
+    if len(arm_joints) != 7:
+        raise RuntimeError(f"Internal error: expected 7 revolute arm joints in the URDF, found {len(arm_joints)}")
+    for j in fingers:
+        p.resetJointState(robot, j, FINGER_WIDTH, physicsClientId=cid)
+    with_geometry = tuple(
+        idx for idx in sorted(link_index.values())
+        if p.getCollisionShapeData(robot, idx, physicsClientId=cid)
+    )
+    return _Client(pid, cid, robot, arm_joints, link_index, with_geometry)
+
+
+def shared_client() -> _Client:
+    """This process's pybullet client (created on first call; a forked child gets its own)."""
+    return _client_for(os.getpid())
+
+
+class PybulletChecker:
+    """Environment and self collision of the Panda's collision meshes in pybullet.
+
+    Args:
+        obstacles: the scene (base frame); None = no obstacles until :meth:`set_obstacles`.
+        self_collision_ignore: link pairs never checked for self collision.
+    """
+
+    def __init__(self, obstacles: Obstacles | None = None,
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+        self._c = shared_client()
+        self._body: int | None = None
+        self.obstacles = Obstacles()
+        names = {v: k for k, v in self._c.link_index.items()}
+        links = self._c.collision_links
+        self._self_pairs = tuple(
+            (a, b)
+            for i, a in enumerate(links)
+            for b in links[i + 1 :]
+            if frozenset((names[a], names[b])) not in self_collision_ignore
+        )
+        if obstacles is not None:
+            self.set_obstacles(obstacles)
+
+    @property
+    def client(self) -> int:
+        return self._c.client
+
+    @property
+    def robot(self) -> int:
+        return self._c.robot
+
+    def set_obstacles(self, obstacles: Obstacles) -> None:
+        """Replace this checker's obstacle body (the client and robot stay)."""
+        import pybullet as p
+
+        if not isinstance(obstacles, Obstacles):
+            raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
+        self._remove_body()
+        self.obstacles = obstacles
+        if len(obstacles) == 0:
+            return
+        types, half, radii, lengths, pos, orn = [], [], [], [], [], []
+        for c, d, q in zip(obstacles.cuboid_centers, obstacles.cuboid_dims, obstacles.cuboid_quats):
+            types.append(p.GEOM_BOX)
+            half.append((d / 2).tolist())
+            radii.append(0.0)
+            lengths.append(0.0)
+            pos.append(c.tolist())
+            orn.append([q[1], q[2], q[3], q[0]])
+        for c, r, h, q in zip(obstacles.cylinder_centers, obstacles.cylinder_radii,
+                              obstacles.cylinder_heights, obstacles.cylinder_quats):
+            types.append(p.GEOM_CYLINDER)
+            half.append([0.0, 0.0, 0.0])
+            radii.append(float(r))
+            lengths.append(float(h))
+            pos.append(c.tolist())
+            orn.append([q[1], q[2], q[3], q[0]])
+        shape = p.createCollisionShapeArray(
+            shapeTypes=types, halfExtents=half, radii=radii, lengths=lengths,
+            collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=self.client,
+        )
+        self._body = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=self.client)
+
+    def _remove_body(self) -> None:
+        import pybullet as p
+
+        if self._body is not None:
+            try:
+                p.removeBody(self._body, physicsClientId=self.client)
+            except p.error:  # pragma: no cover - client already gone at interpreter exit
+                pass
+            self._body = None
+
+    def close(self) -> None:
+        """Remove this checker's obstacle body from the shared client."""
+        self._remove_body()
+
+    def __del__(self):
+        try:
+            self._remove_body()
+        except Exception:  # pragma: no cover - interpreter teardown
+            pass
+
+    def _set(self, q: np.ndarray) -> None:
+        import pybullet as p
+
+        for j, v in zip(self._c.arm_joints, q):
+            p.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+
+    def _env_one(self) -> bool:
+        import pybullet as p
+
+        pts = p.getClosestPoints(self.robot, self._body, 0.0, physicsClientId=self.client)
+        return any(pt[8] < 0 for pt in pts)
+
+    def _self_one(self) -> bool:
+        import pybullet as p
+
+        for a, b in self._self_pairs:
+            pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
+            if any(pt[8] < 0 for pt in pts):
+                return True
+        return False
+
+    def env_collision(self, q: np.ndarray) -> np.ndarray:
+        """Robot-obstacle penetration per configuration: q (B, 7) [rad] -> bool (B,)."""
+        qb, single = as_batch(q)
+        out = np.zeros(len(qb), dtype=bool)
+        if self._body is not None:
+            for i, qi in enumerate(qb):
+                self._set(qi)
+                out[i] = self._env_one()
+        return out[0] if single else out
+
+    def self_collision(self, q: np.ndarray) -> np.ndarray:
+        """Link-link penetration (pairs not ignored): q (B, 7) -> bool (B,)."""
+        qb, single = as_batch(q)
+        out = np.zeros(len(qb), dtype=bool)
+        for i, qi in enumerate(qb):
+            self._set(qi)
+            out[i] = self._self_one()
+        return out[0] if single else out
+
+    def in_collision(self, q: np.ndarray) -> np.ndarray:
+        """env or self collision, bool (B,)."""
+        qb, single = as_batch(q)
+        out = np.zeros(len(qb), dtype=bool)
+        for i, qi in enumerate(qb):
+            self._set(qi)
+            out[i] = (self._body is not None and self._env_one()) or self._self_one()
+        return out[0] if single else out
+
+    def min_distance(self, q: np.ndarray, max_distance: float = 1.0) -> np.ndarray:
+        """Smallest robot-obstacle distance [m] (negative = penetration), capped at max_distance."""
+        import pybullet as p
+
+        qb, single = as_batch(q)
+        out = np.full(len(qb), float(max_distance))
+        if self._body is not None:
+            for i, qi in enumerate(qb):
+                self._set(qi)
+                pts = p.getClosestPoints(self.robot, self._body, max_distance, physicsClientId=self.client)
+                if pts:
+                    out[i] = min(pt[8] for pt in pts)
+        return out[0] if single else out

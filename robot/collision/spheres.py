@@ -1,0 +1,297 @@
+"""The sphere model of the Panda and a fast batched collision checker built on it.
+
+The model (robot/data/panda_spheres.json) is fitted by `python -m robot.fit_spheres` so that each
+link's spheres contain the convex hull of that link's URDF collision mesh: a configuration whose
+spheres are free of every obstacle is free for the mesh checkers too (the env check is
+conservative). Frames: sphere centres are stored in link frames and returned in the base frame.
+
+Self collision: sphere pairs on links in :data:`SELF_COLLISION_IGNORE` are never tested (pairs on
+the same link, adjacent links and the rigid gripper, plus the pairs whose fitted spheres overlap at
+every configuration; see docs/collision.md).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from robot.collision import _kernels as K
+from robot.constants import FINGER_WIDTH, data_path
+from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
+from robot.primitives import Obstacles
+
+__all__ = ["SphereModel", "SphereChecker", "SELF_COLLISION_IGNORE", "GRIPPER_LINKS", "MODEL_FILE"]
+
+MODEL_FILE = "panda_spheres.json"
+
+#: Links that make up the floating gripper (hand and both fingers).
+GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+#: Link pairs whose spheres are not tested against each other for self collision.
+SELF_COLLISION_IGNORE: frozenset[frozenset[str]] = frozenset(
+    frozenset(p)
+    for p in [
+        # adjacent along the chain (link8 carries no geometry: link7 meets the hand)
+        ("panda_link0", "panda_link1"),
+        ("panda_link1", "panda_link2"),
+        ("panda_link2", "panda_link3"),
+        ("panda_link3", "panda_link4"),
+        ("panda_link4", "panda_link5"),
+        ("panda_link5", "panda_link6"),
+        ("panda_link6", "panda_link7"),
+        ("panda_link7", "panda_hand"),
+        ("panda_hand", "panda_leftfinger"),
+        ("panda_hand", "panda_rightfinger"),
+        ("panda_leftfinger", "panda_rightfinger"),
+        ("panda_link7", "panda_leftfinger"),
+        ("panda_link7", "panda_rightfinger"),
+        # link6 - link8 (the hand and fingers) as in the reference
+        ("panda_link6", "panda_hand"),
+        ("panda_link6", "panda_leftfinger"),
+        ("panda_link6", "panda_rightfinger"),
+        # two joints apart but always touching through the fat spheres at the joints
+        ("panda_link0", "panda_link2"),
+        ("panda_link1", "panda_link3"),
+        ("panda_link2", "panda_link4"),
+        ("panda_link3", "panda_link5"),
+        ("panda_link4", "panda_link6"),
+        ("panda_link5", "panda_link7"),
+    ]
+)
+
+
+@lru_cache(maxsize=1)
+def _chain_arrays():
+    """The kinematic chain of robot.kinematics as arrays for the numba FK (frames up to the fingers)."""
+    from robot.urdf import joints
+
+    by_child = {j.child: j for j in joints()}
+    parents, children, kinds, origins, shifts = [], [], [], [], []
+    for child in LINK_NAMES[1:EEF_INDEX]:
+        j = by_child[child]
+        parents.append(LINK_NAMES.index(j.parent))
+        children.append(LINK_NAMES.index(child))
+        kinds.append({"fixed": K.KIND_FIXED, "revolute": K.KIND_REVOLUTE, "prismatic": K.KIND_PRISMATIC}[j.type])
+        origins.append(j.origin)
+        shifts.append(j.axis * FINGER_WIDTH if j.type == "prismatic" else np.zeros(3))
+    return (
+        np.array(parents, dtype=np.int64),
+        np.array(children, dtype=np.int64),
+        np.array(kinds, dtype=np.int64),
+        np.ascontiguousarray(origins, dtype=np.float64),
+        np.ascontiguousarray(shifts, dtype=np.float64),
+    )
+
+
+def _primitive_arrays(obstacles: Obstacles):
+    """Pack obstacles into the kernel arrays (kind, centre, rotation, size, bound radius)."""
+    c, y = obstacles.num_cuboids, obstacles.num_cylinders
+    n = c + y
+    kind = np.zeros(n, dtype=np.int64)
+    kind[c:] = K.PRIM_CYLINDER
+    centre = np.zeros((n, 3))
+    rot = np.zeros((n, 3, 3))
+    size = np.zeros((n, 3))
+    bound = np.zeros(n)
+    if c:
+        centre[:c] = obstacles.cuboid_centers
+        rot[:c] = obstacles.cuboid_rotations
+        size[:c] = obstacles.cuboid_dims / 2
+        bound[:c] = np.linalg.norm(obstacles.cuboid_dims / 2, axis=1)
+    if y:
+        centre[c:] = obstacles.cylinder_centers
+        rot[c:] = obstacles.cylinder_rotations
+        size[c:, 0] = obstacles.cylinder_radii
+        size[c:, 1] = obstacles.cylinder_heights / 2
+        bound[c:] = np.hypot(obstacles.cylinder_radii, obstacles.cylinder_heights / 2)
+    return kind, np.ascontiguousarray(centre), np.ascontiguousarray(rot), np.ascontiguousarray(size), bound
+
+
+@dataclass(frozen=True, eq=False)
+class SphereModel:
+    """Spheres of the Panda: centres (S, 3) in their link frames, radii (S,) [m], link (S,) index
+    into robot.kinematics.LINK_NAMES. Spheres are sorted by link."""
+
+    centers_local: np.ndarray
+    radii: np.ndarray
+    link: np.ndarray
+
+    @classmethod
+    def load(cls, path=None) -> "SphereModel":
+        """Read the committed model (robot/data/panda_spheres.json) or `path`."""
+        return _load_model(str(path or data_path(MODEL_FILE)))
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """Link name of each sphere, (S,)."""
+        return tuple(LINK_NAMES[i] for i in self.link)
+
+    def indices(self, links) -> np.ndarray:
+        """Indices of the spheres on the named links."""
+        wanted = {LINK_NAMES.index(n) for n in links}
+        return np.array([i for i, l in enumerate(self.link) if l in wanted], dtype=np.int64)
+
+    def sphere_centers(self, q: np.ndarray) -> np.ndarray:
+        """Sphere centres in the base frame, (B, S, 3), for configurations q (B, 7) [rad]."""
+        qb, single = as_batch(q)
+        out = K.sphere_centres(qb, len(LINK_NAMES), *_chain_arrays(), self.link, self.centers_local)
+        return out[0] if single else out
+
+    def sphere_centers_from_frames(self, frames: np.ndarray) -> np.ndarray:
+        """Sphere centres (B, S, 3) from robot.kinematics.fk frames (B, L, 4, 4)."""
+        t = frames[:, self.link]  # (B, S, 4, 4)
+        return np.einsum("bsij,sj->bsi", t[..., :3, :3], self.centers_local) + t[..., :3, 3]
+
+
+@lru_cache(maxsize=4)
+def _load_model(path: str) -> SphereModel:
+    with open(path) as f:
+        data = json.load(f)
+    spheres = data["spheres"]
+    link = np.array([LINK_NAMES.index(s["link"]) for s in spheres], dtype=np.int64)
+    order = np.argsort(link, kind="stable")
+    centres = np.array([s["center"] for s in spheres], dtype=np.float64)[order]
+    radii = np.array([s["radius"] for s in spheres], dtype=np.float64)[order]
+    for arr in (centres, radii, link):
+        arr.flags.writeable = False
+    link = link[order]
+    link.flags.writeable = False
+    return SphereModel(np.ascontiguousarray(centres), radii, link)
+
+
+def _groups(model: SphereModel, idx: np.ndarray):
+    """Contiguous groups (by link) of the spheres idx: start offsets (G+1,), bound radii (G,)."""
+    links = model.link[idx]
+    starts = [0] + [i for i in range(1, len(links)) if links[i] != links[i - 1]] + [len(links)]
+    bounds = []
+    for a, b in zip(starts[:-1], starts[1:]):
+        c = model.centers_local[idx[a:b]]
+        m = c.mean(axis=0)
+        bounds.append(float(np.max(np.linalg.norm(c - m, axis=1) + model.radii[idx[a:b]])))
+    return np.array(starts, dtype=np.int64), np.array(bounds)
+
+
+class SphereChecker:
+    """Batched collision checks of the sphere model against a scene's obstacles.
+
+    Args:
+        obstacles: the scene (base frame).
+        model: a SphereModel (default: the committed one).
+        self_collision_ignore: link pairs never tested for self collision.
+    """
+
+    def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+        if not isinstance(obstacles, Obstacles):
+            raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
+        self.obstacles = obstacles
+        self.model = model or SphereModel.load()
+        self._prims = _primitive_arrays(obstacles)
+        self._all = np.arange(len(self.model), dtype=np.int64)
+        self._groups = _groups(self.model, self._all)
+        names = self.model.link_names
+        pa, pb = [], []
+        for i in range(len(names)):
+            for j in range(i + 1, len(names)):
+                if names[i] != names[j] and frozenset((names[i], names[j])) not in self_collision_ignore:
+                    pa.append(i)
+                    pb.append(j)
+        self._pairs = (np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64))
+        # the gripper's spheres, rigidly expressed in the right_gripper frame
+        self._grip = self.model.indices(GRIPPER_LINKS)
+        frames = fk(np.zeros(7))
+        t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
+        t = t_base_in_grip @ frames[self.model.link[self._grip]]
+        self._grip_local = np.einsum("sij,sj->si", t[:, :3, :3], self.model.centers_local[self._grip]) + t[:, :3, 3]
+        self._grip_groups = _groups(self.model, self._grip)
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Sphere radii (S,) [m]."""
+        return self.model.radii
+
+    @property
+    def num_self_pairs(self) -> int:
+        return len(self._pairs[0])
+
+    def sphere_centers(self, q: np.ndarray) -> np.ndarray:
+        """(B, S, 3) sphere centres in the base frame for q (B, 7)."""
+        return self.model.sphere_centers(as_batch(q)[0])
+
+    def env_collision(self, q: np.ndarray) -> np.ndarray:
+        """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,)."""
+        qb, single = as_batch(q)
+        c = self.model.sphere_centers(qb)
+        out = K.env_any(c, self.model.radii, *self._groups, *self._prims)
+        return out[0] if single else out
+
+    def self_collision(self, q: np.ndarray) -> np.ndarray:
+        """True where two spheres on non-ignored link pairs overlap. q (B, 7) -> bool (B,)."""
+        qb, single = as_batch(q)
+        c = self.model.sphere_centers(qb)
+        out = K.pairs_overlap(c, self.model.radii, *self._pairs)
+        return out[0] if single else out
+
+    def in_collision(self, q: np.ndarray) -> np.ndarray:
+        """env_collision or self_collision, bool (B,)."""
+        qb, single = as_batch(q)
+        c = self.model.sphere_centers(qb)
+        out = K.pairs_overlap(c, self.model.radii, *self._pairs)
+        free = ~out
+        if free.any():
+            out[free] = K.env_any(np.ascontiguousarray(c[free]), self.model.radii, *self._groups, *self._prims)
+        return out[0] if single else out
+
+    def min_distance(self, q: np.ndarray) -> np.ndarray:
+        """Smallest sdf(centre) − radius over all spheres [m], (B,); negative = penetration; +inf if no obstacles."""
+        qb, single = as_batch(q)
+        c = self.model.sphere_centers(qb)
+        out = K.min_distance(c, self.model.radii, *self._groups, *self._prims[:4], self._prims[4])
+        return out[0] if single else out
+
+    def sphere_distances(self, q: np.ndarray) -> np.ndarray:
+        """Per-sphere sdf(centre) − radius [m], (B, S)."""
+        qb, _ = as_batch(q)
+        d, _ = K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims[:4], False)
+        return d
+
+    def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-sphere distances (B, S) [m] and their gradients w.r.t. the sphere centre (B, S, 3).
+
+        The gradient is the unit normal of the closest obstacle at the centre, in the base frame
+        (pointing away from the obstacle). Chain it with robot.kinematics.point_jacobian for d/dq.
+        """
+        qb, _ = as_batch(q)
+        return K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims[:4], True)
+
+    # ---- floating gripper ---------------------------------------------------------------------
+    def gripper_sphere_centers(self, poses: np.ndarray) -> np.ndarray:
+        """Hand + finger sphere centres (B, G, 3) for T_right_gripper_in_base poses (B, 4, 4)."""
+        t = np.asarray(poses, dtype=np.float64)
+        if t.ndim == 2:
+            t = t[None]
+        if t.ndim != 3 or t.shape[1:] != (4, 4):
+            raise ValueError(f"gripper poses must have shape (4, 4) or (B, 4, 4), got {np.shape(poses)}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("gripper poses contain NaN or inf")
+        return np.ascontiguousarray(np.einsum("bij,sj->bsi", t[:, :3, :3], self._grip_local) + t[:, None, :3, 3])
+
+    @property
+    def gripper_radii(self) -> np.ndarray:
+        """Radii (G,) of the gripper spheres, in the order of gripper_sphere_centers."""
+        return self.model.radii[self._grip]
+
+    def gripper_collision(self, poses: np.ndarray) -> np.ndarray:
+        """True where a floating gripper (fingers at FINGER_WIDTH) at T_right_gripper_in_base
+        (B, 4, 4) penetrates an obstacle, bool (B,)."""
+        single = np.ndim(poses) == 2
+        c = self.gripper_sphere_centers(poses)
+        starts, bounds = self._grip_groups
+        out = K.env_any(c, np.ascontiguousarray(self.gripper_radii), starts, bounds, *self._prims)
+        return out[0] if single else out

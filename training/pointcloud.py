@@ -1,0 +1,385 @@
+"""Fresh point clouds for whole batches of samples, vectorised (no per-point Python loops).
+
+A sample's cloud is ``[robot (2048) | obstacles (4096) | target (128)]`` × (x, y, z, label) float32,
+labels 0 / 1 / 2, in the robot base frame [m].
+
+* Robot points: a pool of link-local surface points (from :mod:`robot.surface`, area-weighted over
+  the visual meshes) is split by link; each link gets a fixed share of the 2048 points in proportion
+  to its pool share (its surface area), drawn with replacement per sample, and moved by one batched
+  (B, n_link, 3) @ (B, 3, 3) product per link with the FK of the (noisy) configuration.
+* Target points: a pool of gripper points in the ``right_gripper`` frame, 128 drawn per sample and
+  moved to the target pose.
+* Obstacle points: every primitive is cut into planar or curved *faces* once per shard
+  (:class:`FaceTable`: six rectangles per cuboid; two discs and a side per cylinder), each
+  ``p = c + α a + β b + γ n`` with (α, β, γ) from two uniforms. Per sample, face counts are one
+  multinomial draw over the scene's face areas (exactly area-weighted sampling), points are laid
+  out face by face with ``np.repeat``, and all B × 4096 points are computed in a few array passes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
+from robot.transforms import quat_to_matrix
+
+__all__ = [
+    "NUM_ROBOT_POINTS",
+    "NUM_OBSTACLE_POINTS",
+    "NUM_TARGET_POINTS",
+    "ROBOT_LABEL",
+    "OBSTACLE_LABEL",
+    "TARGET_LABEL",
+    "FaceTable",
+    "PointCloudSampler",
+    "robot_link_pool",
+    "gripper_pool",
+]
+
+NUM_ROBOT_POINTS = 2048
+NUM_OBSTACLE_POINTS = 4096
+NUM_TARGET_POINTS = 128
+ROBOT_LABEL, OBSTACLE_LABEL, TARGET_LABEL = 0.0, 1.0, 2.0
+
+_RECT, _DISC, _SIDE = 0, 1, 2
+
+
+@lru_cache(maxsize=2)
+def robot_link_pool(n: int = 16384, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Link-local robot surface points and their link indices (into LINK_NAMES).
+
+    Uses :meth:`robot.surface.RobotPointSampler.link_points` when robot.surface is installed,
+    else samples ``n`` points (seeded, area-weighted) from the URDF's visual meshes.
+
+    Returns:
+        local (P, 3) float64 [m] in each point's link frame, link (P,) int64. Read-only.
+    """
+    try:
+        from robot.surface import RobotPointSampler
+    except ImportError:
+        local, link = _mesh_link_points(n, seed)
+    else:
+        local, link = RobotPointSampler().link_points()
+    local = np.array(local, dtype=np.float64)
+    link = np.array(link, dtype=np.int64)
+    local.flags.writeable = False
+    link.flags.writeable = False
+    return local, link
+
+
+@lru_cache(maxsize=2)
+def gripper_pool(n: int = 4096, seed: int = 0) -> np.ndarray:
+    """(n, 3) gripper surface points in the ``right_gripper`` frame [m] (seeded, read-only)."""
+    try:
+        from robot.surface import RobotPointSampler
+    except ImportError:
+        pts = _mesh_gripper_points(n, seed)
+    else:
+        pts = RobotPointSampler().gripper_points(np.eye(4)[None], n, np.random.default_rng(seed))[0]
+    pts = np.array(pts, dtype=np.float64)
+    pts.flags.writeable = False
+    return pts
+
+
+_HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
+def _link_meshes(links: tuple[str, ...] | None = None):
+    """(link index, trimesh in the link frame) of the URDF's visual meshes."""
+    import trimesh
+
+    from robot.urdf import meshes
+
+    out = []
+    for m in meshes("visual"):
+        if m.link not in LINK_NAMES or (links is not None and m.link not in links):
+            continue
+        mesh = trimesh.load(str(m.filename), force="mesh", process=False)
+        mesh.apply_transform(m.origin)
+        out.append((LINK_NAMES.index(m.link), mesh))
+    return out
+
+
+def _sample_meshes(parts, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    areas = np.array([mesh.area for _, mesh in parts])
+    counts = _largest_remainder(areas / areas.sum(), n)
+    rng = np.random.default_rng(seed)
+    pts, links = [], []
+    for (link, mesh), m in zip(parts, counts):
+        tri = mesh.triangles  # (T, 3, 3)
+        face = rng.choice(len(tri), size=m, p=mesh.area_faces / mesh.area_faces.sum())
+        r1, r2 = rng.random((2, m))
+        s1 = np.sqrt(r1)
+        w = np.stack([1 - s1, s1 * (1 - r2), s1 * r2], axis=1)
+        pts.append(np.einsum("mk,mkc->mc", w, tri[face]))
+        links.append(np.full(m, link))
+    return np.concatenate(pts), np.concatenate(links)
+
+
+def _mesh_link_points(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fallback for robot.surface: n area-weighted points on the visual meshes, link-local."""
+    return _sample_meshes(_link_meshes(), n, seed)
+
+
+def _mesh_gripper_points(n: int, seed: int) -> np.ndarray:
+    """Fallback for robot.surface: n hand + finger points in the right_gripper frame."""
+    from robot.constants import NEUTRAL_CONFIG
+    from robot.transforms import invert
+
+    local, link = _sample_meshes(_link_meshes(_HAND_LINKS), n, seed)
+    frames = fk(NEUTRAL_CONFIG)  # fingers are rigid w.r.t. the hand at the fixed opening
+    to_grip = invert(frames[EEF_INDEX])[None] @ frames[link]  # (n, 4, 4) T_link_in_right_gripper
+    return np.einsum("nij,nj->ni", to_grip[:, :3, :3], local) + to_grip[:, :3, 3]
+
+
+@dataclass(frozen=True)
+class FaceTable:
+    """The surface faces of every scene of a shard, padded to ``F`` faces per scene.
+
+    Attributes:
+        params: (S, F, 12) float32: c, a, b, n (3 each) of each face, base frame [m].
+        kind: (S, F) int8: 0 rectangle, 1 disc, 2 cylinder side.
+        area: (S, F) float64 [m²]; 0 for padding.
+    """
+
+    params: np.ndarray
+    kind: np.ndarray
+    area: np.ndarray
+
+    @property
+    def planes(self) -> np.ndarray:
+        """(12, S·F) float32: the parameters plane by plane (cached)."""
+        cached = self.__dict__.get("_planes")
+        if cached is None:
+            cached = np.ascontiguousarray(self.params.reshape(-1, 12).T)
+            object.__setattr__(self, "_planes", cached)
+        return cached
+
+    @property
+    def num_faces(self) -> int:
+        return int(self.params.shape[1])
+
+    @classmethod
+    def from_arrays(
+        cls,
+        cuboid_centers: np.ndarray,
+        cuboid_dims: np.ndarray,
+        cuboid_quats: np.ndarray,
+        cylinder_centers: np.ndarray,
+        cylinder_radii: np.ndarray,
+        cylinder_heights: np.ndarray,
+        cylinder_quats: np.ndarray,
+    ) -> "FaceTable":
+        """Build from the contract's padded scene arrays (S, C, ...) and (S, Y, ...)."""
+        cc = np.asarray(cuboid_centers, np.float64)
+        cd = np.asarray(cuboid_dims, np.float64)
+        cq = np.asarray(cuboid_quats, np.float64)
+        yc = np.asarray(cylinder_centers, np.float64)
+        yr = np.asarray(cylinder_radii, np.float64)
+        yh = np.asarray(cylinder_heights, np.float64)
+        yq = np.asarray(cylinder_quats, np.float64)
+        s, c = cc.shape[:2]
+        y = yc.shape[1]
+        cq = np.where(np.linalg.norm(cq, axis=-1, keepdims=True) > 0, cq, [1.0, 0, 0, 0])
+        yq = np.where(np.linalg.norm(yq, axis=-1, keepdims=True) > 0, yq, [1.0, 0, 0, 0])
+        rc = quat_to_matrix(cq.reshape(-1, 4)).reshape(s, c, 3, 3)  # columns: local axes in base
+        ry = quat_to_matrix(yq.reshape(-1, 4)).reshape(s, y, 3, 3)
+
+        # Cuboids: face (axis k, sign ±): centre c ± (d_k/2) e_k, edges d_i e_i and d_j e_j.
+        faces_c, areas_c = [], []
+        for k in range(3):
+            i, j = [m for m in range(3) if m != k]
+            ei = rc[..., :, i] * cd[..., i : i + 1]
+            ej = rc[..., :, j] * cd[..., j : j + 1]
+            off = rc[..., :, k] * (cd[..., k : k + 1] / 2)
+            for sign in (1.0, -1.0):
+                faces_c.append(np.concatenate([cc + sign * off, ei, ej, np.zeros_like(ei)], axis=-1))
+                areas_c.append(cd[..., i] * cd[..., j])
+        empty_c = np.any(cd <= 0, axis=-1)
+        # Cylinders: caps at ±h/2 along z (radius vectors r·x, r·y) and the side (n = h·z).
+        x, yy, z = ry[..., :, 0], ry[..., :, 1], ry[..., :, 2]
+        r = yr[..., None]
+        faces_y, areas_y, kinds_y = [], [], []
+        for sign in (1.0, -1.0):
+            faces_y.append(np.concatenate([yc + sign * z * (yh[..., None] / 2), r * x, r * yy, np.zeros_like(x)], -1))
+            areas_y.append(np.pi * yr**2)
+            kinds_y.append(_DISC)
+        faces_y.append(np.concatenate([yc, r * x, r * yy, z * yh[..., None]], -1))
+        areas_y.append(2 * np.pi * yr * yh)
+        kinds_y.append(_SIDE)
+        empty_y = (yr <= 0) | (yh <= 0)
+
+        params = np.concatenate([np.stack(faces_c, 2).reshape(s, 6 * c, 12), np.stack(faces_y, 2).reshape(s, 3 * y, 12)], 1)
+        area_c = np.where(empty_c[..., None], 0.0, np.stack(areas_c, 2)).reshape(s, 6 * c)
+        area_y = np.where(empty_y[..., None], 0.0, np.stack(areas_y, 2)).reshape(s, 3 * y)
+        kind = np.concatenate(
+            [np.full((s, 6 * c), _RECT, np.int8), np.broadcast_to(np.array(kinds_y, np.int8), (s, y, 3)).reshape(s, 3 * y)],
+            1,
+        )
+        return cls(params=params.astype(np.float32), kind=kind, area=np.concatenate([area_c, area_y], 1))
+
+    def sample(self, scene: np.ndarray, n: int, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+        """``n`` area-weighted surface points per sample.
+
+        Args:
+            scene: (B,) scene rows of this table.
+            n: points per sample.
+            rng: random generator.
+            out: optional (B, n, 3) float32 array (may be a strided view) to write into.
+
+        Returns:
+            (B, n, 3) float32 points [m], laid out face by face.
+
+        Raises:
+            ValueError: a scene has no obstacle surface at all.
+        """
+        scene = np.asarray(scene, dtype=np.int64)
+        b, f = scene.shape[0], self.num_faces
+        area = self.area[scene]  # (B, F)
+        total = area.sum(1, keepdims=True)
+        if np.any(total <= 0):
+            raise ValueError(f"scene rows {scene[total[:, 0] <= 0].tolist()} have no obstacle surface")
+        counts = rng.multinomial(n, area / total).ravel()  # (B·F,)
+        # Face parameters of every sample's faces as 12 planes, each repeated by its count: points
+        # come out face by face, sample by sample (sequential memory traffic, no random gather).
+        rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
+        planes = np.take(self.planes, rows, axis=1)  # (12, B·F) small
+        prm = [np.repeat(planes[i], counts) for i in range(12)]  # 12 × (B·n,)
+        kind = np.repeat(self.kind.reshape(-1)[rows], counts)
+        uv = rng.random((2, b * n), dtype=np.float32)
+        alpha = uv[0] - np.float32(0.5)
+        beta = uv[1] - np.float32(0.5)
+        gamma = alpha.copy()  # used by the cylinder side only (n = 0 elsewhere)
+        curved = np.flatnonzero(kind != _RECT)
+        if curved.size:
+            theta = uv[1, curved] * np.float32(2 * np.pi)
+            rho = np.where(kind[curved] == _DISC, np.sqrt(uv[0, curved]), np.float32(1.0))
+            alpha[curved] = rho * np.cos(theta)
+            beta[curved] = rho * np.sin(theta)
+        if out is None:
+            out = np.empty((b, n, 3), np.float32)
+        for k in range(3):
+            x = prm[k] + alpha * prm[3 + k]
+            x += beta * prm[6 + k]
+            x += gamma * prm[9 + k]
+            out[..., k] = x.reshape(b, n)
+        return out
+
+
+class PointCloudSampler:
+    """Builds ``(B, 6272, 4)`` clouds: robot at q, obstacles of each scene, gripper at the target.
+
+    Args:
+        num_robot, num_obstacle, num_target: points per part (paper: 2048, 4096, 128).
+        robot_pool: optional (local (P, 3), link (P,)) link-local points; default
+            :func:`robot_link_pool`.
+        target_pool: optional (Q, 3) points in the right_gripper frame; default :func:`gripper_pool`.
+    """
+
+    def __init__(
+        self,
+        num_robot: int = NUM_ROBOT_POINTS,
+        num_obstacle: int = NUM_OBSTACLE_POINTS,
+        num_target: int = NUM_TARGET_POINTS,
+        robot_pool: tuple[np.ndarray, np.ndarray] | None = None,
+        target_pool: np.ndarray | None = None,
+    ):
+        if min(num_robot, num_obstacle, num_target) < 0:
+            raise ValueError(f"point counts must be >= 0, got {num_robot}, {num_obstacle}, {num_target}")
+        self.num_robot, self.num_obstacle, self.num_target = num_robot, num_obstacle, num_target
+        local, link = robot_pool if robot_pool is not None else robot_link_pool()
+        local = np.asarray(local, np.float64)
+        link = np.asarray(link, np.int64)
+        links = np.unique(link)
+        share = np.array([np.sum(link == k) for k in links], dtype=np.float64)
+        counts = _largest_remainder(share / share.sum(), num_robot)
+        self._links = [
+            (int(k), local[link == k].astype(np.float32), int(m)) for k, m in zip(links, counts) if m > 0
+        ]
+        self._target = np.asarray(target_pool if target_pool is not None else gripper_pool(), np.float32)
+
+    @property
+    def num_points(self) -> int:
+        return self.num_robot + self.num_obstacle + self.num_target
+
+    def labels(self) -> np.ndarray:
+        """(N,) float32 label of each point slot."""
+        return np.concatenate(
+            [
+                np.full(self.num_robot, ROBOT_LABEL, np.float32),
+                np.full(self.num_obstacle, OBSTACLE_LABEL, np.float32),
+                np.full(self.num_target, TARGET_LABEL, np.float32),
+            ]
+        )
+
+    def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None) -> np.ndarray:
+        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32."""
+        if frames is None:
+            frames = fk(q)
+        frames = frames.astype(np.float32)
+        b = frames.shape[0]
+        if out is None:
+            out = np.empty((b, self.num_robot, 3), np.float32)
+        start = 0
+        for k, pool, m in self._links:
+            idx = rng.integers(0, len(pool), size=(b, m))
+            pts = pool[idx]  # (B, m, 3)
+            rot = frames[:, k, :3, :3]
+            np.matmul(pts, rot.transpose(0, 2, 1), out=out[:, start : start + m])
+            out[:, start : start + m] += frames[:, k, None, :3, 3]
+            start += m
+        return out
+
+    def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+        """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32."""
+        t = np.asarray(target_frames, np.float32)
+        b = t.shape[0]
+        if out is None:
+            out = np.empty((b, self.num_target, 3), np.float32)
+        pts = self._target[rng.integers(0, len(self._target), size=(b, self.num_target))]
+        np.matmul(pts, t[:, :3, :3].transpose(0, 2, 1), out=out)
+        out += t[:, None, :3, 3]
+        return out
+
+    def sample(
+        self,
+        q: np.ndarray,
+        target_frames: np.ndarray,
+        faces: FaceTable,
+        scene: np.ndarray,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
+        """Whole clouds (B, num_points, 4) float32 for configurations q (B, 7) [rad].
+
+        Args:
+            q: (B, 7) configurations the robot points are sampled at.
+            target_frames: (B, 4, 4) T_right_gripper_in_base of each sample's target.
+            faces: the shard's face table; ``scene`` (B,) indexes its scenes.
+            rng: random generator (all randomness of the points).
+        """
+        b = q.shape[0]
+        nr, no = self.num_robot, self.num_obstacle
+        out = np.empty((b, self.num_points, 4), np.float32)
+        out[..., 3] = self.labels()
+        self.robot(q, rng, out=out[:, :nr, :3])
+        out[:, nr : nr + no, :3] = faces.sample(scene, no, rng)
+        self.target(target_frames, rng, out=out[:, nr + no :, :3])
+        return out
+
+
+def _largest_remainder(share: np.ndarray, total: int) -> np.ndarray:
+    raw = share * total
+    counts = np.floor(raw).astype(np.int64)
+    rest = total - counts.sum()
+    counts[np.argsort(-(raw - counts), kind="stable")[:rest]] += 1
+    return counts
+
+
+def right_gripper_frames(q: np.ndarray) -> np.ndarray:
+    """T_right_gripper_in_base for configurations (B, 7) -> (B, 4, 4)."""
+    return fk(q)[:, EEF_INDEX]
+
+

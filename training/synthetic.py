@@ -1,0 +1,79 @@
+"""Small synthetic datasets in the real format, for the training tests and benchmarks.
+
+Scenes and index rows come from :func:`schemas.synthetic.synthetic_shard` (random boxes and
+cylinders); trajectories are replaced by smooth (minimum-jerk) joint-space motions inside the real
+joint limits, and each target pose is the ``right_gripper`` pose of the trajectory's last
+configuration, so a policy can learn them and a rollout can reach them. Deterministic in ``seed``.
+Written through :class:`schemas.writer.DatasetWriter`. Not used by the pipeline itself.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from robot.constants import REAL_JOINT_LIMITS
+from robot.kinematics import eef_pose
+from robot.transforms import matrix_to_pose7
+
+__all__ = ["smooth_trajectories", "write_synthetic_dataset"]
+
+
+def smooth_trajectories(rng: np.random.Generator, n: int, steps: int = 50, reach: float = 0.6) -> np.ndarray:
+    """(n, steps, 7) float32 minimum-jerk motions between random in-limit configurations [rad]."""
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    margin = 0.1 * (hi - lo)
+    start = rng.uniform(lo + margin, hi - margin, (n, 7))
+    goal = np.clip(start + rng.uniform(-reach, reach, (n, 7)), lo + margin, hi - margin)
+    s = np.linspace(0.0, 1.0, steps)
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return (start[:, None] + (goal - start)[:, None] * blend[None, :, None]).astype(np.float32)
+
+
+def write_synthetic_dataset(
+    path: str | os.PathLike,
+    *,
+    shards: int = 2,
+    scenes_per_shard: int = 2,
+    problems_per_scene: int = 4,
+    splits: tuple[str, ...] = ("train",),
+    seed: int = 0,
+    max_cuboids: int = 12,
+    max_cylinders: int = 4,
+) -> str:
+    """Write a dataset with ``shards`` shards per split, every problem accepted.
+
+    Returns:
+        the dataset path.
+    """
+    from schemas.shard import ShardData
+    from schemas.synthetic import synthetic_shard
+    from schemas.writer import DatasetWriter
+
+    writer = DatasetWriter(path, job={"synthetic": True, "seed": int(seed), "by": "training.synthetic"})
+    scene_index = 0
+    for split in splits:
+        for number in range(shards):
+            base = synthetic_shard(
+                seed,
+                number,
+                split=split,
+                num_scenes=scenes_per_shard,
+                problems_per_scene=problems_per_scene,
+                accept_rate=1.0,
+                job_seed=seed,
+                first_scene_index=scene_index,
+                max_cuboids=max_cuboids,
+                max_cylinders=max_cylinders,
+            )
+            scene_index += scenes_per_shard
+            arrays = dict(base.arrays)
+            n = arrays["trajectories"].shape[0]
+            rng = np.random.default_rng([seed, number, 7919])
+            traj = smooth_trajectories(rng, n)
+            arrays["trajectories"] = traj
+            arrays["target_pose"] = matrix_to_pose7(eef_pose(traj[:, -1].astype(np.float64))).astype(np.float32)
+            writer.write_shard(ShardData(shard_id=base.shard_id, split=split, arrays=arrays, index=base.index, info=dict(base.info)))
+    writer.write_index()
+    return os.fspath(path)

@@ -6,7 +6,6 @@ Joint axes and origins are *not* here: they are read from the URDF that ships in
 
 from __future__ import annotations
 
-from importlib.resources import files as _files
 from pathlib import Path
 
 import numpy as np
@@ -67,4 +66,4 @@ def urdf_path() -> Path:
 
 def data_path(name: str) -> Path:
     """Path of a data file shipped in robot/data (sphere model, cached surface points)."""
-    return Path(str(_files("robot") / "data" / name))
+    return Path(__file__).resolve().parent / "data" / name

@@ -6,9 +6,12 @@ Defaults are the project's choice (fast); the reference's values are named next 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 from experts.exceptions import ExpertConfigError
+from experts.smoothing import SmoothingConfig
+from experts.verify import VerifyConfig
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -114,6 +117,13 @@ class FabricConfig:
         settle_rotation_tol: ... and the rotation error below this [rad].
         settle_speed_tol: ... and max |q̇_j| below this [rad/s].
         collision_abort: stop the rollout when a sphere penetrates an obstacle deeper than this [m].
+        posture_gain: gain of the joint-space attractor toward the goal configuration [rad/s²]
+            (0 switches it off; used only when a goal configuration is given).
+        posture_metric: its metric (the identity times this).
+        posture_sharpness: α of its soft normalisation [1/rad].
+        posture_ramp_power: its weight is (progress along the waypoints)^power, 1 while settling.
+        settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
+            not improved by 0.1 mm for this long [s]; verification then judges the final pose.
     """
 
     dt: float = 0.005
@@ -134,14 +144,14 @@ class FabricConfig:
     barrier_power: float = 1.0
     barrier_metric: float = 0.5
     barrier_cutoff: float = 0.25
-    barrier_margin: float = 0.01
+    barrier_margin: float = 0.0
     proximity_damping: float = 15.0
     proximity_radius: float = 0.2
     limit_gain: float = 10.0
     limit_metric: float = 0.5
     limit_cutoff: float = 0.3
     limit_margin: float = 0.01
-    base_inertia: float = 0.05
+    base_inertia: float = 0.005
     speed_limit: float = 1.7
     curvature_clip: float = 50.0
     lookahead: float = 0.15
@@ -151,6 +161,11 @@ class FabricConfig:
     settle_rotation_tol: float = 0.05
     settle_speed_tol: float = 0.5
     collision_abort: float = 0.02
+    posture_gain: float = 40.0
+    posture_metric: float = 0.2
+    posture_sharpness: float = 2.0
+    posture_ramp_power: float = 2.0
+    settle_stall_s: float = 0.25
 
     def __post_init__(self) -> None:
         _positive(
@@ -177,6 +192,7 @@ class FabricConfig:
             settle_position_tol=self.settle_position_tol,
             settle_rotation_tol=self.settle_rotation_tol,
             settle_speed_tol=self.settle_speed_tol,
+            settle_stall_s=self.settle_stall_s,
         )
         _non_negative(
             "FabricConfig",
@@ -193,36 +209,71 @@ class FabricConfig:
             limit_metric=self.limit_metric,
             limit_margin=self.limit_margin,
             collision_abort=self.collision_abort,
+            posture_gain=self.posture_gain,
+            posture_metric=self.posture_metric,
+            posture_sharpness=self.posture_sharpness,
+            posture_ramp_power=self.posture_ramp_power,
         )
         if self.dt > 0.05:
             raise ExpertConfigError(f"FabricConfig.dt must be <= 0.05 s for explicit integration, got {self.dt!r}")
 
 
 @dataclass(frozen=True)
-class HybridConfig:
-    """The whole Hybrid solve.
+class HybridExpertConfig:
+    """The whole Hybrid solve (registered config of the ``hybrid`` expert).
+
+    Nested configs may be given as mappings of their fields (e.g. from YAML).
 
     Attributes:
         planner: the SE(3) AIT* settings.
         fabric: the fabric controller settings.
-        timeout_s: hard wall-clock limit of one direction's solve [s] (checked between stages; the
-            planner's own termination condition is bounded by what is left of it).
-        smoothing_points: fabric configurations handed to the spline smoother (evenly in arc length).
-        reuse_plan_backward: in `solve_pair`, follow the forward SE(3) path reversed for the backward
-            direction instead of planning again (the SE(3) problem is symmetric).
+        smoothing: spline smoothing / retiming to 50 steps (experts.smoothing).
+        verify: verification thresholds (experts.verify).
+        time_limit_s: hard wall-clock limit of one solve (plan, rollout, smoothing, verification)
+            [s]; the planner's termination condition is bounded by what is left of it and the later
+            stages check it before they start; past it the outcome is `timeout`.
+        planner_margin_m: clearance the floating gripper keeps from obstacles while planning [m]
+            (room for the arm and for the fabric's tracking error).
+        smoothing_points: fabric configurations handed to the smoother (evenly in joint-space arc
+            length; the start and the final configuration are kept exactly).
+        reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
+            reversed instead of planning again (the SE(3) problem is symmetric).
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
     fabric: FabricConfig = field(default_factory=FabricConfig)
-    timeout_s: float = 10.0
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
+    time_limit_s: float = 10.0
+    planner_margin_m: float = 0.01
     smoothing_points: int = 40
     reuse_plan_backward: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.planner, SE3PlannerConfig):
-            raise ExpertConfigError(f"HybridConfig.planner must be an SE3PlannerConfig, got {type(self.planner).__name__}")
-        if not isinstance(self.fabric, FabricConfig):
-            raise ExpertConfigError(f"HybridConfig.fabric must be a FabricConfig, got {type(self.fabric).__name__}")
-        _positive("HybridConfig", timeout_s=self.timeout_s)
+        for name, cls in (
+            ("planner", SE3PlannerConfig),
+            ("fabric", FabricConfig),
+            ("smoothing", SmoothingConfig),
+            ("verify", VerifyConfig),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, Mapping):
+                try:
+                    value = cls(**dict(value))
+                except TypeError as exc:
+                    raise ExpertConfigError(f"HybridExpertConfig.{name}: {exc}") from None
+                object.__setattr__(self, name, value)
+            if not isinstance(value, cls):
+                raise ExpertConfigError(
+                    f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
+                )
+        _positive("HybridExpertConfig", time_limit_s=self.time_limit_s)
+        _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m)
         if self.smoothing_points < 4:
-            raise ExpertConfigError(f"HybridConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")
+            raise ExpertConfigError(f"HybridExpertConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")
+
+    def with_budget(self, budget_s: float) -> "HybridExpertConfig":
+        """A copy with the SE(3) planner budget set to `budget_s` [s] (time limit raised to fit)."""
+        planner = replace(self.planner, budget_s=float(budget_s))
+        limit = max(self.time_limit_s, float(budget_s) + 5.0)
+        return replace(self, planner=planner, time_limit_s=limit)

@@ -82,6 +82,11 @@ _P_NAMES = (
     "settle_speed_tol",
     "collision_abort",
     "initial_speed",
+    "posture_gain",
+    "posture_metric",
+    "posture_sharpness",
+    "posture_ramp_power",
+    "settle_stall_s",
 )
 _P = {name: i for i, name in enumerate(_P_NAMES)}
 
@@ -170,8 +175,13 @@ class FabricController:
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         return np.einsum("nij,kj->nki", poses[:, :3, :3], self.hand_offsets) + poses[:, None, :3, 3]
 
-    def rollout(self, q0: np.ndarray, waypoints: np.ndarray) -> FabricResult:
+    def rollout(self, q0: np.ndarray, waypoints: np.ndarray, goal_config: np.ndarray | None = None) -> FabricResult:
         """Follow waypoints (N, 4, 4) `T_gripper_in_base` from q0 (7,) and settle on the last one.
+
+        `goal_config` (7,), a configuration whose hand pose is the last waypoint (the goal's IK
+        solution), switches on the posture leaf: a joint-space attractor toward it whose weight
+        grows with the progress along the waypoints (`posture_ramp_power`); it agrees with the
+        hand attractor at the goal and picks the redundancy (elbow, wrist) the goal was found with.
 
         Per waypoint: step until every hand point is within `lookahead` of it (several waypoints may
         pass in one step) or `waypoint_timeout_s` passed; on the last one, step until the position
@@ -192,8 +202,10 @@ class FabricController:
         lo = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0])
         hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
         stats = np.zeros(4)
+        has_posture = goal_config is not None and c.posture_gain > 0
+        posture = np.ascontiguousarray(goal_config if has_posture else q0, dtype=np.float64).reshape(7)
         steps, status = _rollout(
-            q0, points, goal_rot, self.hand_offsets,
+            q0, points, goal_rot, self.hand_offsets, posture, has_posture,
             sp.frame, sp.joints, sp.center, sp.radius,
             ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
             lo, hi, ch.parents, ch.origins, ch.joint_of, ch.eef,
@@ -212,7 +224,7 @@ class FabricController:
 
 @njit(cache=True)
 def _rollout(  # pragma: no cover - compiled
-    q0, points, goal_rot, hand_offsets,
+    q0, points, goal_rot, hand_offsets, posture, has_posture,
     sph_frame, sph_joints, sph_center, sph_radius,
     box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
     lim_lo, lim_hi, parents, origins, joint_of, eef,
@@ -252,6 +264,11 @@ def _rollout(  # pragma: no cover - compiled
     tol_v = prm[31]
     abort_depth = prm[32]
     v0 = prm[33]
+    k_post = prm[34]
+    m_post = prm[35]
+    a_post = prm[36]
+    ramp_pow = prm[37]
+    stall_s = prm[38]
 
     n_frames = parents.shape[0]
     n_wp = points.shape[0]
@@ -281,6 +298,8 @@ def _rollout(  # pragma: no cover - compiled
     wp = 0
     wp_time = 0.0
     settle_time = 0.0
+    best_err = 1e9
+    stall = 0.0
     status = 1
     pos_err = 0.0
     rot_err = 0.0
@@ -333,6 +352,15 @@ def _rollout(  # pragma: no cover - compiled
             if settle_time >= settle_timeout:
                 status = 1
                 break
+            err = pos_err + 0.1 * rot_err
+            if err < best_err - 1e-4:
+                best_err = err
+                stall = 0.0
+            else:
+                stall += dt
+                if stall >= stall_s:
+                    status = 1
+                    break
 
         # ---- pull back the leaves: M, geometry force f (col 0), forcing (col 1)
         for a in range(7):
@@ -366,6 +394,19 @@ def _rollout(  # pragma: no cover - compiled
             for a in range(3):
                 for j in range(7):
                     jh_prev[k, a, j] = jh[k, a, j]
+        # posture leaf: x = q − q_goal, J = I, weight ramped with the progress along the waypoints
+        if has_posture:
+            prog = 1.0 if n_wp < 2 else wp / (n_wp - 1.0)
+            wgt = prog**ramp_pow
+            r2 = 0.0
+            for j in range(7):
+                e = q[j] - posture[j]
+                r2 += e * e
+            r = np.sqrt(r2)
+            m, s = attractor_leaf(r, k_post, a_post, m_post, m_post, 1.0)
+            for j in range(7):
+                mm[j, j] += wgt * m
+                rhs[j, 1] += wgt * s * (q[j] - posture[j])
         # obstacle barriers: every sphere x every obstacle
         collided = False
         for si in range(n_sph):
@@ -494,3 +535,53 @@ def _rollout(  # pragma: no cover - compiled
     stats[2] = pos_err
     stats[3] = rot_err
     return step, status
+
+
+def robot_clearance(controller: FabricController, q: np.ndarray) -> np.ndarray:
+    """Smallest sphere-obstacle distance (signed distance − radius) [m] per configuration (B,).
+
+    Uses the controller's spheres and obstacles (the fabric's own collision model).
+    """
+    qb = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 7))
+    ch = chain_arrays()
+    sp = controller.spheres
+    ob = controller.obstacles
+    out = np.empty(qb.shape[0])
+    _robot_clearance(
+        qb, sp.frame, sp.center, sp.radius,
+        ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
+        ch.parents, ch.origins, ch.joint_of, out,
+    )
+    return out
+
+
+@njit(cache=True)
+def _robot_clearance(  # pragma: no cover - compiled
+    qs, sph_frame, sph_center, sph_radius, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
+    parents, origins, joint_of, out,
+):
+    frames = np.empty((parents.shape[0], 4, 4))
+    ps = np.empty(3)
+    g = np.empty(3)
+    n_box = box_c.shape[0]
+    for b in range(qs.shape[0]):
+        fk_into(qs[b], parents, origins, joint_of, frames)
+        best = 1e9
+        for si in range(sph_frame.shape[0]):
+            f = sph_frame[si]
+            for a in range(3):
+                ps[a] = (
+                    frames[f, a, 0] * sph_center[si, 0]
+                    + frames[f, a, 1] * sph_center[si, 1]
+                    + frames[f, a, 2] * sph_center[si, 2]
+                    + frames[f, a, 3]
+                )
+            for o in range(n_box):
+                d = box_distance(ps, box_c[o], box_r[o], box_h[o], g) - sph_radius[si]
+                if d < best:
+                    best = d
+            for o in range(cyl_c.shape[0]):
+                d = cylinder_distance(ps, cyl_c[o], cyl_r[o], cyl_rad[o], cyl_hh[o], g) - sph_radius[si]
+                if d < best:
+                    best = d
+        out[b] = best

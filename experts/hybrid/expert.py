@@ -1,0 +1,289 @@
+"""The Hybrid expert: SE(3) AIT* for the floating gripper → geometric fabric rollout from the start
+configuration → collision-aware spline smoothing to 50 steps → full verification.
+
+Stages (timings per stage are returned by :meth:`HybridExpert.solve_pair_with_timings`):
+
+1. **plan**: :func:`experts.hybrid.se3_planner.plan_se3` from FK(start config) to the target pose,
+   gripper-only collision (:class:`experts.hybrid.gripper.GripperChecker`, keeping
+   `planner_margin_m`; without margin when an end pose is closer than that), interpolated to
+   `planner.waypoints` poses.
+2. **rollout**: :class:`experts.hybrid.fabric.FabricController` follows the poses from the start
+   configuration and settles on the target (the last pose is the requested target itself).
+3. **smoothing**: `smoothing_points` configurations of the dense rollout (evenly in joint-space arc
+   length) go to :func:`experts.smoothing.smooth_path`, collision-checked along the continuous
+   spline with the fabric's sphere model, retimed under the velocity/acceleration limits to 50 steps.
+4. **verify**: :func:`experts.verify.verify` (mesh ensemble, self collision, limits, the final pose
+   against the *requested* target within 1 cm / 15°, volumes, jerk).
+
+`solve_pair` plans once and uses the SE(3) path forward and reversed (the floating-gripper problem is
+symmetric); each direction has its own rollout, smoothing and verification. As in the Global expert,
+`plan_time_s` is the planner's wall time (the same for both outcomes of a pair) and `total_time_s` is
+each outcome's share: half of the shared work (scene setup, planning) plus its own stages.
+
+Hard limit: every solve runs under `time_limit_s`. The planner's termination condition never passes
+the deadline, the rollout is bounded in steps (and takes milliseconds), and every later stage checks
+the deadline before it starts; past it the outcome is `timeout`. A C++ call that never returns cannot
+be interrupted in-process: datagen's task-level watchdog covers that.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from experts import result as rc
+from experts.hybrid.config import FabricConfig, HybridExpertConfig, SE3PlannerConfig
+from experts.hybrid.fabric import COLLISION, DIVERGED, FabricController, FabricResult, robot_clearance
+from experts.hybrid.gripper import GripperChecker
+from experts.hybrid.se3_planner import plan_se3
+from experts.metrics import trajectory_metrics
+from experts.result import ExpertOutcome
+from experts.smoothing import smooth_path
+from experts.verify import target_pose_for, verify, within_limits
+from robot.kinematics import eef_pose
+
+__all__ = ["FabricConfig", "HybridExpert", "HybridExpertConfig", "SE3PlannerConfig", "StageTimings"]
+
+
+@dataclass
+class StageTimings:
+    """Wall time per stage [s] of one solve (plan shared by both directions of a pair)."""
+
+    setup: float = 0.0
+    plan: float = 0.0
+    rollout: list[float] = field(default_factory=list)
+    smoothing: list[float] = field(default_factory=list)
+    verify: list[float] = field(default_factory=list)
+    fabric_steps: list[int] = field(default_factory=list)
+    fabric_status: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {
+            "setup_s": self.setup,
+            "plan_s": self.plan,
+            "rollout_s": list(self.rollout),
+            "smoothing_s": list(self.smoothing),
+            "verify_s": list(self.verify),
+            "fabric_steps": list(self.fabric_steps),
+            "fabric_status": list(self.fabric_status),
+        }
+
+
+def _problem(pair, direction: str):
+    """pair.direction(d) (architecture doc) or pair.problem(d)."""
+    for name in ("direction", "problem"):
+        fn = getattr(pair, name, None)
+        if callable(fn):
+            return fn(direction)
+    raise TypeError(f"{type(pair).__name__} has neither direction() nor problem()")
+
+
+class _Scene:
+    """Everything built once per obstacle set: gripper checker, fabric, mesh ensemble (lazily)."""
+
+    def __init__(self, obstacles, config: HybridExpertConfig):
+        self.obstacles = obstacles
+        self.gripper = GripperChecker(obstacles, margin=config.planner_margin_m)
+        self.gripper_exact = GripperChecker(obstacles, margin=0.0)
+        self.fabric = FabricController(obstacles, config.fabric)
+        self._ensemble = None
+
+    @property
+    def ensemble(self):
+        if self._ensemble is None:
+            from robot.collision.ensemble import CollisionEnsemble
+
+            self._ensemble = CollisionEnsemble(self.obstacles)
+        return self._ensemble
+
+    def is_valid(self, q: np.ndarray) -> np.ndarray:
+        """Within the real limits and free by the fabric's spheres, bool (B,)."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        ok = within_limits(q)
+        if ok.any():
+            ok[ok] = robot_clearance(self.fabric, q[ok]) > 0.0
+        return ok
+
+
+def _knots(path: np.ndarray, n: int) -> np.ndarray:
+    """n configurations of a dense path (T, 7), evenly in joint-space arc length, ends kept exactly."""
+    if path.shape[0] <= n:
+        return path
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return path[[0, -1]]
+    idx = np.searchsorted(s, np.linspace(0.0, s[-1], n))
+    idx = np.unique(np.clip(idx, 0, path.shape[0] - 1))
+    idx[0], idx[-1] = 0, path.shape[0] - 1
+    return path[np.unique(idx)]
+
+
+class HybridExpert:
+    """The Hybrid expert (registered as ``hybrid``).
+
+    Args:
+        config: :class:`HybridExpertConfig` (defaults when None).
+    """
+
+    name = "hybrid"
+
+    def __init__(self, config: HybridExpertConfig | None = None) -> None:
+        self.config = config if config is not None else HybridExpertConfig()
+
+    # -- stages ----------------------------------------------------------------------------------
+    def plan(self, scene: _Scene, start_pose: np.ndarray, goal_pose: np.ndarray, deadline: float):
+        """SE(3) waypoints (N, 4, 4) or None, the planner's wall time [s], and whether it hit the deadline."""
+        t0 = time.perf_counter()
+        budget = min(self.config.planner.budget_s, deadline - t0)
+        if budget <= 0:
+            return None, 0.0, True
+        ends = np.stack([start_pose, goal_pose])
+        checker = scene.gripper
+        if np.any(checker.gripper_collision(ends)):
+            if np.any(scene.gripper_exact.gripper_collision(ends)):
+                return None, time.perf_counter() - t0, False
+            checker = scene.gripper_exact
+        waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=budget)
+        elapsed = time.perf_counter() - t0
+        return waypoints, elapsed, waypoints is None and time.perf_counter() >= deadline
+
+    def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings):
+        """Rollout, smoothing and verification of one direction."""
+        c = self.config
+        t0 = time.perf_counter()
+
+        def fail(codes, traj=None, metrics=None):
+            return ExpertOutcome.failure(
+                direction, codes, plan_time_s=plan_s, total_time_s=shared_s + time.perf_counter() - t0,
+                trajectory=traj, metrics=metrics,
+            )
+
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT)
+        t = time.perf_counter()
+        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints)
+        timings.rollout.append(time.perf_counter() - t)
+        timings.fabric_steps.append(roll.steps)
+        timings.fabric_status.append(roll.status_name)
+        if roll.status == COLLISION:
+            return fail(rc.ENV_COLLISION)
+        if roll.status == DIVERGED:
+            return fail(rc.NO_PLAN)
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT)
+        t = time.perf_counter()
+        smoothed = smooth_path(_knots(roll.path, c.smoothing_points), is_valid=scene.is_valid, config=c.smoothing)
+        timings.smoothing.append(time.perf_counter() - t)
+        traj = smoothed.trajectory
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT, traj)
+        t = time.perf_counter()
+        codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble))
+        if not smoothed.valid and rc.ENV_COLLISION not in codes:
+            codes.append(rc.ENV_COLLISION)
+        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+        timings.verify.append(time.perf_counter() - t)
+        if time.perf_counter() >= deadline:
+            return fail(rc.TIMEOUT, traj, metrics)
+        if codes:
+            return fail(codes, traj, metrics)
+        return ExpertOutcome(direction, True, (), traj, plan_s, shared_s + time.perf_counter() - t0, metrics)
+
+    @staticmethod
+    def _start_code(problem, scene: _Scene) -> str | None:
+        start = np.asarray(problem.start_config, dtype=np.float64)
+        if start.shape != (7,) or not np.all(np.isfinite(start)) or not scene.is_valid(start[None])[0]:
+            return rc.START_INVALID
+        return None
+
+    @staticmethod
+    def _goal_pose(problem) -> np.ndarray:
+        return target_pose_for(problem, np.asarray(problem.start_config, dtype=np.float64))
+
+    # -- public API ------------------------------------------------------------------------------
+    def solve(self, problem, rng: np.random.Generator | None = None, direction: str = "forward") -> ExpertOutcome:
+        """Solve one planning problem (one direction).
+
+        Args:
+            problem: a PlanningProblem (start_config (7,), goal Candidate with the target pose, obstacles).
+            rng: unused (OMPL draws from its process-global RNG; the fabric is deterministic); kept
+                for the expert interface.
+            direction: the direction recorded in the outcome.
+        """
+        t0 = time.perf_counter()
+        deadline = t0 + self.config.time_limit_s
+        timings = StageTimings()
+        scene = _Scene(problem.obstacles, self.config)
+        timings.setup = time.perf_counter() - t0
+        code = self._start_code(problem, scene)
+        if code is not None:
+            return ExpertOutcome.failure(direction, code, total_time_s=time.perf_counter() - t0)
+        start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline)
+        timings.plan = plan_s
+        if waypoints is None:
+            code = rc.TIMEOUT if hit else rc.NO_PLAN
+            return ExpertOutcome.failure(direction, code, plan_time_s=plan_s, total_time_s=time.perf_counter() - t0)
+        return self._follow(direction, problem, scene, waypoints, plan_s, time.perf_counter() - t0, deadline, timings)
+
+    def solve_pair(self, pair, rng: np.random.Generator | None = None) -> tuple[ExpertOutcome, ExpertOutcome]:
+        """Forward and backward outcomes of a ProblemPair (one SE(3) plan, see the module docstring)."""
+        forward, backward, _ = self.solve_pair_with_timings(pair, rng)
+        return forward, backward
+
+    def solve_pair_with_timings(self, pair, rng: np.random.Generator | None = None):
+        """:meth:`solve_pair` plus the :class:`StageTimings` of the solve."""
+        t0 = time.perf_counter()
+        deadline = t0 + self.config.time_limit_s
+        timings = StageTimings()
+        fwd, bwd = _problem(pair, "forward"), _problem(pair, "backward")
+        scene = _Scene(fwd.obstacles, self.config)
+        timings.setup = time.perf_counter() - t0
+        codes = (self._start_code(fwd, scene), self._start_code(bwd, scene))
+        if codes[0] is not None or codes[1] is not None:
+            # forward's start is backward's goal: an invalid one is goal_invalid for the other direction
+            f_code = codes[0] or rc.GOAL_INVALID
+            b_code = codes[1] or rc.GOAL_INVALID
+            half = (time.perf_counter() - t0) / 2
+            return (
+                ExpertOutcome.failure("forward", f_code, total_time_s=half),
+                ExpertOutcome.failure("backward", b_code, total_time_s=half),
+                timings,
+            )
+        start_pose = eef_pose(np.asarray(fwd.start_config, dtype=np.float64))
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(fwd), deadline)
+        timings.plan = plan_s
+        if waypoints is None:
+            code = rc.TIMEOUT if hit else rc.NO_PLAN
+            half = (time.perf_counter() - t0) / 2
+            return (
+                ExpertOutcome.failure("forward", code, plan_time_s=plan_s, total_time_s=half),
+                ExpertOutcome.failure("backward", code, plan_time_s=plan_s, total_time_s=half),
+                timings,
+            )
+        if self.config.reuse_plan_backward:
+            back_waypoints = waypoints[::-1].copy()
+            back_waypoints[-1] = self._goal_pose(bwd)
+        else:
+            back_waypoints = None
+        shared = (time.perf_counter() - t0) / 2
+        out_f = self._follow("forward", fwd, scene, waypoints, plan_s, shared, deadline, timings)
+        if back_waypoints is None:
+            t1 = time.perf_counter()
+            start_pose = eef_pose(np.asarray(bwd.start_config, dtype=np.float64))
+            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd), deadline)
+            timings.plan += plan_b
+            if back_waypoints is None:
+                code = rc.TIMEOUT if hit else rc.NO_PLAN
+                out_b = ExpertOutcome.failure(
+                    "backward", code, plan_time_s=plan_b, total_time_s=shared + time.perf_counter() - t1
+                )
+                return out_f, out_b, timings
+            shared_b = shared + time.perf_counter() - t1
+        else:
+            shared_b = shared
+        out_b = self._follow("backward", bwd, scene, back_waypoints, plan_s, shared_b, deadline, timings)
+        return out_f, out_b, timings

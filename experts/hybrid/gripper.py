@@ -1,0 +1,98 @@
+"""Batched collision check of the floating gripper (hand + fingers) for the SE(3) planner.
+
+The gripper's collision spheres (the committed sphere model's `panda_hand`, `panda_leftfinger`,
+`panda_rightfinger` spheres, fingers at FINGER_WIDTH) are expressed once in the `right_gripper`
+frame; a batch of poses `T_gripper_in_base` (B, 4, 4) is checked against every packed obstacle in
+one compiled call.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+from experts.hybrid.leaves import box_distance, cylinder_distance
+from experts.hybrid.obstacles import pack_obstacles
+from robot.constants import NEUTRAL_CONFIG, data_path
+from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
+from robot.transforms import invert
+
+GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
+@lru_cache(maxsize=4)
+def gripper_spheres(name: str = "panda_spheres.json") -> tuple[np.ndarray, np.ndarray]:
+    """Centres (G, 3) in the `right_gripper` frame [m] and radii (G,) [m] of the gripper spheres."""
+    import json
+
+    with open(data_path(name)) as fh:
+        spheres = [s for s in json.load(fh)["spheres"] if s["link"] in GRIPPER_LINKS]
+    frames = fk(np.asarray(NEUTRAL_CONFIG))
+    t_base_in_gripper = invert(frames[EEF_INDEX])
+    centers = np.empty((len(spheres), 3))
+    for i, s in enumerate(spheres):
+        t_link_in_gripper = t_base_in_gripper @ frames[LINK_NAMES.index(s["link"])]
+        centers[i] = t_link_in_gripper[:3, :3] @ np.asarray(s["center"]) + t_link_in_gripper[:3, 3]
+    radii = np.array([s["radius"] for s in spheres], dtype=np.float64)
+    centers.flags.writeable = False
+    radii.flags.writeable = False
+    return centers, radii
+
+
+class GripperChecker:
+    """Collision of the floating gripper against one scene's obstacles.
+
+    Args:
+        obstacles: anything with the contract's obstacle arrays.
+        margin: extra clearance required [m] (a pose closer than this counts as a collision).
+    """
+
+    def __init__(self, obstacles, margin: float = 0.0):
+        self.obstacles = pack_obstacles(obstacles)
+        self.centers, self.radii = gripper_spheres()
+        self.margin = float(margin)
+
+    def clearance(self, poses: np.ndarray) -> np.ndarray:
+        """Smallest sphere-obstacle distance (signed distance − radius) [m] per pose (B,)."""
+        poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4))
+        ob = self.obstacles
+        out = np.empty(poses.shape[0])
+        _clearance(
+            poses, self.centers, self.radii,
+            ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
+            out,
+        )
+        return out
+
+    def gripper_collision(self, poses: np.ndarray) -> np.ndarray:
+        """True where the gripper at `T_gripper_in_base` (B, 4, 4) touches an obstacle, bool (B,)."""
+        return self.clearance(poses) < self.margin
+
+
+@njit(cache=True)
+def _clearance(poses, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh, out):  # pragma: no cover
+    n_box = box_c.shape[0]
+    n_cyl = cyl_c.shape[0]
+    p = np.empty(3)
+    g = np.empty(3)
+    for b in range(poses.shape[0]):
+        best = 1e9
+        for s in range(centers.shape[0]):
+            for a in range(3):
+                p[a] = (
+                    poses[b, a, 0] * centers[s, 0]
+                    + poses[b, a, 1] * centers[s, 1]
+                    + poses[b, a, 2] * centers[s, 2]
+                    + poses[b, a, 3]
+                )
+            for o in range(n_box):
+                d = box_distance(p, box_c[o], box_r[o], box_h[o], g) - radii[s]
+                if d < best:
+                    best = d
+            for o in range(n_cyl):
+                d = cylinder_distance(p, cyl_c[o], cyl_r[o], cyl_rad[o], cyl_hh[o], g) - radii[s]
+                if d < best:
+                    best = d
+        out[b] = best

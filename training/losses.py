@@ -53,13 +53,13 @@ class LossWeights:
 
 def normalize(q: torch.Tensor) -> torch.Tensor:
     """Joint positions [rad] (..., 7) -> [-1, 1] over the real joint limits."""
-    lim = torch.as_tensor(REAL_JOINT_LIMITS, dtype=q.dtype, device=q.device)
+    lim = torch.tensor(np.array(REAL_JOINT_LIMITS), dtype=q.dtype, device=q.device)
     return 2.0 * (q - lim[:, 0]) / (lim[:, 1] - lim[:, 0]) - 1.0
 
 
 def unnormalize(x: torch.Tensor) -> torch.Tensor:
     """[-1, 1] (..., 7) -> joint positions [rad] over the real joint limits."""
-    lim = torch.as_tensor(REAL_JOINT_LIMITS, dtype=x.dtype, device=x.device)
+    lim = torch.tensor(np.array(REAL_JOINT_LIMITS), dtype=x.dtype, device=x.device)
     return (x + 1.0) * 0.5 * (lim[:, 1] - lim[:, 0]) + lim[:, 0]
 
 

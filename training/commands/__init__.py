@@ -1,0 +1,3 @@
+"""Command modules of training/ (``mpigen train``)."""
+
+__all__ = ["train"]

@@ -1,0 +1,316 @@
+"""Training loop of the MπNets policy: DataLoader over :class:`TrajectoryStream`, Adam, AMP and DDP
+on GPUs, step-numbered checkpoints with exact resume, per-step CSV metrics and a PNG of the curves.
+
+The step: ``prediction = clamp(configuration + model(point_cloud, configuration), -1, 1)``, then
+:func:`training.losses.policy_losses` (point matching + weighted collision hinge). Under DDP
+(``torch.distributed`` initialised by the caller, e.g. ``torchrun``) every rank streams its own
+blocks (``drop_last`` keeps ranks in lockstep); rank 0 writes the metrics and checkpoints.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+
+import torch
+
+from training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from training.losses import LossWeights, RobotPoints, policy_losses
+from training.model import MotionPolicyNetwork, policy_config
+from training.stream import TrajectoryStream
+
+__all__ = ["TrainConfig", "Trainer", "train", "plot_metrics", "METRIC_FIELDS"]
+
+METRIC_FIELDS = ("step", "epoch", "loss", "point_match", "collision", "lr", "step_time_s", "samples_per_s", "wall_s")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run needs (the CLI maps its flags one-to-one onto these)."""
+
+    # dataset root (path or fsspec URL) and its training split
+    dataset: str
+    split: str = "train"
+    # output folder: metrics.csv, loss.png, checkpoints/, config.json
+    out: str = "runs/mpinets"
+    # optimiser steps to reach (a resumed run continues up to this number)
+    steps: int = 1000
+    # samples per step and rank
+    batch_size: int = 32
+    # Adam learning rate (paper: 4e-4)
+    lr: float = 4e-4
+    # registered policy size: "mpinets" (the paper's, 19 M parameters) or "tiny"
+    model: str = "mpinets"
+    # "auto" (cuda when available), "cpu", "cuda" or "cuda:N"
+    device: str = "auto"
+    # mixed precision (bfloat16 autocast) on CUDA; ignored on CPU
+    amp: bool = False
+    # DataLoader worker processes (0: build samples in the training process)
+    workers: int = 0
+    # seed of the stream (shuffle, noise, points) and of the weight initialisation
+    seed: int = 0
+    # joint noise σ of the inputs [rad]
+    noise_std: float = 0.015
+    # shuffle-window length of the stream [samples]
+    shuffle_window: int = 1 << 16
+    # loss weights and collision margin
+    loss: LossWeights = field(default_factory=LossWeights)
+    # robot points used by the losses
+    loss_points: int = 1024
+    # checkpoint every N steps (and at the end); 0: only at the end
+    checkpoint_every: int = 500
+    # continue from the latest checkpoint in `out`
+    resume: bool = False
+
+    def __post_init__(self):
+        policy_config(self.model)  # validates the name
+        for name in ("steps", "batch_size", "loss_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.workers < 0 or self.checkpoint_every < 0:
+            raise ValueError(f"workers and checkpoint_every must be >= 0, got {self.workers}, {self.checkpoint_every}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
+            raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        return d
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} requested but torch sees no CUDA device")
+    return dev
+
+
+def _is_dist() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+class Trainer:
+    """Holds the model, optimiser, stream and loader of one run. ``run()`` trains to ``steps``."""
+
+    def __init__(self, config: TrainConfig):
+        self.config = config
+        self.device = _resolve_device(config.device)
+        self.rank = torch.distributed.get_rank() if _is_dist() else 0
+        self.world_size = torch.distributed.get_world_size() if _is_dist() else 1
+        torch.manual_seed(config.seed)
+        self.model = MotionPolicyNetwork(policy_config(config.model)).to(self.device)
+        self.net = self.model
+        if self.world_size > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.robot_points = RobotPoints.from_sampler(config.loss_points).to(self.device)
+        self.amp = bool(config.amp and self.device.type == "cuda")
+        self.stream = TrajectoryStream(
+            config.dataset,
+            config.split,
+            batch_size=config.batch_size,
+            noise_std=config.noise_std,
+            shuffle_window=config.shuffle_window,
+            seed=config.seed,
+            drop_last=self.world_size > 1,
+        )
+        if self.stream.num_samples == 0:
+            raise ValueError(f"{config.dataset} has no committed {config.split!r} trajectories to train on")
+        self.step = 0
+        self.epoch = 0
+        self.samples_seen = 0  # this rank, since the epoch (or the resumed state) started
+        self.history: list[dict] = []
+
+    # ------------------------------------------------------------------ persistence
+    def save(self) -> str:
+        meta = {
+            "stream": self.stream.state_dict(samples_seen=self.samples_seen),
+            "config": self.config.to_json(),
+            "world_size": self.world_size,
+        }
+        states = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()}
+        return save_checkpoint(self.config.out, self.step, states, meta)
+
+    def restore(self) -> bool:
+        """Load the latest checkpoint of ``out``; False when there is none."""
+        if latest_checkpoint(self.config.out) is None:
+            return False
+        step, states, meta = load_checkpoint(self.config.out)
+        self.model.load_state_dict(states["model"])
+        self.optimizer.load_state_dict(states["optimizer"])
+        self.stream.load_state_dict(meta["stream"])
+        self.step = step
+        self.epoch = self.stream.epoch
+        self.samples_seen = 0
+        self.history = _read_metrics(os.path.join(self.config.out, "metrics.csv"), upto=step)
+        return True
+
+    # ------------------------------------------------------------------ loop
+    def _loader(self):
+        return torch.utils.data.DataLoader(
+            self.stream,
+            batch_size=self.config.batch_size,
+            num_workers=self.config.workers,
+            pin_memory=self.device.type == "cuda",
+            persistent_workers=False,
+        )
+
+    def train_step(self, batch: dict) -> dict[str, float]:
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        self.net.train()
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+            out = self.net(batch["point_cloud"], batch["configuration"])
+        prediction = torch.clamp(batch["configuration"] + out.float(), -1.0, 1.0)
+        losses = policy_losses(prediction, batch, self.robot_points, self.config.loss)
+        self.optimizer.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        self.optimizer.step()
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    def run(self, progress=None) -> dict:
+        """Train until ``config.steps``; returns a summary dict."""
+        cfg = self.config
+        if self.rank == 0:
+            os.makedirs(cfg.out, exist_ok=True)
+            with open(os.path.join(cfg.out, "config.json"), "w") as f:
+                json.dump(cfg.to_json(), f, indent=1)
+        metrics_path = os.path.join(cfg.out, "metrics.csv")
+        writer = _MetricsWriter(metrics_path, self.history) if self.rank == 0 else None
+        t_start = time.perf_counter()
+        wall0 = self.history[-1]["wall_s"] if self.history else 0.0
+        start_step = self.step
+        while self.step < cfg.steps:
+            self.stream.set_epoch(self.epoch)
+            t_last = time.perf_counter()
+            got_any = False
+            for batch in self._loader():
+                got_any = True
+                losses = self.train_step(batch)
+                n = int(batch["configuration"].shape[0])
+                self.samples_seen += n
+                self.step += 1
+                now = time.perf_counter()
+                row = {
+                    "step": self.step,
+                    "epoch": self.epoch,
+                    **losses,
+                    "lr": self.optimizer.param_groups[0]["lr"],
+                    "step_time_s": now - t_last,
+                    "samples_per_s": n * self.world_size / max(now - t_last, 1e-9),
+                    "wall_s": wall0 + now - t_start,
+                }
+                t_last = now
+                self.history.append(row)
+                if writer:
+                    writer.write(row)
+                if progress is not None:
+                    progress(row)
+                if not math.isfinite(losses["loss"]):
+                    raise FloatingPointError(f"loss became {losses['loss']} at step {self.step}")
+                if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
+                    self._checkpoint()
+                if self.step >= cfg.steps:
+                    break
+            if self.step >= cfg.steps:
+                break
+            if not got_any and self.stream.offset == 0:
+                raise RuntimeError("Internal error: an epoch yielded no batch")
+            self.epoch += 1
+            self.samples_seen = 0
+        self._checkpoint()
+        if writer:
+            writer.close()
+        elapsed = time.perf_counter() - t_start
+        done = self.step - start_step
+        return {
+            "steps": self.step,
+            "epoch": self.epoch,
+            "final_loss": self.history[-1]["loss"] if self.history else float("nan"),
+            "elapsed_s": elapsed,
+            "samples_per_s": done * cfg.batch_size * self.world_size / max(elapsed, 1e-9),
+            "out": cfg.out,
+        }
+
+    def _checkpoint(self) -> None:
+        if self.rank == 0:
+            self.save()
+            plot_metrics(self.history, os.path.join(self.config.out, "loss.png"))
+        if _is_dist():
+            torch.distributed.barrier()
+
+
+class _MetricsWriter:
+    def __init__(self, path: str, history: list[dict]):
+        self.f = open(path, "w", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=METRIC_FIELDS)
+        self.w.writeheader()
+        for row in history:
+            self.w.writerow({k: row[k] for k in METRIC_FIELDS})
+        self.f.flush()
+
+    def write(self, row: dict) -> None:
+        self.w.writerow({k: row[k] for k in METRIC_FIELDS})
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def _read_metrics(path: str, upto: int) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        rows = [{k: (int(v) if k in ("step", "epoch") else float(v)) for k, v in r.items()} for r in csv.DictReader(f)]
+    return [r for r in rows if r["step"] <= upto]
+
+
+def plot_metrics(history: list[dict], path: str) -> None:
+    """PNG of the loss terms per step (log scale), raw and smoothed."""
+    if not history:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    steps = np.array([r["step"] for r in history])
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
+    for key, color in (("loss", "k"), ("point_match", "tab:blue"), ("collision", "tab:red")):
+        y = np.array([r[key] for r in history], dtype=float)
+        y = np.where(y > 0, y, np.nan)
+        ax.plot(steps, y, color=color, alpha=0.25, lw=0.8)
+        k = max(1, len(y) // 50)
+        if k > 1:
+            kernel = np.ones(k) / k
+            smooth = np.convolve(np.nan_to_num(y, nan=np.nanmin(y) if np.isfinite(np.nanmin(y)) else 0), kernel, "valid")
+            ax.plot(steps[k - 1 :], smooth, color=color, lw=1.6, label=f"{key} (mean of {k})")
+        else:
+            ax.plot(steps, y, color=color, lw=1.6, label=key)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_title("MπNets training loss")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train(config: TrainConfig, progress=None) -> dict:
+    """Build a :class:`Trainer` (resuming when asked and possible) and run it."""
+    trainer = Trainer(config)
+    if config.resume:
+        trainer.restore()
+    return trainer.run(progress=progress)

@@ -1,0 +1,73 @@
+"""Turning task results (per scene) into one shard's ShardData, deterministically.
+
+Row order inside a shard: scenes by index; within a scene, pairs by index, experts in job order,
+directions forward then backward. Trajectory rows follow the same order. So the shard's bytes
+depend only on the task results, not on when or where the tasks ran.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from schemas.arrays import OBSTACLE_ARRAYS
+from schemas.index import rows_to_table
+from schemas.shard import ShardData
+
+from datagen.plan import ShardPlan
+
+
+def _pad(a: np.ndarray, n: int, quat: bool) -> np.ndarray:
+    out = np.zeros((n, *a.shape[1:]), dtype=np.float32)
+    if quat:
+        out[:, 0] = 1.0
+    out[: len(a)] = a
+    return out
+
+
+def assemble_shard(plan: ShardPlan, results: Mapping[int, dict]) -> ShardData:
+    """The ShardData of `plan` from the per-scene results of datagen.tasks.solve_scenes."""
+    scenes = [results[i] for i in plan.scene_indices if results[i]["ok"]]
+    failed = [[int(results[i]["scene_index"]), results[i].get("reason", "")]
+              for i in plan.scene_indices if not results[i]["ok"]]
+    c = max([1] + [int(s["num_cuboids"]) for s in scenes])
+    y = max([1] + [int(s["num_cylinders"]) for s in scenes])
+    arrays: dict[str, list] = {name: [] for name in OBSTACLE_ARRAYS}
+    for s in scenes:
+        obs = s["obstacles"]
+        for name in OBSTACLE_ARRAYS:
+            n = c if name.startswith("cuboid") else y
+            arrays[name].append(_pad(np.asarray(obs[name])[:n], n, name.endswith("quats")))
+    out = {name: (np.stack(v) if v else np.zeros((0, c if name.startswith("cuboid") else y,
+                                                    *((3,) if name.endswith("centers") or name == "cuboid_dims"
+                                                      else (4,) if name.endswith("quats") else ())), np.float32))
+           for name, v in arrays.items()}
+    out["scene_id"] = np.array([s["scene_id"] for s in scenes], dtype=np.int64)
+    out["scene_index"] = np.array([s["scene_index"] for s in scenes], dtype=np.int64)
+    out["num_cuboids"] = np.array([s["num_cuboids"] for s in scenes], dtype=np.int32)
+    out["num_cylinders"] = np.array([s["num_cylinders"] for s in scenes], dtype=np.int32)
+    rows, trajs, targets, pids, scene_rows = [], [], [], [], []
+    for scene_row, s in enumerate(scenes):
+        for r in s["rows"]:
+            r = dict(r)
+            k = r.pop("traj", None)
+            r.update(split=plan.split, shard=plan.shard_id, scene_row=scene_row, row=-1)
+            if r["accepted"]:
+                r["row"] = len(trajs)
+                trajs.append(s["trajectories"][k])
+                targets.append(s["target_poses"][k])
+                pids.append(r["problem_id"])
+                scene_rows.append(scene_row)
+            rows.append(r)
+    out["trajectories"] = np.stack(trajs).astype(np.float32) if trajs else np.zeros((0, 50, 7), np.float32)
+    out["target_pose"] = np.stack(targets).astype(np.float32) if targets else np.zeros((0, 7), np.float32)
+    out["problem_id"] = np.array(pids, dtype=np.int64)
+    out["scene_row"] = np.array(scene_rows, dtype=np.int32)
+    info = {
+        "scene_indices": [int(i) for i in plan.scene_indices],
+        "failed_scenes": failed,
+        "timeouts": int(sum(results[i].get("timeouts", 0) for i in plan.scene_indices)),
+        "crashes": int(sum(results[i].get("crashes", 0) for i in plan.scene_indices)),
+    }
+    return ShardData(shard_id=plan.shard_id, split=plan.split, arrays=out, index=rows_to_table(rows), info=info)

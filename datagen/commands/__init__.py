@@ -1,0 +1,3 @@
+"""CLI commands of datagen: generate, stats, validate (each: add_arguments(parser), run(args) -> int)."""
+
+__all__ = ["generate", "stats", "validate"]

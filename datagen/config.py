@@ -1,0 +1,377 @@
+"""The job config: YAML -> a typed, validated, frozen dataclass (JobConfig).
+
+Every field has a default; the defaults are a small job, not the paper's 3.27 M (see configs/).
+A malformed config raises JobConfigError naming the field as a dotted path, e.g.
+`split.train: must be a number in [0, 1], got 'x'`.
+
+The job's *content* fields (everything that decides which problems exist and what they contain)
+are recorded in the dataset manifest (`JobConfig.to_dict(content_only=True)`); a `--resume` must
+match them. Runtime fields (`ray.*`, `output`) may differ between a run and its resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from datagen.exceptions import JobConfigError
+
+EXPERT_CHOICES = ("global", "hybrid", "both")
+SCENE_ORDERS = ("mix", "round_robin")
+DEFAULT_OUTPUT = "data/demo"
+
+
+def _fail(path: str, message: str) -> JobConfigError:
+    return JobConfigError(f"job config field {path}: {message}")
+
+
+def _int(path: str, v: Any, lo: int | None = None, allow_none: bool = False) -> int | None:
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _fail(path, f"must be an integer{' or null' if allow_none else ''}, got {v!r}")
+    if lo is not None and v < lo:
+        raise _fail(path, f"must be >= {lo}, got {v!r}")
+    return int(v)
+
+
+def _float(path: str, v: Any, lo: float | None = None, hi: float | None = None, strict_lo: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _fail(path, f"must be a finite number, got {v!r}")
+    if lo is not None and (v < lo or (strict_lo and v == lo)):
+        raise _fail(path, f"must be {'>' if strict_lo else '>='} {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise _fail(path, f"must be <= {hi}, got {v!r}")
+    return float(v)
+
+
+def _mapping(path: str, v: Any) -> dict:
+    if v is None:
+        return {}
+    if not isinstance(v, Mapping):
+        raise _fail(path, f"must be a mapping, got {type(v).__name__} {v!r}")
+    return dict(v)
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Scene-level split fractions (each scene, with all its problems, lands in one split)."""
+
+    # share of scenes in train / val / test; they sum to 1
+    train: float = 0.9
+    val: float = 0.05
+    test: float = 0.05
+
+    def __post_init__(self):
+        for name in ("train", "val", "test"):
+            object.__setattr__(self, name, _float(f"split.{name}", getattr(self, name), 0.0, 1.0))
+        total = self.train + self.val + self.test
+        if abs(total - 1.0) > 1e-6:
+            raise _fail("split", f"train + val + test must be 1, got {total!r}")
+
+
+@dataclass(frozen=True)
+class SceneJobConfig:
+    """What scenes and pairs a job draws (scenes/)."""
+
+    # share per "scene_type/problem_type" (None: the paper's mix, scenes.config.ProblemMix())
+    mix: Mapping[str, float] | None = None
+    # "mix": each scene's type is drawn from `mix` by its rng; "round_robin": scene i takes the
+    # (scene type, problem type) entry i mod len(mix entries) with a positive share (demo, tests)
+    order: str = "mix"
+    # candidates per start/target set (the paper: 7 -> 49 pairs a scene)
+    candidates_per_set: int = 7
+    # keep at most this many pairs a scene (None: all)
+    max_pairs: int | None = None
+    # per scene type: overrides of its scenes.config SceneConfig (key "ranges": "reference" | "paper")
+    types: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    # overrides of scenes.config.CandidateConfig
+    candidates: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.mix is not None:
+            mix = _mapping("scenes.mix", self.mix)
+            for k, v in mix.items():
+                _float(f"scenes.mix.{k}", v, 0.0, 1.0)
+            object.__setattr__(self, "mix", mix)
+        if self.order not in SCENE_ORDERS:
+            raise _fail("scenes.order", f"must be one of {', '.join(SCENE_ORDERS)}, got {self.order!r}")
+        _int("scenes.candidates_per_set", self.candidates_per_set, 1)
+        _int("scenes.max_pairs", self.max_pairs, 1, allow_none=True)
+        object.__setattr__(self, "types", {k: _mapping(f"scenes.types.{k}", v)
+                                           for k, v in _mapping("scenes.types", self.types).items()})
+        object.__setattr__(self, "candidates", _mapping("scenes.candidates", self.candidates))
+        # validate against the real scenes/ dataclasses (imports no planner)
+        self.problem_mix()
+        self.scene_configs()
+        self.candidate_config()
+
+    def problem_mix(self):
+        from scenes.config import ProblemMix
+
+        try:
+            return ProblemMix() if self.mix is None else ProblemMix(dict(self.mix))
+        except (ValueError, TypeError) as exc:
+            raise _fail("scenes.mix", str(exc)) from None
+
+    def mix_entries(self) -> list[tuple[str, str]]:
+        """(scene_type, problem_type) entries with a positive share, in mix order."""
+        return [(st, pt) for st, pt, s in self.problem_mix().weights if s > 0]
+
+    def scene_configs(self) -> dict:
+        from scenes.config import config_from_dict
+
+        out = {}
+        for name, values in self.types.items():
+            try:
+                out[name] = config_from_dict(name, dict(values))
+            except (ValueError, TypeError) as exc:
+                raise _fail(f"scenes.types.{name}", str(exc)) from None
+        return out
+
+    def candidate_config(self):
+        from scenes.config import CandidateConfig
+
+        return build_dataclass(CandidateConfig, self.candidates, "scenes.candidates")
+
+
+@dataclass(frozen=True)
+class RayConfig:
+    """How the job runs on Ray (runtime only: not part of the dataset's identity)."""
+
+    # most tasks in flight at once (None: 2 x the cluster's CPUs)
+    max_in_flight: int | None = None
+    # scenes per Ray task
+    scenes_per_task: int = 1
+    # retries of a task whose worker died (ray max_retries)
+    max_retries: int = 3
+    # start the Ray dashboard with an in-process cluster (bound to 127.0.0.1)
+    include_dashboard: bool = True
+    # CPUs of an in-process cluster (None: all)
+    num_cpus: int | None = None
+    # CPUs one task reserves
+    cpus_per_task: float = 1.0
+
+    def __post_init__(self):
+        _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True)
+        _int("ray.scenes_per_task", self.scenes_per_task, 1)
+        _int("ray.max_retries", self.max_retries, 0)
+        _int("ray.num_cpus", self.num_cpus, 1, allow_none=True)
+        _float("ray.cpus_per_task", self.cpus_per_task, 0.0, strict_lo=True)
+        if not isinstance(self.include_dashboard, bool):
+            raise _fail("ray.include_dashboard", f"must be true or false, got {self.include_dashboard!r}")
+
+
+@dataclass(frozen=True)
+class JobConfig:
+    """A generation job. See configs/*.yaml and docs/cluster.md.
+
+    Attributes (YAML keys):
+        num_problems: target number of attempted problems; the job plans
+            ceil(num_problems / problems_per_scene) scenes (problems_per_scene = pairs a scene x 2
+            directions x experts; a scene may yield fewer pairs). Ignored when num_scenes is set.
+        num_scenes: number of scenes (overrides num_problems).
+        experts: "global", "hybrid" or "both".
+        seed: the job seed; every scene's rng is SeedSequence([seed, scene_index]).
+        output: dataset directory or fsspec URL.
+        scenes_per_shard: scenes per shard (shards hold one split each).
+        problem_timeout_s: hard wall-clock limit per problem [s]; the two directions of a pair are
+            solved together and get 2x; a cut problem is recorded as `timeout`.
+        scene_timeout_s: hard limit for building one scene and its candidates [s].
+        expert_configs: per expert name, overrides of its config dataclass (nested mappings for
+            nested dataclasses), e.g. {"global": {"planner_budget_s": 2.0}}.
+        scenes: SceneJobConfig. split: SplitConfig. ray: RayConfig.
+        debug_hang_problem_ids: TEST ONLY. Problems with these ids run a planner that never
+            returns (a blocking C call), to test the hard timeout. Must stay empty in real jobs.
+    """
+
+    num_problems: int | None = 32
+    num_scenes: int | None = None
+    experts: str = "both"
+    seed: int = 0
+    output: str = DEFAULT_OUTPUT
+    scenes_per_shard: int = 16
+    problem_timeout_s: float = 60.0
+    scene_timeout_s: float = 300.0
+    expert_configs: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    scenes: SceneJobConfig = field(default_factory=SceneJobConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
+    debug_hang_problem_ids: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        _int("num_problems", self.num_problems, 1, allow_none=True)
+        _int("num_scenes", self.num_scenes, 1, allow_none=True)
+        if self.num_problems is None and self.num_scenes is None:
+            raise _fail("num_problems", "set num_problems or num_scenes")
+        if self.experts not in EXPERT_CHOICES:
+            raise _fail("experts", f"must be one of {', '.join(EXPERT_CHOICES)}, got {self.experts!r}")
+        _int("seed", self.seed, 0)
+        if not isinstance(self.output, str) or not self.output:
+            raise _fail("output", f"must be a non-empty path or URL, got {self.output!r}")
+        _int("scenes_per_shard", self.scenes_per_shard, 1)
+        _float("problem_timeout_s", self.problem_timeout_s, 0.0, strict_lo=True)
+        _float("scene_timeout_s", self.scene_timeout_s, 0.0, strict_lo=True)
+        for name, typ in (("scenes", SceneJobConfig), ("split", SplitConfig), ("ray", RayConfig)):
+            if not isinstance(getattr(self, name), typ):
+                raise _fail(name, f"must be a mapping, got {getattr(self, name)!r}")
+        ecs = _mapping("expert_configs", self.expert_configs)
+        for name in ecs:
+            if name not in ("global", "hybrid"):
+                raise _fail(f"expert_configs.{name}", "unknown expert; valid: global, hybrid")
+            ecs[name] = _mapping(f"expert_configs.{name}", ecs[name])
+        object.__setattr__(self, "expert_configs", ecs)
+        for name in self.expert_names:
+            self.expert_config(name)  # validate now, in the driver (imports no planner)
+        ids = self.debug_hang_problem_ids
+        if not isinstance(ids, (list, tuple)) or any(isinstance(i, bool) or not isinstance(i, int) for i in ids):
+            raise _fail("debug_hang_problem_ids", f"must be a list of integer problem ids, got {ids!r}")
+        object.__setattr__(self, "debug_hang_problem_ids", tuple(int(i) for i in ids))
+
+    @property
+    def expert_names(self) -> tuple[str, ...]:
+        return ("global", "hybrid") if self.experts == "both" else (self.experts,)
+
+    @property
+    def pairs_per_scene(self) -> int:
+        """Pairs a scene yields at most."""
+        from scenes.generate import _set_size  # noqa: PLC2701 - the set-size rule lives there
+
+        n = _set_size(self.scenes.candidates_per_set, self.scenes.max_pairs)
+        return min(n * n, self.scenes.max_pairs or n * n)
+
+    @property
+    def problems_per_scene(self) -> int:
+        return self.pairs_per_scene * 2 * len(self.expert_names)
+
+    @property
+    def total_scenes(self) -> int:
+        if self.num_scenes is not None:
+            return self.num_scenes
+        return max(1, math.ceil(self.num_problems / self.problems_per_scene))
+
+    def expert_config(self, name: str):
+        """The expert's config dataclass with this job's overrides."""
+        from experts.registry import config_class
+
+        return build_dataclass(config_class(name), self.expert_configs.get(name, {}), f"expert_configs.{name}")
+
+    def to_dict(self, content_only: bool = False) -> dict:
+        """Plain JSON values (YAML keys). content_only drops runtime fields (ray, output)."""
+        d = {
+            "num_problems": self.num_problems, "num_scenes": self.num_scenes, "experts": self.experts,
+            "seed": self.seed, "output": self.output, "scenes_per_shard": self.scenes_per_shard,
+            "problem_timeout_s": self.problem_timeout_s, "scene_timeout_s": self.scene_timeout_s,
+            "expert_configs": _jsonable(self.expert_configs), "scenes": _jsonable(dataclasses.asdict(self.scenes)),
+            "split": dataclasses.asdict(self.split), "ray": dataclasses.asdict(self.ray),
+            "debug_hang_problem_ids": list(self.debug_hang_problem_ids),
+        }
+        if content_only:
+            for k in ("ray", "output"):
+                d.pop(k)
+            d["total_scenes"] = self.total_scenes
+        return d
+
+    def replace(self, **changes) -> JobConfig:
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping | None) -> JobConfig:
+        """From parsed YAML/JSON (unknown keys raise, naming them)."""
+        values = _mapping("(top level)", values)
+        values.pop("total_scenes", None)  # written by to_dict(content_only=True)
+        nested = {"scenes": SceneJobConfig, "split": SplitConfig, "ray": RayConfig}
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            if f.name in values:
+                v = values.pop(f.name)
+                kwargs[f.name] = build_dataclass(nested[f.name], v, f.name) if f.name in nested else v
+        if values:
+            raise _fail(sorted(values)[0], f"unknown key; valid keys: {', '.join(f.name for f in dataclasses.fields(cls))}")
+        return cls(**kwargs)
+
+
+def _jsonable(v):
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def build_dataclass(cls: type, values: Any, path: str):
+    """An instance of dataclass `cls` from a mapping, recursing into nested dataclass fields;
+    lists become tuples. Errors name the dotted field path.
+
+    Raises:
+        JobConfigError: not a mapping, an unknown key, or the dataclass rejected a value.
+    """
+    values = _mapping(path, values)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise _fail(f"{path}.{unknown[0]}", f"unknown key; valid keys: {', '.join(sorted(fields))}")
+    defaults = None
+    kwargs = {}
+    for name, v in values.items():
+        f = fields[name]
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        if dataclasses.is_dataclass(default) and isinstance(v, Mapping):
+            kwargs[name] = build_dataclass(type(default), v, f"{path}.{name}")
+        elif isinstance(v, list):
+            kwargs[name] = tuple(v)
+        else:
+            kwargs[name] = v
+    try:
+        return cls(**kwargs) if defaults is None else dataclasses.replace(defaults, **kwargs)
+    except JobConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        raise _fail(path, msg) from None
+
+
+def load_job_config(path: str | None, overrides: Mapping[str, Any] | None = None) -> JobConfig:
+    """Read a YAML job config (None: all defaults) and apply top-level `overrides` (CLI flags).
+
+    Raises:
+        JobConfigError: unreadable file, bad YAML, or an invalid field.
+    """
+    import yaml
+
+    values: dict = {}
+    if path is not None:
+        try:
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except OSError as exc:
+            raise JobConfigError(f"cannot read job config {path}: {exc.strerror}") from None
+        try:
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" (line {mark.line + 1})" if mark is not None else ""
+            raise JobConfigError(f"job config {path} is not valid YAML{where}") from None
+        if loaded is not None and not isinstance(loaded, Mapping):
+            raise JobConfigError(f"job config {path} must be a YAML mapping, got {type(loaded).__name__}")
+        values = dict(loaded or {})
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            values[k] = v
+    return JobConfig.from_mapping(values)
+
+
+def demo_config() -> JobConfig:
+    """The demo job of `mpigen generate` with no arguments (configs/demo.yaml holds the same):
+    8 scenes, one per (scene type, problem type) of the paper's mix, one pair each, both experts,
+    both directions -> 32 problems, written to data/demo."""
+    return JobConfig(
+        num_problems=None, num_scenes=8, experts="both", seed=0, output=DEFAULT_OUTPUT, scenes_per_shard=4,
+        problem_timeout_s=60.0,
+        scenes=SceneJobConfig(order="round_robin", candidates_per_set=1, max_pairs=1),
+        split=SplitConfig(train=0.5, val=0.25, test=0.25),
+    )

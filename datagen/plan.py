@@ -1,0 +1,84 @@
+"""The pure core of a job: which scenes exist, their split, their shard, and every rng seed.
+
+Everything here is a function of integers (job seed, scene index) and the config, so any shard can
+be regenerated alone, a resumed job redoes exactly the missing shards, and two runs of the same
+config and seed agree row by row.
+
+- split(scene)   = the first split whose cumulative fraction exceeds u(scene), with
+                   u = BLAKE2b("mpigen-split-v1", scene_id) / 2**64 (uniform in [0, 1));
+- shard(scene)   = `<split>-<k>` where k = (rank of the scene among the job's scenes of its split,
+                   in scene-index order) // scenes_per_shard;
+- expert rng     = SeedSequence([job_seed, scene_index, pair_index, EXPERT_CODES[expert]]);
+- scene rng      = SeedSequence([job_seed, scene_index]) (scenes.generate.scene_rng).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.ids import scene_id
+from schemas.index import SPLITS
+from schemas.layout import shard_id
+
+#: Stable integer per expert for rng derivation.
+EXPERT_CODES = {"global": 1, "hybrid": 2}
+
+
+def split_uniform(job_seed: int, scene_index: int) -> float:
+    """u in [0, 1) from the scene id (stable on every machine)."""
+    h = hashlib.blake2b(f"mpigen-split-v1\x1f{scene_id(job_seed, scene_index)}".encode(), digest_size=8)
+    return int.from_bytes(h.digest(), "little") / 2.0**64
+
+
+def scene_split(job_seed: int, scene_index: int, fractions: Sequence[float]) -> str:
+    """train | val | test for one scene, by `fractions` (train, val, test) summing to 1."""
+    u = split_uniform(job_seed, scene_index)
+    cum = 0.0
+    for name, frac in zip(SPLITS, fractions):
+        cum += frac
+        if u < cum:
+            return name
+    return next(n for n, f in zip(reversed(SPLITS), reversed(list(fractions))) if f > 0)
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    """One shard of the job: its id, split and scene indices (ascending)."""
+
+    shard_id: str
+    split: str
+    scene_indices: tuple[int, ...]
+
+
+def plan_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scenes_per_shard: int) -> list[ShardPlan]:
+    """Every shard of a job, in a stable order (by first scene index)."""
+    by_split: dict[str, list[int]] = {s: [] for s in SPLITS}
+    for i in range(int(num_scenes)):
+        by_split[scene_split(job_seed, i, fractions)].append(i)
+    plans = []
+    for split, indices in by_split.items():
+        for k in range(0, len(indices), scenes_per_shard):
+            plans.append(ShardPlan(shard_id(split, k // scenes_per_shard), split,
+                                   tuple(indices[k:k + scenes_per_shard])))
+    return sorted(plans, key=lambda p: p.scene_indices[0])
+
+
+def expert_rng(job_seed: int, scene_index: int, pair_index: int, expert: str) -> np.random.Generator:
+    """The rng one expert uses on one pair."""
+    return np.random.default_rng(np.random.SeedSequence(
+        [int(job_seed), int(scene_index), int(pair_index), EXPERT_CODES[expert]]))
+
+
+def scene_mix_entry(entries: Sequence[tuple[str, str]], scene_index: int) -> tuple[str, str]:
+    """(scene_type, problem_type) of a scene under the round_robin order."""
+    return entries[int(scene_index) % len(entries)]
+
+
+def job_plan(config) -> list[ShardPlan]:
+    """The shards of a datagen.config.JobConfig."""
+    s = config.split
+    return plan_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard)

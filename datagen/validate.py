@@ -1,0 +1,201 @@
+"""`mpigen validate`: is a dataset what its manifest says, and are its trajectories still valid?
+
+Checks, each reported as a Finding naming the file / chunk / shard / row:
+ 1. schema version and manifest (open_dataset raises SchemaVersionError / DatasetNotFoundError);
+ 2. per committed shard: every listed file present with its checksum, no unlisted file
+    (schemas.integrity.check_files); every array present with the format's dtype and shape and
+    decodable chunk by chunk (check_arrays);
+ 3. index vs shard rows: row counts, split and shard columns, accepted rows <-> trajectory rows,
+    problem_id and scene_row arrays, problem_id unique across the dataset, each scene in one split,
+    index.parquet (when current) equal to the per-shard rows;
+ 4. re-verification of a random sample of accepted trajectories with the full collision ensemble
+    (experts.verify.verify on a problem rebuilt from the stored arrays: obstacles, start = first
+    step, target pose). The stored data has no support volumes, so `wrong_volume` is not re-checked.
+Uncommitted leftovers in shards/ are reported as notes, not failures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow.compute as pc
+
+from schemas.arrays import OBSTACLE_ARRAYS
+from schemas.index import check_values, conform
+from schemas.integrity import Finding, check_arrays, check_files
+from schemas.layout import INDEX_PATH, SHARDS_DIR
+from schemas.reader import Dataset, open_dataset
+
+
+@dataclass
+class ValidationReport:
+    """Findings (failures) and notes of one validation."""
+
+    path: str
+    schema_version: int
+    shards: int = 0
+    problems: int = 0
+    trajectories: int = 0
+    reverified: int = 0
+    findings: list[Finding] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.findings
+
+    def to_dict(self) -> dict:
+        return {"path": self.path, "schema_version": self.schema_version, "ok": self.ok, "shards": self.shards,
+                "problems": self.problems, "trajectories": self.trajectories, "reverified": self.reverified,
+                "findings": [str(f) for f in self.findings], "notes": self.notes}
+
+
+def _check_rows(ds: Dataset, report: ValidationReport) -> dict:
+    """Index vs shard rows; returns {shard_id: table} of readable shard rows."""
+    tables = {}
+    all_ids: list[np.ndarray] = []
+    id_shards: list[np.ndarray] = []
+    shard_names: list[str] = []
+    scene_split: dict[int, str] = {}
+    for e in ds.shards():
+        where = e.index_path
+        try:
+            t = conform(ds.location.read_parquet(e.index_path))
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is a finding
+            report.findings.append(Finding(where, f"unreadable index rows: {type(exc).__name__}: {exc}"))
+            continue
+        tables[e.id] = t
+        for p in check_values(t):
+            report.findings.append(Finding(where, p))
+        if t.num_rows != e.num_problems:
+            report.findings.append(Finding(where, f"{t.num_rows} rows, manifest says {e.num_problems}"))
+        if t.num_rows and pc.any(pc.not_equal(t["shard"], e.id)).as_py():
+            report.findings.append(Finding(where, f"column shard is not {e.id!r} in every row"))
+        if t.num_rows and pc.any(pc.not_equal(t["split"], e.split)).as_py():
+            report.findings.append(Finding(where, f"column split is not {e.split!r} in every row"))
+        acc = np.asarray(t["accepted"].to_numpy(zero_copy_only=False), bool)
+        rows = t["row"].to_numpy()
+        if int(acc.sum()) != e.num_trajectories:
+            report.findings.append(Finding(where, f"{int(acc.sum())} accepted rows, shard has {e.num_trajectories} trajectories"))
+        if sorted(rows[acc].tolist()) != list(range(int(acc.sum()))) or np.any(rows[~acc] != -1):
+            report.findings.append(Finding(where, "column row is not 0..n-1 over accepted rows and -1 elsewhere"))
+        pids = t["problem_id"].to_numpy()
+        all_ids.append(pids)
+        id_shards.append(np.full(len(pids), len(id_shards)))
+        shard_names.append(e.id)
+        for sid in np.unique(t["scene_id"].to_numpy()):
+            s = scene_split.setdefault(int(sid), e.split)
+            if s != e.split:
+                report.findings.append(Finding(where, f"scene {int(sid)} is in splits {s} and {e.split}"))
+        try:
+            shard = ds.open_shard(e)
+            arr_pids = shard.read("problem_id")
+            arr_scene_rows = shard.read("scene_row")
+            if len(arr_pids) == len(rows[acc]) and not np.array_equal(arr_pids[rows[acc]], pids[acc]):
+                report.findings.append(Finding(f"{e.path}/problem_id", "does not match the index rows"))
+            if len(arr_scene_rows) == len(rows[acc]) and not np.array_equal(
+                    arr_scene_rows[rows[acc]], t["scene_row"].to_numpy()[acc]):
+                report.findings.append(Finding(f"{e.path}/scene_row", "does not match the index rows"))
+        except Exception as exc:  # noqa: BLE001
+            report.findings.append(Finding(e.path, f"cannot compare arrays with index: {type(exc).__name__}: {exc}"))
+    ids = np.concatenate(all_ids) if all_ids else np.zeros(0, np.int64)
+    owners = np.concatenate(id_shards) if id_shards else np.zeros(0, np.int64)
+    uniq, first, counts = np.unique(ids, return_index=True, return_counts=True)
+    for pid in uniq[counts > 1][:20]:
+        where = sorted({shard_names[o] for o in owners[ids == pid]})
+        report.findings.append(Finding(f"{SHARDS_DIR}/{where[0]}.parquet",
+                                       f"problem_id {int(pid)} appears more than once (shards {', '.join(where)})"))
+    if ds._index_is_current():  # noqa: SLF001 - same package family; reader decides currency
+        try:
+            whole = ds.location.read_parquet(INDEX_PATH, columns=["problem_id", "shard"])
+            expect = sum(t.num_rows for t in tables.values())
+            if whole.num_rows != expect or not np.array_equal(np.unique(whole["problem_id"].to_numpy()), uniq):
+                report.findings.append(Finding(INDEX_PATH, f"{whole.num_rows} rows do not match the shards' {expect}"))
+        except Exception as exc:  # noqa: BLE001
+            report.findings.append(Finding(INDEX_PATH, f"unreadable: {type(exc).__name__}: {exc}"))
+    elif ds.location.exists(INDEX_PATH):
+        report.notes.append(f"{INDEX_PATH} does not list the committed shards (job running or killed); "
+                            f"per-shard rows were used")
+    return tables
+
+
+def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, seed: int) -> None:
+    from robot.primitives import Obstacles
+    from robot.transforms import pose7_to_matrix
+    from scenes.problem import Candidate, PlanningProblem
+
+    from datagen.config import JobConfig
+    from experts.verify import verify
+
+    candidates = []
+    for sid, t in sorted(tables.items()):
+        acc = t.filter(t["accepted"])
+        for r in zip(acc["row"].to_pylist(), acc["expert"].to_pylist(), acc["problem_id"].to_pylist(),
+                     acc["scene_type"].to_pylist(), acc["problem_type"].to_pylist()):
+            candidates.append((sid, *r))
+    if not candidates:
+        return
+    rng = np.random.default_rng(seed)
+    picks = rng.choice(len(candidates), size=min(sample, len(candidates)), replace=False)
+    try:
+        job = JobConfig.from_mapping({k: v for k, v in ds.job.items() if k != "total_scenes"})
+    except Exception:  # noqa: BLE001 - a foreign job config: verify with defaults
+        job = None
+    for k in sorted(picks.tolist()):
+        sid, row, expert, pid, stype, ptype = candidates[k]
+        shard = ds.open_shard(sid)
+        traj = shard.trajectory(row).astype(np.float64)
+        target = shard.array("target_pose")[row].astype(np.float64)
+        scene_row = int(shard.array("scene_row")[row])
+        scene = shard.scene(scene_row)
+        obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
+        goal = Candidate(config=traj[-1], pose=pose7_to_matrix(target))
+        problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=obstacles, scene_type=stype,
+                                  problem_type=ptype, name=f"{sid}/row{row}")
+        vcfg = None
+        if job is not None:
+            try:
+                vcfg = job.expert_config(expert).verify
+            except Exception:  # noqa: BLE001
+                vcfg = None
+        codes = [c for c in verify(traj, problem, config=vcfg) if c != "wrong_volume"]
+        report.reverified += 1
+        if codes:
+            report.findings.append(Finding(f"{shard.entry.path} row {row}",
+                                           f"problem {pid} ({expert}) fails re-verification: {', '.join(codes)}"))
+
+
+def validate_dataset(path: str, *, sample: int = 8, seed: int = 0, reverify: bool = True) -> ValidationReport:
+    """Run every check; see the module docstring.
+
+    Raises:
+        DatasetNotFoundError, SchemaVersionError: not a readable mpigen dataset.
+    """
+    ds = open_dataset(path)
+    report = ValidationReport(path=str(path), schema_version=ds.schema_version)
+    entries = ds.shards()
+    report.shards = len(entries)
+    report.problems = sum(e.num_problems for e in entries)
+    report.trajectories = sum(e.num_trajectories for e in entries)
+    for e in entries:
+        report.findings.extend(check_files(ds.location, e))
+        report.findings.extend(check_arrays(ds.location, e))
+    listed = {n for e in entries for n in (e.path.split("/")[-1], e.index_path.split("/")[-1])}
+    for name in ds.location.listdir(SHARDS_DIR):
+        if name not in listed:
+            report.notes.append(f"{SHARDS_DIR}/{name} is not committed (leftover of an interrupted job; "
+                                f"the next `generate --resume` deletes it)")
+    tables = _check_rows(ds, report)
+    if reverify and sample > 0:
+        _reverify(ds, tables, report, sample, seed)
+    return report
+
+
+def format_report(report: ValidationReport) -> str:
+    lines = [f"{report.path}: schema v{report.schema_version}, {report.shards} shards, {report.problems} problems, "
+             f"{report.trajectories} trajectories; re-verified {report.reverified}"]
+    lines += [f"note: {n}" for n in report.notes]
+    lines += [f"FAIL {f}" for f in report.findings]
+    lines.append("OK" if report.ok else f"INVALID: {len(report.findings)} problem(s)")
+    return "\n".join(lines)

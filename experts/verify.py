@@ -6,9 +6,10 @@
   between them (the polyline is sampled at ≤ 3° per joint). The mesh checkers of
   :class:`robot.collision.ensemble.CollisionEnsemble` decide in ``mode="any"`` (strict: a collision
   if any mesh checker reports one). The sphere checker only *screens*: a configuration whose sphere
-  clearance exceeds ``screen_margin_m`` is taken as free without the mesh check. This is sound only
-  when the sphere model covers the link meshes to within that margin; ``screen_margin_m=None``
-  disables screening.
+  clearance exceeds ``screen_margin_m`` (default 0) is taken as free without the mesh check. This is
+  sound because the fitted sphere model contains the convex hull of each link's collision mesh
+  (robot.collision.spheres): sphere-free implies mesh-free. ``screen_margin_m=None`` disables
+  screening (every configuration goes to the meshes).
 - ``self_collision``: the ensemble's self-collision check at the same configurations.
 - ``joint_limit``: any waypoint outside REAL_JOINT_LIMITS by more than 1e-5 rad (the polyline between
   in-limit waypoints stays in the box).
@@ -42,7 +43,7 @@ class VerifyConfig:
     # largest joint step [rad] between configurations checked for collision (3°)
     collision_resolution_rad: float = float(np.radians(3.0))
     # sphere clearance [m] above which a configuration is free without the mesh check; None: no screening
-    screen_margin_m: float | None = None
+    screen_margin_m: float | None = 0.0
     position_tolerance_m: float = 0.01
     orientation_tolerance_deg: float = 15.0
     jerk_threshold_rad: float = 0.15
@@ -107,7 +108,7 @@ def collision_codes(
     *,
     ensemble=None,
     spheres=None,
-    screen_margin_m: float | None = None,
+    screen_margin_m: float | None = 0.0,
 ) -> tuple[str, ...]:
     """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble."""
     if ensemble is None:
@@ -121,8 +122,11 @@ def collision_codes(
             from robot.collision.spheres import SphereChecker
 
             spheres = SphereChecker(obstacles)
-        clearance = np.asarray(spheres.min_distance(configs))
-        to_check = configs[~(clearance > screen_margin_m)]
+        if screen_margin_m == 0.0:
+            flagged = np.asarray(spheres.env_collision(configs), dtype=bool)
+        else:
+            flagged = ~(np.asarray(spheres.min_distance(configs)) > screen_margin_m)
+        to_check = configs[flagged]
     if to_check.shape[0] and np.any(ensemble.env_collision(to_check, mode="any")):
         codes.append(rc.ENV_COLLISION)
     if np.any(ensemble.self_collision(configs)):

@@ -168,7 +168,7 @@ class GlobalExpert:
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
-        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble())
+        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble(), spheres=scene.checker)
         metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)

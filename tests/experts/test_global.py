@@ -1,0 +1,175 @@
+"""The Global expert on small hand-built scenes: accepted trajectories verify; each failure code."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experts import result as rc
+from experts.global_expert.config import GlobalExpertConfig
+from experts.problem_file import parse_problems
+from experts.registry import get_expert, with_budget
+from experts.verify import verify, within_limits
+from robot.collision.spheres import GRIPPER_LINKS, SphereChecker
+from robot.constants import ACCELERATION_LIMITS, NEUTRAL_CONFIG, VELOCITY_LIMITS
+from robot.kinematics import eef_pose
+from robot.primitives import Cuboid, Obstacles
+from scenes.problem import Candidate, PlanningProblem, ProblemPair
+
+Q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
+TABLE = Cuboid(center=[0.6, 0.0, -0.03], dims=[1.0, 1.6, 0.04])
+CONFIG = GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=5.0)
+
+
+def _q(j0: float) -> np.ndarray:
+    q = Q0.copy()
+    q[0] = j0
+    return q
+
+
+def _candidate(q):
+    return Candidate(config=q, pose=eef_pose(q[None])[0], kind="neutral")
+
+
+def _wall_pair() -> ProblemPair:
+    hand = eef_pose(Q0[None])[0, :3, 3]
+    wall = Cuboid(center=[hand[0] + 0.05, 0.0, 0.25], dims=[0.3, 0.04, 0.5])  # between the two hands
+    obstacles = Obstacles.from_primitives([TABLE, wall])
+    return ProblemPair(0, 0, 0, "tabletop", "neutral", obstacles, _candidate(_q(-0.8)), _candidate(_q(0.8)))
+
+
+def _check_accepted(outcome, problem):
+    assert outcome.accepted and outcome.error_codes == ()
+    traj = outcome.trajectory
+    assert traj.shape == (50, 7)
+    np.testing.assert_allclose(traj[0], problem.start_config, atol=1e-12)
+    np.testing.assert_allclose(traj[-1], problem.goal_configs[0], atol=1e-12)
+    assert np.all(within_limits(traj))
+    assert verify(traj, problem) == ()  # independent re-verification (fresh ensemble)
+    assert outcome.metrics["final_position_error_m"] < 1e-6
+    assert outcome.plan_time_s > 0 and outcome.total_time_s > 0
+
+
+def test_solve_pair_forward_and_backward_verified():
+    pair = _wall_pair()
+    expert = get_expert("global", CONFIG)
+    fwd, bwd = expert.solve_pair(pair, np.random.default_rng(0))
+    assert (fwd.direction, bwd.direction) == ("forward", "backward")
+    _check_accepted(fwd, pair.problem("forward"))
+    _check_accepted(bwd, pair.problem("backward"))
+    # the wall forces a detour: the straight joint-space line is not what came out
+    straight = np.linspace(pair.start.config, pair.goal.config, 50)
+    assert np.abs(fwd.trajectory - straight).max() > 0.05
+    # both directions come from one plan, smoothed separately
+    assert fwd.plan_time_s == bwd.plan_time_s
+
+
+def test_solve_single_problem_and_timing_fields():
+    problem = _wall_pair().problem("forward")
+    out = get_expert("global", CONFIG).solve(problem, np.random.default_rng(1))
+    _check_accepted(out, problem)
+    assert out.total_time_s >= out.plan_time_s
+
+
+def test_pose_goal_uses_ik():
+    hand = eef_pose(Q0[None])[0]
+    problem = parse_problems(
+        {"problems": [{"name": "pose", "cuboids": [{"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}],
+                       "start": _q(-0.8).tolist(),
+                       "goal": {"pose": {"position": (hand[:3, 3] + [0.05, 0.1, 0.0]).tolist(),
+                                         "quat": [0.0, 1.0, 0.0, 0.0]}}}]}
+    )[0]
+    assert problem.goal_configs.shape == (0, 7)
+    out = get_expert("global", CONFIG).solve(problem, np.random.default_rng(2))
+    assert out.accepted, out.error_codes
+    assert out.metrics["final_position_error_m"] < 1e-4 and out.metrics["final_rotation_error_deg"] < 0.1
+
+
+def test_unreachable_pose_is_no_ik():
+    problem = parse_problems(
+        {"problems": [{"name": "far", "start": Q0.tolist(),
+                       "goal": {"pose": {"position": [2.0, 0.0, 0.5], "quat": [0, 1, 0, 0]}}}]}
+    )[0]
+    out = get_expert("global", CONFIG).solve(problem, np.random.default_rng(0))
+    assert out.error_codes == (rc.NO_IK,) and out.trajectory is None
+
+
+def _mold(q: np.ndarray, voxel: float = 0.014, band=(0.014, 0.03), pad: float = 0.03) -> list[Cuboid]:
+    """Small cubes hugging the gripper at q: the hand can move only ~1 cm, so q is a trapped goal."""
+    spheres = SphereChecker(Obstacles())
+    c, r = spheres.sphere_centers(q[None])[0], spheres.radii
+    grip = spheres.model.indices(GRIPPER_LINKS)
+    lo = (c[grip] - r[grip, None]).min(0) - pad
+    hi = (c[grip] + r[grip, None]).max(0) + pad
+    grid = np.stack(np.meshgrid(*[np.arange(lo[i], hi[i], voxel) for i in range(3)], indexing="ij"), -1).reshape(-1, 3)
+    d = (np.linalg.norm(grid[:, None] - c[None], axis=-1) - r[None]).min(axis=1)
+    return [Cuboid(center=p, dims=[voxel] * 3) for p in grid[(d >= band[0]) & (d <= band[1])]]
+
+
+def test_blocked_goal_is_no_plan():
+    goal = Q0
+    start = _q(Q0[0] - 1.5)
+    obstacles = Obstacles.from_primitives(_mold(goal))
+    problem = PlanningProblem(start_config=start, goal=_candidate(goal), obstacles=obstacles)
+    cfg = with_budget(CONFIG, 0.5)
+    out = get_expert("global", cfg).solve(problem, np.random.default_rng(0))
+    assert out.error_codes == (rc.NO_PLAN,)
+    assert out.plan_time_s >= 0.45
+
+
+def test_start_and_goal_invalid():
+    pair = _wall_pair()
+    bad = pair.start.config.copy()
+    bad[3] = -0.01  # outside joint 4's limits
+    # a start in the wall: the hand of the neutral config sits inside a box
+    hand = eef_pose(Q0[None])[0, :3, 3]
+    box = Cuboid(center=hand, dims=[0.1, 0.1, 0.1])
+    obstacles = Obstacles.from_primitives([TABLE, box])
+    expert = get_expert("global", CONFIG)
+    p1 = PlanningProblem(start_config=Q0, goal=_candidate(_q(0.8)), obstacles=obstacles)
+    assert expert.solve(p1, np.random.default_rng(0)).error_codes == (rc.START_INVALID,)
+    p2 = PlanningProblem(start_config=_q(0.8), goal=_candidate(Q0), obstacles=obstacles)
+    assert expert.solve(p2, np.random.default_rng(0)).error_codes == (rc.GOAL_INVALID,)
+    p3 = PlanningProblem(start_config=bad, goal=_candidate(_q(0.8)), obstacles=Obstacles.from_primitives([TABLE]))
+    assert expert.solve(p3, np.random.default_rng(0)).error_codes == (rc.START_INVALID,)
+    fwd, bwd = expert.solve_pair(ProblemPair(0, 0, 1, "tabletop", "neutral", obstacles, _candidate(_q(0.8)), _candidate(Q0)), np.random.default_rng(0))
+    assert fwd.error_codes == (rc.GOAL_INVALID,) and bwd.error_codes == (rc.START_INVALID,)
+
+
+def test_hard_time_limit_records_timeout():
+    pair = _wall_pair()
+    cfg = GlobalExpertConfig(planner_budget_s=0.3, time_limit_s=0.3)
+    fwd, bwd = get_expert("global", cfg).solve_pair(pair, np.random.default_rng(0))
+    # either the planner hit the deadline or post-processing started past it: never silently late
+    for out in (fwd, bwd):
+        assert out.accepted or rc.TIMEOUT in out.error_codes
+        assert out.total_time_s < 0.3 + 2.0
+
+
+def test_velocity_and_acceleration_limits_of_retimed_trajectory():
+    expert = get_expert("global", CONFIG)
+    pair = _wall_pair()
+    problem = pair.problem("forward")
+    raw = np.stack([pair.start.config, pair.goal.config])
+    from experts.smoothing import smooth_path
+
+    scene = expert._scene(problem.obstacles)
+    sm = smooth_path(raw, is_valid=scene.is_valid)
+    if sm.valid:
+        dt = sm.duration_s / 49
+        assert np.all(np.abs(np.diff(sm.trajectory, axis=0)) / dt <= VELOCITY_LIMITS * 1.01)
+        assert np.all(np.abs(np.diff(sm.trajectory, n=2, axis=0)) / dt**2 <= ACCELERATION_LIMITS * 1.05)
+
+
+def test_config_validation():
+    from experts.exceptions import ExpertConfigError, UnknownExpertError
+
+    with pytest.raises(ExpertConfigError, match="planner_budget_s"):
+        GlobalExpertConfig(planner_budget_s=0)
+    with pytest.raises(ExpertConfigError, match="time_limit_s"):
+        GlobalExpertConfig(planner_budget_s=5, time_limit_s=1)
+    with pytest.raises(UnknownExpertError, match="valid experts: global, hybrid"):
+        get_expert("astar")
+    with pytest.raises(ExpertConfigError, match="unknown global expert config field"):
+        get_expert("global", {"budget": 1})
+    assert with_budget(GlobalExpertConfig(), 20.0).time_limit_s >= 20.0

@@ -8,8 +8,9 @@ Target orientations (``right_gripper`` frame; its z axis is the approach directi
   a height low + (high − low)(1 − √U) above the surface;
 - cubby pocket: z = (cos θ, sin θ, 0), x = (0, 0, −1) in the cubby frame, θ ~ U(±π/4), position
   uniform in the pocket (pointing into it);
-- drawer: z = (0, 0, −1), x = (cos θ, sin θ, 0) in the dresser frame, θ ~ U(±π/4), position
-  uniform in the exposed interior shrunk by 5 cm (pointing down into it).
+- drawer: z = (0, 0, −1), x = (sin θ, −cos θ, 0) in the dresser frame (θ from the direction into
+  the dresser; at yaw π/2 this is the reference's base-frame (cos θ, sin θ, 0)), θ ~ U(±π/4),
+  position uniform in the exposed interior shrunk by 5 cm (pointing down into it).
 
 Neutral candidates: NEUTRAL_CONFIG + U(neutral_noise) per joint (symmetric by default; the
 reference's one-sided U(0, 0.25) is a known flaw), clipped to the real limits.
@@ -111,8 +112,11 @@ def _pocket_poses(scene: Scene, region: int | None, n: int, rng: np.random.Gener
 def _drawer_poses(scene: Scene, region: int | None, n: int, rng: np.random.Generator) -> np.ndarray:
     cfg = scene.config
     which = _regions_for(scene, region, n, rng)
+    # θ is measured from the direction into the dresser (−y of the dresser frame): at yaw = π/2,
+    # a dresser facing the robot, this is the reference's base-frame x-axis (cos θ, sin θ, 0), and
+    # the hand's long side (its y axis) runs along the drawer's width.
     theta = rng.uniform(cfg.target_theta[0], cfg.target_theta[1], n)
-    x = np.stack([np.cos(theta), np.sin(theta), np.zeros(n)], axis=1)
+    x = np.stack([np.sin(theta), -np.cos(theta), np.zeros(n)], axis=1)
     z = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (n, 3))
     local = _frames_from_axes(x, z)
     pos = np.empty((n, 3))

@@ -178,7 +178,7 @@ class TabletopConfig(SceneConfig):
     #: The robot's mount table, a box under the base: x, y extents [m] and its top z [m].
     mount_x: Range = (-0.25, 0.25)
     mount_y: Range = (-0.25, 0.25)
-    mount_top_z: float = -0.005
+    mount_top_z: float = -0.065
     #: Number of objects, inclusive integer bounds (the reference: 3–14; the paper: 3–15).
     num_objects: Range = (3, 14)
     p_cylinder: float = 0.3
@@ -350,8 +350,10 @@ class DresserConfig(SceneConfig):
     target_theta: Range = (-_PI / 4, _PI / 4)
     #: Targets lie at least this far [m] inside the open drawer's interior (horizontally).
     target_margin: float = 0.05
-    #: Target height above the drawer's floor [m].
-    target_height: Range = (0.02, 0.08)
+    #: Target depth below the drawer's rim [m] ("at least 5 cm inside"), and the least height
+    #: above its floor [m].
+    target_depth: Range = (0.05, 0.10)
+    target_min_height: float = 0.02
 
     _bounds: ClassVar[Mapping[str, tuple[float | None, float | None]]] = MappingProxyType(
         {
@@ -371,7 +373,8 @@ class DresserConfig(SceneConfig):
             "layout_attempts": (1, None),
             "target_open_fraction": (0.0, 1.0),
             "target_margin": (0.0, None),
-            "target_height": (0.0, None),
+            "target_depth": (0.0, None),
+            "target_min_height": (0.0, None),
         }
     )
     _paper: ClassVar[Mapping[str, Any]] = MappingProxyType({})

@@ -79,13 +79,14 @@ def _drawer_bounds(cfg: DresserConfig, cell, depth: float, opening: float):
 def _exposed_bounds(cfg: DresserConfig, cell, depth: float, opening: float, hidden_to: float | None):
     """Bounds in the dresser frame where targets of this drawer are drawn, or None if empty: the
     interior in front of the dresser (and in front of y = `hidden_to`, the front of an open drawer
-    hanging over it), shrunk by target_margin horizontally, at target_height above the floor and
-    below the rim."""
+    hanging over it), shrunk by target_margin horizontally, target_depth below the rim and at least
+    target_min_height above the floor."""
     (ilo, ihi) = _drawer_bounds(cfg, cell, depth, opening)[1]
     m = cfg.target_margin
     y_from = depth / 2 if hidden_to is None else max(depth / 2, hidden_to)
-    lo = np.array([ilo[0] + m, max(ilo[1], y_from) + m, ilo[2] + cfg.target_height[0]])
-    hi = np.array([ihi[0] - m, ihi[1] - m, min(ihi[2], ilo[2] + cfg.target_height[1])])
+    floor = ilo[2] + cfg.target_min_height
+    lo = np.array([ilo[0] + m, max(ilo[1], y_from) + m, max(floor, ihi[2] - cfg.target_depth[1])])
+    hi = np.array([ihi[0] - m, ihi[1] - m, ihi[2] - cfg.target_depth[0]])
     return (lo, hi) if np.all(hi >= lo) else None
 
 

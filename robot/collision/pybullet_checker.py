@@ -1,13 +1,18 @@
 """Mesh collision checks with pybullet (the URDF's collision meshes, as pybullet's convex hulls).
 
 One DIRECT client per process, created on first use by :func:`shared_client` and reused; the Panda
-is loaded into it once (fixed base at the origin, fingers at FINGER_WIDTH). A checker owns one
-obstacle body (a compound of all its boxes and cylinders) that `set_obstacles` replaces without
-touching the client, so many checkers can live in one process.
+is loaded into it once (fixed base at the origin, fingers at FINGER_WIDTH). A checker owns its
+obstacle bodies (compounds of up to 16 boxes and cylinders each) that `set_obstacles` replaces
+without touching the client, so many checkers can live in one process.
 
-In collision if: pybullet's closest points between the robot's links and an obstacle (or between
-two links not in :data:`SELF_COLLISION_IGNORE`) include a point with distance < 0 (penetration);
-touching at distance exactly 0 is free.
+In collision if: the collision geometry penetrates, i.e. pybullet's closest points between the
+robot's links and an obstacle (or between two links not in :data:`SELF_COLLISION_IGNORE`) include a
+distance below minus the margins pybullet wraps around the meshes. pybullet's URDF loader gives
+every convex mesh a collision margin of :data:`MESH_MARGIN` (1 mm) that its distances include
+(measured: link-link distances are 2 mm below FCL's, link-box distances 1 mm below); boxes and
+cylinders carry their margin inside their extents. Subtracting it makes pybullet answer for the
+true mesh surfaces, as FCL does: env collision if d < −MESH_MARGIN, self collision if
+d < −2·MESH_MARGIN. Touching is free.
 """
 
 from __future__ import annotations
@@ -22,7 +27,14 @@ from robot.constants import FINGER_WIDTH, urdf_path
 from robot.kinematics import as_batch
 from robot.primitives import Obstacles
 
-__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE"]
+__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES"]
+
+#: pybullet keeps at most 16 children in a compound shape (createCollisionShapeArray silently drops
+#: the rest), so the obstacles are split into bodies of at most this many shapes.
+MAX_COMPOUND_SHAPES = 16
+
+#: Collision margin [m] pybullet's URDF loader puts around each convex mesh (its distances include it).
+MESH_MARGIN = 0.001
 
 #: Link pairs not checked for self collision: links joined by a joint (link7-link8-hand counts as
 #: one joint, link8 has no geometry), the gripper's own parts, and link7-hand as in the reference
@@ -103,7 +115,7 @@ class PybulletChecker:
     def __init__(self, obstacles: Obstacles | None = None,
                  self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
         self._c = shared_client()
-        self._body: int | None = None
+        self._bodies: list[int] = []
         self.obstacles = Obstacles()
         names = {v: k for k, v in self._c.link_index.items()}
         links = self._c.collision_links
@@ -150,21 +162,30 @@ class PybulletChecker:
             lengths.append(float(h))
             pos.append(c.tolist())
             orn.append([q[1], q[2], q[3], q[0]])
-        shape = p.createCollisionShapeArray(
-            shapeTypes=types, halfExtents=half, radii=radii, lengths=lengths,
-            collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=self.client,
-        )
-        self._body = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=self.client)
+        for start in range(0, len(types), MAX_COMPOUND_SHAPES):
+            part = slice(start, start + MAX_COMPOUND_SHAPES)
+            shape = p.createCollisionShapeArray(
+                shapeTypes=types[part], halfExtents=half[part], radii=radii[part], lengths=lengths[part],
+                collisionFramePositions=pos[part], collisionFrameOrientations=orn[part], physicsClientId=self.client,
+            )
+            if shape < 0:  # pragma: no cover - pybullet refused the shape
+                raise RuntimeError("Internal error: pybullet could not create the obstacle shapes")
+            self._bodies.append(
+                p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=self.client)
+            )
+        got = sum(len(p.getCollisionShapeData(b, -1, physicsClientId=self.client)) for b in self._bodies)
+        if got != len(types):  # pragma: no cover - guards the compound-size limit
+            raise RuntimeError(f"Internal error: pybullet holds {got} of {len(types)} obstacle shapes")
 
     def _remove_body(self) -> None:
         import pybullet as p
 
-        if self._body is not None:
+        for body in self._bodies:
             try:
-                p.removeBody(self._body, physicsClientId=self.client)
+                p.removeBody(body, physicsClientId=self.client)
             except p.error:  # pragma: no cover - client already gone at interpreter exit
                 pass
-            self._body = None
+        self._bodies = []
 
     def close(self) -> None:
         """Remove this checker's obstacle body from the shared client."""
@@ -185,15 +206,18 @@ class PybulletChecker:
     def _env_one(self) -> bool:
         import pybullet as p
 
-        pts = p.getClosestPoints(self.robot, self._body, 0.0, physicsClientId=self.client)
-        return any(pt[8] < 0 for pt in pts)
+        for body in self._bodies:
+            pts = p.getClosestPoints(self.robot, body, 0.0, physicsClientId=self.client)
+            if any(pt[8] < -MESH_MARGIN for pt in pts):
+                return True
+        return False
 
     def _self_one(self) -> bool:
         import pybullet as p
 
         for a, b in self._self_pairs:
             pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
-            if any(pt[8] < 0 for pt in pts):
+            if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
                 return True
         return False
 
@@ -201,7 +225,7 @@ class PybulletChecker:
         """Robot-obstacle penetration per configuration: q (B, 7) [rad] -> bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
-        if self._body is not None:
+        if bool(self._bodies):
             for i, qi in enumerate(qb):
                 self._set(qi)
                 out[i] = self._env_one()
@@ -222,19 +246,26 @@ class PybulletChecker:
         out = np.zeros(len(qb), dtype=bool)
         for i, qi in enumerate(qb):
             self._set(qi)
-            out[i] = (self._body is not None and self._env_one()) or self._self_one()
+            out[i] = (bool(self._bodies) and self._env_one()) or self._self_one()
         return out[0] if single else out
 
     def min_distance(self, q: np.ndarray, max_distance: float = 1.0) -> np.ndarray:
-        """Smallest robot-obstacle distance [m] (negative = penetration), capped at max_distance."""
+        """Smallest robot-obstacle distance [m] of the meshes (negative = penetration), capped at max_distance.
+
+        pybullet's mesh margin is added back, so this is the distance between the true surfaces.
+        """
         import pybullet as p
 
         qb, single = as_batch(q)
         out = np.full(len(qb), float(max_distance))
-        if self._body is not None:
+        if bool(self._bodies):
             for i, qi in enumerate(qb):
                 self._set(qi)
-                pts = p.getClosestPoints(self.robot, self._body, max_distance, physicsClientId=self.client)
+                pts = [
+                    pt
+                    for body in self._bodies
+                    for pt in p.getClosestPoints(self.robot, body, max_distance, physicsClientId=self.client)
+                ]
                 if pts:
-                    out[i] = min(pt[8] for pt in pts)
+                    out[i] = min(min(pt[8] for pt in pts) + MESH_MARGIN, max_distance)
         return out[0] if single else out

@@ -6,8 +6,9 @@ spheres are free of every obstacle is free for the mesh checkers too (the env ch
 conservative). Frames: sphere centres are stored in link frames and returned in the base frame.
 
 Self collision: sphere pairs on links in :data:`SELF_COLLISION_IGNORE` are never tested (pairs on
-the same link, adjacent links and the rigid gripper, plus the pairs whose fitted spheres overlap at
-every configuration; see docs/collision.md).
+the same link, adjacent links, the rigid gripper, link6 with the gripper as in the reference, and
+link5-link7, whose spheres overlap at the neutral configuration; see docs/collision.md). So the
+sphere self check is fast but not a substitute for the mesh checkers' self check.
 """
 
 from __future__ import annotations
@@ -52,12 +53,8 @@ SELF_COLLISION_IGNORE: frozenset[frozenset[str]] = frozenset(
         ("panda_link6", "panda_hand"),
         ("panda_link6", "panda_leftfinger"),
         ("panda_link6", "panda_rightfinger"),
-        # two joints apart but always touching through the fat spheres at the joints
-        ("panda_link0", "panda_link2"),
-        ("panda_link1", "panda_link3"),
-        ("panda_link2", "panda_link4"),
-        ("panda_link3", "panda_link5"),
-        ("panda_link4", "panda_link6"),
+        # link5 - link7 (across the short link6): their spheres overlap at the neutral config and in
+        # ~60 % of random configurations, the meshes in ~7 %. The mesh checkers do test this pair.
         ("panda_link5", "panda_link7"),
     ]
 )

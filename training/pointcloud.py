@@ -49,90 +49,23 @@ _RECT, _DISC, _SIDE = 0, 1, 2
 
 @lru_cache(maxsize=2)
 def robot_link_pool(n: int = 16384, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Link-local robot surface points and their link indices (into LINK_NAMES).
-
-    Uses :meth:`robot.surface.RobotPointSampler.link_points` when robot.surface is installed,
-    else samples ``n`` points (seeded, area-weighted) from the URDF's visual meshes.
+    """``n`` link-local robot surface points (area-weighted over the visual meshes) and their link
+    indices into LINK_NAMES, from :class:`robot.surface.RobotPointSampler`.
 
     Returns:
-        local (P, 3) float64 [m] in each point's link frame, link (P,) int64. Read-only.
+        local (n, 3) float64 [m] in each point's link frame, link (n,) int64. Read-only.
     """
-    try:
-        from robot.surface import RobotPointSampler
-    except ImportError:
-        local, link = _mesh_link_points(n, seed)
-    else:
-        local, link = RobotPointSampler().link_points()
-    local = np.array(local, dtype=np.float64)
-    link = np.array(link, dtype=np.int64)
-    local.flags.writeable = False
-    link.flags.writeable = False
-    return local, link
+    from robot.surface import RobotPointSampler
+
+    return RobotPointSampler(num_points=n, seed=seed).link_points()
 
 
 @lru_cache(maxsize=2)
 def gripper_pool(n: int = 4096, seed: int = 0) -> np.ndarray:
-    """(n, 3) gripper surface points in the ``right_gripper`` frame [m] (seeded, read-only)."""
-    try:
-        from robot.surface import RobotPointSampler
-    except ImportError:
-        pts = _mesh_gripper_points(n, seed)
-    else:
-        pts = RobotPointSampler().gripper_points(np.eye(4)[None], n, np.random.default_rng(seed))[0]
-    pts = np.array(pts, dtype=np.float64)
-    pts.flags.writeable = False
-    return pts
+    """(n, 3) hand + finger surface points in the ``right_gripper`` frame [m] (read-only)."""
+    from robot.surface import RobotPointSampler
 
-
-_HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
-
-
-def _link_meshes(links: tuple[str, ...] | None = None):
-    """(link index, trimesh in the link frame) of the URDF's visual meshes."""
-    import trimesh
-
-    from robot.urdf import meshes
-
-    out = []
-    for m in meshes("visual"):
-        if m.link not in LINK_NAMES or (links is not None and m.link not in links):
-            continue
-        mesh = trimesh.load(str(m.filename), force="mesh", process=False)
-        mesh.apply_transform(m.origin)
-        out.append((LINK_NAMES.index(m.link), mesh))
-    return out
-
-
-def _sample_meshes(parts, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    areas = np.array([mesh.area for _, mesh in parts])
-    counts = _largest_remainder(areas / areas.sum(), n)
-    rng = np.random.default_rng(seed)
-    pts, links = [], []
-    for (link, mesh), m in zip(parts, counts):
-        tri = mesh.triangles  # (T, 3, 3)
-        face = rng.choice(len(tri), size=m, p=mesh.area_faces / mesh.area_faces.sum())
-        r1, r2 = rng.random((2, m))
-        s1 = np.sqrt(r1)
-        w = np.stack([1 - s1, s1 * (1 - r2), s1 * r2], axis=1)
-        pts.append(np.einsum("mk,mkc->mc", w, tri[face]))
-        links.append(np.full(m, link))
-    return np.concatenate(pts), np.concatenate(links)
-
-
-def _mesh_link_points(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Fallback for robot.surface: n area-weighted points on the visual meshes, link-local."""
-    return _sample_meshes(_link_meshes(), n, seed)
-
-
-def _mesh_gripper_points(n: int, seed: int) -> np.ndarray:
-    """Fallback for robot.surface: n hand + finger points in the right_gripper frame."""
-    from robot.constants import NEUTRAL_CONFIG
-    from robot.transforms import invert
-
-    local, link = _sample_meshes(_link_meshes(_HAND_LINKS), n, seed)
-    frames = fk(NEUTRAL_CONFIG)  # fingers are rigid w.r.t. the hand at the fixed opening
-    to_grip = invert(frames[EEF_INDEX])[None] @ frames[link]  # (n, 4, 4) T_link_in_right_gripper
-    return np.einsum("nij,nj->ni", to_grip[:, :3, :3], local) + to_grip[:, :3, 3]
+    return RobotPointSampler(num_gripper_points=n, seed=seed).gripper_local_points()
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,11 @@ class SE3PlannerConfig:
     simplify: bool = True
 
     def __post_init__(self) -> None:
+        for name in ("xyz_low", "xyz_high"):
+            try:
+                object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+            except (TypeError, ValueError):
+                raise ExpertConfigError(f"SE3PlannerConfig.{name} must be 3 numbers, got {getattr(self, name)!r}") from None
         _positive(
             "SE3PlannerConfig",
             budget_s=self.budget_s,
@@ -124,6 +129,8 @@ class FabricConfig:
         posture_ramp_power: its weight is (progress along the waypoints)^power, 1 while settling.
         settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
+        max_duration_s: cap on the simulated time of one rollout [s] (the reference's per-waypoint
+            timeouts alone allow 300 × 0.5 s).
     """
 
     dt: float = 0.005
@@ -158,7 +165,7 @@ class FabricConfig:
     waypoint_timeout_s: float = 0.5
     settle_timeout_s: float = 4.0
     settle_position_tol: float = 0.005
-    settle_rotation_tol: float = 0.05
+    settle_rotation_tol: float = 0.087
     settle_speed_tol: float = 0.5
     collision_abort: float = 0.02
     posture_gain: float = 40.0
@@ -166,12 +173,12 @@ class FabricConfig:
     posture_sharpness: float = 2.0
     posture_ramp_power: float = 2.0
     settle_stall_s: float = 0.25
+    max_duration_s: float = 8.0
 
     def __post_init__(self) -> None:
         _positive(
             "FabricConfig",
             dt=self.dt,
-            attractor_gain=self.attractor_gain,
             attractor_sharpness=self.attractor_sharpness,
             hand_point_offset=self.hand_point_offset,
             attractor_metric_far=self.attractor_metric_far,
@@ -193,10 +200,12 @@ class FabricConfig:
             settle_rotation_tol=self.settle_rotation_tol,
             settle_speed_tol=self.settle_speed_tol,
             settle_stall_s=self.settle_stall_s,
+            max_duration_s=self.max_duration_s,
         )
         _non_negative(
             "FabricConfig",
             initial_speed=self.initial_speed,
+            attractor_gain=self.attractor_gain,
             orientation_gain=self.orientation_gain,
             damping_near=self.damping_near,
             damping_far=self.damping_far,
@@ -238,6 +247,8 @@ class HybridExpertConfig:
             length; the start and the final configuration are kept exactly).
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
             reversed instead of planning again (the SE(3) problem is symmetric).
+        posture_to_goal_config: give the fabric the goal candidate's configuration for its posture
+            leaf (see FabricController.rollout); False follows the hand waypoints only.
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -246,8 +257,9 @@ class HybridExpertConfig:
     verify: VerifyConfig = field(default_factory=VerifyConfig)
     time_limit_s: float = 10.0
     planner_margin_m: float = 0.01
-    smoothing_points: int = 40
+    smoothing_points: int = 12
     reuse_plan_backward: bool = True
+    posture_to_goal_config: bool = True
 
     def __post_init__(self) -> None:
         for name, cls in (

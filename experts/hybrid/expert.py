@@ -58,6 +58,7 @@ class StageTimings:
     verify: list[float] = field(default_factory=list)
     fabric_steps: list[int] = field(default_factory=list)
     fabric_status: list[str] = field(default_factory=list)
+    fabric_errors: list[tuple[float, float, float]] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {
@@ -68,6 +69,7 @@ class StageTimings:
             "verify_s": list(self.verify),
             "fabric_steps": list(self.fabric_steps),
             "fabric_status": list(self.fabric_status),
+            "fabric_errors": [list(e) for e in self.fabric_errors],
         }
 
 
@@ -164,10 +166,12 @@ class HybridExpert:
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
         t = time.perf_counter()
-        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints)
+        goal_config = getattr(problem.goal, "config", None) if c.posture_to_goal_config else None
+        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, goal_config)
         timings.rollout.append(time.perf_counter() - t)
         timings.fabric_steps.append(roll.steps)
         timings.fabric_status.append(roll.status_name)
+        timings.fabric_errors.append((roll.position_error, float(np.degrees(roll.rotation_error)), roll.min_clearance))
         if roll.status == COLLISION:
             return fail(rc.ENV_COLLISION)
         if roll.status == DIVERGED:

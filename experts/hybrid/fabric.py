@@ -175,18 +175,27 @@ class FabricController:
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         return np.einsum("nij,kj->nki", poses[:, :3, :3], self.hand_offsets) + poses[:, None, :3, 3]
 
-    def rollout(self, q0: np.ndarray, waypoints: np.ndarray, goal_config: np.ndarray | None = None) -> FabricResult:
+    def rollout(
+        self,
+        q0: np.ndarray,
+        waypoints: np.ndarray,
+        goal_config: np.ndarray | None = None,
+        qd0: np.ndarray | None = None,
+    ) -> FabricResult:
         """Follow waypoints (N, 4, 4) `T_gripper_in_base` from q0 (7,) and settle on the last one.
 
         `goal_config` (7,), a configuration whose hand pose is the last waypoint (the goal's IK
         solution), switches on the posture leaf: a joint-space attractor toward it whose weight
         grows with the progress along the waypoints (`posture_ramp_power`); it agrees with the
         hand attractor at the goal and picks the redundancy (elbow, wrist) the goal was found with.
+        `qd0` (7,) [rad/s] sets the initial joint velocity (default: `initial_speed` along the first
+        acceleration, as the reference).
 
         Per waypoint: step until every hand point is within `lookahead` of it (several waypoints may
         pass in one step) or `waypoint_timeout_s` passed; on the last one, step until the position
         error < `settle_position_tol`, the rotation error < `settle_rotation_tol` and the joint speed
-        < `settle_speed_tol`, or `settle_timeout_s` passed.
+        < `settle_speed_tol`, or `settle_timeout_s` passed, or the error stalled for
+        `settle_stall_s`. The whole rollout never exceeds `max_duration_s` of simulated time.
         """
         c = self.config
         q0 = np.ascontiguousarray(q0, dtype=np.float64).reshape(7)
@@ -194,7 +203,7 @@ class FabricController:
         points = np.ascontiguousarray(self.hand_points(waypoints))
         goal_rot = np.ascontiguousarray(waypoints[-1, :3, :3])
         n_wp = waypoints.shape[0]
-        max_steps = int(np.ceil((n_wp * c.waypoint_timeout_s + c.settle_timeout_s) / c.dt)) + 2
+        max_steps = int(np.ceil(min(n_wp * c.waypoint_timeout_s + c.settle_timeout_s, c.max_duration_s) / c.dt)) + 1
         out = np.empty((max_steps + 1, 7))
         ch = chain_arrays()
         sp = self.spheres
@@ -204,8 +213,10 @@ class FabricController:
         stats = np.zeros(4)
         has_posture = goal_config is not None and c.posture_gain > 0
         posture = np.ascontiguousarray(goal_config if has_posture else q0, dtype=np.float64).reshape(7)
+        has_qd0 = qd0 is not None
+        qd_init = np.ascontiguousarray(qd0 if has_qd0 else np.zeros(7), dtype=np.float64).reshape(7)
         steps, status = _rollout(
-            q0, points, goal_rot, self.hand_offsets, posture, has_posture,
+            q0, qd_init, has_qd0, points, goal_rot, self.hand_offsets, posture, has_posture,
             sp.frame, sp.joints, sp.center, sp.radius,
             ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
             lo, hi, ch.parents, ch.origins, ch.joint_of, ch.eef,
@@ -224,7 +235,7 @@ class FabricController:
 
 @njit(cache=True)
 def _rollout(  # pragma: no cover - compiled
-    q0, points, goal_rot, hand_offsets, posture, has_posture,
+    q0, qd0, has_qd0, points, goal_rot, hand_offsets, posture, has_posture,
     sph_frame, sph_joints, sph_center, sph_radius,
     box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
     lim_lo, lim_hi, parents, origins, joint_of, eef,
@@ -290,7 +301,7 @@ def _rollout(  # pragma: no cover - compiled
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))
     q = q0.copy()
-    qd = np.zeros(7)
+    qd = qd0.copy()
     out[0] = q
 
     min_clear = 1e9
@@ -304,7 +315,7 @@ def _rollout(  # pragma: no cover - compiled
     pos_err = 0.0
     rot_err = 0.0
     step = 0
-    first = True
+    first = not has_qd0
     while step < max_steps:
         fk_into(q, parents, origins, joint_of, frames)
         # hand points and their Jacobians
@@ -379,7 +390,7 @@ def _rollout(  # pragma: no cover - compiled
             m, s = attractor_leaf(r, gain, alpha, m_far, m_near, m_sigma)
             for a in range(3):
                 curv = 0.0
-                if not first:
+                if step > 0:
                     for j in range(7):
                         curv += (jh[k, a, j] - jh_prev[k, a, j]) * qd[j]
                     curv /= dt

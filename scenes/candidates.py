@@ -185,9 +185,13 @@ class CandidateChecks:
         """bool (B,): free by every checker of the ensemble (or True when verify is off)."""
         if not self.verify or len(q) == 0:
             return np.ones(len(q), dtype=bool)
-        ens = self.ensemble
-        hit = np.asarray(ens.env_collision(q, mode="any"), dtype=bool) | np.asarray(ens.self_collision(q), dtype=bool)
-        return ~hit
+        return ~np.asarray(self.ensemble.in_collision(q, mode="any"), dtype=bool)
+
+    def close(self) -> None:
+        """Release the ensemble's pybullet body (safe to call twice)."""
+        if self._ensemble is not None:
+            self._ensemble.close()
+            self._ensemble = None
 
 
 def default_checker(obstacles, verify: bool = True) -> CandidateChecks:

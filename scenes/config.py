@@ -28,6 +28,8 @@ from scenes.exceptions import SceneConfigError
 __all__ = [
     "SCENE_TYPES",
     "PROBLEM_TYPES",
+    "MAX_CUBOIDS",
+    "MAX_CYLINDERS",
     "RANGE_PRESETS",
     "SceneConfig",
     "TabletopConfig",
@@ -44,6 +46,10 @@ __all__ = [
 ]
 
 PROBLEM_TYPES = ("neutral", "task")
+
+#: Scenes with this many cuboids or cylinders (or more) are rejected, as in the reference.
+MAX_CUBOIDS = 40
+MAX_CYLINDERS = 40
 RANGE_PRESETS = ("reference", "paper")
 
 Range = tuple[float, float]

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from robot.transforms import make_pose, rot_z
-from scenes.config import DresserConfig
+from scenes.config import MAX_CUBOIDS, DresserConfig
 from scenes.primitives import Cuboid, Obstacles
 from scenes.problem import Region, Scene
 from scenes.volumes import box_from_bounds
@@ -115,6 +115,8 @@ def generate_dresser(config: DresserConfig, rng: np.random.Generator) -> Scene:
             break
     else:
         raise SceneRejected("too_few_drawers", f"no layout with {cfg.min_drawers} drawers in {cfg.layout_attempts} draws")
+    if 5 + 5 * len(cells) >= MAX_CUBOIDS:  # rejected anyway by generate_scene: skip the rest
+        raise SceneRejected("too_many_cuboids", f"{5 + 5 * len(cells)} cuboids (limit {MAX_CUBOIDS - 1})")
     frame = make_pose(rot_z(yaw), np.array([x, y, 0.0]))
     walls = [
         box_from_bounds([-W / 2, -D / 2, 0], [-W / 2 + t, D / 2, H], frame),

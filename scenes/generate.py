@@ -19,6 +19,8 @@ import numpy as np
 
 from scenes.candidates import CandidateChecks, neutral_candidates, task_candidates
 from scenes.config import (
+    MAX_CUBOIDS,
+    MAX_CYLINDERS,
     CandidateConfig,
     ProblemMix,
     SceneConfig,
@@ -41,10 +43,6 @@ __all__ = [
     "build_problems",
     "scene_rng",
 ]
-
-#: Scenes with this many cuboids or cylinders (or more) are rejected, as in the reference.
-MAX_CUBOIDS = 40
-MAX_CYLINDERS = 40
 
 GENERATORS: "MappingProxyType[str, Callable[[SceneConfig, np.random.Generator], Scene]]" = MappingProxyType(
     {
@@ -121,7 +119,16 @@ def make_pairs(
     if max_pairs is not None and (isinstance(max_pairs, bool) or not isinstance(max_pairs, (int, np.integer)) or max_pairs < 1):
         raise SceneConfigError(f"max_pairs must be None or an integer >= 1, got {max_pairs!r}")
     cfg = candidate_config or CandidateConfig()
-    checks = checks or CandidateChecks(scene.obstacles, verify=cfg.verify_with_ensemble)
+    if checks is not None:
+        return _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_seed, scene_index, cfg, checks)
+    checks = CandidateChecks(scene.obstacles, verify=cfg.verify_with_ensemble)
+    try:
+        return _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_seed, scene_index, cfg, checks)
+    finally:
+        checks.close()
+
+
+def _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_seed, scene_index, cfg, checks):
     n = _set_size(int(candidates_per_set), max_pairs)
     if problem_type == "neutral":
         set_a = neutral_candidates(scene, n, rng, checks=checks, config=cfg)
@@ -163,7 +170,7 @@ def build_problems(
     candidates_per_set: int = 7,
     max_pairs: int | None = None,
     candidate_config: CandidateConfig | None = None,
-    max_attempts: int = 10,
+    max_attempts: int = 20,
 ) -> tuple[Scene, str, list[ProblemPair]]:
     """The per-scene step of a job: a deterministic function of its arguments.
 

@@ -196,7 +196,8 @@ class DatasetWriter:
 
     def write_index(self) -> str:
         """(Re)build index.parquet from the committed shards' rows; returns its path."""
-        tables = [self.location.read_parquet(s.index_path) for s in self.manifest.shards]
+        shards = sorted(self.manifest.shards, key=lambda s: s.id)  # deterministic row order
+        tables = [self.location.read_parquet(s.index_path) for s in shards]
         schema = index_schema(self.committed())
         table = pa.concat_tables([t.cast(index_schema()) for t in tables]) if tables else schema.empty_table()
         self.location.write_atomic(INDEX_PATH, parquet_bytes(table.replace_schema_metadata(schema.metadata)))

@@ -1,0 +1,82 @@
+"""Job config: YAML -> typed config; malformed input is one line naming the field, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from datagen.config import JobConfig, demo_config, load_job_config
+from datagen.exceptions import JobConfigError
+from mpigen.cli import _run
+
+REPO = __import__("pathlib").Path(__file__).resolve().parents[2]
+
+
+def test_defaults_and_round_trip():
+    cfg = JobConfig()
+    again = JobConfig.from_mapping(cfg.to_dict())
+    assert again == cfg
+    assert cfg.expert_names == ("global", "hybrid")
+    content = cfg.to_dict(content_only=True)
+    assert "ray" not in content and "output" not in content and content["total_scenes"] == cfg.total_scenes
+
+
+def test_demo_yaml_equals_builtin_demo():
+    cfg = load_job_config(str(REPO / "configs" / "demo.yaml"))
+    assert cfg.to_dict(content_only=True) == demo_config().to_dict(content_only=True)
+    assert {st for st, _ in cfg.scenes.mix_entries()} == {"tabletop", "cubby", "merged_cubby", "dresser"}
+    assert cfg.total_scenes == 8 and cfg.problems_per_scene == 4
+
+
+@pytest.mark.parametrize("values, field", [
+    ({"split": {"train": "x"}}, "split.train"),
+    ({"split": {"train": 0.5}}, "split"),
+    ({"experts": "fancy"}, "experts"),
+    ({"scenes": {"mix": {"kitchen/neutral": 1.0}}}, "scenes.mix"),
+    ({"scenes": {"types": {"cubby": {"no_such": 1}}}}, "scenes.types.cubby"),
+    ({"expert_configs": {"global": {"planner_budget_s": -1}}}, "expert_configs.global"),
+    ({"expert_configs": {"global": {"smoothing": {"bogus": 1}}}}, "expert_configs.global.smoothing.bogus"),
+    ({"expert_configs": {"other": {}}}, "expert_configs.other"),
+    ({"ray": {"max_in_flight": 0}}, "ray.max_in_flight"),
+    ({"num_problems": None, "num_scenes": None}, "num_problems"),
+    ({"nmu_problems": 3}, "nmu_problems"),
+    ({"debug_hang_problem_ids": ["a"]}, "debug_hang_problem_ids"),
+])
+def test_malformed_field_is_named(values, field):
+    with pytest.raises(JobConfigError, match=rf"job config field {field}\b"):
+        JobConfig.from_mapping(values)
+
+
+def test_cli_malformed_config_exits_2_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "job.yaml"
+    bad.write_text(yaml.safe_dump({"split": {"train": 2.0}}))
+    out = tmp_path / "ds"
+    assert _run(["generate", "--config", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "split.train" in err[0]
+    assert not out.exists()
+    (tmp_path / "bad.yaml").write_text("a: [1, 2\n")
+    assert _run(["generate", "--config", str(tmp_path / "bad.yaml"), "--out", str(out)]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+    assert _run(["generate", "--expert", "nope"]) == 2
+    assert not out.exists()
+
+
+def test_cli_existing_dataset_needs_resume(tmp_path, capsys):
+    from schemas.synthetic import synthetic_shard
+    from schemas.writer import DatasetWriter
+
+    w = DatasetWriter(tmp_path / "ds", {"seed": 0})
+    w.write_shard(synthetic_shard(0, 0))
+    before = sorted(p.name for p in (tmp_path / "ds" / "shards").iterdir())
+    assert _run(["generate", "--out", str(tmp_path / "ds"), "--seed", "3"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "ds" / "shards").iterdir()) == before
+    assert _run(["generate", "--out", str(tmp_path / "ds"), "--seed", "3", "--resume"]) == 2
+    assert "differs" in capsys.readouterr().err
+
+
+def test_stats_and_validate_on_missing_dataset_exit_2(tmp_path, capsys):
+    assert _run(["stats", str(tmp_path / "none")]) == 2
+    assert _run(["validate", str(tmp_path / "none")]) == 2
+    assert _run(["stats", str(tmp_path), "--plot", "x.jpg"]) == 2

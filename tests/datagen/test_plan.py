@@ -1,0 +1,43 @@
+"""The pure plan: scene split, shard assignment and seeds are functions of (seed, scene index)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from datagen.plan import expert_rng, plan_shards, scene_split, split_uniform
+
+
+def test_split_is_stable_and_follows_fractions():
+    fr = (0.8, 0.1, 0.1)
+    splits = [scene_split(3, i, fr) for i in range(5000)]
+    assert splits == [scene_split(3, i, fr) for i in range(5000)]
+    share = {s: splits.count(s) / len(splits) for s in ("train", "val", "test")}
+    assert abs(share["train"] - 0.8) < 0.03 and abs(share["val"] - 0.1) < 0.02
+    assert scene_split(3, 0, (0.0, 0.0, 1.0)) == "test"
+    assert all(0.0 <= split_uniform(1, i) < 1.0 for i in range(100))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 300), per=st.integers(1, 40))
+def test_every_scene_in_exactly_one_split_pure_shard(seed, n, per):
+    plans = plan_shards(seed, n, (0.7, 0.2, 0.1), per)
+    scenes = [i for p in plans for i in p.scene_indices]
+    assert sorted(scenes) == list(range(n))
+    for p in plans:
+        assert p.shard_id.startswith(p.split + "-") and len(p.scene_indices) <= per
+        assert all(scene_split(seed, i, (0.7, 0.2, 0.1)) == p.split for i in p.scene_indices)
+    assert len({p.shard_id for p in plans}) == len(plans)
+    # growing the job appends: full shards of the smaller job keep their scenes
+    bigger = {p.shard_id: p.scene_indices for p in plan_shards(seed, n + 50, (0.7, 0.2, 0.1), per)}
+    for p in plans:
+        if len(p.scene_indices) == per:
+            assert bigger[p.shard_id] == p.scene_indices
+
+
+def test_expert_rng_depends_on_every_part():
+    draws = {(s, i, k, e): expert_rng(s, i, k, e).integers(2**62)
+             for s in (0, 1) for i in (0, 1) for k in (0, 1) for e in ("global", "hybrid")}
+    assert len(set(draws.values())) == len(draws)
+    assert expert_rng(0, 1, 1, "global").integers(2**62) == draws[(0, 1, 1, "global")]
+    assert np.array_equal(expert_rng(5, 5, 5, "hybrid").random(3), expert_rng(5, 5, 5, "hybrid").random(3))

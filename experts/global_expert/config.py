@@ -27,6 +27,8 @@ class GlobalExpertConfig:
         batch_size: AIT* samples per batch.
         rewire_factor: AIT* rewire factor.
         shortcut_rounds: rounds of rope + partial shortcutting (0: none).
+        smoothing_attempts: shortcut + smoothing attempts (fresh random shortcuts) while the result
+            is invalid or its max jerk exceeds the verification threshold; the best one is kept.
         ik_goals: goal configurations to plan to when the goal is given as a pose.
         ik_retries: q7 draws for the collision-free IK of a pose goal.
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
@@ -43,7 +45,8 @@ class GlobalExpertConfig:
     bound_margin_rad: float = 1e-3
     batch_size: int = 100
     rewire_factor: float = 1.1
-    shortcut_rounds: int = 1
+    shortcut_rounds: int = 2
+    smoothing_attempts: int = 3
     ik_goals: int = 4
     ik_retries: int = 200
     checker: str = "spheres"
@@ -63,7 +66,7 @@ class GlobalExpertConfig:
             raise ExpertConfigError(
                 f"GlobalExpertConfig.time_limit_s ({self.time_limit_s!r}) must be >= planner_budget_s ({self.planner_budget_s!r})"
             )
-        for name in ("batch_size", "ik_goals", "ik_retries"):
+        for name in ("batch_size", "ik_goals", "ik_retries", "smoothing_attempts"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a positive integer, got {v!r}")

@@ -28,7 +28,7 @@ import numpy as np
 from experts import result as rc
 from experts.global_expert.config import PLANNING_CHECKERS, GlobalExpertConfig
 from experts.global_expert.ompl_joint import JointPlanner, PlanResult
-from experts.metrics import trajectory_metrics
+from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
 from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
@@ -159,13 +159,8 @@ class GlobalExpert:
 
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
-        path = raw_path
-        if c.shortcut_rounds:
-            path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds)
-        if time.perf_counter() >= deadline:
-            return fail(rc.TIMEOUT)
-        smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
-        if time.perf_counter() >= deadline:
+        smoothed = self._shortcut_and_smooth(raw_path, scene, rng, deadline)
+        if smoothed is None:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
         codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble(), spheres=scene.checker)
@@ -175,6 +170,30 @@ class GlobalExpert:
         if codes:
             return fail(codes, traj, metrics)
         return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics)
+
+    def _shortcut_and_smooth(self, raw_path, scene: _Scene, rng, deadline):
+        """Shortcut (randomised) and smooth; retried with fresh shortcuts while the jerk is too high.
+
+        Returns the smoothed path with the lowest max jerk among the valid attempts (or the last
+        attempt when none was valid), or None past the deadline.
+        """
+        c = self.config
+        best = None
+        for _ in range(c.smoothing_attempts):
+            path = raw_path
+            if c.shortcut_rounds:
+                path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds)
+            if time.perf_counter() >= deadline:
+                return None
+            smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
+            jerk = max_jerk(smoothed.trajectory)
+            if best is None or (smoothed.valid, -jerk) > (best[0].valid, -best[1]):
+                best = (smoothed, jerk)
+            if smoothed.valid and jerk <= c.verify.jerk_threshold_rad:
+                break
+            if time.perf_counter() >= deadline:
+                return None
+        return best[0]
 
     def _start_code(self, problem, scene: _Scene) -> str | None:
         start = np.asarray(problem.start_config, dtype=np.float64)

@@ -1,0 +1,112 @@
+"""`mpigen plan`: round trip from our scenes, every per-problem code, pose goals via IK, bad files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from experts.problem_file import load_problems, problem_to_dict, write_problems
+from experts.verify import verify
+from mpigen.cli import _run
+from robot.constants import NEUTRAL_CONFIG
+from robot.kinematics import eef_pose
+
+Q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory):
+    """Two problems exported from a generated tabletop scene (goal as config and as pose)."""
+    from scenes.generate import generate_scene, make_pairs, scene_rng
+
+    rng = scene_rng(11, 0)
+    scene = generate_scene("tabletop", None, rng)
+    pair = make_pairs(scene, "neutral", rng, max_pairs=1, job_seed=11)[0]
+    problem = pair.problem("forward")
+    path = tmp_path_factory.mktemp("plan") / "scene.json"
+    write_problems(path, [problem_to_dict(problem, "cfg", "config"), problem_to_dict(problem, "pose", "pose")])
+    return path, problem
+
+
+def _plan(tmp_path, file, *extra):
+    out = tmp_path / "result.json"
+    code = _run(["plan", str(file), "--expert", "global", "--budget", "0.5", "--out", str(out), *extra])
+    return code, json.loads(out.read_text()) if out.exists() else None
+
+
+def test_round_trip_from_scene_verifies(tmp_path, scene_file, capsys):
+    file, problem = scene_file
+    code, result = _plan(tmp_path, file, "--render", str(tmp_path / "png"))
+    assert code == 0
+    by_name = {e["name"]: e for e in result["problems"]}
+    cfg = by_name["cfg"]
+    assert cfg["status"] == "solved", cfg["error_codes"]
+    traj = np.asarray(cfg["trajectory"])
+    assert traj.shape == (50, 7)
+    assert verify(traj, problem) == ()
+    np.testing.assert_allclose(traj[-1], problem.goal.config, atol=1e-9)
+    assert cfg["metrics"]["final_position_error_m"] < 0.01 and cfg["plan_time_s"] > 0
+    # a goal given as a pose goes through IK: it reaches the pose, maybe with another configuration
+    pose = by_name["pose"]
+    assert pose["status"] == "solved", pose["error_codes"]
+    final = np.asarray(pose["trajectory"])[-1]
+    assert np.linalg.norm(eef_pose(final[None])[0, :3, 3] - problem.goal.pose[:3, 3]) < 0.01
+    assert result["summary"]["solved"] == 2
+    assert sorted(p.name for p in (tmp_path / "png").iterdir()) == ["cfg.png", "pose.png"]
+    out = capsys.readouterr().out
+    assert "solved 2/2 (100.0 %)" in out
+
+
+def test_each_failure_code(tmp_path):
+    hand = eef_pose(Q0[None])[0, :3, 3]
+    table = {"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}
+    box_on_hand = {"center": hand.tolist(), "dims": [0.1, 0.1, 0.1]}
+    q_goal = Q0.copy()
+    q_goal[0] = 0.8
+    out_of_limits = Q0.copy()
+    out_of_limits[3] = 0.5  # joint 4 must be negative
+    doc = {"problems": [
+        {"name": "start-in-box", "cuboids": [table, box_on_hand], "start": Q0.tolist(), "goal": {"config": q_goal.tolist()}},
+        {"name": "goal-out-of-limits", "cuboids": [table], "start": Q0.tolist(), "goal": {"config": out_of_limits.tolist()}},
+        {"name": "goal-unreachable", "cuboids": [table], "start": Q0.tolist(),
+         "goal": {"pose": {"position": [2.0, 0.0, 0.5], "quat": [0, 1, 0, 0]}}},
+        {"name": "fine", "cuboids": [table], "start": Q0.tolist(), "goal": {"config": q_goal.tolist()}},
+    ]}
+    file = tmp_path / "p.json"
+    file.write_text(json.dumps(doc))
+    code, result = _plan(tmp_path, file)
+    assert code == 0
+    codes = {e["name"]: (e["status"], e["error_codes"]) for e in result["problems"]}
+    assert codes["start-in-box"] == ("failed", ["start_invalid"])
+    assert codes["goal-out-of-limits"] == ("failed", ["goal_invalid"])
+    assert codes["goal-unreachable"] == ("failed", ["no_ik"])
+    assert codes["fine"] == ("solved", [])
+    assert result["summary"]["failure_modes"] == {"goal_invalid": 1, "no_ik": 1, "start_invalid": 1}
+
+
+def test_malformed_file_one_line_exit_2(tmp_path, capsys):
+    doc = {"problems": [{"name": "shelf-3", "start": Q0.tolist(), "goal": {"pose": {"position": [0.5, 0, 0.5], "quat": [1, 0]}}}]}
+    file = tmp_path / "bad.json"
+    file.write_text(json.dumps(doc))
+    out = tmp_path / "result.json"
+    assert _run(["plan", str(file), "--expert", "global", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "problem 'shelf-3' (problems[0]): goal.pose.quat:" in err
+    assert not out.exists()
+    assert _run(["plan", str(file), "--expert", "nope"]) == 2
+    assert "--expert must be one of global, hybrid" in capsys.readouterr().err
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_workers_through_ray(tmp_path, scene_file):
+    file, _ = scene_file
+    code, result = _plan(tmp_path, file, "--workers", "2")
+    assert code == 0
+    assert [e["name"] for e in result["problems"]] == ["cfg", "pose"]
+    assert result["summary"]["solved"] == 2
+    # the same problems are loaded back unchanged
+    assert [p.name for p in load_problems(file)] == ["cfg", "pose"]

@@ -134,6 +134,27 @@ class HybridExpert:
 
     def __init__(self, config: HybridExpertConfig | None = None) -> None:
         self.config = config if config is not None else HybridExpertConfig()
+        self._warm = False
+
+    def warmup(self) -> None:
+        """Compile (or load from numba's on-disk cache) the fabric and checker kernels.
+
+        Called before the first solve's clock starts, so a cold compile (tens of seconds on a fresh
+        install, well under a second from the cache) never counts against `time_limit_s`.
+        """
+        if self._warm:
+            return
+        from robot.primitives import Cuboid, Obstacles
+
+        from robot.constants import NEUTRAL_CONFIG
+
+        q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
+        box = Cuboid(center=np.array([2.0, 2.0, 2.0]), dims=np.array([0.1, 0.1, 0.1]))
+        scene = _Scene(Obstacles.from_primitives([box]), self.config)
+        scene.fabric.rollout(q0, eef_pose(q0)[None], goal_config=q0)
+        scene.is_valid(q0[None])
+        scene.gripper.gripper_collision(eef_pose(q0)[None])
+        self._warm = True
 
     # -- stages ----------------------------------------------------------------------------------
     def plan(self, scene: _Scene, start_pose: np.ndarray, goal_pose: np.ndarray, deadline: float):
@@ -217,6 +238,7 @@ class HybridExpert:
                 for the expert interface.
             direction: the direction recorded in the outcome.
         """
+        self.warmup()
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
@@ -240,6 +262,7 @@ class HybridExpert:
 
     def solve_pair_with_timings(self, pair, rng: np.random.Generator | None = None):
         """:meth:`solve_pair` plus the :class:`StageTimings` of the solve."""
+        self.warmup()
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()

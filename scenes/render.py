@@ -120,25 +120,35 @@ def draw_problem(problem, out: str | Path, title: str = "") -> Path:
 
 
 def render_scene(scene_type: str, seed: int, out: str | Path, config: SceneConfig | None = None,
-                 problem_type: str = "task", direction: str = "forward", candidate_config=None) -> Path:
+                 problem_type: str = "task", direction: str = "forward", candidate_config=None,
+                 renderer: str = "auto") -> Path:
     """Render scene `seed` of `scene_type` (job seed `seed`, scene index 0) with the robot at the
     first pair's start and a ghost gripper at its target; returns the PNG path.
 
-    Uses ``robot.render.render`` when it exists, else the matplotlib drawing of this module.
+    Args:
+        renderer: "pybullet" (robot.render: the Panda's meshes, TinyRenderer, "fixture" camera),
+            "matplotlib" (this module: two views, support volume green, negative volumes red), or
+            "auto" (pybullet when robot.render is importable).
     """
     from scenes.generate import build_problems
 
     check_scene_type(scene_type)
+    if renderer not in ("auto", "pybullet", "matplotlib"):
+        raise ValueError(f"renderer must be one of auto, pybullet, matplotlib, got {renderer!r}")
     mix = ProblemMix.only(scene_type, problem_type)
     configs = {scene_type: config} if config is not None else None
     scene, ptype, pairs = build_problems(int(seed), 0, mix, configs, candidates_per_set=2, max_pairs=1,
                                          candidate_config=candidate_config)
     problem = pairs[0].problem(direction)
-    try:
-        from robot.render import render as robot_render  # optional: the robot package's renderer
-    except ImportError:
-        robot_render = None
-    if robot_render is not None:
-        return Path(robot_render(problem.start_config, problem.obstacles, [problem.goal.pose], str(out), camera="fixture"))
+    if renderer in ("auto", "pybullet"):
+        try:
+            from robot.render import render as robot_render
+        except ImportError:
+            if renderer == "pybullet":
+                raise
+            robot_render = None
+        if robot_render is not None:
+            return Path(robot_render(q=problem.start_config, obstacles=problem.obstacles,
+                                     ghost_gripper_poses=[problem.goal.pose], out=out, camera="fixture"))
     title = f"{scene_type} / {ptype} · seed {seed} · {problem.name}"
     return draw_problem(problem, out, title)

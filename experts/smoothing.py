@@ -14,7 +14,10 @@ Method:
     batched call. If the spline leaves the valid set, the knots are densified along the input
     polyline (each segment halved, up to `max_refinements` times), which pulls the spline onto the
     polyline; if that still fails, the polyline itself is used ("linear", stopping at each vertex).
- 3. Retiming: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the curve (zero velocity
+ 3. Curvature warp (``curvature_warp``): the curve is re-parametrised so that bends get more of
+    the parameter range (see :func:`_warp_by_curvature`), which slows the motion through corners
+    and keeps the third differences of the 50 outputs small.
+ 4. Retiming: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the curve (zero velocity
     and acceleration at both ends). With q(t) = c(s(t / T)) the joint velocity scales as 1/T and the
     acceleration as 1/T², so the shortest duration T that keeps |q̇| ≤ v_max and |q̈| ≤ a_max on a
     dense τ grid is found in closed form: T = max(max|c′ s′| / v_max, sqrt(max|c″ s′² + c′ s″| / a_max)).
@@ -54,6 +57,10 @@ class SmoothingConfig:
     acceleration_scale: float = 1.0
     # τ grid used to find the duration (velocity/acceleration maxima)
     timing_samples: int = 2000
+    # re-parametrise the curve so that time is spent where it bends (slower through corners)
+    curvature_warp: bool = True
+    # samples of the re-parametrised curve (knots of the warped spline)
+    warp_samples: int = 400
 
     def __post_init__(self) -> None:
         if self.steps < 4:
@@ -68,6 +75,8 @@ class SmoothingConfig:
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+        if self.warp_samples < 20:
+            raise ValueError(f"warp_samples must be >= 20, got {self.warp_samples!r}")
         if self.timing_samples < 100:
             raise ValueError(f"timing_samples must be >= 100, got {self.timing_samples!r}")
 
@@ -171,6 +180,29 @@ def _duration(dc: np.ndarray, ddc: np.ndarray, ds: np.ndarray, dds: np.ndarray, 
     return max(t * 1.001, 1e-3)
 
 
+def _warp_by_curvature(spline: CubicSpline, config: SmoothingConfig) -> CubicSpline:
+    """The same curve re-parametrised by σ ∝ ∫ ‖c′‖ · max(1 / v̄, sqrt(κ / ā)) du.
+
+    κ = ‖c″‖ / ‖c′‖² is the curvature of the joint-space curve, v̄ and ā the smallest velocity and
+    acceleration limits: the speed a corner allows under the centripetal bound κ v² ≤ ā sets how
+    much parameter (and so time and output samples) it gets. The minimum-jerk scaling is then
+    applied in σ, which slows the motion through bends instead of only at the ends.
+    """
+    u = np.linspace(0.0, 1.0, config.warp_samples)
+    d1, d2 = spline(u, 1), spline(u, 2)
+    speed = np.linalg.norm(d1, axis=1)
+    kappa = np.linalg.norm(d2, axis=1) / np.maximum(speed**2, 1e-12)
+    vbar = float(VELOCITY_LIMITS.min() * config.velocity_scale)
+    abar = float(ACCELERATION_LIMITS.min() * config.acceleration_scale)
+    density = speed * np.maximum(1.0 / vbar, np.sqrt(kappa / abar))
+    sigma = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(u))])
+    if not sigma[-1] > 0:
+        return spline
+    sigma /= sigma[-1]
+    keep = np.concatenate([[True], np.diff(sigma) > 1e-12])
+    return CubicSpline(sigma[keep], spline(u[keep]), axis=0, bc_type="natural")
+
+
 def _retime_spline(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.ndarray, float]:
     vmax = VELOCITY_LIMITS * config.velocity_scale
     amax = ACCELERATION_LIMITS * config.acceleration_scale
@@ -235,7 +267,10 @@ def smooth_path(
         dense = densify(knots, k)
         spline = _spline(dense)
         if is_valid is None or _check_curve(spline, length_bound, res, is_valid):
-            traj, T = _retime_spline(spline, config)
+            timed = _warp_by_curvature(spline, config) if config.curvature_warp else spline
+            if timed is not spline and is_valid is not None and not _check_curve(timed, length_bound, res, is_valid):
+                timed = spline  # the warped spline interpolates the checked one; keep it only if it is valid too
+            traj, T = _retime_spline(timed, config)
             traj[0], traj[-1] = path[0], path[-1]
             method = "unchecked" if is_valid is None else ("spline" if k == 0 else "refined")
             return SmoothedPath(traj, T, method, k, True)

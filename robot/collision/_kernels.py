@@ -22,32 +22,36 @@ PRIM_BOX, PRIM_CYLINDER = 0, 1
 
 @njit(cache=True, fastmath=False)
 def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_link, sph_local):
-    """Sphere centres in the base frame for configurations q (B, 7) -> (B, S, 3)."""
+    """Sphere centres in the base frame for configurations q (B, 7) -> (B, S, 3).
+
+    Frames are kept as their top 3×4 block (rotation | translation).
+    """
     b_n = q.shape[0]
     s_n = sph_link.shape[0]
     out = np.empty((b_n, s_n, 3))
-    frames = np.zeros((n_frames, 4, 4))
-    tmp = np.zeros((4, 4))
+    frames = np.zeros((n_frames, 3, 4))
+    tmp = np.zeros((3, 4))
     for b in range(b_n):
-        for i in range(4):
+        for i in range(3):
             for j in range(4):
                 frames[0, i, j] = 1.0 if i == j else 0.0
         ji = 0
         for k in range(parents.shape[0]):
             p = parents[k]
             c = children[k]
-            # tmp = frames[p] @ origins[k]
-            for i in range(4):
+            # tmp = frames[p] @ origins[k] (origins' last row is 0 0 0 1)
+            for i in range(3):
+                f0 = frames[p, i, 0]
+                f1 = frames[p, i, 1]
+                f2 = frames[p, i, 2]
                 for j in range(4):
-                    acc = 0.0
-                    for m in range(4):
-                        acc += frames[p, i, m] * origins[k, m, j]
-                    tmp[i, j] = acc
+                    tmp[i, j] = f0 * origins[k, 0, j] + f1 * origins[k, 1, j] + f2 * origins[k, 2, j]
+                tmp[i, 3] += frames[p, i, 3]
             if kinds[k] == KIND_REVOLUTE:
                 cq = np.cos(q[b, ji])
                 sq = np.sin(q[b, ji])
                 ji += 1
-                for i in range(4):
+                for i in range(3):
                     x = tmp[i, 0]
                     y = tmp[i, 1]
                     frames[c, i, 0] = x * cq + y * sq
@@ -55,7 +59,7 @@ def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_l
                     frames[c, i, 2] = tmp[i, 2]
                     frames[c, i, 3] = tmp[i, 3]
             else:
-                for i in range(4):
+                for i in range(3):
                     for j in range(4):
                         frames[c, i, j] = tmp[i, j]
                 if kinds[k] == KIND_PRISMATIC:
@@ -65,13 +69,11 @@ def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_l
                         )
         for s in range(s_n):
             l = sph_link[s]
+            x = sph_local[s, 0]
+            y = sph_local[s, 1]
+            z = sph_local[s, 2]
             for i in range(3):
-                out[b, s, i] = (
-                    frames[l, i, 0] * sph_local[s, 0]
-                    + frames[l, i, 1] * sph_local[s, 1]
-                    + frames[l, i, 2] * sph_local[s, 2]
-                    + frames[l, i, 3]
-                )
+                out[b, s, i] = frames[l, i, 0] * x + frames[l, i, 1] * y + frames[l, i, 2] * z + frames[l, i, 3]
     return out
 
 
@@ -174,17 +176,11 @@ def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
                 reach = group_bound[g] + pb[p]
                 if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
                     continue
+                # exact test of the group's bounding sphere (tight for large, flat primitives)
+                if _prim_sdf(mx, my, mz, pk[p], pc[p], pr[p], ps[p], dummy, False) >= group_bound[g]:
+                    continue
                 for s in range(s0, s1):
-                    x = centres[b, s, 0]
-                    y = centres[b, s, 1]
-                    z = centres[b, s, 2]
-                    ex = x - pc[p, 0]
-                    ey = y - pc[p, 1]
-                    ez = z - pc[p, 2]
-                    rr = radii[s] + pb[p]
-                    if ex * ex + ey * ey + ez * ez > rr * rr:
-                        continue
-                    if _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
+                    if _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
                         hit = True
                         break
                 if hit:
@@ -196,10 +192,12 @@ def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
 
 
 @njit(cache=True, fastmath=False)
-def sphere_distance(centres, radii, pk, pc, pr, ps, want_grad):
+def sphere_distance(centres, radii, pk, pc, pr, ps, pb, want_grad):
     """Per sphere: min over primitives of sdf(centre) − radius (B, S), and its gradient (B, S, 3).
 
-    With no primitives the distance is +inf and the gradient zero.
+    A primitive whose bounding sphere lies further than the best distance so far is skipped
+    (|c − centre_p| − bound_p is a lower bound of its sdf). With no primitives the distance is
+    +inf and the gradient zero.
     """
     b_n = centres.shape[0]
     s_n = centres.shape[1]
@@ -209,9 +207,18 @@ def sphere_distance(centres, radii, pk, pc, pr, ps, want_grad):
     g = np.zeros(3)
     for b in range(b_n):
         for s in range(s_n):
+            x = centres[b, s, 0]
+            y = centres[b, s, 1]
+            z = centres[b, s, 2]
             best = np.inf
             for p in range(p_n):
-                d = _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], g, want_grad)
+                ex = x - pc[p, 0]
+                ey = y - pc[p, 1]
+                ez = z - pc[p, 2]
+                lower = np.sqrt(ex * ex + ey * ey + ez * ez) - pb[p]
+                if lower >= best:
+                    continue
+                d = _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], g, want_grad)
                 if d < best:
                     best = d
                     if want_grad:
@@ -262,19 +269,46 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
 
 
 @njit(cache=True, fastmath=False)
-def pairs_overlap(centres, radii, pair_a, pair_b):
-    """True per row of centres (B, S, 3) where a listed sphere pair overlaps (distance < r_a + r_b)."""
+def pairs_overlap(centres, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b):
+    """True per row of centres (B, S, 3) where a listed sphere pair overlaps (distance < r_a + r_b).
+
+    Sphere pairs are listed per group (link) pair k: pair_a/b[pair_start[k]:pair_start[k+1]] belong
+    to groups gpair_a[k], gpair_b[k]; a group pair whose bounding spheres are apart is skipped.
+    """
     b_n = centres.shape[0]
+    g_n = group_bound.shape[0]
     out = np.zeros(b_n, dtype=np.bool_)
+    gm = np.zeros((g_n, 3))
     for b in range(b_n):
-        for k in range(pair_a.shape[0]):
-            i = pair_a[k]
-            j = pair_b[k]
-            dx = centres[b, i, 0] - centres[b, j, 0]
-            dy = centres[b, i, 1] - centres[b, j, 1]
-            dz = centres[b, i, 2] - centres[b, j, 2]
-            rr = radii[i] + radii[j]
-            if dx * dx + dy * dy + dz * dz < rr * rr:
-                out[b] = True
+        for g in range(g_n):
+            s0 = group_start[g]
+            s1 = group_start[g + 1]
+            for i in range(3):
+                acc = 0.0
+                for s in range(s0, s1):
+                    acc += centres[b, s, i]
+                gm[g, i] = acc / (s1 - s0)
+        hit = False
+        for k in range(gpair_a.shape[0]):
+            ga = gpair_a[k]
+            gb = gpair_b[k]
+            dx = gm[ga, 0] - gm[gb, 0]
+            dy = gm[ga, 1] - gm[gb, 1]
+            dz = gm[ga, 2] - gm[gb, 2]
+            rr = group_bound[ga] + group_bound[gb]
+            if dx * dx + dy * dy + dz * dz >= rr * rr:
+                continue
+            for m in range(pair_start[k], pair_start[k + 1]):
+                i = pair_a[m]
+                j = pair_b[m]
+                dx = centres[b, i, 0] - centres[b, j, 0]
+                dy = centres[b, i, 1] - centres[b, j, 1]
+                dz = centres[b, i, 2] - centres[b, j, 2]
+                rr = radii[i] + radii[j]
+                if dx * dx + dy * dy + dz * dz < rr * rr:
+                    hit = True
+                    break
+            if hit:
                 break
+        out[b] = hit
     return out

@@ -192,14 +192,26 @@ class SphereChecker:
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
         self._groups = _groups(self.model, self._all)
+        # self-collision sphere pairs, grouped by link pair (for the kernel's link-level culling)
         names = self.model.link_names
-        pa, pb = [], []
-        for i in range(len(names)):
-            for j in range(i + 1, len(names)):
-                if names[i] != names[j] and frozenset((names[i], names[j])) not in self_collision_ignore:
-                    pa.append(i)
-                    pb.append(j)
-        self._pairs = (np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64))
+        starts = self._groups[0]
+        ga, gb, pstart, pa, pb = [], [], [0], [], []
+        for g1 in range(len(starts) - 1):
+            for g2 in range(g1 + 1, len(starts) - 1):
+                n1, n2 = names[starts[g1]], names[starts[g2]]
+                if frozenset((n1, n2)) in self_collision_ignore:
+                    continue
+                ga.append(g1)
+                gb.append(g2)
+                for i in range(starts[g1], starts[g1 + 1]):
+                    for j in range(starts[g2], starts[g2 + 1]):
+                        pa.append(i)
+                        pb.append(j)
+                pstart.append(len(pa))
+        self._pairs = (
+            np.array(ga, dtype=np.int64), np.array(gb, dtype=np.int64), np.array(pstart, dtype=np.int64),
+            np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64),
+        )
         # the gripper's spheres, rigidly expressed in the right_gripper frame
         self._grip = self.model.indices(GRIPPER_LINKS)
         frames = fk(np.zeros(7))
@@ -215,7 +227,7 @@ class SphereChecker:
 
     @property
     def num_self_pairs(self) -> int:
-        return len(self._pairs[0])
+        return len(self._pairs[3])
 
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""
@@ -232,14 +244,14 @@ class SphereChecker:
         """True where two spheres on non-ignored link pairs overlap. q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
         c = self.model.sphere_centers(qb)
-        out = K.pairs_overlap(c, self.model.radii, *self._pairs)
+        out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         return out[0] if single else out
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """env_collision or self_collision, bool (B,)."""
         qb, single = as_batch(q)
         c = self.model.sphere_centers(qb)
-        out = K.pairs_overlap(c, self.model.radii, *self._pairs)
+        out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         free = ~out
         if free.any():
             out[free] = K.env_any(np.ascontiguousarray(c[free]), self.model.radii, *self._groups, *self._prims)
@@ -255,7 +267,7 @@ class SphereChecker:
     def sphere_distances(self, q: np.ndarray) -> np.ndarray:
         """Per-sphere sdf(centre) − radius [m], (B, S)."""
         qb, _ = as_batch(q)
-        d, _ = K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims[:4], False)
+        d, _ = K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, False)
         return d
 
     def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,7 +277,7 @@ class SphereChecker:
         (pointing away from the obstacle). Chain it with robot.kinematics.point_jacobian for d/dq.
         """
         qb, _ = as_batch(q)
-        return K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims[:4], True)
+        return K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, True)
 
     # ---- floating gripper ---------------------------------------------------------------------
     def gripper_sphere_centers(self, poses: np.ndarray) -> np.ndarray:

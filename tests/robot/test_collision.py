@@ -99,7 +99,7 @@ def test_neutral_is_free_everywhere():
     # and noisy neutral configurations (as the scenes' neutral candidates) are free of self collision
     rng = np.random.default_rng(0)
     q = NEUTRAL_CONFIG + rng.uniform(-0.25, 0.25, (200, 7))
-    assert SphereChecker(obs).self_collision(q).mean() < 0.02
+    assert not SphereChecker(obs).self_collision(q).any()
     assert not FclChecker(obs).self_collision(q).any()
 
 

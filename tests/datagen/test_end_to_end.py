@@ -1,0 +1,105 @@
+"""End to end on an in-process local Ray: every scene type, both experts, then stats and validate,
+and the output read back with plain zarr + pyarrow; a corrupted chunk makes validate fail and name it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+import zarr
+
+from mpigen.cli import _run
+
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
+
+JOB = {
+    "num_scenes": 8, "experts": "both", "seed": 5, "scenes_per_shard": 3, "problem_timeout_s": 60.0,
+    "scenes": {"order": "round_robin", "candidates_per_set": 2, "max_pairs": 2},
+    "split": {"train": 0.5, "val": 0.25, "test": 0.25},
+    "ray": {"include_dashboard": False, "num_cpus": 2},
+}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("e2e")
+    (tmp / "job.yaml").write_text(yaml.safe_dump(JOB))
+    out = tmp / "ds"
+    r = subprocess.run([sys.executable, "-m", "mpigen", "generate", "--config", str(tmp / "job.yaml"),
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out, r
+
+
+def test_generate_every_scene_type_both_experts(dataset):
+    out, r = dataset
+    assert "acc%" in r.stdout and "problems" in r.stdout  # ends with the stats table
+    assert "problem/s" in r.stderr or "problem" in r.stderr  # the progress bar
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["schema_version"] == 1
+    index = pq.read_table(out / "index.parquet")
+    rows = index.to_pylist()
+    assert {r["scene_type"] for r in rows} == {"tabletop", "cubby", "merged_cubby", "dresser"}
+    assert {r["expert"] for r in rows} == {"global", "hybrid"}
+    assert len({r["problem_id"] for r in rows}) == len(rows) >= 8 * 2 * 2
+    assert any(r["accepted"] for r in rows)
+    # plain zarr + pyarrow, shard by shard through the manifest
+    for e in manifest["shards"]:
+        g = zarr.open_group(str(out / e["path"]), mode="r")
+        shard_rows = pq.read_table(out / e["index_path"]).to_pylist()
+        assert len(shard_rows) == e["num_problems"]
+        traj = g["trajectories"][:]
+        assert traj.dtype == np.float32 and traj.shape == (e["num_trajectories"], 50, 7)
+        pids = g["problem_id"][:]
+        for row in shard_rows:
+            assert row["split"] == e["split"] and row["shard"] == e["id"]
+            if row["accepted"]:
+                assert pids[row["row"]] == row["problem_id"]
+                assert g["scene_id"][row["scene_row"]] == row["scene_id"]
+            else:
+                assert row["row"] == -1 and row["error_codes"]
+    # a scene lives in one split only
+    split_of = {}
+    for r in rows:
+        assert split_of.setdefault(r["scene_id"], r["split"]) == r["split"]
+
+
+def test_stats_json_and_plot(dataset, tmp_path, capsys):
+    out, _ = dataset
+    assert _run(["stats", str(out), "--json", "--plot", str(tmp_path / "s.png")]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    total = next(g for g in stats["groups"] if g["scene_type"] == "all" and g["expert"] == "all")
+    index = pq.read_table(out / "index.parquet")
+    assert total["problems"] == index.num_rows
+    assert total["accepted"] == sum(index["accepted"].to_pylist())
+    assert {g["scene_type"] for g in stats["groups"]} == {"tabletop", "cubby", "merged_cubby", "dresser", "all"}
+    assert (tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_validate_ok_then_corrupt_chunk_named(dataset, tmp_path, capsys):
+    out, _ = dataset
+    assert _run(["validate", str(out), "--sample", "4"]) == 0
+    assert capsys.readouterr().out.strip().endswith("OK")
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    entry = next(e for e in manifest["shards"] if e["num_trajectories"] > 0)
+    chunk = bad / entry["path"] / "trajectories" / "c" / "0" / "0" / "0"
+    raw = bytearray(chunk.read_bytes())
+    raw[len(raw) // 3] ^= 0x5A
+    chunk.write_bytes(bytes(raw))
+    assert _run(["validate", str(bad), "--sample", "0"]) == 1
+    text = capsys.readouterr().out
+    assert f"FAIL {entry['path']}/trajectories/c/0/0/0: checksum mismatch" in text
+    assert f"{entry['path']}/trajectories chunk 0" in text  # and zarr's CRC32C names the chunk
+    # a missing shard is named too
+    other = next(e for e in manifest["shards"] if e["id"] != entry["id"])
+    shutil.rmtree(bad / other["path"])
+    assert _run(["validate", str(bad), "--sample", "0"]) == 1
+    assert f"{other['path']}: shard {other['id']} is in the manifest but its folder is missing" in capsys.readouterr().out

@@ -114,7 +114,7 @@ class FabricConfig:
         speed_limit: joint-space speed limit, max |q̇_j| [rad/s] (reference 1.7).
         curvature_clip: bound on each finite-difference J̇q̇ term [m/s²].
         lookahead: a waypoint counts as reached when every hand point is within this distance [m]
-            (reference 0.15).
+            (reference 0.15; tighter tracking here).
         waypoint_timeout_s: at most this long on one waypoint [s] (reference 0.5).
         settle_timeout_s: at most this long settling on the final pose [s] (reference 4, always run
             in full there; here it stops once converged).
@@ -150,10 +150,10 @@ class FabricConfig:
     barrier_gain: float = 10.0
     barrier_power: float = 1.0
     barrier_metric: float = 0.5
-    barrier_cutoff: float = 0.25
+    barrier_cutoff: float = 0.12
     barrier_margin: float = 0.0
     proximity_damping: float = 15.0
-    proximity_radius: float = 0.2
+    proximity_radius: float = 0.12
     limit_gain: float = 10.0
     limit_metric: float = 0.5
     limit_cutoff: float = 0.3
@@ -161,7 +161,7 @@ class FabricConfig:
     base_inertia: float = 0.005
     speed_limit: float = 1.7
     curvature_clip: float = 50.0
-    lookahead: float = 0.15
+    lookahead: float = 0.08
     waypoint_timeout_s: float = 0.5
     settle_timeout_s: float = 4.0
     settle_position_tol: float = 0.005
@@ -243,6 +243,10 @@ class HybridExpertConfig:
             stages check it before they start; past it the outcome is `timeout`.
         planner_margin_m: clearance the floating gripper keeps from obstacles while planning [m]
             (room for the arm and for the fabric's tracking error).
+        planner_margin_taper_m: the margin tapers linearly to 0 within this distance of the start
+            and goal positions [m] (end poses may sit closer than the margin to an obstacle).
+        planner_margin_budget_share: share of the planner budget spent with the margin; when that
+            finds no path the rest of the budget plans without it.
         smoothing_points: fabric configurations handed to the smoother (evenly in joint-space arc
             length; the start and the final configuration are kept exactly).
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
@@ -257,6 +261,8 @@ class HybridExpertConfig:
     verify: VerifyConfig = field(default_factory=VerifyConfig)
     time_limit_s: float = 10.0
     planner_margin_m: float = 0.01
+    planner_margin_taper_m: float = 0.1
+    planner_margin_budget_share: float = 0.5
     smoothing_points: int = 12
     reuse_plan_backward: bool = True
     posture_to_goal_config: bool = True
@@ -281,6 +287,11 @@ class HybridExpertConfig:
                 )
         _positive("HybridExpertConfig", time_limit_s=self.time_limit_s)
         _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m)
+        _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m)
+        if not 0 < self.planner_margin_budget_share <= 1:
+            raise ExpertConfigError(
+                f"HybridExpertConfig.planner_margin_budget_share must be in (0, 1], got {self.planner_margin_budget_share!r}"
+            )
         if self.smoothing_points < 4:
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")
 

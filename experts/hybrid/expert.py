@@ -5,7 +5,8 @@ Stages (timings per stage are returned by :meth:`HybridExpert.solve_pair_with_ti
 
 1. **plan**: :func:`experts.hybrid.se3_planner.plan_se3` from FK(start config) to the target pose,
    gripper-only collision (:class:`experts.hybrid.gripper.GripperChecker`, keeping
-   `planner_margin_m`; without margin when an end pose is closer than that), interpolated to
+   `planner_margin_m`, tapered to 0 within `planner_margin_taper_m` of the two end poses, for
+   `planner_margin_budget_share` of the budget, then without margin for the rest), interpolated to
    `planner.waypoints` poses.
 2. **rollout**: :class:`experts.hybrid.fabric.FabricController` follows the poses from the start
    configuration and settles on the target (the last pose is the requested target itself).
@@ -87,7 +88,7 @@ class _Scene:
 
     def __init__(self, obstacles, config: HybridExpertConfig):
         self.obstacles = obstacles
-        self.gripper = GripperChecker(obstacles, margin=config.planner_margin_m)
+        self.config = config
         self.gripper_exact = GripperChecker(obstacles, margin=0.0)
         self.fabric = FabricController(obstacles, config.fabric)
         self._ensemble = None
@@ -153,7 +154,7 @@ class HybridExpert:
         scene = _Scene(Obstacles.from_primitives([box]), self.config)
         scene.fabric.rollout(q0, eef_pose(q0)[None], goal_config=q0)
         scene.is_valid(q0[None])
-        scene.gripper.gripper_collision(eef_pose(q0)[None])
+        scene.gripper_exact.gripper_collision(eef_pose(q0)[None])
         self._warm = True
 
     # -- stages ----------------------------------------------------------------------------------
@@ -164,12 +165,21 @@ class HybridExpert:
         if budget <= 0:
             return None, 0.0, True
         ends = np.stack([start_pose, goal_pose])
-        checker = scene.gripper
-        if np.any(checker.gripper_collision(ends)):
-            if np.any(scene.gripper_exact.gripper_collision(ends)):
-                return None, time.perf_counter() - t0, False
-            checker = scene.gripper_exact
-        waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=budget)
+        if np.any(scene.gripper_exact.gripper_collision(ends)):
+            return None, time.perf_counter() - t0, False
+        waypoints = None
+        margins = (self.config.planner_margin_m, 0.0) if self.config.planner_margin_m > 0 else (0.0,)
+        for i, margin in enumerate(margins):
+            left = min(self.config.planner.budget_s, deadline - t0) - (time.perf_counter() - t0)
+            share = left * self.config.planner_margin_budget_share if i + 1 < len(margins) else left
+            if share <= 0:
+                break
+            checker = GripperChecker(
+                scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m
+            )
+            waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share)
+            if waypoints is not None:
+                break
         elapsed = time.perf_counter() - t0
         return waypoints, elapsed, waypoints is None and time.perf_counter() >= deadline
 

@@ -47,12 +47,26 @@ class GripperChecker:
     Args:
         obstacles: anything with the contract's obstacle arrays.
         margin: extra clearance required [m] (a pose closer than this counts as a collision).
+        taper_points: (K, 3) positions [m] (the start and goal of a plan) near which the required
+            margin tapers linearly to 0 within `taper_radius`, so end poses that sit closer than
+            `margin` to an obstacle (a target deep in a pocket) stay reachable.
+        taper_radius: [m].
     """
 
-    def __init__(self, obstacles, margin: float = 0.0):
+    def __init__(self, obstacles, margin: float = 0.0, taper_points=None, taper_radius: float = 0.1):
         self.obstacles = pack_obstacles(obstacles)
         self.centers, self.radii = gripper_spheres()
         self.margin = float(margin)
+        self.taper_points = None if taper_points is None else np.asarray(taper_points, dtype=np.float64).reshape(-1, 3)
+        self.taper_radius = float(taper_radius)
+
+    def required_margin(self, poses: np.ndarray) -> np.ndarray:
+        """Clearance required per pose (B,) [m]."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        if self.taper_points is None or self.margin == 0.0:
+            return np.full(poses.shape[0], self.margin)
+        d = np.linalg.norm(poses[:, None, :3, 3] - self.taper_points[None], axis=-1).min(axis=1)
+        return self.margin * np.clip(d / self.taper_radius, 0.0, 1.0)
 
     def clearance(self, poses: np.ndarray) -> np.ndarray:
         """Smallest sphere-obstacle distance (signed distance − radius) [m] per pose (B,)."""
@@ -68,7 +82,7 @@ class GripperChecker:
 
     def gripper_collision(self, poses: np.ndarray) -> np.ndarray:
         """True where the gripper at `T_gripper_in_base` (B, 4, 4) touches an obstacle, bool (B,)."""
-        return self.clearance(poses) < self.margin
+        return self.clearance(poses) < self.required_margin(poses)
 
 
 @njit(cache=True)

@@ -1,0 +1,21 @@
+# The paper-scale job: ~3.27 M attempted problems over the paper's scene mix, both experts.
+# Run on a cluster (docs/cluster.md): mpigen generate --config configs/paper.yaml --address auto \
+#   --out s3://BUCKET/mpigen/paper-v1 --resume
+num_problems: 3270000
+experts: both
+seed: 0
+output: s3://CHANGE-ME/mpigen/paper-v1
+scenes_per_shard: 64            # ~6,000 problems a shard
+problem_timeout_s: 60.0         # hard limit per problem (a pair's two directions get 2x)
+scene_timeout_s: 300.0
+scenes:
+  order: mix                    # the paper's mix (scenes.config.ProblemMix default)
+  candidates_per_set: 7         # 7 x 7 pairs a scene, forward and backward
+expert_configs:
+  global: {planner_budget_s: 20.0, min_time_s: 15.0, time_limit_s: 60.0}
+  hybrid: {time_limit_s: 60.0}
+split: {train: 0.9, val: 0.05, test: 0.05}
+ray:
+  scenes_per_task: 1
+  max_retries: 3
+  include_dashboard: true

@@ -241,3 +241,26 @@ def test_link_names_cover_every_collision_mesh():
     names = set(SphereModel.load().link_names)
     assert names == set(link_hulls())
     assert names <= set(LINK_NAMES)
+
+
+def test_sphere_model_is_conservative_at_shallow_contacts():
+    """The risky cases for a conservative model are shallow mesh penetrations: 40 scenes × 800
+    configurations, keep those where the meshes penetrate by < 5 mm; the spheres must flag all."""
+    rng = np.random.default_rng(77)
+    pb = PybulletChecker()
+    shallow = 0
+    for _ in range(40):
+        obs = cluttered_scene(rng)
+        q = random_configs(rng, 800)
+        pb.set_obstacles(obs)
+        d = pb.min_distance(q, max_distance=0.01)
+        near = (d < 0) & (d > -0.005)
+        if not near.any():
+            continue
+        qn = q[near]
+        both = pb.env_collision(qn) & FclChecker(obs).env_collision(qn)
+        shallow += int(both.sum())
+        assert SphereChecker(obs).env_collision(qn[both]).all()
+    pb.close()
+    print(f"\n{shallow} shallow (< 5 mm) mesh penetrations, all flagged by the spheres")
+    assert shallow > 100

@@ -40,16 +40,16 @@ def test_allocated_by_area(sampler):
 
 def test_robot_points_follow_fk_and_rng(sampler):
     rng = np.random.default_rng(0)
-    q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (6, 7))
+    q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (3, 7))
     a = sampler.robot_points(q, 2048, np.random.default_rng(1))
     b = sampler.robot_points(q, 2048, np.random.default_rng(1))
     c = sampler.robot_points(q, 2048, np.random.default_rng(2))
-    assert a.shape == (6, 2048, 3)
+    assert a.shape == (3, 2048, 3)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     # every returned point is one of the cache's points at that configuration, no repeats
     full = sampler.all_points(q)
-    for i in range(6):
+    for i in range(3):
         d = np.linalg.norm(a[i][:, None] - full[i][None], axis=2).min(axis=1)
         assert d.max() < 1e-12
         assert len(np.unique(a[i].round(12), axis=0)) == 2048

@@ -131,7 +131,8 @@ class FabricResult:
         path: (T + 1, 7) joint positions [rad] every dt from the start configuration.
         status: CONVERGED, NOT_CONVERGED, COLLISION or DIVERGED (see STATUS_NAMES).
         steps: number of integration steps T.
-        min_clearance: smallest sphere-obstacle distance seen (signed distance − radius) [m].
+        min_clearance: smallest sphere-obstacle distance seen (signed distance − radius) [m] among
+            the pairs within reach of the barrier cut-off (1e9 when none came that close).
         max_speed: largest |q̇_j| seen [rad/s].
         position_error: final distance of the hand to the last waypoint [m].
         rotation_error: final rotation angle to the last waypoint [rad].
@@ -429,8 +430,24 @@ def _rollout(  # pragma: no cover - compiled
                     + frames[f, a, 2] * sph_center[si, 2]
                     + frames[f, a, 3]
                 )
-            point_jacobian_into(frames, sph_joints[si], ps, js)
+            jac_done = False
             for oi in range(n_obs):
+                # cheap cull: the obstacle's bounding sphere is beyond the cut-off
+                if oi < n_box:
+                    bc0 = ps[0] - box_c[oi, 0]
+                    bc1 = ps[1] - box_c[oi, 1]
+                    bc2 = ps[2] - box_c[oi, 2]
+                    bound = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
+                else:
+                    ci = oi - n_box
+                    bc0 = ps[0] - cyl_c[ci, 0]
+                    bc1 = ps[1] - cyl_c[ci, 1]
+                    bc2 = ps[2] - cyl_c[ci, 2]
+                    bound = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
+                lower = np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2) - bound - sph_radius[si]
+                if lower - margin_b >= cut_b:
+                    have_prev[si, oi] = False
+                    continue
                 if oi < n_box:
                     dist = box_distance(ps, box_c[oi], box_r[oi], box_h[oi], grad)
                 else:
@@ -445,6 +462,9 @@ def _rollout(  # pragma: no cover - compiled
                 if x >= cut_b:
                     have_prev[si, oi] = False
                     continue
+                if not jac_done:
+                    point_jacobian_into(frames, sph_joints[si], ps, js)
+                    jac_done = True
                 xd = 0.0
                 for j in range(7):
                     jx[j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]

@@ -22,63 +22,69 @@ from numba import njit
 MIN_DISTANCE = 1e-4
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def box_distance(p, center, rot, half, grad):  # pragma: no cover - compiled
     """Signed distance from p (3,) to a box (centre (3,), `R_box_in_base` (3, 3), half sides (3,)).
 
     Writes the unit gradient (base frame) into grad (3,); returns the distance [m] (< 0 inside).
+    No allocation: this runs for every sphere-obstacle pair of every fabric step.
     """
-    loc = np.empty(3)
-    for a in range(3):
-        s = 0.0
-        for b in range(3):
-            s += rot[b, a] * (p[b] - center[b])
-        loc[a] = s
-    qx = np.abs(loc[0]) - half[0]
-    qy = np.abs(loc[1]) - half[1]
-    qz = np.abs(loc[2]) - half[2]
-    g = np.zeros(3)
+    d0 = p[0] - center[0]
+    d1 = p[1] - center[1]
+    d2 = p[2] - center[2]
+    l0 = rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2
+    l1 = rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2
+    l2 = rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2
+    s0 = 1.0 if l0 >= 0 else -1.0
+    s1 = 1.0 if l1 >= 0 else -1.0
+    s2 = 1.0 if l2 >= 0 else -1.0
+    qx = abs(l0) - half[0]
+    qy = abs(l1) - half[1]
+    qz = abs(l2) - half[2]
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
     mx = max(qx, max(qy, qz))
     if mx > 0.0:
         ox = max(qx, 0.0)
         oy = max(qy, 0.0)
         oz = max(qz, 0.0)
         d = np.sqrt(ox * ox + oy * oy + oz * oz)
-        g[0] = np.sign(loc[0]) * ox / d
-        g[1] = np.sign(loc[1]) * oy / d
-        g[2] = np.sign(loc[2]) * oz / d
+        g0 = s0 * ox / d
+        g1 = s1 * oy / d
+        g2 = s2 * oz / d
     else:
         d = mx
         if qx >= qy and qx >= qz:
-            g[0] = 1.0 if loc[0] >= 0 else -1.0
+            g0 = s0
         elif qy >= qz:
-            g[1] = 1.0 if loc[1] >= 0 else -1.0
+            g1 = s1
         else:
-            g[2] = 1.0 if loc[2] >= 0 else -1.0
+            g2 = s2
     for a in range(3):
-        grad[a] = rot[a, 0] * g[0] + rot[a, 1] * g[1] + rot[a, 2] * g[2]
+        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * g2
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cylinder_distance(p, center, rot, radius, half_height, grad):  # pragma: no cover - compiled
     """Signed distance from p (3,) to a cylinder (axis = local z); unit gradient into grad (3,)."""
-    loc = np.empty(3)
-    for a in range(3):
-        s = 0.0
-        for b in range(3):
-            s += rot[b, a] * (p[b] - center[b])
-        loc[a] = s
-    rho = np.sqrt(loc[0] * loc[0] + loc[1] * loc[1])
+    d0 = p[0] - center[0]
+    d1 = p[1] - center[1]
+    d2 = p[2] - center[2]
+    l0 = rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2
+    l1 = rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2
+    l2 = rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2
+    rho = np.sqrt(l0 * l0 + l1 * l1)
     if rho > 1e-12:
-        ux = loc[0] / rho
-        uy = loc[1] / rho
+        ux = l0 / rho
+        uy = l1 / rho
     else:
         ux = 1.0
         uy = 0.0
     qr = rho - radius
-    qz = np.abs(loc[2]) - half_height
-    sz = 1.0 if loc[2] >= 0 else -1.0
+    qz = abs(l2) - half_height
+    sz = 1.0 if l2 >= 0 else -1.0
     gr = 0.0
     gz = 0.0
     if qr > 0.0 or qz > 0.0:

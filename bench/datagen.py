@@ -1,0 +1,199 @@
+"""Datagen benchmarks: end-to-end throughput of the demo mix, storage per trajectory, and a
+synthetic paper-scale dataset through the real writer.
+
+    .venv/bin/python bench/datagen.py                        # everything, 3.27 M synthetic
+    .venv/bin/python bench/datagen.py --num-trajectories 200000 --skip-e2e
+    .venv/bin/python bench/datagen.py --skip-synthetic --scenes 8 --pairs 2
+
+Results: bench/results/datagen.json (+ a markdown table on stdout). Writes datasets under --tmp
+(default /tmp/mpigen-bench) and deletes them unless --keep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+# this file is named like the package it measures: keep bench/ off the import path
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
+
+PAPER_TRAJECTORIES = 3_270_000
+PAPER_SCENES = 575_000
+PAPER_CORE_HOURS = 21_000
+
+
+def du(path: Path) -> int:
+    """Bytes of file content under path (not block usage)."""
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+
+def bench_e2e(args, out: Path) -> dict:
+    from datagen.config import JobConfig, demo_config
+    from datagen.driver import run_job
+    from schemas.reader import open_dataset
+
+    base = demo_config().to_dict()
+    base.update(num_scenes=args.scenes, output=str(out), scenes_per_shard=4)
+    base["scenes"].update(candidates_per_set=max(1, int(np.ceil(np.sqrt(args.pairs)))), max_pairs=args.pairs)
+    base["ray"].update(include_dashboard=False, num_cpus=args.cpus)
+    cfg = JobConfig.from_mapping(base)
+    s = run_job(cfg, progress=False, log=lambda m: None)
+    ds = open_dataset(out)
+    index = ds.read_index(columns=["accepted", "total_time_s"])
+    accepted = int(sum(index["accepted"].to_pylist()))
+    cores = args.cpus
+    core_h = s.wall_s * cores / 3600.0
+    expert_core_h = float(np.nansum(index["total_time_s"].to_numpy(zero_copy_only=False))) / 3600.0
+    per_core_h = accepted / core_h if core_h else float("nan")
+    per_expert_core_h = accepted / expert_core_h if expert_core_h else float("nan")
+    size = du(out)
+    return {
+        "scenes": args.scenes, "pairs_per_scene": args.pairs, "cores": cores, "problems": index.num_rows,
+        "accepted": accepted, "wall_s": s.wall_s,
+        "accepted_per_core_hour_wall": per_core_h,
+        "accepted_per_expert_core_hour": per_expert_core_h,
+        "core_hours_for_3.27M_wall": PAPER_TRAJECTORIES / per_core_h if per_core_h else None,
+        "core_hours_for_3.27M_expert": PAPER_TRAJECTORIES / per_expert_core_h if per_expert_core_h else None,
+        "wall_hours_3.27M_on_80x32_cores": PAPER_TRAJECTORIES / per_core_h / (80 * 32) if per_core_h else None,
+        "bytes_per_trajectory": size / max(1, accepted), "dataset_bytes": size,
+    }
+
+
+def bench_synthetic(args, out: Path) -> dict:
+    from datagen.stats import dataset_stats
+    from schemas.reader import open_dataset
+    from schemas.synthetic import synthetic_shard
+    from schemas.writer import DatasetWriter
+
+    per_scene = PAPER_TRAJECTORIES / PAPER_SCENES  # ~5.7 trajectories a scene, as in the paper
+    accept = args.accept_rate
+    problems_per_scene = max(1, int(round(per_scene / accept)))
+    scenes_per_shard = max(1, int(args.shard_trajectories / (problems_per_scene * accept)))
+    w = DatasetWriter(out, {"synthetic": True, "num_trajectories": args.num_trajectories})
+    total = 0
+    write_s = gen_s = 0.0
+    number = 0
+    scene0 = 0
+    while total < args.num_trajectories:
+        t0 = time.perf_counter()
+        data = synthetic_shard(1, number, num_scenes=scenes_per_shard, problems_per_scene=problems_per_scene,
+                               accept_rate=accept, first_scene_index=scene0, max_cuboids=30, max_cylinders=6)
+        t1 = time.perf_counter()
+        w.write_shard(data)
+        t2 = time.perf_counter()
+        gen_s += t1 - t0
+        write_s += t2 - t1
+        total += data.num_trajectories
+        number += 1
+        scene0 += scenes_per_shard
+        if number % 20 == 0:
+            print(f"  synthetic: {total} trajectories, {number} shards, write {write_s:.0f} s", file=sys.stderr)
+    t0 = time.perf_counter()
+    w.write_index()
+    index_s = time.perf_counter() - t0
+    size = du(out)
+    t0 = time.perf_counter()
+    stats = dataset_stats(str(out))
+    stats_s = time.perf_counter() - t0
+    ds = open_dataset(out)
+    idx = ds.read_index(columns=["shard", "row", "accepted"])
+    acc = idx.filter(idx["accepted"])
+    rng = np.random.default_rng(0)
+    picks = rng.choice(acc.num_rows, size=min(args.reads, acc.num_rows), replace=False)
+    shards = acc["shard"].take(picks).to_pylist()
+    rows = acc["row"].take(picks).to_pylist()
+    fresh, cached = [], []
+    handles = {}
+    for sid, row in zip(shards, rows):
+        t0 = time.perf_counter()
+        ds.open_shard(sid).trajectory(row)  # a fresh shard handle: opens the group + array metadata
+        fresh.append(time.perf_counter() - t0)
+        h = handles.setdefault(sid, ds.open_shard(sid))
+        h.array("trajectories")
+        t0 = time.perf_counter()
+        h.trajectory(row)
+        cached.append(time.perf_counter() - t0)
+    return {
+        "trajectories": total, "index_rows": stats["problems"], "shards": number,
+        "scenes": scene0, "trajectories_per_shard": args.shard_trajectories,
+        "write_s": write_s, "index_build_s": index_s, "generate_content_s": gen_s,
+        "write_trajectories_per_s": total / write_s, "write_MB_per_s": size / write_s / 1e6,
+        "dataset_bytes": size, "bytes_per_trajectory": size / total,
+        "stats_s": stats_s,
+        "read_latency_ms_fresh_handle": {"median": 1e3 * float(np.median(fresh)), "p95": 1e3 * float(np.percentile(fresh, 95))},
+        "read_latency_ms_cached_handle": {"median": 1e3 * float(np.median(cached)), "p95": 1e3 * float(np.percentile(cached, 95))},
+    }
+
+
+def markdown(results: dict) -> str:
+    lines = ["| measurement | value |", "|---|---|"]
+    e = results.get("e2e")
+    if e:
+        lines += [
+            f"| demo mix end to end ({e['scenes']} scenes x {e['pairs_per_scene']} pairs, both experts, {e['cores']} cores) | {e['accepted']} / {e['problems']} accepted in {e['wall_s']:.1f} s |",
+            f"| accepted trajectories per core-hour (wall x cores) | {e['accepted_per_core_hour_wall']:.0f} |",
+            f"| accepted trajectories per expert core-hour (sum of total_time_s) | {e['accepted_per_expert_core_hour']:.0f} |",
+            f"| core-hours for 3.27 M (wall-based / expert-time) | {e['core_hours_for_3.27M_wall']:.0f} / {e['core_hours_for_3.27M_expert']:.0f} (paper ≈ {PAPER_CORE_HOURS}) |",
+            f"| wall time for 3.27 M on 80 x 32 cores | {e['wall_hours_3.27M_on_80x32_cores']:.1f} h |",
+            f"| bytes per stored trajectory, real demo data (incl. scenes, index, manifest) | {e['bytes_per_trajectory']:.0f} B |",
+        ]
+    s = results.get("synthetic")
+    if s:
+        lines += [
+            f"| synthetic dataset | {s['trajectories']:,} trajectories, {s['index_rows']:,} index rows, {s['shards']} shards |",
+            f"| write time (writer only) / index.parquet build | {s['write_s']:.1f} s / {s['index_build_s']:.1f} s |",
+            f"| write throughput | {s['write_trajectories_per_s']:.0f} traj/s, {s['write_MB_per_s']:.1f} MB/s |",
+            f"| size on disk / bytes per trajectory (random walk, incl. scenes + index) | {s['dataset_bytes'] / 1e9:.2f} GB / {s['bytes_per_trajectory']:.0f} B |",
+            f"| `mpigen stats` time | {s['stats_s']:.2f} s |",
+            f"| random read of one trajectory, fresh / cached shard handle (median, p95) | {s['read_latency_ms_fresh_handle']['median']:.2f} / {s['read_latency_ms_cached_handle']['median']:.2f} ms (p95 {s['read_latency_ms_fresh_handle']['p95']:.2f} / {s['read_latency_ms_cached_handle']['p95']:.2f}) |",
+        ]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--num-trajectories", type=int, default=PAPER_TRAJECTORIES)
+    p.add_argument("--shard-trajectories", type=int, default=8192, help="trajectories per synthetic shard")
+    p.add_argument("--accept-rate", type=float, default=0.75, help="synthetic share of accepted problems")
+    p.add_argument("--reads", type=int, default=300, help="random trajectory reads to time")
+    p.add_argument("--scenes", type=int, default=8, help="scenes of the end-to-end demo-mix job")
+    p.add_argument("--pairs", type=int, default=1, help="pairs per scene of the end-to-end job")
+    p.add_argument("--cpus", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--skip-e2e", action="store_true")
+    p.add_argument("--skip-synthetic", action="store_true")
+    p.add_argument("--tmp", type=Path, default=Path("/tmp/mpigen-bench"))
+    p.add_argument("--keep", action="store_true")
+    p.add_argument("--results", type=Path, default=Path(__file__).resolve().parent / "results" / "datagen.json")
+    args = p.parse_args()
+    if args.tmp.exists():
+        shutil.rmtree(args.tmp)
+    args.tmp.mkdir(parents=True)
+    results = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                           "load_avg_at_start": os.getloadavg()}, "args": {k: str(v) for k, v in vars(args).items()}}
+    if not args.skip_e2e:
+        results["e2e"] = bench_e2e(args, args.tmp / "e2e")
+    if not args.skip_synthetic:
+        results["synthetic"] = bench_synthetic(args, args.tmp / "synthetic")
+    results["machine"]["load_avg_at_end"] = os.getloadavg()
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(json.dumps(results, indent=1))
+    print(markdown(results))
+    print(f"\nresults: {args.results}; load average {results['machine']['load_avg_at_start']} -> "
+          f"{results['machine']['load_avg_at_end']}")
+    if not args.keep:
+        shutil.rmtree(args.tmp, ignore_errors=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)  # a Ray worker may have imported OMPL in this process tree; never risk its teardown
+
+
+if __name__ == "__main__":
+    main()

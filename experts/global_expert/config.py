@@ -36,7 +36,7 @@ class GlobalExpertConfig:
         verify: verification thresholds.
     """
 
-    planner_budget_s: float = 1.0
+    planner_budget_s: float = 2.0
     min_time_s: float = 0.0
     convergence_patience_s: float = 0.1
     convergence_epsilon: float = 0.01

@@ -111,20 +111,21 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     todo = [p for p in plan if p.shard_id not in committed]
     summary = JobSummary(output=config.output, shards_planned=len(plan), shards_skipped=len(plan) - len(todo),
                          removed=list(writer.removed))
-    writer.start()
     if summary.removed:
         log(f"removed {len(summary.removed)} uncommitted leftovers of an earlier run")
     if summary.shards_skipped:
         log(f"resuming: {summary.shards_skipped} of {len(plan)} shards already committed")
     if todo:
-        ray, url = _init_ray(config, address)
+        ray, url = _init_ray(config, address)  # before anything is written: a bad address writes nothing
         summary.dashboard_url = url
         if url:
             log(f"Ray dashboard: {url}")
         try:
+            writer.start()
             _run_tasks(ray, config, todo, writer, summary, plan, progress)
         finally:
             ray.shutdown()
+    writer.start()
     writer.write_index()
     summary.wall_s = time.monotonic() - t0
     return summary

@@ -182,28 +182,25 @@ def plot_stats(path: str, out_png: str) -> None:
     for ax in axes[0]:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    groups = {g["scene_type"]: g for g in stats["groups"] if g["expert"] == "all"} or {}
     per_type = {}
     for g in stats["groups"]:
         if g["scene_type"] != "all":
             per_type.setdefault(g["scene_type"], []).append(g)
-    width = 0.8 / (len(FAILURE_CODES) + 1)
+    flat = pc.list_flatten(table["error_codes"].combine_chunks()).to_numpy(zero_copy_only=False)
+    parents = pc.list_parent_indices(table["error_codes"].combine_chunks()).to_numpy()
+    names, counts = np.unique(flat, return_counts=True)
+    shown = [str(c) for c in names[np.argsort(-counts)][:8]]
+    width = 0.8 / max(1, len(shown))
     x = np.arange(len(types))
-    for k, code in enumerate(FAILURE_CODES + ("other",)):
-        vals = []
-        for s in types:
-            gs = per_type.get(s, [])
-            n = sum(g["problems"] for g in gs)
-            if code == "other":
-                rej = sum(g["problems"] - g["accepted"] for g in gs)
-                listed = sum(sum((g["failures_pct"][c] or 0) * g["problems"] / 100 for c in FAILURE_CODES) for g in gs)
-                vals.append(100.0 * max(0.0, rej - listed) / n if n else 0.0)
-            else:
-                vals.append(sum((g["failures_pct"][code] or 0) * g["problems"] for g in gs) / n if n else 0.0)
+    for k, code in enumerate(shown):
+        has = np.zeros(table.num_rows, dtype=bool)
+        has[parents[flat == code]] = True
+        vals = [100.0 * (has & (st == s)).sum() / max(1, (st == s).sum()) for s in types]
         axes[1, 0].bar(x + k * width, vals, width, label=code)
     axes[1, 0].set_xticks(x + 0.4 - width / 2, types)
-    axes[1, 0].set(title="failure modes by scene type (% of problems)", ylabel="%")
-    axes[1, 0].legend(fontsize=8)
+    axes[1, 0].set(title="error codes by scene type (% of problems; a problem may have several)", ylabel="%")
+    if shown:
+        axes[1, 0].legend(fontsize=8)
     experts = sorted({g["expert"] for g in stats["groups"] if g["expert"] != "all"})
     for k, e in enumerate(experts):
         vals = [next((g["acceptance_pct"] or 0 for g in per_type.get(s, []) if g["expert"] == e), 0) for s in types]
@@ -212,7 +209,6 @@ def plot_stats(path: str, out_png: str) -> None:
     axes[1, 1].set(title="acceptance by scene type and expert", ylabel="% accepted", ylim=(0, 100))
     if experts:
         axes[1, 1].legend(fontsize=8)
-    del groups
     fig.suptitle(f"{path}: {stats['problems']} problems, {stats['accepted']} accepted")
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)

@@ -54,7 +54,7 @@ class ArraySpec:
 
 
 TRAJECTORY_ARRAYS: tuple[ArraySpec, ...] = (
-    ArraySpec("trajectories", "float32", TRAJECTORY_AXIS, (NUM_TIMESTEPS, DOF), 64,
+    ArraySpec("trajectories", "float32", TRAJECTORY_AXIS, (NUM_TIMESTEPS, DOF), 16,
               "joint positions [rad], 50 steps evenly spaced in time", transpose=True),
     ArraySpec("problem_id", "int64", TRAJECTORY_AXIS, (), 4096,
               "problem id of the row (matches index.parquet's problem_id)"),

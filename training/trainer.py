@@ -23,7 +23,7 @@ from training.losses import LossWeights, RobotPoints, policy_losses
 from training.model import MotionPolicyNetwork, policy_config
 from training.stream import TrajectoryStream
 
-__all__ = ["TrainConfig", "Trainer", "train", "plot_metrics", "METRIC_FIELDS"]
+__all__ = ["TrainConfig", "Trainer", "train", "plot_metrics", "METRIC_FIELDS", "LR_SCHEDULES"]
 
 METRIC_FIELDS = ("step", "epoch", "loss", "point_match", "collision", "lr", "step_time_s", "samples_per_s", "wall_s")
 
@@ -43,6 +43,8 @@ class TrainConfig:
     batch_size: int = 32
     # Adam learning rate (paper: 4e-4)
     lr: float = 4e-4
+    # learning-rate schedule by name (LR_SCHEDULES): "constant" (the paper's) or "cosine" (to 0 at `steps`)
+    lr_schedule: str = "constant"
     # registered policy size: "mpinets" (the paper's, 19 M parameters) or "tiny"
     model: str = "mpinets"
     # "auto" (cuda when available), "cpu", "cuda" or "cuda:N"
@@ -61,6 +63,8 @@ class TrainConfig:
     loss: LossWeights = field(default_factory=LossWeights)
     # robot points used by the losses
     loss_points: int = 1024
+    # points per cloud: robot, obstacle, target (the paper's 2048, 4096, 128)
+    cloud_points: tuple[int, int, int] = (2048, 4096, 128)
     # checkpoint every N steps (and at the end); 0: only at the end
     checkpoint_every: int = 500
     # continue from the latest checkpoint in `out`
@@ -68,11 +72,15 @@ class TrainConfig:
 
     def __post_init__(self):
         policy_config(self.model)  # validates the name
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; valid: {', '.join(LR_SCHEDULES)}")
         for name in ("steps", "batch_size", "loss_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.workers < 0 or self.checkpoint_every < 0:
             raise ValueError(f"workers and checkpoint_every must be >= 0, got {self.workers}, {self.checkpoint_every}")
+        if len(self.cloud_points) != 3 or min(self.cloud_points) < 1:
+            raise ValueError(f"cloud_points must be three counts >= 1, got {self.cloud_points}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
@@ -81,6 +89,13 @@ class TrainConfig:
     def to_json(self) -> dict:
         d = asdict(self)
         return d
+
+
+#: Learning-rate factor per step, by name: f(step, total_steps) -> multiplier of TrainConfig.lr.
+LR_SCHEDULES = {
+    "constant": lambda step, total: 1.0,
+    "cosine": lambda step, total: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total)),
+}
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -121,6 +136,9 @@ class Trainer:
             shuffle_window=config.shuffle_window,
             seed=config.seed,
             drop_last=self.world_size > 1,
+            num_robot_points=config.cloud_points[0],
+            num_obstacle_points=config.cloud_points[1],
+            num_target_points=config.cloud_points[2],
         )
         if self.stream.num_samples == 0:
             raise ValueError(f"{config.dataset} has no committed {config.split!r} trajectories to train on")
@@ -170,6 +188,9 @@ class Trainer:
             out = self.net(batch["point_cloud"], batch["configuration"])
         prediction = torch.clamp(batch["configuration"] + out.float(), -1.0, 1.0)
         losses = policy_losses(prediction, batch, self.robot_points, self.config.loss)
+        factor = LR_SCHEDULES[self.config.lr_schedule](self.step, self.config.steps)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.config.lr * factor
         self.optimizer.zero_grad(set_to_none=True)
         losses["loss"].backward()
         self.optimizer.step()
@@ -291,7 +312,9 @@ def plot_metrics(history: list[dict], path: str) -> None:
         k = max(1, len(y) // 50)
         if k > 1:
             kernel = np.ones(k) / k
-            smooth = np.convolve(np.nan_to_num(y, nan=np.nanmin(y) if np.isfinite(np.nanmin(y)) else 0), kernel, "valid")
+            if not np.any(np.isfinite(y)):
+                continue
+            smooth = np.convolve(np.nan_to_num(y, nan=float(np.nanmin(y))), kernel, "valid")
             ax.plot(steps[k - 1 :], smooth, color=color, lw=1.6, label=f"{key} (mean of {k})")
         else:
             ax.plot(steps, y, color=color, lw=1.6, label=key)

@@ -20,3 +20,14 @@ def one_problem_dataset(tmp_path_factory) -> str:
     path = tmp_path_factory.mktemp("training") / "ds1"
     return write_synthetic_dataset(path, shards=1, scenes_per_shard=1, problems_per_scene=2, seed=5,
                                    max_cuboids=3, max_cylinders=1)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One intra-op thread: on a shared, loaded machine OpenMP spin-waiting makes 2 threads ~50x slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

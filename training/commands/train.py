@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=1000, help="optimiser steps to reach (default 1000)")
     parser.add_argument("--batch-size", type=int, default=32, help="samples per step and GPU (default 32)")
     parser.add_argument("--lr", type=float, default=4e-4, help="Adam learning rate (default 4e-4, the paper's)")
+    parser.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"),
+                        help="learning-rate schedule (default constant, the paper's)")
     parser.add_argument("--out", default="runs/mpinets", help="output folder (default runs/mpinets)")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N (default auto)")
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         torch.distributed.init_process_group("nccl" if use_cuda else "gloo")
     try:
         config = TrainConfig(
-            dataset=args.path, out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+            dataset=args.path, out=args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr, lr_schedule=args.lr_schedule,
             model=args.model, device=device, amp=args.amp, workers=args.workers, seed=args.seed,
             noise_std=args.noise_std, checkpoint_every=args.checkpoint_every, resume=args.resume,
             loss=LossWeights(point_match=args.point_match_weight, collision=args.collision_weight),

@@ -1,0 +1,105 @@
+"""Rollouts and the paper's metrics on hand-made trajectories with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from robot.collision.ensemble import CollisionEnsemble
+from robot.constants import NEUTRAL_CONFIG
+from robot.kinematics import eef_pose
+from robot.primitives import Obstacles
+from robot.transforms import make_pose, rot_z
+from training.pointcloud import FaceTable, PointCloudSampler
+from training.rollout import RolloutConfig, evaluate_split, evaluate_trajectory, rollout, summarize
+from training.stream import PRIMITIVE_KEYS, normalize_np
+
+Q0 = np.array(NEUTRAL_CONFIG)
+Q1 = Q0 + np.array([0.3, 0.2, -0.2, 0.3, 0.1, 0.2, 0.3])
+
+
+def _line(a, b, n=50):
+    s = np.linspace(0, 1, n)[:, None]
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return a + (b - a) * blend
+
+
+def _far_scene():
+    return Obstacles.from_arrays([[2.0, 2.0, 2.0]], [[0.1, 0.1, 0.1]], [[1, 0, 0, 0]],
+                                 np.zeros((0, 3)), [], [], np.zeros((0, 4)))
+
+
+def test_metrics_on_hand_made_trajectories():
+    traj = _line(Q0, Q1)
+    goal = eef_pose(Q1)
+    far = CollisionEnsemble(_far_scene())
+    rows = {}
+    rows["reach"] = evaluate_trajectory(traj, goal, far)
+    shifted = goal.copy()
+    shifted[0, 3] += 0.03
+    rows["3cm"] = evaluate_trajectory(traj, shifted, far)
+    turned = make_pose(goal[:3, :3] @ rot_z(np.radians(20.0))[:3, :3], goal[:3, 3])
+    rows["20deg"] = evaluate_trajectory(traj, turned, far)
+    beyond = traj.copy()
+    beyond[25, 0] = 2.95  # joint 1 limit is 2.8973
+    rows["limit"] = evaluate_trajectory(beyond, goal, far)
+    mid = eef_pose(traj[25])[:3, 3]
+    box = Obstacles.from_arrays([mid], [[0.2, 0.2, 0.2]], [[1, 0, 0, 0]], np.zeros((0, 3)), [], [], np.zeros((0, 4)))
+    rows["collide"] = evaluate_trajectory(traj, goal, CollisionEnsemble(box))
+
+    r = rows["reach"]
+    assert r["success"] and r["position_error_m"] < 1e-6 and r["rotation_error_deg"] < 1e-3
+    assert not (r["env_collision"] or r["self_collision"] or r["joint_limit"]) and r["steps"] == 49
+    assert rows["3cm"]["position_error_m"] == pytest.approx(0.03, abs=1e-6) and not rows["3cm"]["success"]
+    assert rows["20deg"]["rotation_error_deg"] == pytest.approx(20.0, abs=1e-4) and not rows["20deg"]["success"]
+    assert rows["limit"]["joint_limit"] and not rows["limit"]["success"]
+    assert rows["collide"]["env_collision"] and not rows["collide"]["success"]
+
+    s = summarize(list(rows.values()), time_per_step_s=0.5)
+    assert s["problems"] == 5
+    assert s["success_pct"] == 20.0 and s["env_collision_pct"] == 20.0 and s["joint_limit_pct"] == 20.0
+    assert s["self_collision_pct"] == 0.0
+    assert s["within_1cm_pct"] == 80.0 and s["within_5cm_pct"] == 100.0
+    assert s["within_15deg_pct"] == 80.0 and s["within_30deg_pct"] == 100.0
+    assert s["time_per_step_s"] == 0.5 and s["mean_steps"] == 49.0
+
+
+class _TowardGoal(torch.nn.Module):
+    """A stand-in policy with a known closed loop: move 20 % of the way to a goal configuration."""
+
+    def __init__(self, goal: np.ndarray, gain: float):
+        super().__init__()
+        self.register_buffer("goal", torch.tensor(normalize_np(goal), dtype=torch.float32))
+        self.gain = gain
+        self.calls = 0
+
+    def forward(self, point_cloud, configuration):
+        assert point_cloud.shape[1:] == (6272, 4)
+        self.calls += 1
+        return self.gain * (self.goal - configuration)
+
+
+def test_rollout_stops_at_the_target_and_after_the_step_limit():
+    obstacles = _far_scene()
+    arrays = obstacles.arrays()
+    faces = FaceTable.from_arrays(*(np.asarray(arrays[k])[None] for k in PRIMITIVE_KEYS))
+    goal = eef_pose(Q1)[None].repeat(3, 0)
+    start = np.stack([Q0, Q0, Q1])
+    paths, dt = rollout(_TowardGoal(Q1, 0.2), start, goal, faces, np.zeros(3, dtype=np.int64))
+    assert len(paths[2]) == 1  # already at the target: no step
+    assert 2 < len(paths[0]) < 60 and np.array_equal(paths[0], paths[1])
+    ok = evaluate_trajectory(paths[0], goal[0], CollisionEnsemble(obstacles))
+    assert ok["position_error_m"] < 0.01 and ok["rotation_error_deg"] < 15
+    assert dt > 0
+    still, _ = rollout(_TowardGoal(Q1, 0.0), start[:1], goal[:1], faces, np.zeros(1, dtype=np.int64),
+                       config=RolloutConfig(max_steps=7))
+    assert len(still[0]) == 8 and np.allclose(still[0], Q0)
+
+
+def test_evaluate_split_scores_expert_trajectories(tiny_dataset):
+    rows, summary = evaluate_split(tiny_dataset, "train", limit=5)
+    assert summary["problems"] == 5 and len(rows) == 5
+    # synthetic targets are the FK of each trajectory's last configuration
+    assert summary["within_1cm_pct"] == 100.0 and summary["within_15deg_pct"] == 100.0
+    assert summary["joint_limit_pct"] == 0.0

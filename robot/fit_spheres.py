@@ -11,11 +11,14 @@ point of a dense sample of the hull's surface *and* of its interior lies inside 
 link (+ `--margin`, which absorbs the gaps between sample points); so the union of a link's spheres
 contains the link, and a sphere-free configuration is mesh-free.
 
-How: per link, k-means seeds k clusters of the sample; then alternately (a) each cluster's sphere
-becomes the minimum enclosing ball of its points and (b) each point moves to the sphere it needs
-the least growth to fit in. Spheres are handed out greedily, one at a time, to the link whose
-spheres stick out furthest beyond its hull, until the total is reached. The two fingers share one
-mesh, but each is fitted in its own link frame. Deterministic under `--seed`.
+How: candidate centres are points of each hull's medial axis (interior samples pushed inward until
+their inscribed ball touches two faces) plus some plain interior samples. A candidate at depth d
+(distance to the hull boundary) gets radius d + reach, so its sphere stays within the hull grown by
+`reach`; a greedy set cover takes the candidate covering most uncovered sample points until all
+are covered, then each sphere shrinks to the points only it covers. One reach, scaled per link by
+REACH_SCALE, is bisected to the smallest value needing at most `--total` spheres. The two fingers
+share a mesh but not its origin, so each is fitted in its own link frame. Deterministic under
+`--seed`.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fit_model", "fit_link", "link_hulls", "sample_solid", "inner_depth", "main"]
+__all__ = ["fit_model", "fit_link", "link_hulls", "sample_solid", "inner_depth", "medial_points", "main"]
 
 
 def link_hulls() -> dict[str, "object"]:
@@ -75,6 +78,28 @@ def inner_depth(hull, points: np.ndarray) -> np.ndarray:
     """Distance [m] from points inside a convex hull to its boundary (exact inside), (N,)."""
     normals, offsets = hull_planes(hull)
     return -np.max(points @ normals.T - offsets, axis=1)
+
+
+def medial_points(hull, points: np.ndarray) -> np.ndarray:
+    """Move interior points (N, 3) inward until their largest inscribed ball touches two faces.
+
+    From x, the nearest face i (outward normal n_i) is left behind along −n_i; face j becomes
+    equally near after t = (D_j − D_i) / (1 − n_i·n_j) (D = distances to the face planes). The
+    result lies on the hull's medial axis, where candidate sphere centres are deepest.
+    """
+    normals, offsets = hull_planes(hull)
+    dist = offsets[None] - points @ normals.T  # (N, F), >= 0 inside
+    rows = np.arange(len(points))
+    i = np.argmin(dist, axis=1)
+    dot = normals[i] @ normals.T
+    denom = 1.0 - dot
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (dist - dist[rows, i][:, None]) / denom
+    t[(denom < 1e-9) | (t < 0)] = np.inf
+    t[rows, i] = np.inf
+    step = np.min(t, axis=1)
+    step[~np.isfinite(step)] = 0.0
+    return points - normals[i] * step[:, None]
 
 
 def fit_link(points: np.ndarray, candidates: np.ndarray, depth: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -127,6 +152,7 @@ def fit_model(total: int = 64, seed: int = 0, n_surface: int = 4000, n_volume: i
     cands = {}
     for n in fit_links:
         c = sample_solid(hulls[n], 0, n_candidates, rng)
+        c = np.concatenate([medial_points(hulls[n], c), c[: n_candidates // 4]])  # medial + some interior
         cands[n] = (c, inner_depth(hulls[n], c))
 
     def fit_all(reach):

@@ -154,7 +154,14 @@ class FaceTable:
         )
         return cls(params=params.astype(np.float32), kind=kind, area=np.concatenate([area_c, area_y], 1))
 
-    def sample(self, scene: np.ndarray, n: int, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+    def sample(
+        self,
+        scene: np.ndarray,
+        n: int,
+        rng: np.random.Generator,
+        out: np.ndarray | None = None,
+        fast: bool | None = None,
+    ) -> np.ndarray:
         """``n`` area-weighted surface points per sample.
 
         Args:
@@ -162,6 +169,8 @@ class FaceTable:
             n: points per sample.
             rng: random generator.
             out: optional (B, n, 3) float32 array (may be a strided view) to write into.
+            fast: use the compiled kernel (default: when numba is importable); both paths draw
+                the same random numbers and give the same points.
 
         Returns:
             (B, n, 3) float32 points [m], laid out face by face.
@@ -176,30 +185,47 @@ class FaceTable:
         if np.any(total <= 0):
             raise ValueError(f"scene rows {scene[total[:, 0] <= 0].tolist()} have no obstacle surface")
         counts = rng.multinomial(n, area / total).ravel()  # (B·F,)
+        rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
+        uv = rng.random((2, b * n), dtype=np.float32)
+        if out is None:
+            out = np.empty((b, n, 3), np.float32)
+        kernels = _kernels(fast)
+        if kernels is not None:
+            kernels.face_points(self.planes, self.kind.reshape(-1), rows, counts, uv, f, n, out)
+            return out
         # Face parameters of every sample's faces as 12 planes, each repeated by its count: points
         # come out face by face, sample by sample (sequential memory traffic, no random gather).
-        rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
         planes = np.take(self.planes, rows, axis=1)  # (12, B·F) small
         prm = [np.repeat(planes[i], counts) for i in range(12)]  # 12 × (B·n,)
         kind = np.repeat(self.kind.reshape(-1)[rows], counts)
-        uv = rng.random((2, b * n), dtype=np.float32)
-        alpha = uv[0] - np.float32(0.5)
+        gamma = uv[0] - np.float32(0.5)  # used by the cylinder side only (n = 0 elsewhere)
+        alpha = gamma.copy()
         beta = uv[1] - np.float32(0.5)
-        gamma = alpha.copy()  # used by the cylinder side only (n = 0 elsewhere)
         curved = np.flatnonzero(kind != _RECT)
         if curved.size:
             theta = uv[1, curved] * np.float32(2 * np.pi)
             rho = np.where(kind[curved] == _DISC, np.sqrt(uv[0, curved]), np.float32(1.0))
             alpha[curved] = rho * np.cos(theta)
             beta[curved] = rho * np.sin(theta)
-        if out is None:
-            out = np.empty((b, n, 3), np.float32)
         for k in range(3):
             x = prm[k] + alpha * prm[3 + k]
             x += beta * prm[6 + k]
             x += gamma * prm[9 + k]
             out[..., k] = x.reshape(b, n)
         return out
+
+
+def _kernels(fast: bool | None):
+    """The numba kernels module, or None for the numpy path."""
+    if fast is False:
+        return None
+    try:
+        from training import _kernels as kernels
+    except ImportError:
+        if fast:
+            raise
+        return None
+    return kernels
 
 
 class PointCloudSampler:
@@ -210,6 +236,8 @@ class PointCloudSampler:
         robot_pool: optional (local (P, 3), link (P,)) link-local points; default
             :func:`robot_link_pool`.
         target_pool: optional (Q, 3) points in the right_gripper frame; default :func:`gripper_pool`.
+        fast: use the compiled (numba) kernels; default: when numba is importable. Both paths draw
+            the same random numbers and give the same clouds (to float32 rounding).
     """
 
     def __init__(
@@ -219,6 +247,7 @@ class PointCloudSampler:
         num_target: int = NUM_TARGET_POINTS,
         robot_pool: tuple[np.ndarray, np.ndarray] | None = None,
         target_pool: np.ndarray | None = None,
+        fast: bool | None = None,
     ):
         if min(num_robot, num_obstacle, num_target) < 0:
             raise ValueError(f"point counts must be >= 0, got {num_robot}, {num_obstacle}, {num_target}")
@@ -233,6 +262,15 @@ class PointCloudSampler:
             (int(k), local[link == k].astype(np.float32), int(m)) for k, m in zip(links, counts) if m > 0
         ]
         self._target = np.asarray(target_pool if target_pool is not None else gripper_pool(), np.float32)
+        self.fast = fast
+        # flat layout of the link pools for the compiled path
+        self._pool = np.ascontiguousarray(np.concatenate([p for _, p, _ in self._links]), dtype=np.float32)
+        sizes = np.array([len(p) for _, p, _ in self._links], dtype=np.int64)
+        self._seg_size = sizes
+        self._seg_start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self._seg_frame = np.array([k for k, _, _ in self._links], dtype=np.int64)
+        self._seg_count = np.array([m for _, _, m in self._links], dtype=np.int64)
+        self._seg_out = np.concatenate([[0], np.cumsum(self._seg_count)[:-1]]).astype(np.int64)
 
     @property
     def num_points(self) -> int:
@@ -249,21 +287,35 @@ class PointCloudSampler:
         )
 
     def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None) -> np.ndarray:
-        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32."""
+        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32.
+
+        Link k's share of the points is drawn (with replacement) from its pool; one uniform per
+        point picks the pool row.
+        """
         if frames is None:
             frames = fk(q)
-        frames = frames.astype(np.float32)
+        frames = np.ascontiguousarray(frames, dtype=np.float32)
         b = frames.shape[0]
         if out is None:
             out = np.empty((b, self.num_robot, 3), np.float32)
-        start = 0
-        for k, pool, m in self._links:
-            idx = rng.integers(0, len(pool), size=(b, m))
-            pts = pool[idx]  # (B, m, 3)
-            rot = frames[:, k, :3, :3]
-            np.matmul(pts, rot.transpose(0, 2, 1), out=out[:, start : start + m])
-            out[:, start : start + m] += frames[:, k, None, :3, 3]
-            start += m
+        u = rng.random((b, self.num_robot), dtype=np.float32)
+        kernels = _kernels(self.fast)
+        if kernels is not None:
+            kernels.link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
+                                self._seg_count, u, frames, out)
+            return out
+        for s, (k, pool, m) in enumerate(self._links):
+            lo = int(self._seg_out[s])
+            size = len(pool)
+            idx = np.minimum((u[:, lo : lo + m].astype(np.float64) * size).astype(np.int64), size - 1)
+            pts = np.take(pool, idx, axis=0)  # (B, m, 3)
+            r = frames[:, k, :3, :]  # (B, 3, 4)
+            for c in range(3):
+                v = pts[..., 0] * r[:, c, 0, None]
+                v += pts[..., 1] * r[:, c, 1, None]
+                v += pts[..., 2] * r[:, c, 2, None]
+                v += r[:, c, 3, None]
+                out[:, lo : lo + m, c] = v
         return out
 
     def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
@@ -284,6 +336,7 @@ class PointCloudSampler:
         faces: FaceTable,
         scene: np.ndarray,
         rng: np.random.Generator,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Whole clouds (B, num_points, 4) float32 for configurations q (B, 7) [rad].
 
@@ -292,13 +345,15 @@ class PointCloudSampler:
             target_frames: (B, 4, 4) T_right_gripper_in_base of each sample's target.
             faces: the shard's face table; ``scene`` (B,) indexes its scenes.
             rng: random generator (all randomness of the points).
+            out: optional (B, num_points, 4) float32 array to fill.
         """
         b = q.shape[0]
         nr, no = self.num_robot, self.num_obstacle
-        out = np.empty((b, self.num_points, 4), np.float32)
+        if out is None:
+            out = np.empty((b, self.num_points, 4), np.float32)
         out[..., 3] = self.labels()
         self.robot(q, rng, out=out[:, :nr, :3])
-        out[:, nr : nr + no, :3] = faces.sample(scene, no, rng)
+        faces.sample(scene, no, rng, out=out[:, nr : nr + no, :3], fast=self.fast)
         self.target(target_frames, rng, out=out[:, nr + no :, :3])
         return out
 

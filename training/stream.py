@@ -101,6 +101,9 @@ class TrajectoryStream(IterableDataset):
         num_robot_points, num_obstacle_points, num_target_points: cloud layout (2048/4096/128).
         storage_options: fsspec options.
         max_cached_shards: shards kept in memory per worker.
+        batched: yield whole batches (one per block of ``batch_size``, dict of (b, …) tensors) instead
+            of items; use it with ``DataLoader(stream, batch_size=None)``. Same samples, no
+            per-item collation; in DataLoader workers the batches are built in shared memory.
 
     Each item is a dict of tensors: ``point_cloud`` (N, 4) float32, ``configuration`` (7,) and
     ``supervision`` (7,) float32 in [-1, 1], ``target_pose`` (7,), the padded primitive tensors
@@ -125,6 +128,7 @@ class TrajectoryStream(IterableDataset):
         num_target_points: int = 128,
         storage_options: dict | None = None,
         max_cached_shards: int = 4,
+        batched: bool = False,
     ):
         from schemas.arrays import NUM_TIMESTEPS
         from schemas.index import SPLITS
@@ -153,6 +157,7 @@ class TrajectoryStream(IterableDataset):
         self.chunk = int(chunk)
         self.storage_options = dict(storage_options or {})
         self.max_cached_shards = int(max_cached_shards)
+        self.batched = bool(batched)
         self._rank, self._world_size = rank, world_size
         self._dataset = open_dataset(self.url, self.storage_options)
         self._entries = self._dataset.shards(split)
@@ -288,7 +293,7 @@ class TrajectoryStream(IterableDataset):
         return got
 
     def build(self, shard: np.ndarray, row: np.ndarray, t: np.ndarray, rng: np.random.Generator) -> dict:
-        """Build a chunk of samples (K of them) as batched numpy arrays.
+        """Build a chunk of K samples as batched numpy arrays, in the order given.
 
         Args:
             shard, row, t: (K,) manifest shard index, trajectory row, timestep of each sample.
@@ -297,6 +302,19 @@ class TrajectoryStream(IterableDataset):
         Returns:
             dict of arrays with a leading K axis (the item keys).
         """
+        arrays, order = self._build_grouped(shard, row, t, rng)
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(order.size)
+        return {k: v[inverse] for k, v in arrays.items()}
+
+    def _build_grouped(self, shard, row, t, rng) -> tuple[dict, np.ndarray]:
+        """Build samples grouped by shard (each shard's samples contiguous, written in place).
+
+        Returns:
+            (arrays in the grouped order, order) where grouped position i holds sample order[i].
+        """
+        order = np.argsort(shard, kind="stable")
+        shard, row, t = shard[order], row[order], t[order]
         k = shard.shape[0]
         out = {
             "configuration": np.empty((k, 7), np.float32),
@@ -306,29 +324,27 @@ class TrajectoryStream(IterableDataset):
             "timestep": t.astype(np.int64),
             "point_cloud": np.empty((k, self.sampler.num_points, 4), np.float32),
         }
-        for name in PRIMITIVE_KEYS:
-            out[name] = None
         last = self.timesteps - 1
-        for s in np.unique(shard):
-            sel = np.flatnonzero(shard == s)
-            data = self._shard(int(s))
-            r, ts = row[sel], t[sel]
+        bounds = np.flatnonzero(np.diff(shard)) + 1
+        for lo, hi in zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [k]])):
+            data = self._shard(int(shard[lo]))
+            r, ts = row[lo:hi], t[lo:hi]
             q = data.trajectories[r, ts].astype(np.float64)
             q_next = data.trajectories[r, np.minimum(ts + 1, last)].astype(np.float64)
             pid = data.problem_id[r]
             noisy = np.clip(q + sampling.noise(self.seed, pid, ts, self.noise_std), _LO, _HI)
-            out["configuration"][sel] = normalize_np(noisy)
-            out["supervision"][sel] = normalize_np(q_next)
-            out["target_pose"][sel] = data.target_pose[r]
-            out["problem_id"][sel] = pid
+            out["configuration"][lo:hi] = normalize_np(noisy)
+            out["supervision"][lo:hi] = normalize_np(q_next)
+            out["target_pose"][lo:hi] = data.target_pose[r]
+            out["problem_id"][lo:hi] = pid
             scene = data.scene_row[r]
-            out["point_cloud"][sel] = self.sampler.sample(noisy, data.target_frames[r], data.faces, scene, rng)
+            self.sampler.sample(noisy, data.target_frames[r], data.faces, scene, rng, out=out["point_cloud"][lo:hi])
             for name in PRIMITIVE_KEYS:
-                v = data.primitives[name][scene]
-                if out[name] is None:
+                v = data.primitives[name]
+                if name not in out:
                     out[name] = np.empty((k, *v.shape[1:]), np.float32)
-                out[name][sel] = v
-        return out
+                out[name][lo:hi] = v[scene]
+        return out, order
 
     def _chunks(self, world: sampling.World):
         """(blocks, epoch-order indices) chunks this (rank, worker) serves, in order."""
@@ -350,8 +366,23 @@ class TrajectoryStream(IterableDataset):
             )
             shard, row, t = sampling.locate(pos, self.shard_trajectories * self.timesteps, order, self.timesteps)
             rng = np.random.default_rng([0x706F696E, self.seed, self.epoch, self.offset, int(group[0])])
-            arrays = self.build(shard, row, t, rng)
+            arrays, grouped = self._build_grouped(shard, row, t, rng)
             tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
-            for j in range(idx.size):
+            where = np.empty_like(grouped)
+            where[grouped] = np.arange(grouped.size)  # epoch order -> grouped position
+            if self.batched:
+                in_worker = get_worker_info() is not None
+                for lo in range(0, where.size, self.batch_size):
+                    sel = torch.from_numpy(where[lo : lo + self.batch_size])
+                    batch = {}
+                    for k, v in tensors.items():
+                        dst = torch.empty((sel.numel(), *v.shape[1:]), dtype=v.dtype)
+                        if in_worker:
+                            dst.share_memory_()  # the batch crosses to the main process without a copy
+                        batch[k] = torch.index_select(v, 0, sel, out=dst)
+                    self._yielded += sel.numel()
+                    yield batch
+                continue
+            for j in where.tolist():
                 self._yielded += 1
                 yield {k: v[j] for k, v in tensors.items()}

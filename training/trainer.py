@@ -139,6 +139,7 @@ class Trainer:
             num_robot_points=config.cloud_points[0],
             num_obstacle_points=config.cloud_points[1],
             num_target_points=config.cloud_points[2],
+            batched=True,
         )
         if self.stream.num_samples == 0:
             raise ValueError(f"{config.dataset} has no committed {config.split!r} trajectories to train on")
@@ -175,7 +176,7 @@ class Trainer:
     def _loader(self):
         return torch.utils.data.DataLoader(
             self.stream,
-            batch_size=self.config.batch_size,
+            batch_size=None,  # the stream yields whole batches
             num_workers=self.config.workers,
             pin_memory=self.device.type == "cuda",
             persistent_workers=False,

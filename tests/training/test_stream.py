@@ -205,3 +205,32 @@ def test_bad_arguments(tiny_dataset):
         TrajectoryStream(tiny_dataset, rank=0)
     with pytest.raises(FileNotFoundError):
         TrajectoryStream(tiny_dataset + "-missing")
+
+
+def test_compiled_and_numpy_paths_agree(tiny_dataset):
+    from training.pointcloud import PointCloudSampler
+
+    stream = TrajectoryStream(tiny_dataset, batch_size=8)
+    data = stream._shard(0)
+    n = len(data.trajectories)
+    q = data.trajectories[:, 10].astype(np.float64)
+    args = (q, data.target_frames, data.faces, data.scene_row)
+    a = PointCloudSampler(fast=False).sample(*args, np.random.default_rng(4))
+    b = PointCloudSampler(fast=True).sample(*args, np.random.default_rng(4))
+    assert a.shape == (n, 6272, 4)
+    np.testing.assert_allclose(a, b, atol=1e-6, rtol=0)
+
+
+def test_batched_mode_gives_the_same_blocks(tiny_dataset):
+    items = TrajectoryStream(tiny_dataset, batch_size=16, seed=9)
+    item_batches = [sorted(zip(b["problem_id"].tolist(), b["timestep"].tolist()))
+                    for b in torch.utils.data.DataLoader(items, batch_size=16)]
+    seen = []
+    for rank in range(2):
+        s = TrajectoryStream(tiny_dataset, batch_size=16, seed=9, batched=True, rank=rank, world_size=2)
+        for b in torch.utils.data.DataLoader(s, batch_size=None, num_workers=2):
+            assert b["point_cloud"].shape[1:] == (6272, 4) and b["point_cloud"].shape[0] <= 16
+            seen.extend(zip(b["problem_id"].tolist(), b["timestep"].tolist()))
+    assert len(seen) == 900 and len(set(seen)) == 900
+    one = TrajectoryStream(tiny_dataset, batch_size=16, seed=9, batched=True)
+    assert [sorted(zip(b["problem_id"].tolist(), b["timestep"].tolist())) for b in one] == item_batches

@@ -80,3 +80,17 @@ def test_stats_and_validate_on_missing_dataset_exit_2(tmp_path, capsys):
     assert _run(["stats", str(tmp_path / "none")]) == 2
     assert _run(["validate", str(tmp_path / "none")]) == 2
     assert _run(["stats", str(tmp_path), "--plot", "x.jpg"]) == 2
+
+
+def test_driver_side_imports_no_ompl():
+    """The driver validates configs and runs Ray, but only Ray workers (solver processes) import OMPL."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from datagen.commands import generate; import datagen.driver, datagen.tasks, "
+            "datagen.stats, datagen.validate; from datagen.config import demo_config, load_job_config; "
+            "c = demo_config(); [c.expert_config(n) for n in c.expert_names]; "
+            "load_job_config(%r); print('ompl' in sys.modules)" % str(REPO / "configs" / "paper.yaml"))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

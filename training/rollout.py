@@ -23,8 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from experts.metrics import is_smooth_paper, pose_errors, trajectory_metrics
-from experts.verify import points_in_cuboid, within_limits
 from robot.kinematics import eef_pose
 from robot.primitives import Obstacles
 from robot.transforms import pose7_to_matrix
@@ -169,6 +167,9 @@ def evaluate_trajectory(
         dict: success, env_collision, self_collision, joint_limit, position_error_m,
         rotation_error_deg, right_volume, smooth, steps, and the index's metric keys.
     """
+    from experts.metrics import is_smooth_paper, pose_errors, trajectory_metrics
+    from experts.verify import points_in_cuboid, within_limits
+
     traj = np.asarray(trajectory, np.float64)
     if traj.ndim != 2 or traj.shape[1] != 7 or len(traj) < 1:
         raise ValueError(f"trajectory must be (T, 7), got {traj.shape}")

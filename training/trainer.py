@@ -308,13 +308,14 @@ def plot_metrics(history: list[dict], path: str) -> None:
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
     for key, color in (("loss", "k"), ("point_match", "tab:blue"), ("collision", "tab:red")):
         y = np.array([r[key] for r in history], dtype=float)
+        if not np.any(y > 0):
+            ax.plot([], [], color=color, lw=1.6, label=f"{key} (0 at every step)")
+            continue
         y = np.where(y > 0, y, np.nan)
         ax.plot(steps, y, color=color, alpha=0.25, lw=0.8)
         k = max(1, len(y) // 50)
         if k > 1:
             kernel = np.ones(k) / k
-            if not np.any(np.isfinite(y)):
-                continue
             smooth = np.convolve(np.nan_to_num(y, nan=float(np.nanmin(y))), kernel, "valid")
             ax.plot(steps[k - 1 :], smooth, color=color, lw=1.6, label=f"{key} (mean of {k})")
         else:

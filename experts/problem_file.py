@@ -80,6 +80,11 @@ class UserProblem:
         return self.goal.kind == "configs"
 
     @property
+    def exact_goal_config(self) -> bool:
+        """A configuration goal: the path must end at one of the given configurations (no IK)."""
+        return self.goal.kind in ("config", "configs")
+
+    @property
     def target_pose(self) -> np.ndarray:
         return self.goal.pose
 

@@ -10,7 +10,9 @@
   sound because the fitted sphere model contains the convex hull of each link's collision mesh
   (robot.collision.spheres): sphere-free implies mesh-free. ``screen_margin_m=None`` disables
   screening (every configuration goes to the meshes).
-- ``self_collision``: the ensemble's self-collision check at the same configurations.
+- ``self_collision``: the ensemble's self-collision check at the same configurations. Screened the
+  same way by spheres tested on every link pair the mesh checkers test (:func:`self_screen_checker`):
+  sphere-self-free implies mesh-self-free, so only the flagged configurations reach the meshes.
 - ``joint_limit``: any waypoint outside REAL_JOINT_LIMITS by more than 1e-5 rad (the polyline between
   in-limit waypoints stays in the box).
 - ``miss_position`` (> 1 cm) and ``miss_orientation`` (> 15°): final `right_gripper` pose vs the
@@ -102,6 +104,20 @@ def goal_configs_of(problem) -> np.ndarray:
     return np.zeros((0, 7))
 
 
+def self_screen_checker(obstacles):
+    """A SphereChecker that may *screen* the mesh self-collision check (and the env check).
+
+    It tests every link pair the mesh checkers test (their ignore list,
+    ``robot.collision.pybullet_checker.SELF_COLLISION_IGNORE``, instead of the sphere model's longer
+    one), so, as the fitted spheres contain each link's collision hull, a configuration it calls
+    self-free is self-free for both mesh checkers. Environment answers are the usual sphere ones.
+    """
+    from robot.collision.pybullet_checker import SELF_COLLISION_IGNORE as MESH_IGNORE
+    from robot.collision.spheres import SphereChecker
+
+    return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE)
+
+
 def collision_codes(
     configs: np.ndarray,
     obstacles,
@@ -109,27 +125,34 @@ def collision_codes(
     ensemble=None,
     spheres=None,
     screen_margin_m: float | None = 0.0,
+    self_screen=None,
 ) -> tuple[str, ...]:
-    """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble."""
+    """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble.
+
+    With screening (``screen_margin_m`` not None) the mesh checkers only see the configurations the
+    spheres flag: env with `spheres` (any SphereChecker; built when None), self with `self_screen`
+    (a :func:`self_screen_checker` for the same obstacles; built when None). Both screens are exact.
+    """
     if ensemble is None:
         from robot.collision.ensemble import CollisionEnsemble
 
         ensemble = CollisionEnsemble(obstacles)
     codes = []
-    to_check = configs
+    to_check = self_check = configs
     if screen_margin_m is not None:
+        if self_screen is None:
+            self_screen = self_screen_checker(obstacles)
         if spheres is None:
-            from robot.collision.spheres import SphereChecker
-
-            spheres = SphereChecker(obstacles)
+            spheres = self_screen
         if screen_margin_m == 0.0:
             flagged = np.asarray(spheres.env_collision(configs), dtype=bool)
         else:
             flagged = ~(np.asarray(spheres.min_distance(configs)) > screen_margin_m)
         to_check = configs[flagged]
+        self_check = configs[np.asarray(self_screen.self_collision(configs), dtype=bool)]
     if to_check.shape[0] and np.any(ensemble.env_collision(to_check, mode="any")):
         codes.append(rc.ENV_COLLISION)
-    if np.any(ensemble.self_collision(configs)):
+    if self_check.shape[0] and np.any(ensemble.self_collision(self_check)):
         codes.append(rc.SELF_COLLISION)
     return tuple(codes)
 
@@ -141,6 +164,7 @@ def verify(
     config: VerifyConfig | None = None,
     ensemble=None,
     spheres=None,
+    self_screen=None,
 ) -> tuple[str, ...]:
     """Every error code that applies to a trajectory for a problem (empty: accepted).
 
@@ -151,6 +175,7 @@ def verify(
         config: :class:`VerifyConfig`.
         ensemble: a prebuilt CollisionEnsemble for `problem.obstacles` (built when None).
         spheres: a prebuilt SphereChecker (only used when screening is enabled).
+        self_screen: a prebuilt :func:`self_screen_checker` (only used when screening is enabled).
 
     Returns:
         Error codes sorted as :data:`experts.result.ERROR_CODES`.
@@ -165,7 +190,8 @@ def verify(
     dense = interpolate_path(traj, config.collision_resolution_rad)
     codes.extend(
         collision_codes(
-            dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m
+            dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
+            self_screen=self_screen,
         )
     )
     final_pose = eef_pose(traj[-1:])[0]

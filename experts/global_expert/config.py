@@ -30,7 +30,11 @@ class GlobalExpertConfig:
         smoothing_attempts: shortcut + smoothing attempts (fresh random shortcuts) while the result
             is invalid or its max jerk exceeds the verification threshold; the best one is kept.
         ik_goals: goal configurations to plan to when the goal is given as a pose.
-        ik_retries: q7 draws for the collision-free IK of a pose goal.
+        ik_retries: IK solutions checked (nearest to the start first) for the goals of a pose goal.
+        ik_q7_samples: evenly spaced q7 values whose IK branches are the candidates for those goals.
+        near_goals: for a goal given as a pose with a configuration (our scenes' candidates), this
+            many extra IK solutions of the pose nearest to the start join the goal set (0: plan to
+            the given configuration only). Configuration goals of `mpigen plan` files stay exact.
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
@@ -49,6 +53,8 @@ class GlobalExpertConfig:
     smoothing_attempts: int = 3
     ik_goals: int = 4
     ik_retries: int = 200
+    ik_q7_samples: int = 24
+    near_goals: int = 2
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
@@ -66,10 +72,12 @@ class GlobalExpertConfig:
             raise ExpertConfigError(
                 f"GlobalExpertConfig.time_limit_s ({self.time_limit_s!r}) must be >= planner_budget_s ({self.planner_budget_s!r})"
             )
-        for name in ("batch_size", "ik_goals", "ik_retries", "smoothing_attempts"):
+        for name in ("batch_size", "ik_goals", "ik_retries", "smoothing_attempts", "ik_q7_samples"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a positive integer, got {v!r}")
+        if not (isinstance(self.near_goals, int) and self.near_goals >= 0):
+            raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
         if not self.rewire_factor > 0:

@@ -52,6 +52,15 @@ class _Scene:
     obstacles: object
     checker: object
     ensemble: object | None = None
+    screen: object | None = None
+
+    def get_screen(self):
+        """The verification screen (experts.verify.self_screen_checker), built once per scene."""
+        if self.screen is None:
+            from experts.verify import self_screen_checker
+
+            self.screen = self_screen_checker(self.obstacles)
+        return self.screen
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
         q = np.atleast_2d(q)
@@ -90,12 +99,19 @@ class GlobalExpert:
 
     def __init__(self, config: GlobalExpertConfig | None = None) -> None:
         self.config = config or GlobalExpertConfig()
+        self._last_scene: _Scene | None = None
 
     # -- helpers ---------------------------------------------------------------------------------
     def _scene(self, obstacles) -> _Scene:
+        """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
+        share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
+        last = self._last_scene
+        if last is not None and last.obstacles is obstacles:
+            return last
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
         checker = getattr(importlib.import_module(module), cls)(obstacles)
-        return _Scene(obstacles, checker)
+        self._last_scene = _Scene(obstacles, checker)
+        return self._last_scene
 
     def _planner(self, scene: _Scene) -> JointPlanner:
         c = self.config
@@ -107,43 +123,76 @@ class GlobalExpert:
             rewire_factor=c.rewire_factor,
         )
 
-    def _ik_goals(self, pose: np.ndarray, scene: _Scene, rng: np.random.Generator) -> np.ndarray:
-        """Up to `ik_goals` collision-free IK solutions (K, 7) of a `right_gripper` pose."""
+    def _near_ik(self, pose: np.ndarray, start: np.ndarray, scene: _Scene, count: int,
+                 exclude: np.ndarray | None = None) -> np.ndarray:
+        """Up to `count` collision-free IK solutions (K, 7) of a `right_gripper` pose, nearest to `start`.
+
+        Every branch of the closed-form IK over `ik_q7_samples` evenly spaced q7 values (plus the
+        start's own q7) is sorted by joint-space distance (L2, the planner's metric) to `start` and
+        checked in that order (sphere checker, then the mesh ensemble); solutions closer than 0.2 rad
+        (max joint difference) to one already kept or to an `exclude` row are skipped. Picking the
+        branch nearest the start instead of a random one roughly halves the joint distance the
+        planner must cover (random IK branches put start and goal 5-17 rad apart).
+        """
         c = self.config
+        if count <= 0:
+            return np.zeros((0, 7))
         lo, hi = REAL_JOINT_LIMITS[6]
+        eps = 1e-6
+        q7 = np.concatenate([np.linspace(lo + eps, hi - eps, c.ik_q7_samples), [np.clip(start[6], lo + eps, hi - eps)]])
+        sols, valid = ik_batch(np.asarray(pose, dtype=np.float64)[None], q7[None])
+        cand = sols[valid]
         found: list[np.ndarray] = []
-        drawn = 0
-        batch = 32
-        while drawn < c.ik_retries and len(found) < c.ik_goals:
-            k = min(batch, c.ik_retries - drawn)
-            drawn += k
-            sols, valid = ik_batch(np.asarray(pose, dtype=np.float64)[None], rng.uniform(lo, hi, size=(1, k)))
-            cand = sols[valid]
-            if cand.shape[0] == 0:
-                continue
-            cand = cand[rng.permutation(cand.shape[0])]
-            cand = cand[scene.strictly_valid(cand)]
-            for q in cand:
-                # keep goals that differ (≥ 0.2 rad on some joint) so AIT* has real alternatives
-                if all(np.abs(q - f).max() > 0.2 for f in found):
+        if cand.shape[0] == 0:
+            return np.zeros((0, 7))
+        cand = cand[np.argsort(np.linalg.norm(cand - start, axis=1), kind="stable")]
+        others = [] if exclude is None else list(np.asarray(exclude).reshape(-1, 7))
+        chunk = 16
+        for i in range(0, min(cand.shape[0], c.ik_retries), chunk):
+            block = cand[i:i + chunk]
+            block = block[scene.strictly_valid(block)]
+            for q in block:
+                if all(np.abs(q - f).max() > 0.2 for f in found + others):
                     found.append(q)
-                if len(found) >= c.ik_goals:
-                    break
+                if len(found) >= count:
+                    return np.array(found)
         return np.array(found).reshape(-1, 7)
+
+    def _ik_goals(self, pose: np.ndarray, scene: _Scene, rng: np.random.Generator, start: np.ndarray) -> np.ndarray:
+        """Up to `ik_goals` collision-free IK solutions (K, 7) of a pose goal, nearest to the start."""
+        del rng  # the search is deterministic (nearest branches first)
+        return self._near_ik(pose, start, scene, self.config.ik_goals)
+
+    @staticmethod
+    def _pose_goal_open(problem) -> bool:
+        """The goal is a pose (any IK solution may end the path), not an exact configuration."""
+        if getattr(problem, "exact_goal_config", False) or getattr(problem, "target_from_configs", False):
+            return False
+        return getattr(problem.goal, "pose", None) is not None
+
+    def _with_near_goals(self, problem, configs: np.ndarray, scene: _Scene, start: np.ndarray) -> np.ndarray:
+        """`configs` plus up to `near_goals` IK solutions of the target pose nearest the start."""
+        if self.config.near_goals <= 0 or not self._pose_goal_open(problem):
+            return configs
+        extra = self._near_ik(problem.goal.pose, start, scene, self.config.near_goals, exclude=configs)
+        return np.vstack([configs, extra]) if extra.shape[0] else configs
 
     def _seed(self, rng: np.random.Generator) -> int:
         return int(rng.integers(1, 2**31 - 1))
 
     def _goals(self, problem, scene: _Scene, rng) -> tuple[np.ndarray | None, str | None]:
         """Goal configurations, or (None, code) for goal_invalid / no_ik."""
+        start = np.asarray(problem.start_config, dtype=np.float64)
         configs = goal_configs_of(problem)
         if configs.shape[0]:
             configs = configs[scene.strictly_valid(configs)]
-            return (configs, None) if configs.shape[0] else (None, rc.GOAL_INVALID)
+            if not configs.shape[0]:
+                return None, rc.GOAL_INVALID
+            return self._with_near_goals(problem, configs, scene, start), None
         pose = getattr(problem.goal, "pose", None)
         if pose is None:
             return None, rc.GOAL_INVALID
-        goals = self._ik_goals(pose, scene, rng)
+        goals = self._ik_goals(pose, scene, rng, start)
         return (goals, None) if goals.shape[0] else (None, rc.NO_IK)
 
     def _finish(self, direction, raw_path, problem, scene, plan: PlanResult, shared_s, deadline, rng) -> ExpertOutcome:
@@ -163,7 +212,8 @@ class GlobalExpert:
         if smoothed is None:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
-        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble(), spheres=scene.checker)
+        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble(), spheres=scene.checker,
+                       self_screen=scene.get_screen())
         metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
@@ -248,10 +298,12 @@ class GlobalExpert:
         goals = None
         if code is None:
             goal_config = getattr(forward.goal, "config", None)
-            if goal_config is not None:  # plan to the pair's own goal so the reversed path fits backward
+            if goal_config is not None:  # the pair's own goal first: a path ending there fits backward reversed
                 goals = np.asarray(goal_config, dtype=np.float64).reshape(1, 7)
                 if not scene.strictly_valid(goals)[0]:
                     goals, code = None, rc.GOAL_INVALID
+                else:
+                    goals = self._with_near_goals(forward, goals, scene, np.asarray(forward.start_config, dtype=np.float64))
             else:
                 goals, code = self._goals(forward, scene, rng)
         if code is not None:
@@ -269,14 +321,16 @@ class GlobalExpert:
             return tuple(
                 ExpertOutcome.failure(d, code, plan_time_s=plan.time_s, total_time_s=half) for d in ("forward", "backward")
             )
-        shared = (time.perf_counter() - t0) / 2
-        fwd = self._finish("forward", plan.path, forward, scene, plan, shared, deadline, rng)
         reverse = plan.path[::-1].copy()
-        if np.abs(reverse[0] - np.asarray(backward.start_config)).max() > 1e-6:
-            # the plan ended elsewhere than the backward start: solve backward on its own
-            bwd = self.solve(backward, rng, direction="backward")
-        else:
+        reuse = np.abs(reverse[0] - np.asarray(backward.start_config)).max() <= 1e-6
+        # the plan's cost is shared only when the backward direction reuses it
+        shared = (time.perf_counter() - t0) / (2 if reuse else 1)
+        fwd = self._finish("forward", plan.path, forward, scene, plan, shared, deadline, rng)
+        if reuse:
             bwd = self._finish("backward", reverse, backward, scene, plan, shared, deadline, rng)
+        else:
+            # the plan ended at another IK solution of the target: plan backward on its own
+            bwd = self.solve(backward, rng, direction="backward")
         return fwd, bwd
 
 

@@ -92,6 +92,16 @@ class _Scene:
         self.gripper_exact = GripperChecker(obstacles, margin=0.0)
         self.fabric = FabricController(obstacles, config.fabric)
         self._ensemble = None
+        self._screen = None
+
+    @property
+    def screen(self):
+        """Sphere screen of the verification (experts.verify.self_screen_checker), built lazily."""
+        if self._screen is None:
+            from experts.verify import self_screen_checker
+
+            self._screen = self_screen_checker(self.obstacles)
+        return self._screen
 
     @property
     def ensemble(self):
@@ -136,6 +146,16 @@ class HybridExpert:
     def __init__(self, config: HybridExpertConfig | None = None) -> None:
         self.config = config if config is not None else HybridExpertConfig()
         self._warm = False
+        self._last_scene: _Scene | None = None
+
+    def _scene(self, obstacles) -> _Scene:
+        """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
+        one scene share it): checkers, fabric and mesh ensemble are built once per scene."""
+        last = self._last_scene
+        if last is not None and last.obstacles is obstacles:
+            return last
+        self._last_scene = _Scene(obstacles, self.config)
+        return self._last_scene
 
     def warmup(self) -> None:
         """Compile (or load from numba's on-disk cache) the fabric and checker kernels.
@@ -216,7 +236,7 @@ class HybridExpert:
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj)
         t = time.perf_counter()
-        codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble))
+        codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble, self_screen=scene.screen))
         if not smoothed.valid and rc.ENV_COLLISION not in codes:
             codes.append(rc.ENV_COLLISION)
         metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
@@ -252,7 +272,7 @@ class HybridExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
-        scene = _Scene(problem.obstacles, self.config)
+        scene = self._scene(problem.obstacles)
         timings.setup = time.perf_counter() - t0
         code = self._start_code(problem, scene)
         if code is not None:
@@ -277,7 +297,7 @@ class HybridExpert:
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
         fwd, bwd = _problem(pair, "forward"), _problem(pair, "backward")
-        scene = _Scene(fwd.obstacles, self.config)
+        scene = self._scene(fwd.obstacles)
         timings.setup = time.perf_counter() - t0
         codes = (self._start_code(fwd, scene), self._start_code(bwd, scene))
         if codes[0] is not None or codes[1] is not None:

@@ -38,12 +38,15 @@ def _wall_pair() -> ProblemPair:
     return ProblemPair(0, 0, 0, "tabletop", "neutral", obstacles, _candidate(_q(-0.8)), _candidate(_q(0.8)))
 
 
-def _check_accepted(outcome, problem):
+def _check_accepted(outcome, problem, exact_goal=False):
     assert outcome.accepted and outcome.error_codes == ()
     traj = outcome.trajectory
     assert traj.shape == (50, 7)
     np.testing.assert_allclose(traj[0], problem.start_config, atol=1e-12)
-    np.testing.assert_allclose(traj[-1], problem.goal_configs[0], atol=1e-12)
+    if exact_goal:
+        np.testing.assert_allclose(traj[-1], problem.goal_configs[0], atol=1e-12)
+    else:  # the goal config or another IK solution of the same pose
+        np.testing.assert_allclose(eef_pose(traj[-1:])[0], problem.goal.pose, atol=1e-6)
     assert np.all(within_limits(traj))
     assert verify(traj, problem) == ()  # independent re-verification (fresh ensemble)
     assert outcome.metrics["final_position_error_m"] < 1e-6
@@ -52,16 +55,40 @@ def _check_accepted(outcome, problem):
 
 def test_solve_pair_forward_and_backward_verified():
     pair = _wall_pair()
-    expert = get_expert("global", CONFIG)
+    expert = get_expert("global", GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=5.0, near_goals=0))
     fwd, bwd = expert.solve_pair(pair, np.random.default_rng(0))
     assert (fwd.direction, bwd.direction) == ("forward", "backward")
-    _check_accepted(fwd, pair.problem("forward"))
-    _check_accepted(bwd, pair.problem("backward"))
+    _check_accepted(fwd, pair.problem("forward"), exact_goal=True)
+    _check_accepted(bwd, pair.problem("backward"), exact_goal=True)
     # the wall forces a detour: the straight joint-space line is not what came out
     straight = np.linspace(pair.start.config, pair.goal.config, 50)
     assert np.abs(fwd.trajectory - straight).max() > 0.05
     # both directions come from one plan, smoothed separately
     assert fwd.plan_time_s == bwd.plan_time_s
+
+
+def test_near_goals_pick_the_ik_branch_nearest_the_start():
+    """A goal whose configuration is a far IK branch of its pose: the path ends at a nearer branch."""
+    from robot.ik import ik_batch
+    from robot.constants import REAL_JOINT_LIMITS
+
+    start = _q(-0.3)
+    pose = eef_pose(Q0[None])[0]
+    sols, valid = ik_batch(pose[None], np.linspace(REAL_JOINT_LIMITS[6, 0] + 0.1, REAL_JOINT_LIMITS[6, 1] - 0.1, 12)[None])
+    cand = sols[valid]
+    checker = SphereChecker(Obstacles.from_primitives([TABLE]))
+    cand = cand[~checker.in_collision(cand)]
+    far = cand[np.argmax(np.linalg.norm(cand - start, axis=1))]
+    assert np.linalg.norm(far - start) > 2.0
+    obstacles = Obstacles.from_primitives([TABLE])
+    pair = ProblemPair(0, 0, 0, "tabletop", "neutral", obstacles, _candidate(start),
+                       Candidate(config=far, pose=pose, kind="neutral"))
+    fwd, bwd = get_expert("global", CONFIG).solve_pair(pair, np.random.default_rng(3))
+    _check_accepted(fwd, pair.problem("forward"))
+    _check_accepted(bwd, pair.problem("backward"))
+    assert np.linalg.norm(fwd.trajectory[-1] - start) < 0.5 * np.linalg.norm(far - start)
+    # the backward direction starts at the far branch (its problem's start) and was planned on its own
+    np.testing.assert_allclose(bwd.trajectory[0], far, atol=1e-12)
 
 
 def test_solve_single_problem_and_timing_fields():

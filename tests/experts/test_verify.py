@@ -108,3 +108,20 @@ def test_high_jerk():
     traj = _line(Q0, Q1).copy()
     traj[30, 2] += 0.06  # third differences up to 3 × 0.06
     assert rc.HIGH_JERK in verify(traj, _problem(Q1))
+
+
+def test_self_screen_never_misses_a_mesh_self_collision():
+    """The sphere screen of the self check (mesh checkers' ignore list) flags every mesh self collision."""
+    from experts.verify import self_screen_checker
+    from robot.collision.ensemble import CollisionEnsemble
+    from robot.constants import REAL_JOINT_LIMITS
+    from robot.primitives import Cuboid, Obstacles
+
+    obstacles = Obstacles.from_primitives([Cuboid(center=[2.0, 2.0, 2.0], dims=[0.1, 0.1, 0.1])])
+    rng = np.random.default_rng(5)
+    q = rng.uniform(REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1], size=(400, 7))
+    mesh = np.asarray(CollisionEnsemble(obstacles).self_collision(q), dtype=bool)
+    flagged = np.asarray(self_screen_checker(obstacles).self_collision(q), dtype=bool)
+    assert mesh.sum() >= 10  # the sample has real self collisions
+    assert not np.any(mesh & ~flagged)
+    assert flagged.mean() < 0.9  # and the screen spares the meshes a real share of the configurations

@@ -1,3 +1,3 @@
-from mpigen.cli import main
+from mpigen.cli import entry
 
-raise SystemExit(main())
+entry()

@@ -84,13 +84,22 @@ def _run(argv: Sequence[str] | None) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    code = _run(argv)
+    """Run one command and return its exit code (in-process callers and tests use this)."""
+    return _run(argv)
+
+
+def entry(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point: run, flush, and leave with the exit code.
+
+    Leaves through os._exit when ompl was imported (see the module docstring), so the code survives.
+    """
+    code = main(argv)
     sys.stdout.flush()
     sys.stderr.flush()
-    if "ompl" in sys.modules or "ompl.base" in sys.modules:
-        os._exit(code)  # see module docstring: OMPL 1.7.0 crashes in teardown
-    return code
+    if any(name == "ompl" or name.startswith("ompl.") for name in sys.modules):
+        os._exit(code)
+    raise SystemExit(code)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -36,13 +36,22 @@ def test_unknown_command_exits_2_with_one_line():
 
 def test_exit_code_survives_ompl_teardown():
     # A process that imported ompl 1.7.0 crashes at teardown unless it leaves via os._exit.
-    code = "import ompl.base, ompl.geometric; from mpigen.cli import main; import sys; sys.exit(main(['--version']))"
+    code = "import ompl.base, ompl.geometric; from mpigen.cli import entry; entry(['--version'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "mpigen" in out.stdout
-    code = "import ompl.base; from mpigen.cli import main; import sys; sys.exit(main(['nope']))"
+    code = "import ompl.base; from mpigen.cli import entry; entry(['nope'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
+
+
+def test_main_returns_the_code_in_process_even_after_ompl_was_imported():
+    import ompl.base  # noqa: F401  (the process keeps running: only entry() leaves via os._exit)
+
+    from mpigen.cli import main
+
+    assert main(["nope"]) == 2
+    assert main([]) == 0
 
 
 def test_parser_builds():

@@ -25,8 +25,15 @@ test: $(STAMP)
 test-quick: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow and not ray" tests
 
+# Speed claims: each script writes bench/results/<topic>.json and prints a markdown table.
 bench: $(STAMP)
 	$(BIN)/python bench/robot.py
+	$(BIN)/python bench/scenes.py
+	$(BIN)/python bench/experts.py --quick
+	$(BIN)/python bench/plan.py --quick
+	$(BIN)/python bench/datagen.py
+	$(BIN)/python bench/loader.py
+	$(BIN)/python bench/train.py
 
 clean:
 	rm -rf $(VENV) data build *.egg-info

@@ -35,6 +35,12 @@ class GlobalExpertConfig:
         near_goals: for a goal given as a pose with a configuration (our scenes' candidates), this
             many extra IK solutions of the pose nearest to the start join the goal set (0: plan to
             the given configuration only). Configuration goals of `mpigen plan` files stay exact.
+        retreat: when AIT* finds nothing within `retreat_after_s`, back the hand out along its
+            approach axis from the start and each goal and plan between the retreat ends with the
+            rest of the budget (experts.global_expert.retreat).
+        retreat_after_s: budget of the first, plain attempt [s].
+        retreat_clearance_m: a retreat stops once the sphere clearance reaches this [m].
+        retreat_distance_m: longest retreat of the hand [m].
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
@@ -55,12 +61,17 @@ class GlobalExpertConfig:
     ik_retries: int = 200
     ik_q7_samples: int = 24
     near_goals: int = 2
+    retreat: bool = True
+    retreat_after_s: float = 0.4
+    retreat_clearance_m: float = 0.03
+    retreat_distance_m: float = 0.15
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
 
     def __post_init__(self) -> None:
-        for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad"):
+        for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad",
+                     "retreat_after_s", "retreat_clearance_m", "retreat_distance_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")

@@ -28,6 +28,7 @@ import numpy as np
 from experts import result as rc
 from experts.global_expert.config import PLANNING_CHECKERS, GlobalExpertConfig
 from experts.global_expert.ompl_joint import JointPlanner, PlanResult
+from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
@@ -276,11 +277,45 @@ class GlobalExpert:
         return self._finish(direction, plan.path, problem, scene, plan, time.perf_counter() - t0, deadline, rng)
 
     def _plan(self, start, goals, scene, rng, deadline) -> PlanResult:
+        """AIT* from start to any goal; on no solution after `retreat_after_s`, the retreat fallback.
+
+        Fallback (start or goals with little clearance, deep in a pocket or drawer): the hand backs
+        out along its approach axis (:func:`experts.global_expert.retreat.retreat_path`) from the start
+        and from every goal; AIT* then plans between the retreat ends with the rest of the budget and
+        the retreat segments are joined to its path.
+        """
+        c = self.config
+        t0 = time.perf_counter()
+        start = np.asarray(start, dtype=np.float64)
+        budget = c.planner_budget_s
+        first = min(budget, c.retreat_after_s) if c.retreat else budget
+        plan = self._run_planner(scene, start, goals, first, rng, deadline)
+        if plan.path is not None or plan.hit_deadline or first >= budget:
+            return plan
+        kw = dict(clearance_m=c.retreat_clearance_m, max_distance_m=c.retreat_distance_m,
+                  resolution_rad=c.collision_resolution_rad)
+        s_path = retreat_path(start, scene.is_valid, scene.checker.min_distance, **kw)
+        g_paths = [retreat_path(g, scene.is_valid, scene.checker.min_distance, **kw) for g in goals]
+        rest = budget - (time.perf_counter() - t0)
+        if rest <= 0:
+            return PlanResult(None, time.perf_counter() - t0, np.inf, np.inf, 0, False)
+        ends = np.array([g[-1] for g in g_paths])
+        plan2 = self._run_planner(scene, s_path[-1], ends, rest, rng, deadline)
+        elapsed = time.perf_counter() - t0
+        if plan2.path is None:
+            return PlanResult(None, elapsed, np.inf, np.inf, 0, plan2.hit_deadline)
+        k = int(np.argmin(np.abs(ends - plan2.path[-1]).max(axis=1)))
+        path = np.vstack([s_path, plan2.path[1:], g_paths[k][::-1][1:]])
+        path[0], path[-1] = start, goals[k]
+        cost = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        return PlanResult(path, elapsed, cost, first + plan2.first_solution_s, plan2.improvements, False)
+
+    def _run_planner(self, scene, start, goals, budget_s, rng, deadline) -> PlanResult:
         c = self.config
         return self._planner(scene).plan(
             np.asarray(start, dtype=np.float64),
             goals,
-            budget_s=c.planner_budget_s,
+            budget_s=budget_s,
             seed=self._seed(rng),
             min_time_s=c.min_time_s,
             patience_s=c.convergence_patience_s,

@@ -1,10 +1,12 @@
-"""Training loop of the MπNets policy: DataLoader over :class:`TrajectoryStream`, Adam, AMP and DDP
-on GPUs, step-numbered checkpoints with exact resume, per-step CSV metrics and a PNG of the curves.
+"""Training loop of the MπNets policy: DataLoader over :class:`TrajectoryStream`, Adam, mixed
+precision (float16 + GradScaler on CUDA, bfloat16 on CPU), DDP (NCCL or gloo), step-numbered
+checkpoints with exact resume, per-step CSV metrics and a PNG of the curves.
 
 The step: ``prediction = clamp(configuration + model(point_cloud, configuration), -1, 1)``, then
 :func:`training.losses.policy_losses` (point matching + weighted collision hinge). Under DDP
-(``torch.distributed`` initialised by the caller, e.g. ``torchrun``) every rank streams its own
-blocks (``drop_last`` keeps ranks in lockstep); rank 0 writes the metrics and checkpoints.
+(``torch.distributed`` initialised by the caller: ``torchrun`` or
+:func:`training.distributed.launch`) every rank streams its own blocks (``drop_last`` keeps ranks
+in lockstep), the logged losses are the mean over ranks, rank 0 writes metrics and checkpoints.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from training.losses import LossWeights, RobotPoints, policy_losses
 from training.model import MotionPolicyNetwork, policy_config
 from training.stream import TrajectoryStream
 
-__all__ = ["TrainConfig", "Trainer", "train", "plot_metrics", "METRIC_FIELDS", "LR_SCHEDULES"]
+__all__ = ["TrainConfig", "Trainer", "train", "plot_metrics", "amp_dtype", "METRIC_FIELDS", "LR_SCHEDULES"]
 
 METRIC_FIELDS = ("step", "epoch", "loss", "point_match", "collision", "lr", "step_time_s", "samples_per_s", "wall_s")
 
@@ -49,8 +51,10 @@ class TrainConfig:
     model: str = "mpinets"
     # "auto" (cuda when available), "cpu", "cuda" or "cuda:N"
     device: str = "auto"
-    # mixed precision (bfloat16 autocast) on CUDA; ignored on CPU
+    # mixed precision: autocast of the network's forward pass (the losses stay float32)
     amp: bool = False
+    # autocast dtype: "auto" (float16 with a GradScaler on CUDA, bfloat16 on CPU), "float16" or "bfloat16"
+    amp_dtype: str = "auto"
     # DataLoader worker processes (0: build samples in the training process)
     workers: int = 0
     # seed of the stream (shuffle, noise, points) and of the weight initialisation
@@ -83,12 +87,24 @@ class TrainConfig:
             raise ValueError(f"cloud_points must be three counts >= 1, got {self.cloud_points}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.amp_dtype not in ("auto", "float16", "bfloat16"):
+            raise ValueError(f"amp_dtype must be auto, float16 or bfloat16, got {self.amp_dtype!r}")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
 
     def to_json(self) -> dict:
-        d = asdict(self)
-        return d
+        """Plain JSON-able dict (``loss`` as a dict, ``cloud_points`` as a list)."""
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "TrainConfig":
+        """Inverse of :meth:`to_json` (unknown keys are an error)."""
+        d = dict(d)
+        if isinstance(d.get("loss"), dict):
+            d["loss"] = LossWeights(**d["loss"])
+        if "cloud_points" in d:
+            d["cloud_points"] = tuple(int(v) for v in d["cloud_points"])
+        return cls(**d)
 
 
 #: Learning-rate factor per step, by name: f(step, total_steps) -> multiplier of TrainConfig.lr.
@@ -105,6 +121,13 @@ def _resolve_device(name: str) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {name!r} requested but torch sees no CUDA device")
     return dev
+
+
+def amp_dtype(name: str, device: torch.device) -> torch.dtype:
+    """Autocast dtype for ``TrainConfig.amp_dtype`` on ``device``: auto is float16 on CUDA, bfloat16 on CPU."""
+    if name == "auto":
+        return torch.float16 if device.type == "cuda" else torch.bfloat16
+    return {"float16": torch.float16, "bfloat16": torch.bfloat16}[name]
 
 
 def _is_dist() -> bool:
@@ -127,7 +150,10 @@ class Trainer:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.robot_points = RobotPoints.from_sampler(config.loss_points).to(self.device)
-        self.amp = bool(config.amp and self.device.type == "cuda")
+        self.amp = bool(config.amp)
+        self.amp_dtype = amp_dtype(config.amp_dtype, self.device)
+        # loss scaling only for float16 (bfloat16 has float32's exponent range)
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.amp and self.amp_dtype == torch.float16)
         self.stream = TrajectoryStream(
             config.dataset,
             config.split,
@@ -154,6 +180,7 @@ class Trainer:
             "stream": self.stream.state_dict(samples_seen=self.samples_seen),
             "config": self.config.to_json(),
             "world_size": self.world_size,
+            "scaler": self.scaler.state_dict() if self.scaler.is_enabled() else None,
         }
         states = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()}
         return save_checkpoint(self.config.out, self.step, states, meta)
@@ -166,6 +193,8 @@ class Trainer:
         self.model.load_state_dict(states["model"])
         self.optimizer.load_state_dict(states["optimizer"])
         self.stream.load_state_dict(meta["stream"])
+        if self.scaler.is_enabled() and meta.get("scaler"):
+            self.scaler.load_state_dict(meta["scaler"])
         self.step = step
         self.epoch = self.stream.epoch
         self.samples_seen = 0
@@ -185,7 +214,7 @@ class Trainer:
     def train_step(self, batch: dict) -> dict[str, float]:
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         self.net.train()
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+        with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp):
             out = self.net(batch["point_cloud"], batch["configuration"])
         prediction = torch.clamp(batch["configuration"] + out.float(), -1.0, 1.0)
         losses = policy_losses(prediction, batch, self.robot_points, self.config.loss)
@@ -193,9 +222,15 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = self.config.lr * factor
         self.optimizer.zero_grad(set_to_none=True)
-        losses["loss"].backward()
-        self.optimizer.step()
-        return {k: float(v.detach()) for k, v in losses.items()}
+        self.scaler.scale(losses["loss"]).backward()  # DDP all-reduces (averages) the gradients here
+        self.scaler.step(self.optimizer)  # skips the step when float16 gradients overflowed
+        self.scaler.update()
+        names = list(losses)
+        values = torch.stack([losses[k].detach().float() for k in names])
+        if self.world_size > 1:  # log the mean over ranks (the loss DDP's averaged gradient belongs to)
+            torch.distributed.all_reduce(values)
+            values /= self.world_size
+        return dict(zip(names, values.tolist()))
 
     def run(self, progress=None) -> dict:
         """Train until ``config.steps``; returns a summary dict."""
@@ -258,6 +293,7 @@ class Trainer:
             "final_loss": self.history[-1]["loss"] if self.history else float("nan"),
             "elapsed_s": elapsed,
             "samples_per_s": done * cfg.batch_size * self.world_size / max(elapsed, 1e-9),
+            "world_size": self.world_size,
             "out": cfg.out,
         }
 

@@ -253,6 +253,10 @@ class HybridExpertConfig:
             reversed instead of planning again (the SE(3) problem is symmetric).
         posture_to_goal_config: give the fabric the goal candidate's configuration for its posture
             leaf (see FabricController.rollout); False follows the hand waypoints only.
+        fallback_rollouts: when a rollout misses the target, collides, or its smoothed trajectory
+            fails verification, try the next fabric variant (waypoints without the posture leaf,
+            then the target pose alone with and without posture); 0 keeps only the first rollout.
+            Every variant is the fabric reaching the target itself, verified in full.
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -266,6 +270,7 @@ class HybridExpertConfig:
     smoothing_points: int = 12
     reuse_plan_backward: bool = True
     posture_to_goal_config: bool = True
+    fallback_rollouts: int = 3
 
     def __post_init__(self) -> None:
         for name, cls in (
@@ -292,6 +297,8 @@ class HybridExpertConfig:
             raise ExpertConfigError(
                 f"HybridExpertConfig.planner_margin_budget_share must be in (0, 1], got {self.planner_margin_budget_share!r}"
             )
+        if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 3):
+            raise ExpertConfigError(f"HybridExpertConfig.fallback_rollouts must be 0..3, got {self.fallback_rollouts!r}")
         if self.smoothing_points < 4:
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")
 

@@ -120,6 +120,22 @@ class _Scene:
         return ok
 
 
+def _seed_ompl(seed: int) -> None:
+    """ompl.util.RNG.setSeed, silencing the error OMPL logs once sampling has started (it applies anyway)."""
+    from ompl import util as ou
+
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed))
+    finally:
+        ou.setLogLevel(level)
+
+
+def _seed_of(rng) -> int | None:
+    return None if rng is None else int(rng.integers(1, 2**31 - 1))
+
+
 def _knots(path: np.ndarray, n: int) -> np.ndarray:
     """n configurations of a dense path (T, 7), evenly in joint-space arc length, ends kept exactly."""
     if path.shape[0] <= n:
@@ -178,8 +194,15 @@ class HybridExpert:
         self._warm = True
 
     # -- stages ----------------------------------------------------------------------------------
-    def plan(self, scene: _Scene, start_pose: np.ndarray, goal_pose: np.ndarray, deadline: float):
-        """SE(3) waypoints (N, 4, 4) or None, the planner's wall time [s], and whether it hit the deadline."""
+    def plan(self, scene: _Scene, start_pose: np.ndarray, goal_pose: np.ndarray, deadline: float,
+             seed: int | None = None):
+        """SE(3) waypoints (N, 4, 4) or None, the planner's wall time [s], and whether it hit the deadline.
+
+        `seed` (≥ 1) seeds OMPL's RNG first (same seed, same samples; the search still stops on
+        wall-clock conditions).
+        """
+        if seed is not None:
+            _seed_ompl(seed)
         t0 = time.perf_counter()
         budget = min(self.config.planner.budget_s, deadline - t0)
         if budget <= 0:
@@ -203,21 +226,50 @@ class HybridExpert:
         elapsed = time.perf_counter() - t0
         return waypoints, elapsed, waypoints is None and time.perf_counter() >= deadline
 
+    def _variants(self, problem, waypoints):
+        """(waypoints, posture config) of the rollouts tried in order (see `fallback_rollouts`):
+        the planned poses with the posture leaf, without it, then the target pose alone with and
+        without it (without a goal configuration only the two posture-free ones)."""
+        goal_config = getattr(problem.goal, "config", None) if self.config.posture_to_goal_config else None
+        target = waypoints[-1:]
+        if goal_config is None:
+            variants = [(waypoints, None), (target, None)]
+        else:
+            variants = [(waypoints, goal_config), (waypoints, None), (target, goal_config), (target, None)]
+        return variants[: 1 + self.config.fallback_rollouts]
+
     def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings):
-        """Rollout, smoothing and verification of one direction."""
-        c = self.config
+        """Rollout, smoothing and verification of one direction, with the fallback rollouts.
+
+        Each variant's outcome is final when accepted; otherwise the next variant runs. When all
+        fail, the first variant's failure is returned (the codes of the planned-path rollout).
+        """
         t0 = time.perf_counter()
+        first = None
+        for waypoints_i, goal_config in self._variants(problem, waypoints):
+            out = self._follow_once(direction, problem, scene, waypoints_i, goal_config, plan_s, timings, deadline)
+            if out.accepted or rc.TIMEOUT in out.error_codes:
+                first = out if out.accepted or first is None else first
+                break
+            first = first or out
+        total = shared_s + time.perf_counter() - t0
+        if first.accepted:
+            return ExpertOutcome(direction, True, (), first.trajectory, plan_s, total, first.metrics)
+        return ExpertOutcome.failure(
+            direction, first.error_codes, plan_time_s=plan_s, total_time_s=total, trajectory=first.trajectory,
+            metrics=first.metrics,
+        )
+
+    def _follow_once(self, direction, problem, scene: _Scene, waypoints, goal_config, plan_s, timings, deadline):
+        """One rollout (given waypoints and posture configuration), smoothing and verification."""
+        c = self.config
 
         def fail(codes, traj=None, metrics=None):
-            return ExpertOutcome.failure(
-                direction, codes, plan_time_s=plan_s, total_time_s=shared_s + time.perf_counter() - t0,
-                trajectory=traj, metrics=metrics,
-            )
+            return ExpertOutcome.failure(direction, codes, plan_time_s=plan_s, trajectory=traj, metrics=metrics)
 
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
         t = time.perf_counter()
-        goal_config = getattr(problem.goal, "config", None) if c.posture_to_goal_config else None
         roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, goal_config)
         timings.rollout.append(time.perf_counter() - t)
         timings.fabric_steps.append(roll.steps)
@@ -227,6 +279,15 @@ class HybridExpert:
             return fail(rc.ENV_COLLISION)
         if roll.status == DIVERGED:
             return fail(rc.NO_PLAN)
+        tol = c.verify
+        if roll.position_error > tol.position_tolerance_m or np.degrees(roll.rotation_error) > tol.orientation_tolerance_deg:
+            # the rollout did not reach the target (its last waypoint): no need to smooth and verify
+            codes = []
+            if roll.position_error > tol.position_tolerance_m:
+                codes.append(rc.MISS_POSITION)
+            if np.degrees(roll.rotation_error) > tol.orientation_tolerance_deg:
+                codes.append(rc.MISS_ORIENTATION)
+            return fail(tuple(codes))
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
         t = time.perf_counter()
@@ -244,8 +305,8 @@ class HybridExpert:
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
         if codes:
-            return fail(codes, traj, metrics)
-        return ExpertOutcome(direction, True, (), traj, plan_s, shared_s + time.perf_counter() - t0, metrics)
+            return fail(rc.sort_codes(codes), traj, metrics)
+        return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics)
 
     @staticmethod
     def _start_code(problem, scene: _Scene) -> str | None:
@@ -264,8 +325,7 @@ class HybridExpert:
 
         Args:
             problem: a PlanningProblem (start_config (7,), goal Candidate with the target pose, obstacles).
-            rng: unused (OMPL draws from its process-global RNG; the fabric is deterministic); kept
-                for the expert interface.
+            rng: numpy Generator (or None); OMPL's seed is drawn from it (the fabric is deterministic).
             direction: the direction recorded in the outcome.
         """
         self.warmup()
@@ -278,7 +338,7 @@ class HybridExpert:
         if code is not None:
             return ExpertOutcome.failure(direction, code, total_time_s=time.perf_counter() - t0)
         start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
-        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline)
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
@@ -311,7 +371,7 @@ class HybridExpert:
                 timings,
             )
         start_pose = eef_pose(np.asarray(fwd.start_config, dtype=np.float64))
-        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(fwd), deadline)
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(fwd), deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
@@ -331,7 +391,7 @@ class HybridExpert:
         if back_waypoints is None:
             t1 = time.perf_counter()
             start_pose = eef_pose(np.asarray(bwd.start_config, dtype=np.float64))
-            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd), deadline)
+            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd), deadline, _seed_of(rng))
             timings.plan += plan_b
             if back_waypoints is None:
                 code = rc.TIMEOUT if hit else rc.NO_PLAN

@@ -153,3 +153,29 @@ def test_config_mappings_and_validation():
         HybridExpertConfig(time_limit_s=0)
     with pytest.raises(ExpertConfigError, match="planner"):
         HybridExpertConfig(planner={"no_such_field": 1})
+
+
+def test_fallback_rollout_reaches_the_target_when_the_waypoints_mislead():
+    """Waypoints through an unreachable pose make the first rollout miss; the target-only fallback
+    (the fabric alone) reaches and verifies, and without fallbacks the miss is what is recorded."""
+    from experts.hybrid.expert import StageTimings
+
+    pair = _pair()
+    problem = pair.problem("forward")
+    far = eef_pose(Q_A)
+    far[:3, 3] = [0.0, 0.0, 2.5]  # out of reach
+    waypoints = np.stack([eef_pose(Q_A)] + [far] * 40 + [problem.goal.pose])
+    deadline = __import__("time").perf_counter() + 30.0
+    results = {}
+    for fallbacks in (0, 3):
+        expert = HybridExpert(HybridExpertConfig(fallback_rollouts=fallbacks))
+        expert.warmup()
+        timings = StageTimings()
+        scene = expert._scene(problem.obstacles)
+        results[fallbacks] = (expert._follow("forward", problem, scene, waypoints, 0.0, 0.0, deadline, timings), timings)
+    plain, plain_t = results[0]
+    assert not plain.accepted and "miss_position" in plain.error_codes and len(plain_t.rollout) == 1
+    rescued, rescued_t = results[3]
+    assert rescued.accepted, rescued.error_codes
+    assert len(rescued_t.rollout) >= 2
+    assert verify(rescued.trajectory, problem) == ()

@@ -3,7 +3,7 @@
 On a fixed problem set per scene type (job seed, scene indices, pairs per scene all fixed), for
 each expert: success rate, time per accepted trajectory (median, p95 of the per-trajectory
 total_time_s), accepted trajectories per core-hour (accepted / summed solve wall time, one
-process), the paper's smooth % (both SPARC < −1.6; see experts/metrics.py for why this reads
+process; and accepted / summed process CPU time, which a loaded machine inflates less), the paper's smooth % (both SPARC < −1.6; see experts/metrics.py for why this reads
 inverted), failure modes, EE path length and orientation travelled (mean ± std over accepted).
 For the Global expert also: path length vs AIT* budget on a subset, including a paper-style
 budget (20 s, with the paper's 15 s minimum once a solution exists).
@@ -66,26 +66,33 @@ def run_expert(name: str, config, problems: dict[str, list], seed: int) -> dict:
     from experts.registry import get_expert
 
     expert = get_expert(name, config)
+    if hasattr(expert, "warmup"):
+        expert.warmup()  # numba kernels compiled/loaded before the clock starts
     rows = {}
     for scene_type, pairs in problems.items():
-        outcomes, walls = [], []
+        outcomes, walls, cpus = [], [], []
         for i, pair in enumerate(pairs):
             rng = np.random.default_rng([seed, i])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 fwd, bwd = expert.solve_pair(pair, rng)
             except Exception as exc:  # noqa: BLE001 - a crash is a result here too
                 print(f"{name} {scene_type} pair {i}: {type(exc).__name__}: {exc}", file=sys.stderr)
                 walls.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
                 outcomes += [None, None]
                 continue
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             outcomes += [fwd, bwd]
-        rows[scene_type] = summarize(outcomes, walls, is_smooth_paper)
+        rows[scene_type] = summarize(outcomes, walls, is_smooth_paper, cpus)
+        r = rows[scene_type]
+        print(f"  {name} {scene_type}: {r['accepted']}/{r['trajectories']} accepted, {r['accepted_per_core_hour']:.0f}/core-h wall, "
+              f"{r['accepted_per_cpu_hour']:.0f}/core-h cpu", file=sys.stderr)
     return rows
 
 
-def summarize(outcomes, walls, is_smooth_paper) -> dict:
+def summarize(outcomes, walls, is_smooth_paper, cpus=None) -> dict:
     done = [o for o in outcomes if o is not None]
     acc = [o for o in done if o.accepted]
     n = len(outcomes)
@@ -94,6 +101,7 @@ def summarize(outcomes, walls, is_smooth_paper) -> dict:
     rot = np.array([o.metrics["ee_rotation_deg"] for o in acc])
     smooth = [is_smooth_paper(o.metrics["sparc_joint"], o.metrics["sparc_ee"]) for o in acc]
     wall = float(np.sum(walls))
+    cpu = float(np.sum(cpus)) if cpus is not None else float("nan")
     modes = Counter(c for o in done for c in o.error_codes)
     crashed = n - len(done)
 
@@ -109,6 +117,8 @@ def summarize(outcomes, walls, is_smooth_paper) -> dict:
         "wall_s": wall,
         "wall_per_accepted_s": wall / len(acc) if acc else float("nan"),
         "accepted_per_core_hour": 3600.0 * len(acc) / wall if wall > 0 else float("nan"),
+        "cpu_s": cpu,
+        "accepted_per_cpu_hour": 3600.0 * len(acc) / cpu if cpu > 0 else float("nan"),
         "smooth_pct_paper": 100.0 * float(np.mean(smooth)) if smooth else float("nan"),
         "sparc_joint_median": float(np.median([o.metrics["sparc_joint"] for o in acc])) if acc else float("nan"),
         "sparc_ee_median": float(np.median([o.metrics["sparc_ee"] for o in acc])) if acc else float("nan"),
@@ -120,36 +130,46 @@ def summarize(outcomes, walls, is_smooth_paper) -> dict:
 
 
 def budget_sweep(problems: dict[str, list], budgets: list[float], per_type: int, seed: int, paper_budget: float) -> list[dict]:
-    """Global expert: mean EE / joint path length of accepted forward trajectories vs AIT* budget."""
+    """Global expert: EE / joint path length of accepted forward trajectories vs AIT* budget.
+
+    Each budget solves the same forward problems (`per_type` per scene type) with `solve`; the
+    means are over all accepted ones and, for a paired comparison, over the problems accepted
+    under every budget.
+    """
     import dataclasses
 
     from experts.global_expert.config import GlobalExpertConfig
     from experts.registry import get_expert
 
-    subset = [p for pairs in problems.values() for p in pairs[:per_type]]
-    out = []
-    configs = [(b, GlobalExpertConfig().with_budget(b)) for b in budgets]
+    subset = [p.problem("forward") for pairs in problems.values() for p in pairs[:per_type]]
+    configs = [(f"{b:g}", GlobalExpertConfig().with_budget(b)) for b in budgets]
     if paper_budget > 0:  # paper-style: ≥ 15 s once solved (scaled when smaller), ≤ 20 s, convergence
         paper = GlobalExpertConfig().with_budget(paper_budget)
         paper = dataclasses.replace(paper, min_time_s=0.75 * paper_budget, convergence_patience_s=0.1 * paper_budget)
         configs.append((f"paper {paper_budget:g}", paper))
+    per = {}
     for label, cfg in configs:
         expert = get_expert("global", cfg)
-        ee, joint, plan_t, acc = [], [], [], 0
-        for i, pair in enumerate(subset):
-            fwd, _ = expert.solve_pair(pair, np.random.default_rng([seed, i]))
-            plan_t.append(fwd.plan_time_s)
-            if fwd.accepted:
-                acc += 1
-                ee.append(fwd.metrics["ee_path_length_m"])
-                joint.append(float(np.abs(np.diff(fwd.trajectory, axis=0)).sum()))
+        rows = []
+        for i, problem in enumerate(subset):
+            out = expert.solve(problem, np.random.default_rng([seed, i]))
+            rows.append((out.accepted, out.metrics["ee_path_length_m"] if out.accepted else np.nan,
+                         float(np.abs(np.diff(out.trajectory, axis=0)).sum()) if out.accepted else np.nan,
+                         out.plan_time_s))
+        per[label] = np.array(rows, dtype=np.float64)
+        print(f"  budget {label}: {int(per[label][:, 0].sum())}/{len(subset)} accepted", file=sys.stderr)
+    common = np.all([v[:, 0] > 0 for v in per.values()], axis=0)
+    out = []
+    for label, v in per.items():
+        acc = v[:, 0] > 0
         out.append({
-            "budget": label, "problems": len(subset), "accepted": acc,
-            "ee_path_length_cm_mean": 100 * float(np.mean(ee)) if ee else float("nan"),
-            "joint_path_length_rad_mean": float(np.mean(joint)) if joint else float("nan"),
-            "plan_time_mean_s": float(np.mean(plan_t)),
+            "budget": label, "problems": len(subset), "accepted": int(acc.sum()), "common": int(common.sum()),
+            "ee_path_length_cm_mean": 100 * float(np.nanmean(v[acc, 1])) if acc.any() else float("nan"),
+            "joint_path_length_rad_mean": float(np.nanmean(v[acc, 2])) if acc.any() else float("nan"),
+            "ee_path_length_cm_common": 100 * float(np.mean(v[common, 1])) if common.any() else float("nan"),
+            "joint_path_length_rad_common": float(np.mean(v[common, 2])) if common.any() else float("nan"),
+            "plan_time_mean_s": float(np.mean(v[:, 3])),
         })
-        print(f"  budget {label}: {out[-1]}", file=sys.stderr)
     return out
 
 
@@ -157,22 +177,35 @@ def markdown(results: dict) -> str:
     lines = []
     for name, rows in results["experts"].items():
         lines += [f"### {name} expert", "",
-                  "| scene type | traj | success % | s / accepted (median, p95) | accepted / core-h | smooth % (paper) | EE path cm | EE rotation ° | failure modes |",
+                  "| scene type | traj | success % | s / accepted (median, p95) | accepted / core-h (wall, cpu) | smooth % (paper) | EE path cm | EE rotation ° | failure modes |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for st, r in rows.items():
             modes = ", ".join(f"{k} {v}" for k, v in r["failure_modes"].items()) or "-"
             lines.append(
                 f"| {st} | {r['trajectories']} | {r['success_pct']:.1f} | {r['time_per_accepted_median_s']:.3f}, {r['time_per_accepted_p95_s']:.3f} | "
-                f"{r['accepted_per_core_hour']:.0f} | {r['smooth_pct_paper']:.1f} | {r['ee_path_length_cm'][0]:.0f} ± {r['ee_path_length_cm'][1]:.0f} | "
+                f"{r['accepted_per_core_hour']:.0f}, {r.get('accepted_per_cpu_hour', float('nan')):.0f} | {r['smooth_pct_paper']:.1f} | {r['ee_path_length_cm'][0]:.0f} ± {r['ee_path_length_cm'][1]:.0f} | "
                 f"{r['ee_rotation_deg'][0]:.0f} ± {r['ee_rotation_deg'][1]:.0f} | {modes} |"
             )
         p = PAPER[name]
         lines += ["", f"Paper ({name}): EE path {p['ee_path_length_cm']} cm, rotation {p['ee_rotation_deg']}°, smooth % (cubby) {p['smooth_pct_cubby']}, {p['s_per_problem']} s per problem.", ""]
     if results.get("budget_sweep"):
-        lines += ["### Global expert: path length vs AIT* budget", "", "| budget s | accepted / problems | EE path cm (mean) | joint path rad (mean) | plan s (mean) |", "|---|---|---|---|---|"]
+        lines += ["### Global expert: path length vs AIT* budget (forward problems)", "",
+                  "| budget s | accepted / problems | EE path cm (all accepted) | joint path rad (all) | EE path cm (common) | joint path rad (common) | plan s (mean) |",
+                  "|---|---|---|---|---|---|---|"]
         for r in results["budget_sweep"]:
-            lines.append(f"| {r['budget']} | {r['accepted']}/{r['problems']} | {r['ee_path_length_cm_mean']:.1f} | {r['joint_path_length_rad_mean']:.2f} | {r['plan_time_mean_s']:.2f} |")
+            lines.append(f"| {r['budget']} | {r['accepted']}/{r['problems']} | {r['ee_path_length_cm_mean']:.1f} | {r['joint_path_length_rad_mean']:.2f} | "
+                         f"{r['ee_path_length_cm_common']:.1f} | {r['joint_path_length_rad_common']:.2f} | {r['plan_time_mean_s']:.2f} |")
+        lines.append(f"(common: the {results['budget_sweep'][0]['common']} problems accepted under every budget)")
     return "\n".join(lines)
+
+
+def _git_commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=_HERE, check=False).stdout.strip()
+    except OSError:
+        return ""
 
 
 def main(argv=None) -> int:
@@ -202,6 +235,7 @@ def main(argv=None) -> int:
     print(f"problem set: {sum(map(len, problems.values()))} pairs in {scene_s:.1f} s", file=sys.stderr)
     names = ("global", "hybrid") if args.expert == "both" else (args.expert,)
     results = {"args": vars(args), "load_avg": os.getloadavg(), "cpu_count": os.cpu_count(),
+               "git_commit": _git_commit(),
                "problem_set_s": scene_s, "experts": {}}
     for name in names:
         cfg = make_config(name)

@@ -38,7 +38,8 @@ class GlobalExpertConfig:
         retreat: when AIT* finds nothing within `retreat_after_s`, back the hand out along its
             approach axis from the start and each goal and plan between the retreat ends with the
             rest of the budget (experts.global_expert.retreat).
-        retreat_after_s: budget of the first, plain attempt [s].
+        retreat_after_s: the first, plain attempt gives up after this long without a solution [s]
+            (with one it runs on to convergence or the budget).
         retreat_clearance_m: a retreat stops once the sphere clearance reaches this [m].
         retreat_distance_m: longest retreat of the hand [m].
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).

@@ -288,10 +288,11 @@ class GlobalExpert:
         t0 = time.perf_counter()
         start = np.asarray(start, dtype=np.float64)
         budget = c.planner_budget_s
-        first = min(budget, c.retreat_after_s) if c.retreat else budget
-        plan = self._run_planner(scene, start, goals, first, rng, deadline)
-        if plan.path is not None or plan.hit_deadline or first >= budget:
+        give_up = c.retreat_after_s if c.retreat and c.retreat_after_s < budget else None
+        plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up)
+        if plan.path is not None or plan.hit_deadline or give_up is None:
             return plan
+        first = plan.time_s
         kw = dict(clearance_m=c.retreat_clearance_m, max_distance_m=c.retreat_distance_m,
                   resolution_rad=c.collision_resolution_rad)
         s_path = retreat_path(start, scene.is_valid, scene.checker.min_distance, **kw)
@@ -310,7 +311,7 @@ class GlobalExpert:
         cost = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
         return PlanResult(path, elapsed, cost, first + plan2.first_solution_s, plan2.improvements, False)
 
-    def _run_planner(self, scene, start, goals, budget_s, rng, deadline) -> PlanResult:
+    def _run_planner(self, scene, start, goals, budget_s, rng, deadline, give_up_s=None) -> PlanResult:
         c = self.config
         return self._planner(scene).plan(
             np.asarray(start, dtype=np.float64),
@@ -321,6 +322,7 @@ class GlobalExpert:
             patience_s=c.convergence_patience_s,
             epsilon=c.convergence_epsilon,
             deadline=deadline,
+            give_up_s=give_up_s,
         )
 
     def solve_pair(self, pair, rng: np.random.Generator) -> tuple[ExpertOutcome, ExpertOutcome]:

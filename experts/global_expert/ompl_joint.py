@@ -173,6 +173,7 @@ class JointPlanner:
         patience_s: float = 0.1,
         epsilon: float = 0.01,
         deadline: float | None = None,
+        give_up_s: float | None = None,
     ) -> PlanResult:
         """Plan from `start` (7,) to any of `goals` (K, 7) [rad]; see the module docstring.
 
@@ -182,6 +183,8 @@ class JointPlanner:
             min_time_s: keep improving at least this long after the start [s].
             patience_s, epsilon: cost convergence (relative improvement < epsilon for patience_s).
             deadline: absolute ``time.perf_counter()`` value the search never passes.
+            give_up_s: stop after this long [s] when no exact solution exists yet (None: at the budget);
+                once one exists the search runs on to convergence or the budget.
         """
         ob, og, ou = _ompl()
         start = np.asarray(start, dtype=np.float64)
@@ -216,7 +219,7 @@ class JointPlanner:
                     track["deadline"] = deadline is not None and now >= deadline
                     return True
                 if not pdef.hasExactSolution():
-                    return False
+                    return give_up_s is not None and now - t0 >= give_up_s
                 cost = planner.bestCost().value()
                 if not np.isfinite(track["first"]):
                     track["first"] = now - t0

@@ -200,3 +200,31 @@ def test_config_validation():
     with pytest.raises(ExpertConfigError, match="unknown global expert config field"):
         get_expert("global", {"budget": 1})
     assert with_budget(GlobalExpertConfig(), 20.0).time_limit_s >= 20.0
+
+
+def test_retreat_backs_the_hand_out_along_its_approach_axis():
+    from experts.global_expert.retreat import retreat_path
+
+    hand = eef_pose(Q0[None])[0]
+    # a slab just under the fingertips: the neutral hand points down, so the way out is up
+    free = SphereChecker(Obstacles.from_primitives([Cuboid(center=[3.0, 3.0, 3.0], dims=[0.1, 0.1, 0.1])]))
+    centres = free.sphere_centers(Q0[None])[0]
+    near = np.linalg.norm(centres[:, :2] - hand[:2, 3], axis=1) < 0.12  # the gripper's spheres
+    lowest = float(np.min(centres[near, 2] - free.radii[near]))
+    slab = Cuboid(center=[hand[0, 3], hand[1, 3], lowest - 0.005 - 0.01], dims=[0.3, 0.3, 0.02])
+    obstacles = Obstacles.from_primitives([slab])
+    checker = SphereChecker(obstacles)
+    start_clearance = float(checker.min_distance(Q0[None])[0])
+    assert 0 < start_clearance < 0.03
+
+    def is_valid(q):
+        return within_limits(q) & ~checker.in_collision(q)
+
+    path = retreat_path(Q0, is_valid, checker.min_distance, clearance_m=0.03)
+    assert path.shape[0] >= 2 and np.all(is_valid(path))
+    np.testing.assert_allclose(path[0], Q0)
+    poses = eef_pose(path)
+    rise = poses[:, 2, 3] - hand[2, 3]
+    assert np.all(np.diff(rise) > 0)  # straight back along -z of the gripper (up)
+    np.testing.assert_allclose(poses[:, :2, 3], np.repeat(hand[None, :2, 3], len(path), 0), atol=2e-3)
+    assert float(checker.min_distance(path[-1:])[0]) >= 0.03 or rise[-1] >= 0.15 - 1e-6

@@ -85,6 +85,23 @@ def _pad(a: np.ndarray, size: int, fill: float = 0.0) -> np.ndarray:
     return np.concatenate([a, pad], axis=1)
 
 
+def _packed_empty(like: dict, n: int, shared: bool) -> dict:
+    """Uninitialised (n, ...) tensors shaped and typed as ``like``'s rows, all views of one storage
+    (one shared-memory segment per batch when ``shared``, instead of one per key)."""
+    align = 64
+    layout, total = [], 0
+    for k, v in like.items():
+        nbytes = n * v[0].numel() * v.element_size()
+        layout.append((k, total, nbytes, v.dtype, (n, *v.shape[1:])))
+        total += -(-nbytes // align) * align
+    total = max(total, 1)
+    if shared:  # allocated in shared memory directly (share_memory_() would allocate, then copy)
+        buf = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(total))
+    else:
+        buf = torch.empty(total, dtype=torch.uint8)
+    return {k: buf[off : off + nbytes].view(dtype).view(shape) for k, off, nbytes, dtype, shape in layout}
+
+
 class TrajectoryStream(IterableDataset):
     """Streams (trajectory, timestep) samples of one split with a fresh point cloud per item.
 
@@ -359,6 +376,7 @@ class TrajectoryStream(IterableDataset):
 
     def __iter__(self):
         world = self.world()
+        in_worker = get_worker_info() is not None
         order = sampling.shard_order(len(self._entries), self.seed, self.epoch)
         for group, idx in self._chunks(world):
             pos = sampling.epoch_positions(
@@ -371,15 +389,11 @@ class TrajectoryStream(IterableDataset):
             where = np.empty_like(grouped)
             where[grouped] = np.arange(grouped.size)  # epoch order -> grouped position
             if self.batched:
-                in_worker = get_worker_info() is not None
                 for lo in range(0, where.size, self.batch_size):
                     sel = torch.from_numpy(where[lo : lo + self.batch_size])
-                    batch = {}
+                    batch = _packed_empty(tensors, sel.numel(), shared=in_worker)
                     for k, v in tensors.items():
-                        dst = torch.empty((sel.numel(), *v.shape[1:]), dtype=v.dtype)
-                        if in_worker:
-                            dst.share_memory_()  # the batch crosses to the main process without a copy
-                        batch[k] = torch.index_select(v, 0, sel, out=dst)
+                        torch.index_select(v, 0, sel, out=batch[k])
                     self._yielded += sel.numel()
                     yield batch
                 continue

@@ -234,3 +234,21 @@ def test_batched_mode_gives_the_same_blocks(tiny_dataset):
     assert len(seen) == 900 and len(set(seen)) == 900
     one = TrajectoryStream(tiny_dataset, batch_size=16, seed=9, batched=True)
     assert [sorted(zip(b["problem_id"].tolist(), b["timestep"].tolist())) for b in one] == item_batches
+
+
+def test_batches_from_workers_equal_in_process_batches(tiny_dataset):
+    """Worker batches (one shared-memory segment per batch, keys as views) carry the same values,
+    dtypes and shapes as in-process ones, and their tensors do not overlap."""
+    kw = dict(batch_size=16, seed=4, batched=True, num_robot_points=64, num_obstacle_points=64, num_target_points=8)
+    here = list(TrajectoryStream(tiny_dataset, **kw))
+    there = list(torch.utils.data.DataLoader(TrajectoryStream(tiny_dataset, **kw), batch_size=None, num_workers=1))
+    assert len(here) == len(there) == 57
+    for a, b in zip(here, there):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and b[k].is_contiguous()
+            assert torch.equal(a[k], b[k]), k
+    b = there[0]
+    before = {k: v.clone() for k, v in b.items()}
+    b["point_cloud"].fill_(7.0)
+    assert all(torch.equal(b[k], before[k]) for k in b if k != "point_cloud")

@@ -249,10 +249,16 @@ class HybridExpertConfig:
             finds no path the rest of the budget plans without it.
         smoothing_points: fabric configurations handed to the smoother (evenly in joint-space arc
             length; the start and the final configuration are kept exactly).
+        smoothing_refinements: when the smoothed trajectory fails verification only by a collision,
+            smooth again with twice the knots, up to this many times.
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
             reversed instead of planning again (the SE(3) problem is symmetric).
         posture_to_goal_config: give the fabric the goal candidate's configuration for its posture
             leaf (see FabricController.rollout); False follows the hand waypoints only.
+        gripper_retreat_m: the last SE(3) attempt (without margin) plans between the start and goal
+            poses backed out along the gripper's approach axis by up to this much [m] (until 3 cm
+            clearance; each retreat pose collision-free), joined by the straight retreat segments
+            (0: plan between the poses themselves).
         fallback_rollouts: when a rollout misses the target, collides, or its smoothed trajectory
             fails verification, try the next fabric variant (waypoints without the posture leaf,
             then the target pose alone with and without posture); 0 keeps only the first rollout.
@@ -268,9 +274,11 @@ class HybridExpertConfig:
     planner_margin_taper_m: float = 0.1
     planner_margin_budget_share: float = 0.5
     smoothing_points: int = 12
+    smoothing_refinements: int = 2
     reuse_plan_backward: bool = True
     posture_to_goal_config: bool = True
     fallback_rollouts: int = 3
+    gripper_retreat_m: float = 0.15
 
     def __post_init__(self) -> None:
         for name, cls in (
@@ -291,7 +299,7 @@ class HybridExpertConfig:
                     f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
                 )
         _positive("HybridExpertConfig", time_limit_s=self.time_limit_s)
-        _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m)
+        _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m, gripper_retreat_m=self.gripper_retreat_m)
         _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m)
         if not 0 < self.planner_margin_budget_share <= 1:
             raise ExpertConfigError(
@@ -299,6 +307,8 @@ class HybridExpertConfig:
             )
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 3):
             raise ExpertConfigError(f"HybridExpertConfig.fallback_rollouts must be 0..3, got {self.fallback_rollouts!r}")
+        if not (isinstance(self.smoothing_refinements, int) and self.smoothing_refinements >= 0):
+            raise ExpertConfigError(f"HybridExpertConfig.smoothing_refinements must be >= 0, got {self.smoothing_refinements!r}")
         if self.smoothing_points < 4:
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_points must be >= 4, got {self.smoothing_points!r}")
 

@@ -220,7 +220,11 @@ class HybridExpert:
             checker = GripperChecker(
                 scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m
             )
-            waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share)
+            if i + 1 == len(margins) and self.config.gripper_retreat_m > 0:
+                # last attempt: plan between the poses backed out along the approach axis
+                waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share)
+            else:
+                waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share)
             if waypoints is not None:
                 break
         elapsed = time.perf_counter() - t0
@@ -237,6 +241,30 @@ class HybridExpert:
         else:
             variants = [(waypoints, goal_config), (waypoints, None), (target, goal_config), (target, None)]
         return variants[: 1 + self.config.fallback_rollouts]
+
+    def _retreat_poses(self, scene: _Scene, pose: np.ndarray, step: float = 0.01) -> np.ndarray:
+        """Poses (K, 4, 4), K ≥ 1, backing the gripper out along −z of `right_gripper` from `pose`:
+        collision-free by the exact gripper check, until its clearance reaches 3 cm or it moved
+        `gripper_retreat_m`."""
+        n = int(np.ceil(self.config.gripper_retreat_m / step))
+        poses = np.repeat(np.asarray(pose, dtype=np.float64)[None], n + 1, axis=0)
+        poses[:, :3, 3] -= np.arange(n + 1)[:, None] * step * pose[:3, 2]
+        clear = scene.gripper_exact.clearance(poses)
+        bad = np.flatnonzero(clear < 0.0)
+        end = (bad[0] - 1) if bad.size else n
+        ok = np.flatnonzero(clear[: end + 1] >= 0.03)
+        if ok.size:
+            end = ok[0]
+        return poses[: max(end, 0) + 1]
+
+    def _plan_with_retreat(self, scene: _Scene, start_pose, goal_pose, checker: GripperChecker, budget_s: float):
+        """SE(3) plan between the retreat ends of start and goal, joined to the retreats."""
+        a = self._retreat_poses(scene, start_pose)
+        b = self._retreat_poses(scene, goal_pose)
+        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s)
+        if mid is None:
+            return None
+        return np.concatenate([a[:-1], mid, b[::-1][1:]])
 
     def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings):
         """Rollout, smoothing and verification of one direction, with the fallback rollouts.
@@ -290,23 +318,32 @@ class HybridExpert:
             return fail(tuple(codes))
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
-        t = time.perf_counter()
-        smoothed = smooth_path(_knots(roll.path, c.smoothing_points), is_valid=scene.is_valid, config=c.smoothing)
-        timings.smoothing.append(time.perf_counter() - t)
-        traj = smoothed.trajectory
-        if time.perf_counter() >= deadline:
-            return fail(rc.TIMEOUT, traj)
-        t = time.perf_counter()
-        codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble, self_screen=scene.screen))
-        if not smoothed.valid and rc.ENV_COLLISION not in codes:
-            codes.append(rc.ENV_COLLISION)
-        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
-        timings.verify.append(time.perf_counter() - t)
-        if time.perf_counter() >= deadline:
-            return fail(rc.TIMEOUT, traj, metrics)
-        if codes:
-            return fail(rc.sort_codes(codes), traj, metrics)
-        return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics)
+        # the smoother's check is the fabric's env spheres only: when the spline through few knots
+        # cuts a corner into a self (or mesh) collision, retry with twice the knots, closer to the rollout
+        first = None
+        points = c.smoothing_points
+        for attempt in range(1 + c.smoothing_refinements):
+            t = time.perf_counter()
+            smoothed = smooth_path(_knots(roll.path, points), is_valid=scene.is_valid, config=c.smoothing)
+            timings.smoothing.append(time.perf_counter() - t)
+            traj = smoothed.trajectory
+            if time.perf_counter() >= deadline:
+                return fail(rc.TIMEOUT, traj)
+            t = time.perf_counter()
+            codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble, self_screen=scene.screen))
+            if not smoothed.valid and rc.ENV_COLLISION not in codes:
+                codes.append(rc.ENV_COLLISION)
+            metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+            timings.verify.append(time.perf_counter() - t)
+            if time.perf_counter() >= deadline:
+                return fail(rc.TIMEOUT, traj, metrics)
+            if not codes:
+                return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics)
+            first = first or fail(rc.sort_codes(codes), traj, metrics)
+            if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= roll.path.shape[0]:
+                break
+            points *= 2
+        return first
 
     @staticmethod
     def _start_code(problem, scene: _Scene) -> str | None:

@@ -179,3 +179,19 @@ def test_fallback_rollout_reaches_the_target_when_the_waypoints_mislead():
     assert rescued.accepted, rescued.error_codes
     assert len(rescued_t.rollout) >= 2
     assert verify(rescued.trajectory, problem) == ()
+
+
+def test_gripper_retreat_poses_back_out_along_the_approach_axis():
+    pose = eef_pose(Q_A)
+    expert = HybridExpert()
+    probe = GripperChecker(Obstacles.from_primitives([Cuboid(center=np.array([3.0, 3.0, 3.0]), dims=np.array([0.1] * 3))]))
+    lowest = float(np.min((pose[:3, :3] @ probe.centers.T).T[:, 2] + pose[2, 3] - probe.radii))
+    slab = Cuboid(center=np.array([pose[0, 3], pose[1, 3], lowest - 0.004 - 0.01]), dims=np.array([0.3, 0.3, 0.02]))
+    scene = expert._scene(Obstacles.from_primitives([slab]))
+    poses = expert._retreat_poses(scene, pose)
+    clear = scene.gripper_exact.clearance(poses)
+    assert poses.shape[0] >= 2 and np.all(clear >= 0.0) and clear[0] < 0.03
+    assert clear[-1] >= 0.03 or poses[0, 2, 3] - poses[-1, 2, 3] <= -0.15 + 1e-9
+    steps = np.diff(poses[:, :3, 3], axis=0)
+    np.testing.assert_allclose(steps, np.repeat((-0.01 * pose[:3, 2])[None], len(steps), 0), atol=1e-12)
+    np.testing.assert_allclose(poses[:, :3, :3], np.repeat(pose[None, :3, :3], len(poses), 0))

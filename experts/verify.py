@@ -126,17 +126,28 @@ def collision_codes(
     spheres=None,
     screen_margin_m: float | None = 0.0,
     self_screen=None,
+    ensemble_factory=None,
 ) -> tuple[str, ...]:
     """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble.
+
+    The ensemble is `ensemble`, else `ensemble_factory()`, else a new CollisionEnsemble, obtained
+    only when some configuration needs the meshes (with screening, often none does).
 
     With screening (``screen_margin_m`` not None) the mesh checkers only see the configurations the
     spheres flag: env with `spheres` (any SphereChecker; built when None), self with `self_screen`
     (a :func:`self_screen_checker` for the same obstacles; built when None). Both screens are exact.
     """
-    if ensemble is None:
-        from robot.collision.ensemble import CollisionEnsemble
+    def get_ensemble():
+        nonlocal ensemble
+        if ensemble is None:
+            if ensemble_factory is not None:
+                ensemble = ensemble_factory()
+            else:
+                from robot.collision.ensemble import CollisionEnsemble
 
-        ensemble = CollisionEnsemble(obstacles)
+                ensemble = CollisionEnsemble(obstacles)
+        return ensemble
+
     codes = []
     to_check = self_check = configs
     if screen_margin_m is not None:
@@ -150,9 +161,9 @@ def collision_codes(
             flagged = ~(np.asarray(spheres.min_distance(configs)) > screen_margin_m)
         to_check = configs[flagged]
         self_check = configs[np.asarray(self_screen.self_collision(configs), dtype=bool)]
-    if to_check.shape[0] and np.any(ensemble.env_collision(to_check, mode="any")):
+    if to_check.shape[0] and np.any(get_ensemble().env_collision(to_check, mode="any")):
         codes.append(rc.ENV_COLLISION)
-    if self_check.shape[0] and np.any(ensemble.self_collision(self_check)):
+    if self_check.shape[0] and np.any(get_ensemble().self_collision(self_check)):
         codes.append(rc.SELF_COLLISION)
     return tuple(codes)
 
@@ -165,6 +176,7 @@ def verify(
     ensemble=None,
     spheres=None,
     self_screen=None,
+    ensemble_factory=None,
 ) -> tuple[str, ...]:
     """Every error code that applies to a trajectory for a problem (empty: accepted).
 
@@ -176,6 +188,7 @@ def verify(
         ensemble: a prebuilt CollisionEnsemble for `problem.obstacles` (built when None).
         spheres: a prebuilt SphereChecker (only used when screening is enabled).
         self_screen: a prebuilt :func:`self_screen_checker` (only used when screening is enabled).
+        ensemble_factory: called for the ensemble when `ensemble` is None and the meshes are needed.
 
     Returns:
         Error codes sorted as :data:`experts.result.ERROR_CODES`.
@@ -191,7 +204,7 @@ def verify(
     codes.extend(
         collision_codes(
             dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
-            self_screen=self_screen,
+            self_screen=self_screen, ensemble_factory=ensemble_factory,
         )
     )
     final_pose = eef_pose(traj[-1:])[0]

@@ -39,34 +39,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the problems' random streams")
 
 
-def configs_invalid(configs: np.ndarray, obstacles, ensemble=None) -> np.ndarray:
-    """bool (K,): configurations (K, 7) out of REAL_JOINT_LIMITS or in collision (ensemble, "any")."""
-    from experts.verify import within_limits
+def configs_invalid(configs: np.ndarray, obstacles, ensemble=None, screen=None) -> np.ndarray:
+    """bool (K,): configurations (K, 7) out of REAL_JOINT_LIMITS or in collision (ensemble, "any").
+
+    The spheres screen first (exact: sphere-free implies mesh-free, see experts.verify); only the
+    configurations they flag go to the mesh ensemble, which is built only then.
+    """
+    from experts.verify import self_screen_checker, within_limits
 
     configs = np.atleast_2d(np.asarray(configs, dtype=np.float64))
     bad = ~within_limits(configs)
-    ok = ~bad
-    if ok.any():
-        if ensemble is None:
-            from robot.collision.ensemble import CollisionEnsemble
-
-            ensemble = CollisionEnsemble(obstacles)
+    ok = np.flatnonzero(~bad)
+    if ok.size:
+        screen = screen if screen is not None else self_screen_checker(obstacles)
         sub = configs[ok]
-        hit = np.asarray(ensemble.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ensemble.self_collision(sub), dtype=bool)
-        bad[np.flatnonzero(ok)[hit]] = True
+        env_flag = np.asarray(screen.env_collision(sub), dtype=bool)
+        self_flag = np.asarray(screen.self_collision(sub), dtype=bool)
+        if env_flag.any() or self_flag.any():
+            if ensemble is None:
+                from robot.collision.ensemble import CollisionEnsemble
+
+                ensemble = CollisionEnsemble(obstacles)
+            hit = np.zeros(sub.shape[0], dtype=bool)
+            if env_flag.any():
+                hit[env_flag] |= np.asarray(ensemble.env_collision(sub[env_flag], mode="any"), dtype=bool)
+            if self_flag.any():
+                hit[self_flag] |= np.asarray(ensemble.self_collision(sub[self_flag]), dtype=bool)
+            bad[ok[hit]] = True
     return bad
 
 
 def precheck(problem) -> tuple[str, ...]:
     """start_invalid / goal_invalid of a problem (a goal given as configurations: all invalid)."""
-    from robot.collision.ensemble import CollisionEnsemble
+    from experts.verify import self_screen_checker
 
-    ensemble = CollisionEnsemble(problem.obstacles)
+    screen = self_screen_checker(problem.obstacles)
     codes = []
-    if configs_invalid(problem.start_config, problem.obstacles, ensemble)[0]:
+    if configs_invalid(problem.start_config, problem.obstacles, screen=screen)[0]:
         codes.append(rc.START_INVALID)
     configs = np.asarray(problem.goal_configs).reshape(-1, 7)
-    if configs.shape[0] and configs_invalid(configs, problem.obstacles, ensemble).all():
+    if configs.shape[0] and configs_invalid(configs, problem.obstacles, screen=screen).all():
         codes.append(rc.GOAL_INVALID)
     return tuple(codes)
 

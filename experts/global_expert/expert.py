@@ -78,14 +78,22 @@ class _Scene:
         return self.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
-        """Within limits, and free by the planning checker and by the mesh ensemble ("any")."""
+        """Within limits, free by the planning checker and by the mesh ensemble ("any").
+
+        The mesh env check is implied by the sphere check (the spheres contain the link hulls); the
+        mesh self check runs only where the self screen (mesh checkers' link pairs) flags a
+        configuration, so the ensemble is built only when needed.
+        """
         q = np.atleast_2d(q)
         ok = self.is_valid(q)
         if ok.any():
-            ens = self.get_ensemble()
-            sub = q[ok]
-            bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
-            ok[ok] = ~bad
+            idx = np.flatnonzero(ok)
+            flagged = np.asarray(self.get_screen().self_collision(q[idx]), dtype=bool)
+            if flagged.any():
+                sub = q[idx[flagged]]
+                ens = self.get_ensemble()
+                bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
+                ok[idx[flagged][bad]] = False
         return ok
 
 
@@ -213,8 +221,8 @@ class GlobalExpert:
         if smoothed is None:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
-        codes = verify(traj, problem, config=c.verify, ensemble=scene.get_ensemble(), spheres=scene.checker,
-                       self_screen=scene.get_screen())
+        codes = verify(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
+                       self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble)
         metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)

@@ -330,7 +330,8 @@ class HybridExpert:
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
-            codes = list(verify(traj, problem, config=c.verify, ensemble=scene.ensemble, self_screen=scene.screen))
+            codes = list(verify(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
+                                ensemble_factory=lambda: scene.ensemble))
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
             metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))

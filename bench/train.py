@@ -5,8 +5,11 @@ Self-contained: writes a small synthetic dataset (training.synthetic) to a tempo
 the median step time after ``--warmup`` steps, split into waiting for data and the step itself.
 Prints one JSON line (and a markdown table), writes bench/results/train-<device>.json.
 
-    .venv/bin/python bench/train.py                            # CPU, batch 8
-    python bench/train.py --device cuda --batch-size 64 --amp --workers 8   # on a GPU machine
+    .venv/bin/python bench/train.py                              # CPU, batch 8
+    python bench/train.py --device cuda --batch-size 64 --amp   # on a GPU machine (float16 + GradScaler)
+    .venv/bin/python bench/train.py --model tiny --batch-size 4 --steps 2 --amp --amp-dtype float16  # CPU dry run
+
+``--workers`` defaults to 0 on CPU and to min(4, cores // 2) DataLoader workers on CUDA.
 """
 
 from __future__ import annotations
@@ -32,8 +35,12 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--steps", type=int, default=12, help="timed steps (after warm-up)")
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--workers", type=int, default=0, help="DataLoader workers")
-    parser.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="DataLoader workers (default: 0 on CPU, min(4, cores // 2) on CUDA)")
+    parser.add_argument("--amp", action="store_true",
+                        help="mixed precision (float16 + GradScaler on CUDA, bfloat16 on CPU)")
+    parser.add_argument("--amp-dtype", default="auto", choices=("auto", "float16", "bfloat16"),
+                        help="autocast dtype with --amp (default auto)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
     parser.add_argument("--out", default=None, help="result file (default bench/results/train-<device>.json)")
     args = parser.parse_args(argv)
@@ -45,16 +52,28 @@ def main(argv=None) -> int:
     from training.synthetic import write_synthetic_dataset
     from training.trainer import TrainConfig, Trainer
 
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        print(f"bench/train.py: error: device {args.device!r} requested but torch sees no CUDA device", file=sys.stderr)
+        return 2
+    if args.workers is None:
+        args.workers = 0 if args.device == "cpu" else min(4, (os.cpu_count() or 2) // 2)
     tmp = tempfile.TemporaryDirectory()
     data = write_synthetic_dataset(os.path.join(tmp.name, "ds"), shards=2, scenes_per_shard=8,
                                    problems_per_scene=8, seed=0, max_cuboids=24, max_cylinders=8)
     total = args.warmup + args.steps
     cfg = TrainConfig(dataset=data, out=os.path.join(tmp.name, "run"), steps=total, batch_size=args.batch_size,
-                      model=args.model, device=args.device, amp=args.amp, workers=args.workers,
+                      model=args.model, device=args.device, amp=args.amp, amp_dtype=args.amp_dtype, workers=args.workers,
                       checkpoint_every=0)
-    trainer = Trainer(cfg)
+    try:
+        trainer = Trainer(cfg)
+    except ValueError as exc:  # e.g. --device cuda on a machine without CUDA
+        print(f"bench/train.py: error: {exc}", file=sys.stderr)
+        tmp.cleanup()
+        return 2
     dev = trainer.device
-    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
     data_s, step_s = [], []
     trainer.stream.set_epoch(0)
     loader = iter(trainer._loader())
@@ -85,6 +104,9 @@ def main(argv=None) -> int:
         "parameters": trainer.model.num_parameters(),
         "batch_size": args.batch_size,
         "amp": bool(trainer.amp),
+        "amp_dtype": str(trainer.amp_dtype).replace("torch.", "") if trainer.amp else None,
+        "grad_scaler": trainer.scaler.is_enabled(),
+        "peak_gpu_memory_gib": torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else None,
         "workers": args.workers,
         "steps_timed": args.steps,
         "median_step_s": med,

@@ -85,21 +85,108 @@ def _pad(a: np.ndarray, size: int, fill: float = 0.0) -> np.ndarray:
     return np.concatenate([a, pad], axis=1)
 
 
+_ALIGN = 64  # byte alignment of each key's region in a packed batch
+
+
+def _layout(like: dict, n: int) -> tuple[list, int]:
+    """[(key, byte offset, dtype name, row shape)] of ``n`` rows of every key of ``like``, and the bytes."""
+    spec, total = [], 0
+    for k, v in like.items():
+        spec.append((k, total, str(v.dtype).replace("torch.", ""), tuple(v.shape[1:])))
+        total += -(-n * v[0].numel() * v.element_size() // _ALIGN) * _ALIGN
+    return spec, max(total, 1)
+
+
+def _views(buf: torch.Tensor, base: int, spec: list, n: int) -> dict:
+    """(n, ...) tensors over ``buf`` at the offsets of ``spec`` (relative to ``base``)."""
+    out = {}
+    for k, off, dtype, row in spec:
+        dt = getattr(torch, dtype)
+        count = n * int(np.prod(row, dtype=np.int64)) * torch.empty(0, dtype=dt).element_size()
+        out[k] = buf[base + off : base + off + count].view(dt).view(n, *row)
+    return out
+
+
 def _packed_empty(like: dict, n: int, shared: bool) -> dict:
     """Uninitialised (n, ...) tensors shaped and typed as ``like``'s rows, all views of one storage
     (one shared-memory segment per batch when ``shared``, instead of one per key)."""
-    align = 64
-    layout, total = [], 0
-    for k, v in like.items():
-        nbytes = n * v[0].numel() * v.element_size()
-        layout.append((k, total, nbytes, v.dtype, (n, *v.shape[1:])))
-        total += -(-nbytes // align) * align
-    total = max(total, 1)
+    spec, total = _layout(like, n)
     if shared:  # allocated in shared memory directly (share_memory_() would allocate, then copy)
         buf = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(total))
     else:
         buf = torch.empty(total, dtype=torch.uint8)
-    return {k: buf[off : off + nbytes].view(dtype).view(shape) for k, off, nbytes, dtype, shape in layout}
+    return _views(buf, 0, spec, n)
+
+
+class _SlotPool:
+    """Reusable shared-memory batch slots of one DataLoader worker.
+
+    A fresh shared segment per batch costs the worker ~5 ms of kernel page supply per 6.4 MB batch
+    and the main process as much again to map it (bench/loader.py). Instead a worker writes a batch
+    into a free slot of one segment and sends a :class:`_SlotBatch`; unpickling it in the main
+    process copies the batch into ordinary memory and marks the slot free (an int32 flag in the
+    segment's header). The consumer never sees slot memory, so a slot can be reused whatever it
+    does with the batch. When no slot is free the worker falls back to a one-off segment.
+    """
+
+    HEADER = 64
+
+    def __init__(self, like: dict, batch_size: int, slots: int = 4):
+        self.spec, self.slot_bytes = _layout(like, batch_size)
+        self.slot_bytes = -(-self.slot_bytes // _ALIGN) * _ALIGN
+        self.batch_size = batch_size
+        self.slots = slots
+        total = self.HEADER + slots * self.slot_bytes
+        self.buf = torch.empty(0, dtype=torch.uint8).set_(torch.UntypedStorage._new_shared(total))
+        self.flags = self.buf[: 4 * slots].view(torch.int32)
+        self.flags.zero_()
+        self.next = 0
+
+    def fits(self, like: dict) -> bool:
+        return [(k, d, r) for k, _, d, r in self.spec] == [(k, d, r) for k, _, d, r in _layout(like, 1)[0]]
+
+    def acquire(self) -> int | None:
+        """A free slot, now marked busy, or None."""
+        for _ in range(self.slots):
+            slot, self.next = self.next, (self.next + 1) % self.slots
+            if int(self.flags[slot]) == 0:
+                self.flags[slot] = 1
+                return slot
+        return None
+
+    def views(self, slot: int, n: int) -> dict:
+        return _views(self.buf, self.HEADER + slot * self.slot_bytes, self.spec, n)
+
+
+class _SlotBatch:
+    """What a worker sends for a batch in a pool slot; the main process unpickles it as a dict."""
+
+    __slots__ = ("pool", "slot", "n")
+
+    def __init__(self, pool: _SlotPool, slot: int, n: int):
+        self.pool, self.slot, self.n = pool, slot, n
+
+    def __reduce__(self):
+        p = self.pool
+        return (_unpack_slot, (p.buf, p.HEADER + self.slot * p.slot_bytes, self.slot, p.spec, self.n))
+
+
+class _Batch(dict):
+    """A batch copied out of a worker's slot pool; keeps the pool mapped for the next batches."""
+
+    __slots__ = ("_pool",)
+
+
+def _unpack_slot(buf: torch.Tensor, base: int, slot: int, spec: list, n: int) -> dict:
+    src = _views(buf, base, spec, n)
+    dst_spec, total = _layout(src, n)
+    dst = _views(torch.empty(total, dtype=torch.uint8), 0, dst_spec, n)
+    for k, v in src.items():
+        dst[k].copy_(v)
+    buf[: _SlotPool.HEADER].view(torch.int32)[slot] = 0  # copied: the worker may reuse the slot
+    out = _Batch(dst)
+    out._pool = buf
+    return out
 
 
 class TrajectoryStream(IterableDataset):
@@ -377,6 +464,7 @@ class TrajectoryStream(IterableDataset):
     def __iter__(self):
         world = self.world()
         in_worker = get_worker_info() is not None
+        pool = None  # this worker's reusable shared batch slots (batched mode)
         order = sampling.shard_order(len(self._entries), self.seed, self.epoch)
         for group, idx in self._chunks(world):
             pos = sampling.epoch_positions(
@@ -389,13 +477,19 @@ class TrajectoryStream(IterableDataset):
             where = np.empty_like(grouped)
             where[grouped] = np.arange(grouped.size)  # epoch order -> grouped position
             if self.batched:
+                if in_worker and (pool is None or not pool.fits(tensors)):
+                    pool = _SlotPool(tensors, self.batch_size)
                 for lo in range(0, where.size, self.batch_size):
                     sel = torch.from_numpy(where[lo : lo + self.batch_size])
-                    batch = _packed_empty(tensors, sel.numel(), shared=in_worker)
+                    slot = pool.acquire() if pool is not None else None
+                    if slot is None:
+                        batch = _packed_empty(tensors, sel.numel(), shared=in_worker)
+                    else:
+                        batch = pool.views(slot, sel.numel())
                     for k, v in tensors.items():
                         torch.index_select(v, 0, sel, out=batch[k])
                     self._yielded += sel.numel()
-                    yield batch
+                    yield batch if slot is None else _SlotBatch(pool, slot, sel.numel())
                 continue
             for j in where.tolist():
                 self._yielded += 1

@@ -3,6 +3,8 @@ coverage over ranks × DataLoader workers, and resume across world shapes."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -237,8 +239,9 @@ def test_batched_mode_gives_the_same_blocks(tiny_dataset):
 
 
 def test_batches_from_workers_equal_in_process_batches(tiny_dataset):
-    """Worker batches (one shared-memory segment per batch, keys as views) carry the same values,
-    dtypes and shapes as in-process ones, and their tensors do not overlap."""
+    """Worker batches (written into reused shared-memory slots, copied out on arrival) carry the same
+    values, dtypes and shapes as in-process ones even when every batch is kept (slot reuse never
+    changes a delivered batch), and their tensors do not overlap."""
     kw = dict(batch_size=16, seed=4, batched=True, num_robot_points=64, num_obstacle_points=64, num_target_points=8)
     here = list(TrajectoryStream(tiny_dataset, **kw))
     there = list(torch.utils.data.DataLoader(TrajectoryStream(tiny_dataset, **kw), batch_size=None, num_workers=1))
@@ -248,6 +251,8 @@ def test_batches_from_workers_equal_in_process_batches(tiny_dataset):
         for k in a:
             assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and b[k].is_contiguous()
             assert torch.equal(a[k], b[k]), k
+    assert sum(type(b).__name__ == "_Batch" for b in there) > len(there) // 2  # the slot path is used
+    assert {k: v.data_ptr() for k, v in copy.copy(there[0]).items()} == {k: v.data_ptr() for k, v in there[0].items()}
     b = there[0]
     before = {k: v.clone() for k, v in b.items()}
     b["point_cloud"].fill_(7.0)

@@ -131,6 +131,9 @@ class FabricConfig:
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
         max_duration_s: cap on the simulated time of one rollout [s] (the reference's per-waypoint
             timeouts alone allow 300 × 0.5 s).
+        self_barrier_gain / self_barrier_metric / self_barrier_cutoff / self_barrier_margin: the
+            self-collision barrier leaves, form (5) of docs/derivations.md on the distance between two
+            robot spheres (gripper vs link1-link5, fabric.SELF_BARRIER_LINKS); gain 0 switches them off.
     """
 
     dt: float = 0.005
@@ -174,6 +177,10 @@ class FabricConfig:
     posture_ramp_power: float = 2.0
     settle_stall_s: float = 0.25
     max_duration_s: float = 8.0
+    self_barrier_gain: float = 10.0
+    self_barrier_metric: float = 0.5
+    self_barrier_cutoff: float = 0.05
+    self_barrier_margin: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(
@@ -201,9 +208,13 @@ class FabricConfig:
             settle_speed_tol=self.settle_speed_tol,
             settle_stall_s=self.settle_stall_s,
             max_duration_s=self.max_duration_s,
+            self_barrier_cutoff=self.self_barrier_cutoff,
         )
         _non_negative(
             "FabricConfig",
+            self_barrier_gain=self.self_barrier_gain,
+            self_barrier_metric=self.self_barrier_metric,
+            self_barrier_margin=self.self_barrier_margin,
             initial_speed=self.initial_speed,
             attractor_gain=self.attractor_gain,
             orientation_gain=self.orientation_gain,

@@ -87,6 +87,10 @@ _P_NAMES = (
     "posture_sharpness",
     "posture_ramp_power",
     "settle_stall_s",
+    "self_barrier_gain",
+    "self_barrier_metric",
+    "self_barrier_cutoff",
+    "self_barrier_margin",
 )
 _P = {name: i for i, name in enumerate(_P_NAMES)}
 
@@ -151,6 +155,29 @@ class FabricResult:
         return STATUS_NAMES[self.status]
 
 
+#: link pairs with sphere-sphere barrier leaves (self collision): the gripper against the forearm and
+#: the upper arm, which the mesh checkers test and which a wrist folding back can bring together.
+SELF_BARRIER_LINKS = (
+    (("panda_hand", "panda_leftfinger", "panda_rightfinger"),
+     ("panda_link1", "panda_link2", "panda_link3", "panda_link4", "panda_link5")),
+)
+
+
+def self_barrier_pairs(spheres: RobotSpheres) -> tuple[np.ndarray, np.ndarray]:
+    """Sphere index pairs (a, b), int64 (P,) each, of :data:`SELF_BARRIER_LINKS`."""
+    names = [LINK_NAMES[f] for f in spheres.frame]
+    pa, pb = [], []
+    for group_a, group_b in SELF_BARRIER_LINKS:
+        for i, ni in enumerate(names):
+            if ni not in group_a:
+                continue
+            for j, nj in enumerate(names):
+                if nj in group_b:
+                    pa.append(i)
+                    pb.append(j)
+    return np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64)
+
+
 class FabricController:
     """The fabric of one scene: robot spheres, packed obstacles and the gains of a FabricConfig.
 
@@ -165,6 +192,8 @@ class FabricController:
         self.config = config if config is not None else FabricConfig()
         self.spheres = spheres if spheres is not None else load_robot_spheres()
         self.obstacles: PackedObstacles = pack_obstacles(obstacles)
+        self.self_pairs = self_barrier_pairs(self.spheres) if self.config.self_barrier_gain > 0 else (
+            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         c = self.config
         self._params = np.array([float(getattr(c, n)) for n in _P_NAMES])
         off = c.hand_point_offset
@@ -221,7 +250,7 @@ class FabricController:
             sp.frame, sp.joints, sp.center, sp.radius,
             ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
             lo, hi, ch.parents, ch.origins, ch.joint_of, ch.eef,
-            self._params, max_steps, out, stats,
+            self._params, max_steps, out, stats, self.self_pairs[0], self.self_pairs[1],
         )
         return FabricResult(
             path=out[: steps + 1].copy(),
@@ -240,7 +269,7 @@ def _rollout(  # pragma: no cover - compiled
     sph_frame, sph_joints, sph_center, sph_radius,
     box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
     lim_lo, lim_hi, parents, origins, joint_of, eef,
-    prm, max_steps, out, stats,
+    prm, max_steps, out, stats, self_a, self_b,
 ):
     dt = prm[0]
     k_pos = prm[1]
@@ -281,6 +310,11 @@ def _rollout(  # pragma: no cover - compiled
     a_post = prm[36]
     ramp_pow = prm[37]
     stall_s = prm[38]
+    k_self = prm[39]
+    lam_self = prm[40]
+    cut_self = prm[41]
+    margin_self = prm[42]
+    n_self = self_a.shape[0]
 
     n_frames = parents.shape[0]
     n_wp = points.shape[0]
@@ -301,6 +335,9 @@ def _rollout(  # pragma: no cover - compiled
     jx = np.empty(7)
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))
+    cs = np.empty((n_sph, 3))
+    js_all = np.empty((n_sph, 3, 7))
+    js_step = np.full(n_sph, -1, dtype=np.int64)
     q = q0.copy()
     qd = qd0.copy()
     out[0] = q
@@ -492,6 +529,50 @@ def _rollout(  # pragma: no cover - compiled
         if collided:
             status = 2
             break
+        # self-collision barriers: x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0
+        if n_self > 0:
+            for si in range(n_sph):
+                f = sph_frame[si]
+                for a in range(3):
+                    cs[si, a] = (
+                        frames[f, a, 0] * sph_center[si, 0]
+                        + frames[f, a, 1] * sph_center[si, 1]
+                        + frames[f, a, 2] * sph_center[si, 2]
+                        + frames[f, a, 3]
+                    )
+            for pi in range(n_self):
+                sa = self_a[pi]
+                sb = self_b[pi]
+                d0 = cs[sa, 0] - cs[sb, 0]
+                d1 = cs[sa, 1] - cs[sb, 1]
+                d2 = cs[sa, 2] - cs[sb, 2]
+                dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                x = dist - sph_radius[sa] - sph_radius[sb] - margin_self
+                if x >= cut_self or dist < 1e-9:
+                    continue
+                for s2 in (sa, sb):
+                    if js_step[s2] != step:
+                        point_jacobian_into(frames, sph_joints[s2], cs[s2], js_all[s2])
+                        js_step[s2] = step
+                xd = 0.0
+                for j in range(7):
+                    jx[j] = (
+                        d0 * (js_all[sa, 0, j] - js_all[sb, 0, j])
+                        + d1 * (js_all[sa, 1, j] - js_all[sb, 1, j])
+                        + d2 * (js_all[sa, 2, j] - js_all[sb, 2, j])
+                    ) / dist
+                    xd += jx[j] * qd[j]
+                m, fl = barrier_leaf(x, xd, k_self, pb, lam_self, cut_self)
+                if m == 0.0:
+                    continue
+                damp = 0.0
+                if x < r_prox:
+                    damp = m * b_prox * (1.0 - max(x, 0.0) / r_prox) * xd
+                for i in range(7):
+                    rhs[i, 0] += jx[i] * fl
+                    rhs[i, 1] += jx[i] * damp
+                    for j in range(7):
+                        mm[i, j] += m * jx[i] * jx[j]
         # joint-limit barriers (J = ±e_j, J̇ = 0)
         for j in range(7):
             m, fl = barrier_leaf(q[j] - lim_lo[j] - margin_l, qd[j], kl, pb, lam_l, cut_l)

@@ -180,3 +180,37 @@ def test_config_validation_names_the_field():
         FabricConfig(dt=0.0)
     with pytest.raises(ExpertConfigError, match="speed_limit"):
         FabricConfig(speed_limit=-1.0)
+
+
+def test_self_barriers_keep_the_gripper_off_the_forearm():
+    """A target that folds the hand into links 1-5: with the self barriers the gripper spheres stay
+    (within 2 mm) off them, without them (gain 0) the rollout drives them 3-6 cm into each other."""
+    from experts.hybrid.config import FabricConfig
+    from experts.hybrid.fabric import FabricController, load_robot_spheres, self_barrier_pairs
+    from robot.constants import NEUTRAL_CONFIG, REAL_JOINT_LIMITS
+    from robot.kinematics import eef_pose, fk
+    from robot.primitives import Cuboid, Obstacles
+
+    sp = load_robot_spheres()
+    pa, pb = self_barrier_pairs(sp)
+    assert pa.size > 0
+
+    def pair_min(qs):
+        frames = fk(qs)[:, sp.frame]
+        c = np.einsum("bsij,sj->bsi", frames[..., :3, :3], sp.center) + frames[..., :3, 3]
+        return (np.linalg.norm(c[:, pa] - c[:, pb], axis=-1) - sp.radius[pa] - sp.radius[pb]).min(axis=1)
+
+    q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
+    assert pair_min(q0[None])[0] > 0.02
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1], size=(2000, 7))
+    qs[:, :3] = q0[:3]
+    folded = qs[pair_min(qs) < -0.02][:3]
+    assert len(folded) == 3
+    far = Obstacles.from_primitives([Cuboid(center=[3.0, 3.0, 3.0], dims=[0.1, 0.1, 0.1])])
+    on = FabricController(far, FabricConfig())
+    off = FabricController(far, FabricConfig(self_barrier_gain=0.0))
+    for q in folded:
+        target = eef_pose(q[None])
+        assert pair_min(on.rollout(q0, target, q).path).min() > -0.002
+        assert pair_min(off.rollout(q0, target, q).path).min() < -0.02

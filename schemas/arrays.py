@@ -2,7 +2,11 @@
 
 Two row axes exist in a shard: one row per stored (accepted) trajectory (`n`) and one row per
 scene (`s`). `C` and `Y` are the shard's padded cuboid and cylinder counts (the largest scene of
-the shard, at least 1); padding rows have zero size.
+the shard, at least 1); padding rows have zero size. `V` is the shard's padded support-volume count
+(the scene with most volumes, at least 1).
+
+Support volumes (added within schema v1; `required=False`): shards written before them lack these
+arrays and read as "no volumes" (schemas.reader.Shard.goal_volumes).
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ class ArraySpec:
         chunk_rows: rows per (inner) chunk.
         transpose: store each chunk as (rows, tail[1], tail[0]) (time series contiguous per joint).
         doc: meaning, units and frame.
+        required: False for arrays added after the first v1 datasets (the support volumes): a shard
+            without them is still valid and reads as `no_volumes` (no support volumes).
     """
 
     name: str
@@ -40,10 +46,11 @@ class ArraySpec:
     chunk_rows: int
     doc: str
     transpose: bool = False
+    required: bool = True
 
-    def shape(self, rows: int, num_cuboids: int, num_cylinders: int) -> tuple[int, ...]:
-        """Full shape for a shard with `rows` rows and padded counts C, Y."""
-        sizes = {"C": num_cuboids, "Y": num_cylinders}
+    def shape(self, rows: int, num_cuboids: int, num_cylinders: int, num_volumes: int = 1) -> tuple[int, ...]:
+        """Full shape for a shard with `rows` rows and padded counts C, Y (and V)."""
+        sizes = {"C": num_cuboids, "Y": num_cylinders, "V": num_volumes}
         return (int(rows), *(sizes[d] if isinstance(d, str) else d for d in self.tail))
 
     def tail_matches(self, shape: tuple[int, ...]) -> bool:
@@ -62,6 +69,12 @@ TRAJECTORY_ARRAYS: tuple[ArraySpec, ...] = (
               "row of the scene arrays this trajectory belongs to"),
     ArraySpec("target_pose", "float32", TRAJECTORY_AXIS, (7,), 4096,
               "right_gripper target: xyz [m] + quaternion (w, x, y, z), robot base frame"),
+    ArraySpec("goal_volume", "int32", TRAJECTORY_AXIS, (), 4096,
+              "row (0..V-1) in the scene's volume arrays of the goal's support volume the final hand "
+              "must lie in; -1: the goal has none (tabletop, neutral goals)", required=False),
+    ArraySpec("negative_volumes", "bool", TRAJECTORY_AXIS, ("V",), 4096,
+              "True at volume rows the final hand must not lie in (the other pockets / drawers)",
+              required=False),
 )
 
 SCENE_ARRAYS: tuple[ArraySpec, ...] = (
@@ -76,9 +89,24 @@ SCENE_ARRAYS: tuple[ArraySpec, ...] = (
     ArraySpec("cylinder_radii", "float32", SCENE_AXIS, ("Y",), 256, "cylinder radii [m]"),
     ArraySpec("cylinder_heights", "float32", SCENE_AXIS, ("Y",), 256, "cylinder heights [m] along local z"),
     ArraySpec("cylinder_quats", "float32", SCENE_AXIS, ("Y", 4), 256, "cylinder orientation (w, x, y, z)"),
+    ArraySpec("num_volumes", "int32", SCENE_AXIS, (), 4096, "real (unpadded) support-volume count",
+              required=False),
+    ArraySpec("volume_centers", "float32", SCENE_AXIS, ("V", 3), 256,
+              "support volume (pocket / drawer interior) box centres [m], base frame", required=False),
+    ArraySpec("volume_dims", "float32", SCENE_AXIS, ("V", 3), 256,
+              "support volume full side lengths [m]; padding rows 0", required=False),
+    ArraySpec("volume_quats", "float32", SCENE_AXIS, ("V", 4), 256,
+              "support volume orientation (w, x, y, z); padding rows (1, 0, 0, 0)", required=False),
 )
 
 ARRAYS: dict[str, ArraySpec] = {a.name: a for a in TRAJECTORY_ARRAYS + SCENE_ARRAYS}
+
+#: Arrays every v1 shard has (the first v1 datasets wrote exactly these).
+REQUIRED_ARRAYS: tuple[str, ...] = tuple(n for n, a in ARRAYS.items() if a.required)
+
+#: The support-volume arrays (optional: absent in shards written before them = no volumes).
+VOLUME_ARRAYS: tuple[str, ...] = ("goal_volume", "negative_volumes", "num_volumes", "volume_centers",
+                                  "volume_dims", "volume_quats")
 
 #: The obstacle arrays, in the order of robot.primitives.Obstacles.from_arrays' keyword arguments.
 OBSTACLE_ARRAYS = ("cuboid_centers", "cuboid_dims", "cuboid_quats", "cylinder_centers",
@@ -113,6 +141,20 @@ def chunking_for(spec: ArraySpec, shape: tuple[int, ...]) -> dict:
     return {"chunks": chunk, "shards": (nchunks * spec.chunk_rows, *chunk[1:])}
 
 
-def empty_arrays(num_cuboids: int = 1, num_cylinders: int = 1) -> dict[str, np.ndarray]:
+def empty_arrays(num_cuboids: int = 1, num_cylinders: int = 1, num_volumes: int = 1) -> dict[str, np.ndarray]:
     """Zero-row arrays of every spec (a shard with no trajectories and no scenes)."""
-    return {s.name: np.zeros(s.shape(0, num_cuboids, num_cylinders), dtype=s.dtype) for s in ARRAYS.values()}
+    return {s.name: np.zeros(s.shape(0, num_cuboids, num_cylinders, num_volumes), dtype=s.dtype)
+            for s in ARRAYS.values()}
+
+
+def no_volumes(num_trajectories: int, num_scenes: int) -> dict[str, np.ndarray]:
+    """The volume arrays meaning "no support volumes" (V = 1 padding row): what a shard written
+    before the volume arrays reads as."""
+    return {
+        "goal_volume": np.full(num_trajectories, -1, np.int32),
+        "negative_volumes": np.zeros((num_trajectories, 1), bool),
+        "num_volumes": np.zeros(num_scenes, np.int32),
+        "volume_centers": np.zeros((num_scenes, 1, 3), np.float32),
+        "volume_dims": np.zeros((num_scenes, 1, 3), np.float32),
+        "volume_quats": np.tile(np.array([1, 0, 0, 0], np.float32), (num_scenes, 1, 1)),
+    }

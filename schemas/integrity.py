@@ -47,7 +47,10 @@ def check_files(location: Location, entry: ShardEntry) -> list[Finding]:
 
 
 def check_arrays(location: Location, entry: ShardEntry) -> list[Finding]:
-    """Every array exists with the format's dtype, the manifest's shape, and decodes chunk by chunk."""
+    """Every array exists with the format's dtype, the manifest's shape, and decodes chunk by chunk.
+
+    An optional array (the support volumes, `ArraySpec.required` False) may be absent when the
+    manifest entry does not list it either (a shard written before those arrays existed)."""
     import zarr
 
     out: list[Finding] = []
@@ -60,7 +63,8 @@ def check_arrays(location: Location, entry: ShardEntry) -> list[Finding]:
         try:
             arr = group[name]
         except KeyError:
-            out.append(Finding(where, "array missing"))
+            if spec.required or name in entry.arrays:
+                out.append(Finding(where, "array missing"))
             continue
         if str(arr.dtype) != spec.dtype:
             out.append(Finding(where, f"dtype {arr.dtype}, format says {spec.dtype}"))

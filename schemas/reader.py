@@ -15,17 +15,43 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from schemas.arrays import ARRAYS, OBSTACLE_ARRAYS
+from schemas.arrays import ARRAYS, OBSTACLE_ARRAYS, VOLUME_ARRAYS, no_volumes
 from schemas.exceptions import DatasetNotFoundError, SchemaError
 from schemas.index import INDEX_SHARDS_KEY, index_schema
 from schemas.layout import INDEX_PATH, MANIFEST_PATH
 from schemas.manifest import Manifest, ShardEntry
 from schemas.storage import Location
+
+
+@dataclass(frozen=True)
+class VolumeBox:
+    """A stored support volume: an oriented box (centre [m], full sides [m], quaternion w, x, y, z),
+    base frame. Has the attributes of robot.primitives.Cuboid that point-in-box tests use."""
+
+    center: np.ndarray
+    dims: np.ndarray
+    quat: np.ndarray
+
+
+def trajectory_volumes(volumes: dict[str, np.ndarray], row: int) -> tuple[VolumeBox | None, tuple[VolumeBox, ...]]:
+    """(goal support volume or None, negative volumes) of trajectory `row` from a shard's volume
+    arrays (`Shard.volume_arrays()`)."""
+    sr = int(volumes["scene_row"][row])
+
+    def box(k: int) -> VolumeBox:
+        return VolumeBox(np.asarray(volumes["volume_centers"][sr, k], np.float64),
+                         np.asarray(volumes["volume_dims"][sr, k], np.float64),
+                         np.asarray(volumes["volume_quats"][sr, k], np.float64))
+
+    g = int(volumes["goal_volume"][row])
+    negatives = tuple(box(int(k)) for k in np.flatnonzero(volumes["negative_volumes"][row]))
+    return (box(g) if g >= 0 else None), negatives
 
 
 class Shard:
@@ -39,6 +65,7 @@ class Shard:
         self._location = location
         self.entry = entry
         self._group = None
+        self._has: dict[str, bool] = {}
 
     @property
     def id(self) -> str:
@@ -79,13 +106,60 @@ class Shard:
         """The whole array `name` as numpy."""
         return self.array(name)[...]
 
+    def has(self, name: str) -> bool:
+        """Whether the shard stores array `name` (optional arrays are absent in older shards)."""
+        if name not in self._has:
+            try:
+                self.group[name]
+                self._has[name] = True
+            except KeyError:
+                self._has[name] = False
+        return self._has[name]
+
+    @property
+    def has_volumes(self) -> bool:
+        """Whether the shard stores support volumes (shards written before them do not)."""
+        return self.has("goal_volume")
+
+    def volume_arrays(self) -> dict[str, np.ndarray]:
+        """The support-volume arrays (VOLUME_ARRAYS) plus `scene_row`, as numpy. A shard written
+        before the volume arrays existed reads as `schemas.arrays.no_volumes` (no volumes)."""
+        scene_row = self.read("scene_row")
+        if self.has_volumes:
+            out = {name: self.read(name) for name in VOLUME_ARRAYS}
+        else:
+            out = no_volumes(len(scene_row), self.num_scenes)
+        out["scene_row"] = scene_row
+        return out
+
+    def volumes(self, row: int) -> tuple[VolumeBox | None, tuple[VolumeBox, ...]]:
+        """(goal support volume or None, negative volumes) of trajectory `row`."""
+        row = int(row)
+        if not self.has_volumes:
+            return None, ()
+        sr = int(self.array("scene_row")[row])
+        one = {"scene_row": np.array([0]), "goal_volume": self.array("goal_volume")[row:row + 1],
+               "negative_volumes": self.array("negative_volumes")[row:row + 1]}
+        for name in ("volume_centers", "volume_dims", "volume_quats"):
+            one[name] = self.array(name)[sr:sr + 1]
+        return trajectory_volumes(one, 0)
+
     def trajectory(self, row: int) -> np.ndarray:
         """Trajectory `row`: (50, 7) float32 [rad]."""
         return self.array("trajectories")[int(row)]
 
     def scene(self, scene_row: int) -> dict[str, np.ndarray]:
-        """The obstacle arrays of one scene (padded; see num_cuboids/num_cylinders)."""
+        """The obstacle arrays of one scene (padded; see num_cuboids/num_cylinders), and its support
+        volumes (`volume_centers`, `volume_dims`, `volume_quats`, `num_volumes`; zero volumes for a
+        shard written before them)."""
         out = {name: self.array(name)[int(scene_row)] for name in OBSTACLE_ARRAYS}
+        if self.has_volumes:
+            for name in ("num_volumes", "volume_centers", "volume_dims", "volume_quats"):
+                out[name] = self.array(name)[int(scene_row)]
+        else:
+            nv = no_volumes(0, 1)
+            for name in ("num_volumes", "volume_centers", "volume_dims", "volume_quats"):
+                out[name] = nv[name][0]
         out["scene_id"] = self.array("scene_id")[int(scene_row)]
         out["num_cuboids"] = self.array("num_cuboids")[int(scene_row)]
         out["num_cylinders"] = self.array("num_cylinders")[int(scene_row)]

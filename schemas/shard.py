@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from schemas.arrays import ARRAYS, SCENE_AXIS, TRAJECTORY_AXIS
+from schemas.arrays import ARRAYS, REQUIRED_ARRAYS, TRAJECTORY_AXIS, VOLUME_ARRAYS, no_volumes
 from schemas.index import check_values, conform
 from schemas.layout import SHARD_ID_PATTERN
 
@@ -22,7 +22,8 @@ class ShardData:
         shard_id: `<split>-<number>`.
         split: train | val | test; every index row has this split.
         arrays: every array of schemas.arrays.ARRAYS (converted to its dtype); n trajectory rows,
-            s scene rows.
+            s scene rows. The support-volume arrays (schemas.arrays.VOLUME_ARRAYS) may be left out
+            all together: they become `no_volumes(n, s)` (no trajectory has a volume).
         index: the shard's index rows (schemas.index columns), accepted and rejected; accepted row
             `row` = k holds arrays[...][k] and the same problem_id.
         info: free-form JSON facts recorded in the manifest entry.
@@ -41,13 +42,19 @@ class ShardData:
         m = SHARD_ID_PATTERN.match(self.shard_id)
         if not m or m.group(1) != self.split:
             raise ValueError(f"shard_id {self.shard_id!r} must be '<split>-NNNNNN' with split {self.split!r}")
-        unknown = set(self.arrays) - set(ARRAYS)
-        missing = set(ARRAYS) - set(self.arrays)
+        given = dict(self.arrays)
+        unknown = set(given) - set(ARRAYS)
+        missing = set(REQUIRED_ARRAYS) - set(given)
+        vol_given = set(VOLUME_ARRAYS) & set(given)
+        if vol_given and vol_given != set(VOLUME_ARRAYS):
+            missing |= set(VOLUME_ARRAYS) - vol_given
         if unknown or missing:
             raise ValueError(f"shard arrays: missing {sorted(missing)}, unknown {sorted(unknown)}")
+        if not vol_given:
+            given.update(no_volumes(len(given["trajectories"]), len(given["scene_id"])))
         arrays = {}
         for name, spec in ARRAYS.items():
-            a = np.ascontiguousarray(self.arrays[name])
+            a = np.ascontiguousarray(given[name])
             if a.dtype != np.dtype(spec.dtype):
                 if not np.can_cast(a.dtype, spec.dtype, casting="same_kind"):
                     raise ValueError(f"array {name}: dtype {a.dtype} cannot become {spec.dtype}")
@@ -70,6 +77,7 @@ class ShardData:
                 raise ValueError(f"array {name}: {arrays[name].shape[1]} cylinders, cylinder_centers has {y}")
         if c < 1 or y < 1:
             raise ValueError("pad cuboid and cylinder arrays to at least one (zero-size) row")
+        self._check_volumes(arrays)
         object.__setattr__(self, "index", conform(self.index))
         self._check_index()
 
@@ -84,6 +92,38 @@ class ShardData:
     @property
     def num_problems(self) -> int:
         return int(self.index.num_rows)
+
+    @property
+    def num_volumes(self) -> int:
+        """V, the padded support-volume count."""
+        return int(self.arrays["volume_centers"].shape[1])
+
+    def _check_volumes(self, arrays: dict) -> None:
+        v = arrays["volume_centers"].shape[1]
+        for name in ("volume_dims", "volume_quats", "negative_volumes"):
+            if arrays[name].shape[1] != v:
+                raise ValueError(f"array {name}: {arrays[name].shape[1]} volumes, volume_centers has {v}")
+        if v < 1:
+            raise ValueError("pad volume arrays to at least one (zero-size) row")
+        nv = arrays["num_volumes"]
+        if np.any((nv < 0) | (nv > v)):
+            raise ValueError(f"array num_volumes must be in [0, {v}]")
+        if np.any(arrays["volume_dims"] < 0):
+            raise ValueError("array volume_dims must be >= 0 (full side lengths)")
+        n = arrays["trajectories"].shape[0]
+        if not n:
+            return
+        sr = np.clip(arrays["scene_row"].astype(np.int64), 0, max(0, len(nv) - 1))
+        real = nv[sr] if len(nv) else np.zeros(n, np.int32)
+        goal = arrays["goal_volume"]
+        if np.any((goal < -1) | (goal >= real)):
+            raise ValueError("array goal_volume must be -1 or a real volume row of the trajectory's scene")
+        neg = arrays["negative_volumes"]
+        if np.any(neg & (np.arange(v)[None, :] >= real[:, None])):
+            raise ValueError("array negative_volumes marks a padding volume row")
+        has = goal >= 0
+        if np.any(neg[np.flatnonzero(has), goal[has]]):
+            raise ValueError("array negative_volumes marks the trajectory's own goal volume")
 
     def _check_index(self) -> None:
         t = self.index

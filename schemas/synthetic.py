@@ -23,7 +23,8 @@ def random_walk(rng: np.random.Generator, n: int, step_rad: float = 0.02) -> np.
 
 def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes: int = 4,
                     problems_per_scene: int = 4, accept_rate: float = 0.75, job_seed: int = 0,
-                    first_scene_index: int = 0, max_cuboids: int = 12, max_cylinders: int = 4) -> ShardData:
+                    first_scene_index: int = 0, max_cuboids: int = 12, max_cylinders: int = 4,
+                    max_volumes: int = 8) -> ShardData:
     """A complete, consistent ShardData with random content.
 
     Args:
@@ -32,6 +33,11 @@ def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes:
         num_scenes, problems_per_scene: sizes; problems alternate experts and directions.
         accept_rate: chance a problem is accepted (stored).
         job_seed, first_scene_index: used for the ids.
+        max_volumes: each scene gets 0..max_volumes random support volumes (0: the shard stores
+            "no volumes"); a trajectory of a scene with volumes has a goal volume with probability
+            3/4 and then every other volume of its scene as negative volumes (the layout of the
+            real cubby / dresser scenes). Synthetic volumes need not contain the targets. Drawn
+            from their own generator, so the other arrays do not depend on max_volumes.
     """
     rng = np.random.default_rng([seed, number])
     sid = make_shard_id(split, number)
@@ -91,5 +97,29 @@ def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes:
     arrays["problem_id"] = np.array(pids, dtype=np.int64)
     arrays["scene_row"] = np.array(scene_rows, dtype=np.int32)
     arrays["target_pose"] = np.array(targets, dtype=np.float32).reshape(n, 7)
+    arrays.update(_synthetic_volumes(np.random.default_rng([seed, number, 1]), arrays["scene_row"], s, max_volumes))
     return ShardData(shard_id=sid, split=split, arrays=arrays, index=rows_to_table(rows),
                      info={"synthetic_seed": seed, "scene_indices": [int(scene_indices[0]), int(scene_indices[-1]) + 1] if s else []})
+
+
+def _synthetic_volumes(rng: np.random.Generator, scene_row: np.ndarray, num_scenes: int,
+                       max_volumes: int) -> dict[str, np.ndarray]:
+    """Random support volumes per scene and goal / negative volumes per trajectory."""
+    nvol = rng.integers(0, max_volumes + 1, num_scenes) if max_volumes > 0 else np.zeros(num_scenes, np.int64)
+    v = max(1, int(nvol.max(initial=0)))
+    mask = np.arange(v)[None, :] < nvol[:, None]
+    q = rng.normal(size=(num_scenes, v, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    n = len(scene_row)
+    real = nvol[scene_row] if n else np.zeros(0, np.int64)
+    has = (real > 0) & (rng.random(n) < 0.75)
+    goal = np.where(has, np.floor(rng.random(n) * np.maximum(real, 1)).astype(np.int64), -1)
+    negative = (np.arange(v)[None, :] < real[:, None]) & has[:, None] & (np.arange(v)[None, :] != goal[:, None])
+    return {
+        "goal_volume": goal.astype(np.int32),
+        "negative_volumes": negative,
+        "num_volumes": nvol.astype(np.int32),
+        "volume_centers": (rng.uniform(-0.8, 0.8, (num_scenes, v, 3)) * mask[..., None]).astype(np.float32),
+        "volume_dims": (rng.uniform(0.1, 0.5, (num_scenes, v, 3)) * mask[..., None]).astype(np.float32),
+        "volume_quats": np.where(mask[..., None], q, [1.0, 0, 0, 0]).astype(np.float32),
+    }

@@ -61,7 +61,8 @@ def write_shard_group(location: Location, rel: str, data: ShardData) -> None:
     y = data.arrays["cylinder_centers"].shape[1]
     attrs = {"mpigen": {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION, "shard_id": data.shard_id,
                         "split": data.split, "num_trajectories": data.num_trajectories,
-                        "num_scenes": data.num_scenes, "num_cuboids": c, "num_cylinders": y}}
+                        "num_scenes": data.num_scenes, "num_cuboids": c, "num_cylinders": y,
+                        "num_volumes": data.num_volumes}}
     store = location.zarr_store(rel, read_only=False)
     group = zarr.open_group(store=store, mode="w-", zarr_format=3, attributes=attrs)
     for name, spec in ARRAYS.items():

@@ -6,7 +6,12 @@ Content comes from schemas.synthetic.synthetic_shard(seed=2024, number=0, num_sc
 problems_per_scene=4), written by the real schemas.writer. tests/schemas/test_golden.py reads
 the committed files with the current reader and with plain zarr/pyarrow and compares them to a
 fresh in-memory regeneration, so a format change that breaks old datasets fails a test. Only
-regenerate it on purpose (a schema version bump), and say so in the commit.
+regenerate it on purpose (a schema version bump, or arrays added within v1), and say so in the commit.
+
+History: regenerated when the support-volume arrays were added (still schema v1; every older array
+is byte-for-byte the same content). tests/artifacts/golden_v1_pre_volumes/ is the golden dataset as
+written before that (no volume arrays), kept unchanged so tests prove that older v1 datasets still
+read, validate and evaluate ("no volumes"). Never regenerate that one.
 """
 
 from __future__ import annotations

@@ -173,3 +173,42 @@ def test_shard_data_rejects_inconsistent_content():
     bad["trajectories"] = np.zeros((good.num_trajectories, 49, 7), np.float32)
     with pytest.raises(ValueError, match="array trajectories: shape"):
         ShardData(good.shard_id, good.split, bad, good.index)
+
+
+def test_volume_arrays_checked_and_optional(tmp_path):
+    from schemas.arrays import VOLUME_ARRAYS
+    from schemas.shard import ShardData
+
+    good = synthetic_shard(3, 0, num_scenes=6, problems_per_scene=8, accept_rate=1.0)
+    goal = good.arrays["goal_volume"]
+    has = np.flatnonzero(goal >= 0)
+    assert len(has) and (good.arrays["negative_volumes"].sum(axis=1) > 0).any()
+    # leaving every volume array out = "no volumes"; leaving some out is an error
+    bare = {k: v for k, v in good.arrays.items() if k not in VOLUME_ARRAYS}
+    none = ShardData(good.shard_id, good.split, bare, good.index)
+    assert np.all(none.arrays["goal_volume"] == -1) and none.arrays["negative_volumes"].shape == (len(goal), 1)
+    with pytest.raises(ValueError, match="missing.*negative_volumes"):
+        ShardData(good.shard_id, good.split, {**bare, "goal_volume": goal}, good.index)
+    r = int(has[0])
+    real = int(good.arrays["num_volumes"][good.arrays["scene_row"][r]])
+    bad = dict(good.arrays)
+    bad["goal_volume"] = goal.copy()
+    bad["goal_volume"][r] = real  # a padding row of its scene
+    with pytest.raises(ValueError, match="goal_volume"):
+        ShardData(good.shard_id, good.split, bad, good.index)
+    bad = dict(good.arrays)
+    bad["negative_volumes"] = good.arrays["negative_volumes"].copy()
+    bad["negative_volumes"][r, goal[r]] = True
+    with pytest.raises(ValueError, match="own goal volume"):
+        ShardData(good.shard_id, good.split, bad, good.index)
+    # round trip through the writer and reader
+    w = DatasetWriter(tmp_path / "ds", {"seed": 0})
+    w.write_shard(good)
+    shard = open_dataset(tmp_path / "ds").open_shard(good.shard_id)
+    vols = shard.volume_arrays()
+    for name in VOLUME_ARRAYS:
+        np.testing.assert_array_equal(vols[name], good.arrays[name], err_msg=name)
+    vol, negs = shard.volumes(r)
+    sr = int(good.arrays["scene_row"][r])
+    np.testing.assert_array_equal(vol.dims, good.arrays["volume_dims"][sr, goal[r]])
+    assert len(negs) == int(good.arrays["negative_volumes"][r].sum())

@@ -16,6 +16,7 @@ from schemas.index import rows_to_table
 from schemas.shard import ShardData
 
 from datagen.plan import ShardPlan
+from datagen.volumes import pad_mask, pad_volume_table
 
 
 def _pad(a: np.ndarray, n: int, quat: bool) -> np.ndarray:
@@ -47,7 +48,17 @@ def assemble_shard(plan: ShardPlan, results: Mapping[int, dict]) -> ShardData:
     out["scene_index"] = np.array([s["scene_index"] for s in scenes], dtype=np.int64)
     out["num_cuboids"] = np.array([s["num_cuboids"] for s in scenes], dtype=np.int32)
     out["num_cylinders"] = np.array([s["num_cylinders"] for s in scenes], dtype=np.int32)
+    v = max([1] + [int(s.get("num_volumes", 0)) for s in scenes])
+    empty = {"volume_centers": np.zeros((0, 3)), "volume_dims": np.zeros((0, 3)), "volume_quats": np.zeros((0, 4))}
+    tables = [pad_volume_table(*(np.asarray(s.get("volumes", empty)[k])
+                                 for k in ("volume_centers", "volume_dims", "volume_quats")), v)
+              for s in scenes]
+    out["num_volumes"] = np.array([int(s.get("num_volumes", 0)) for s in scenes], dtype=np.int32)
+    for j, name in enumerate(("volume_centers", "volume_dims", "volume_quats")):
+        out[name] = (np.stack([t[j] for t in tables]) if tables
+                     else np.zeros((0, v, 3 if j < 2 else 4), np.float32))
     rows, trajs, targets, pids, scene_rows = [], [], [], [], []
+    goal_volumes, negative_volumes = [], []
     for scene_row, s in enumerate(scenes):
         for r in s["rows"]:
             r = dict(r)
@@ -57,6 +68,9 @@ def assemble_shard(plan: ShardPlan, results: Mapping[int, dict]) -> ShardData:
                 r["row"] = len(trajs)
                 trajs.append(s["trajectories"][k])
                 targets.append(s["target_poses"][k])
+                goal_volumes.append(int(s["goal_volumes"][k]) if "goal_volumes" in s else -1)
+                negative_volumes.append(pad_mask(s["negative_volumes"][k], v) if "negative_volumes" in s
+                                        else np.zeros(v, bool))
                 pids.append(r["problem_id"])
                 scene_rows.append(scene_row)
             rows.append(r)
@@ -64,6 +78,8 @@ def assemble_shard(plan: ShardPlan, results: Mapping[int, dict]) -> ShardData:
     out["target_pose"] = np.stack(targets).astype(np.float32) if targets else np.zeros((0, 7), np.float32)
     out["problem_id"] = np.array(pids, dtype=np.int64)
     out["scene_row"] = np.array(scene_rows, dtype=np.int32)
+    out["goal_volume"] = np.array(goal_volumes, dtype=np.int32)
+    out["negative_volumes"] = np.stack(negative_volumes) if negative_volumes else np.zeros((0, v), bool)
     info = {
         "scene_indices": [int(i) for i in plan.scene_indices],
         "failed_scenes": failed,

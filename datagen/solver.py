@@ -11,7 +11,8 @@ planning. It leaves through os._exit (OMPL 1.7.0 crashes in interpreter teardown
 
 Requests (header "op"):
   init   {"config": JobConfig dict}                    -> {"ok": true}
-  scene  {"scene_index": i}                            -> scene facts + obstacle arrays, or ok false
+  scene  {"scene_index": i}                            -> scene facts + obstacle arrays + target
+                                                          poses + support volumes, or ok false
   solve  {"scene_index": i, "pair_index": k, "expert": e, "hang": bool}
                                                        -> two outcomes (+ accepted trajectories)
   exit   {}
@@ -67,9 +68,10 @@ class _State:
         from robot.transforms import matrix_to_pose7
         from scenes.config import ProblemMix
         from scenes.exceptions import SceneRejected
-        from schemas.ids import scene_id
+        from schemas.ids import DIRECTIONS, scene_id
 
         from datagen.plan import scene_mix_entry
+        from datagen.volumes import encode_goal_volumes
 
         cfg = self.config.scenes
         if cfg.order == "round_robin":
@@ -94,10 +96,18 @@ class _State:
         targets = np.array([[matrix_to_pose7(p.goal.pose), matrix_to_pose7(p.start.pose)] for p in pairs])
         arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
         arrays["target_pose"] = targets.reshape(len(pairs), 2, 7)
+        # the goal of each direction: forward -> pair.goal, backward -> pair.start (DIRECTIONS order)
+        vols = encode_goal_volumes(scene.volumes, [p.problem(d).goal for p in pairs for d in DIRECTIONS])
+        num_volumes = len(vols["volume_centers"])
+        for name in ("volume_centers", "volume_dims", "volume_quats"):
+            arrays[name] = vols[name]
+        arrays["goal_volume"] = vols["goal_volume"].reshape(len(pairs), 2)
+        arrays["negative_volumes"] = vols["negative_volumes"].reshape(len(pairs), 2, num_volumes)
         header = {"ok": True, "scene_type": scene.scene_type, "problem_type": problem_type,
                   "scene_id": scene_id(self.config.seed, scene_index), "num_pairs": len(pairs),
                   "pair_indices": [p.pair_index for p in pairs], "num_cuboids": obs.num_cuboids,
-                  "num_cylinders": obs.num_cylinders, "time_s": time.perf_counter() - t0}
+                  "num_cylinders": obs.num_cylinders, "num_volumes": num_volumes,
+                  "time_s": time.perf_counter() - t0}
         return header, arrays
 
     def solve(self, scene_index: int, pair_index: int, expert: str, hang: bool) -> tuple[dict, dict]:

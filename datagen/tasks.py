@@ -25,6 +25,10 @@ from datagen.exceptions import SolverProcessError
 from datagen.protocol import FrameEOF, FrameTimeout, recv, send
 from schemas.ids import DIRECTIONS, problem_id
 
+#: Arrays of the solver's scene answer that are not obstacle arrays.
+_SCENE_EXTRAS = ("target_pose", "volume_centers", "volume_dims", "volume_quats", "goal_volume",
+                 "negative_volumes")
+
 #: Seconds a fresh solver process may take to import its libraries and answer `init`.
 STARTUP_TIMEOUT_S = 300.0
 
@@ -158,9 +162,16 @@ def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids
     scene = {k: head[k] for k in ("scene_id", "scene_type", "problem_type", "num_cuboids", "num_cylinders")}
     result.update(scene)
     result["ok"] = True
-    result["obstacles"] = {k: v for k, v in arrays.items() if k != "target_pose"}
+    result["obstacles"] = {k: v for k, v in arrays.items() if k not in _SCENE_EXTRAS}
     targets = arrays["target_pose"]  # (P, 2, 7): forward target = goal, backward target = start
-    trajectories, target_poses, rows = [], [], []
+    # support volumes: the scene's table and, per (pair, direction), its goal's row and negatives
+    nvol = int(head.get("num_volumes", 0))
+    result["volumes"] = {k: arrays[k] if k in arrays else np.zeros((0, w), np.float64)
+                         for k, w in (("volume_centers", 3), ("volume_dims", 3), ("volume_quats", 4))}
+    result["num_volumes"] = nvol
+    goal_vol = arrays.get("goal_volume", np.full((len(targets), 2), -1, np.int32))
+    neg_vol = arrays.get("negative_volumes", np.zeros((len(targets), 2, nvol), bool))
+    trajectories, target_poses, rows, goal_volumes, negative_volumes = [], [], [], [], []
     for k, pair_index in enumerate(head["pair_indices"]):
         for expert in experts:
             hang = any(problem_id(config["seed"], scene_index, pair_index, d, expert) in hang_ids
@@ -190,11 +201,16 @@ def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids
                     row["traj"] = len(trajectories)
                     trajectories.append(trajs[d].astype(np.float32))
                     target_poses.append(targets[k, DIRECTIONS.index(d)].astype(np.float32))
+                    goal_volumes.append(int(goal_vol[k, DIRECTIONS.index(d)]))
+                    negative_volumes.append(np.asarray(neg_vol[k, DIRECTIONS.index(d)], bool))
                 rows.append(row)
     result["rows"] = rows
     result["trajectories"] = (np.stack(trajectories) if trajectories
                               else np.zeros((0, 50, 7), np.float32))
     result["target_poses"] = np.stack(target_poses) if target_poses else np.zeros((0, 7), np.float32)
+    result["goal_volumes"] = np.array(goal_volumes, np.int32)
+    result["negative_volumes"] = (np.stack(negative_volumes) if negative_volumes
+                                  else np.zeros((0, nvol), bool))
     return result
 
 
@@ -207,10 +223,12 @@ def solve_scenes(config: dict, scene_indices: Sequence[int]) -> list[dict]:
 
     Returns:
         Per scene: {"scene_index", "ok", "reason" (if not ok), "scene_id", "scene_type",
-        "problem_type", "obstacles" (padded float64 arrays), "rows" (index rows without
-        split/shard/row/scene_row; accepted ones carry "traj", their position in
-        "trajectories"), "trajectories" (k, 50, 7) float32, "target_poses" (k, 7) float32,
-        "timeouts", "crashes"}.
+        "problem_type", "obstacles" (padded float64 arrays), "volumes" (the scene's support
+        volumes: "volume_centers" (V, 3), "volume_dims" (V, 3), "volume_quats" (V, 4)),
+        "num_volumes" V, "rows" (index rows without split/shard/row/scene_row; accepted ones
+        carry "traj", their position in "trajectories"), "trajectories" (k, 50, 7) float32,
+        "target_poses" (k, 7) float32, "goal_volumes" (k,) int32 (row in "volumes", -1: none),
+        "negative_volumes" (k, V) bool, "timeouts", "crashes"}.
     """
     hang_ids = set(int(i) for i in config.get("debug_hang_problem_ids", ()))
     out = []

@@ -10,7 +10,9 @@ Checks, each reported as a Finding naming the file / chunk / shard / row:
     index.parquet (when current) equal to the per-shard rows;
  4. re-verification of a random sample of accepted trajectories with the full collision ensemble
     (experts.verify.verify on a problem rebuilt from the stored arrays: obstacles, start = first
-    step, target pose). The stored data has no support volumes, so `wrong_volume` is not re-checked.
+    step, target pose, and the goal's support volume and negative volumes), so `wrong_volume` is
+    re-checked too. A shard written before the volume arrays existed has no volumes: its
+    trajectories are re-verified without `wrong_volume`, and a note says so.
 Uncommitted leftovers in shards/ are reported as notes, not failures.
 """
 
@@ -142,15 +144,27 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
         job = JobConfig.from_mapping({k: v for k, v in ds.job.items() if k != "total_scenes"})
     except Exception:  # noqa: BLE001 - a foreign job config: verify with defaults
         job = None
+    shards: dict[str, object] = {}
+    without_volumes: set[str] = set()
     for k in sorted(picks.tolist()):
         sid, row, expert, pid, stype, ptype = candidates[k]
-        shard = ds.open_shard(sid)
+        shard = shards.setdefault(sid, ds.open_shard(sid))
         traj = shard.trajectory(row).astype(np.float64)
         target = shard.array("target_pose")[row].astype(np.float64)
         scene_row = int(shard.array("scene_row")[row])
         scene = shard.scene(scene_row)
         obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
-        goal = Candidate(config=traj[-1], pose=pose7_to_matrix(target))
+        volume, negatives = shard.volumes(row)
+        if not shard.has_volumes:
+            without_volumes.add(sid)
+        try:
+            goal = Candidate(config=traj[-1], pose=pose7_to_matrix(target),
+                             volume=None if volume is None else _cuboid(volume),
+                             negative_volumes=tuple(_cuboid(v) for v in negatives))
+        except ValueError as exc:
+            report.findings.append(Finding(f"{shard.entry.path} row {row}",
+                                           f"problem {pid}: stored target or volumes unusable: {exc}"))
+            continue
         problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=obstacles, scene_type=stype,
                                   problem_type=ptype, name=f"{sid}/row{row}")
         vcfg = None
@@ -159,11 +173,20 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
                 vcfg = job.expert_config(expert).verify
             except Exception:  # noqa: BLE001
                 vcfg = None
-        codes = [c for c in verify(traj, problem, config=vcfg) if c != "wrong_volume"]
+        codes = list(verify(traj, problem, config=vcfg))
         report.reverified += 1
         if codes:
             report.findings.append(Finding(f"{shard.entry.path} row {row}",
                                            f"problem {pid} ({expert}) fails re-verification: {', '.join(codes)}"))
+    for sid in sorted(without_volumes):
+        report.notes.append(f"shard {sid} stores no support volumes (written before they were added): "
+                            f"wrong_volume not re-checked there")
+
+
+def _cuboid(box):
+    from robot.primitives import Cuboid
+
+    return Cuboid(center=box.center, dims=box.dims, quat=box.quat)
 
 
 def validate_dataset(path: str, *, sample: int = 8, seed: int = 0, reverify: bool = True) -> ValidationReport:

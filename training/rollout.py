@@ -9,7 +9,9 @@ within 1 cm and 15° of the target, or after 150 steps.
 Metrics per trajectory (:func:`evaluate_trajectory`): final position / orientation error, env and
 self collision at the waypoints with :class:`robot.collision.ensemble.CollisionEnsemble` in
 ``mode="all"`` (a collision only when every checker agrees, as in the paper), joint-limit
-violations, target-volume check (only when volumes are given: the dataset stores none), SPARC of
+violations, target-volume check (final hand inside the goal's support volume and outside its
+negative volumes; :func:`evaluate_split` reads them from the shard, none for a tabletop / neutral
+goal or a shard written before volumes were stored), SPARC of
 the joint and EE speed (paper's "smooth": both below −1.6, dt 0.08 s), and success. The same
 evaluator scores the dataset's own (expert) trajectories (``policy=None``), so rollout and expert
 tables line up with the paper's Tables 1–3.
@@ -45,6 +47,7 @@ SUMMARY_KEYS = (
     "env_collision_pct",
     "self_collision_pct",
     "joint_limit_pct",
+    "wrong_volume_pct",
     "within_1cm_pct",
     "within_5cm_pct",
     "within_15deg_pct",
@@ -221,6 +224,7 @@ def summarize(rows: list[dict], time_per_step_s: float = float("nan")) -> dict:
         "env_collision_pct": pct(lambda r: r["env_collision"]),
         "self_collision_pct": pct(lambda r: r["self_collision"]),
         "joint_limit_pct": pct(lambda r: r["joint_limit"]),
+        "wrong_volume_pct": pct(lambda r: not r["right_volume"]),
         "within_1cm_pct": pct(lambda r: r["position_error_m"] < 0.01),
         "within_5cm_pct": pct(lambda r: r["position_error_m"] < 0.05),
         "within_15deg_pct": pct(lambda r: r["rotation_error_deg"] < 15.0),
@@ -244,13 +248,14 @@ def evaluate_split(
     storage_options: dict | None = None,
 ) -> tuple[list[dict], dict]:
     """Score a split: roll out ``policy`` from each trajectory's start, or, with ``policy=None``,
-    score the stored (expert) trajectories themselves.
+    score the stored (expert) trajectories themselves. Success includes the volume test with the
+    trajectory's stored goal support volume and negative volumes (schemas.reader.Shard.volumes).
 
     Returns:
         (per-problem rows with ``problem_id``, summary from :func:`summarize`).
     """
     from robot.collision.ensemble import CollisionEnsemble
-    from schemas.reader import open_dataset
+    from schemas.reader import open_dataset, trajectory_volumes
 
     ds = open_dataset(path_or_url, storage_options)
     rng = np.random.default_rng(seed)
@@ -267,6 +272,7 @@ def evaluate_split(
         scene_row = shard.read("scene_row").astype(np.int64)
         targets = pose7_to_matrix(shard.read("target_pose").astype(np.float64)) if len(traj) else np.zeros((0, 4, 4))
         prims = {k: shard.read(k) for k in PRIMITIVE_KEYS}
+        volumes = shard.volume_arrays()  # "no volumes" for a shard written before they existed
         take = len(traj) if limit is None else min(len(traj), limit - len(rows))
         order = np.argsort(scene_row[:take], kind="stable")
         if policy is not None:
@@ -292,7 +298,9 @@ def evaluate_split(
                     ensemble = CollisionEnsemble(obstacles)
                 else:
                     ensemble.set_obstacles(obstacles)
-            row = evaluate_trajectory(paths[i], targets[i], ensemble, config=config)
+            volume, negatives = trajectory_volumes(volumes, int(i))
+            row = evaluate_trajectory(paths[i], targets[i], ensemble, volume=volume,
+                                      negative_volumes=negatives, config=config)
             row["problem_id"] = int(pids[i])
             rows.append(row)
     if ensemble is not None:

@@ -103,3 +103,64 @@ def test_evaluate_split_scores_expert_trajectories(tiny_dataset):
     # synthetic targets are the FK of each trajectory's last configuration
     assert summary["within_1cm_pct"] == 100.0 and summary["within_15deg_pct"] == 100.0
     assert summary["joint_limit_pct"] == 0.0
+
+
+def _volume_dataset(path):
+    """One scene (a far-away box), four copies of the expert trajectory Q0 -> Q1 that reach their
+    target exactly; only the stored volumes differ: (goal volume, negative volumes) =
+    (around the hand, -), (elsewhere, -), (around, a negative around the hand too), (none, -)."""
+    from robot.primitives import Cuboid
+    from robot.transforms import matrix_to_pose7
+    from schemas.ids import problem_id, scene_id
+    from schemas.index import rows_to_table
+    from schemas.shard import ShardData
+    from schemas.writer import DatasetWriter
+
+    traj = _line(Q0, Q1).astype(np.float32)
+    hand = eef_pose(Q1)[:3, 3]
+    boxes = [Cuboid(hand, [0.1] * 3), Cuboid(hand + [0.0, 0.3, 0.0], [0.1] * 3), Cuboid(hand, [0.3] * 3)]
+    goal = np.array([0, 1, 0, -1], np.int32)
+    neg = np.zeros((4, 3), bool)
+    neg[0, 1] = neg[1, 0] = neg[2, 2] = True
+    n = len(goal)
+    rows = [{"problem_id": problem_id(1, 0, i, "forward", "global"), "scene_id": scene_id(1, 0), "scene_index": 0,
+             "pair_index": i, "scene_type": "cubby", "problem_type": "task", "expert": "global",
+             "direction": "forward", "split": "test", "accepted": True, "error_codes": [], "shard": "test-000000",
+             "row": i, "scene_row": 0, "seed": 1} for i in range(n)]
+    arrays = {
+        "trajectories": np.repeat(traj[None], n, 0), "problem_id": np.array([r["problem_id"] for r in rows]),
+        "scene_row": np.zeros(n, np.int32),
+        "target_pose": np.repeat(matrix_to_pose7(eef_pose(traj[-1].astype(np.float64)))[None], n, 0),
+        "scene_id": np.array([scene_id(1, 0)]), "scene_index": np.array([0]),
+        "num_cuboids": np.array([1], np.int32), "num_cylinders": np.array([0], np.int32),
+        "cuboid_centers": [[[2.0, 2.0, 2.0]]], "cuboid_dims": [[[0.1] * 3]], "cuboid_quats": [[[1, 0, 0, 0]]],
+        "cylinder_centers": np.zeros((1, 1, 3)), "cylinder_radii": np.zeros((1, 1)),
+        "cylinder_heights": np.zeros((1, 1)), "cylinder_quats": [[[1, 0, 0, 0]]],
+        "goal_volume": goal, "negative_volumes": neg, "num_volumes": np.array([3], np.int32),
+        "volume_centers": [[b.center for b in boxes]], "volume_dims": [[b.dims for b in boxes]],
+        "volume_quats": [[b.quat for b in boxes]],
+    }
+    w = DatasetWriter(path, {"seed": 1})
+    w.write_shard(ShardData("test-000000", "test", arrays, rows_to_table(rows)))
+    w.write_index()
+    return rows
+
+
+def test_evaluate_split_applies_the_stored_volumes(tmp_path):
+    rows = _volume_dataset(tmp_path / "ds")
+    got, summary = evaluate_split(str(tmp_path / "ds"), "test")
+    by_id = {r["problem_id"]: r for r in got}
+    res = [by_id[r["problem_id"]] for r in rows]
+    assert [r["right_volume"] for r in res] == [True, False, False, True]
+    assert [r["success"] for r in res] == [True, False, False, True]
+    assert all(r["position_error_m"] < 1e-5 and not r["env_collision"] for r in res)
+    assert summary["success_pct"] == 50.0 and summary["wrong_volume_pct"] == 50.0
+
+
+def test_evaluate_split_on_a_dataset_without_volumes():
+    """A v1 dataset written before the volume arrays: evaluated with no volumes (right_volume True)."""
+    from pathlib import Path
+
+    old = Path(__file__).resolve().parents[1] / "artifacts" / "golden_v1_pre_volumes"
+    got, summary = evaluate_split(str(old), "train", limit=2)
+    assert len(got) == 2 and all(r["right_volume"] for r in got) and summary["wrong_volume_pct"] == 0.0

@@ -142,7 +142,7 @@ class SceneJobConfig:
 class RayConfig:
     """How the job runs on Ray (runtime only: not part of the dataset's identity)."""
 
-    # most tasks in flight at once (None: 2 x the cluster's CPUs)
+    # most tasks in flight at once (None: int(the cluster's CPUs / cpus_per_task) + 2, at least 2)
     max_in_flight: int | None = None
     # scenes per Ray task
     scenes_per_task: int = 1

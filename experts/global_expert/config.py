@@ -27,6 +27,10 @@ class GlobalExpertConfig:
         batch_size: AIT* samples per batch.
         rewire_factor: AIT* rewire factor.
         shortcut_rounds: rounds of rope + partial shortcutting (0: none).
+        shortcut_interpolate: each round first interpolates the path to at least this many states
+            (more places for shortcuts to start and end; 0: never). Measured with 30 on 12 pairs
+            per type: EE path 119 -> 112 cm cubby, 47 -> 40 cm dresser, but 2 of 24 merged-cubby
+            trajectories high_jerk and ~20 % more time, so off by default.
         smoothing_attempts: shortcut + smoothing attempts (fresh random shortcuts) while the result
             is invalid or its max jerk exceeds the verification threshold; the best one is kept.
         ik_goals: goal configurations to plan to when the goal is given as a pose.
@@ -57,6 +61,7 @@ class GlobalExpertConfig:
     batch_size: int = 100
     rewire_factor: float = 1.1
     shortcut_rounds: int = 2
+    shortcut_interpolate: int = 0
     smoothing_attempts: int = 3
     ik_goals: int = 4
     ik_retries: int = 200
@@ -72,11 +77,11 @@ class GlobalExpertConfig:
 
     def __post_init__(self) -> None:
         for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad",
-                     "retreat_after_s", "retreat_clearance_m", "retreat_distance_m"):
+                     "retreat_clearance_m", "retreat_distance_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")
-        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad"):
+        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad", "retreat_after_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be >= 0, got {v!r}")
@@ -88,6 +93,8 @@ class GlobalExpertConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a positive integer, got {v!r}")
+        if not (isinstance(self.shortcut_interpolate, int) and self.shortcut_interpolate >= 0):
+            raise ExpertConfigError(f"GlobalExpertConfig.shortcut_interpolate must be >= 0, got {self.shortcut_interpolate!r}")
         if not (isinstance(self.near_goals, int) and self.near_goals >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):

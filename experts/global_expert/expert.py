@@ -241,7 +241,8 @@ class GlobalExpert:
         for _ in range(c.smoothing_attempts):
             path = raw_path
             if c.shortcut_rounds:
-                path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds)
+                path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds,
+                                                     interpolate_to=c.shortcut_interpolate)
             if time.perf_counter() >= deadline:
                 return None
             smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
@@ -297,7 +298,10 @@ class GlobalExpert:
         start = np.asarray(start, dtype=np.float64)
         budget = c.planner_budget_s
         give_up = c.retreat_after_s if c.retreat and c.retreat_after_s < budget else None
-        plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up)
+        if give_up == 0.0:  # retreat first
+            plan = PlanResult(None, 0.0, np.inf, np.inf, 0, False)
+        else:
+            plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up)
         if plan.path is not None or plan.hit_deadline or give_up is None:
             return plan
         first = plan.time_s

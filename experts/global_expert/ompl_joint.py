@@ -244,10 +244,13 @@ class JointPlanner:
         finally:
             ou.setLogLevel(level)
 
-    def shortcut(self, path: np.ndarray, *, seed: int, rounds: int = 1, max_steps: int = 0) -> np.ndarray:
+    def shortcut(self, path: np.ndarray, *, seed: int, rounds: int = 1, max_steps: int = 0,
+                 interpolate_to: int = 0) -> np.ndarray:
         """Rope shortcutting then partial shortcutting of a path (N, 7) with the batched validator.
 
-        The endpoints are kept exactly. Uses OMPL's RNG (seeded by `seed`).
+        Each round first interpolates the path to at least `interpolate_to` states (0: never), which
+        gives the shortcuts more places to start and end (measured on cubby plans: 5-25 % shorter EE
+        paths for ~15 ms). The endpoints are kept exactly. Uses OMPL's RNG (seeded by `seed`).
         """
         ob, og, ou = _ompl()
         path = np.asarray(path, dtype=np.float64)
@@ -264,6 +267,8 @@ class JointPlanner:
                 geo.append(s())
             simplifier = og.PathSimplifier(si)
             for _ in range(rounds):
+                if interpolate_to > geo.getStateCount():
+                    geo.interpolate(int(interpolate_to))
                 simplifier.ropeShortcutPath(geo)
                 simplifier.partialShortcutPath(geo, max_steps)
                 simplifier.ropeShortcutPath(geo)

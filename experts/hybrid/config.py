@@ -270,6 +270,7 @@ class HybridExpertConfig:
             poses backed out along the gripper's approach axis by up to this much [m] (until 3 cm
             clearance; each retreat pose collision-free), joined by the straight retreat segments
             (0: plan between the poses themselves).
+        gripper_retreat_always: plan between the retreat poses in every attempt, not only the last.
         fallback_rollouts: when a rollout misses the target, collides, or its smoothed trajectory
             fails verification, try the next fabric variant (waypoints without the posture leaf,
             then the target pose alone with and without posture); 0 keeps only the first rollout.
@@ -290,6 +291,7 @@ class HybridExpertConfig:
     posture_to_goal_config: bool = True
     fallback_rollouts: int = 3
     gripper_retreat_m: float = 0.15
+    gripper_retreat_always: bool = True
 
     def __post_init__(self) -> None:
         for name, cls in (

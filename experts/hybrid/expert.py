@@ -220,7 +220,7 @@ class HybridExpert:
             checker = GripperChecker(
                 scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m
             )
-            if i + 1 == len(margins) and self.config.gripper_retreat_m > 0:
+            if (i + 1 == len(margins) or self.config.gripper_retreat_always) and self.config.gripper_retreat_m > 0:
                 # last attempt: plan between the poses backed out along the approach axis
                 waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share)
             else:

@@ -103,3 +103,43 @@ def test_validate_ok_then_corrupt_chunk_named(dataset, tmp_path, capsys):
     shutil.rmtree(bad / other["path"])
     assert _run(["validate", str(bad), "--sample", "0"]) == 1
     assert f"{other['path']}: shard {other['id']} is in the manifest but its folder is missing" in capsys.readouterr().out
+
+
+def test_stored_volumes_match_the_scenes(dataset):
+    """Every shard stores the support volumes: cubby / dresser scenes have them, tabletop scenes
+    none; each stored trajectory's final hand is inside its goal volume and outside its negatives
+    (verify accepted it on exactly that test), and the volumes equal a fresh rebuild of the scene."""
+    from datagen.config import JobConfig
+    from datagen.solver import _State
+    from experts.verify import points_in_cuboid
+    from robot.kinematics import eef_pose
+    from schemas.reader import open_dataset
+
+    out, _ = dataset
+    ds = open_dataset(out)
+    state = _State(JobConfig.from_mapping(ds.job).to_dict())
+    with_goal = 0
+    for e in ds.shards():
+        shard = ds.open_shard(e)
+        assert shard.has_volumes
+        idx = shard.read_index(columns=["scene_row", "scene_type", "scene_index"]).to_pylist()
+        types = {r["scene_row"]: r["scene_type"] for r in idx}
+        nvol = shard.read("num_volumes")
+        for srow, st in types.items():
+            assert (nvol[srow] == 0) == (st == "tabletop"), (e.id, srow, st)
+        # one scene per shard rebuilt from its seed: the same volume boxes
+        srow, si = idx[0]["scene_row"], idx[0]["scene_index"]
+        head, arrays = state.build_scene(si)
+        assert head["num_volumes"] == nvol[srow]
+        np.testing.assert_allclose(shard.read("volume_centers")[srow, :nvol[srow]], arrays["volume_centers"], atol=1e-6)
+        vols = shard.volume_arrays()
+        traj = shard.read("trajectories")
+        for row in range(len(traj)):
+            goal, negatives = shard.volumes(row)
+            hand = eef_pose(traj[row, -1].astype(np.float64))[:3, 3]
+            if goal is not None:
+                with_goal += 1
+                assert points_in_cuboid(hand, goal)[0]
+            assert not any(points_in_cuboid(hand, v)[0] for v in negatives)
+            assert int(vols["negative_volumes"][row].sum()) == len(negatives)
+    assert with_goal > 0

@@ -42,6 +42,13 @@ class SE3PlannerConfig:
         edge_resolution_rad: ... and [rad]; the finer of the two decides.
         batch_size: AIT* samples per batch.
         simplify: shortcut / smooth the SE(3) path with OMPL's PathSimplifier before interpolating.
+        termination: "iterations" (deterministic: the fields below, counted in AIT* termination
+            checks; the Hybrid expert's `time_limit_s` is only a safety cap whose firing records
+            `timeout`) or "time" (`budget_s`, `min_time_s`, `convergence_patience_s`).
+        max_iterations: iterations mode: AIT* budget in termination checks.
+        min_iterations: iterations mode: once a solution exists, keep improving at least this long.
+        convergence_patience_iterations: iterations mode: stop when the best cost has not improved
+            by `convergence_epsilon` for this many checks after an exact solution.
     """
 
     budget_s: float = 1.0
@@ -55,6 +62,10 @@ class SE3PlannerConfig:
     edge_resolution_rad: float = 0.05
     batch_size: int = 100
     simplify: bool = True
+    termination: str = "iterations"
+    max_iterations: int = 20000
+    min_iterations: int = 0
+    convergence_patience_iterations: int = 1000
 
     def __post_init__(self) -> None:
         for name in ("xyz_low", "xyz_high"):
@@ -74,6 +85,13 @@ class SE3PlannerConfig:
             raise ExpertConfigError(f"SE3PlannerConfig.waypoints must be >= 2, got {self.waypoints!r}")
         if self.batch_size < 1:
             raise ExpertConfigError(f"SE3PlannerConfig.batch_size must be >= 1, got {self.batch_size!r}")
+        if self.termination not in ("iterations", "time"):
+            raise ExpertConfigError(f"SE3PlannerConfig.termination must be one of iterations, time, got {self.termination!r}")
+        for name in ("max_iterations", "convergence_patience_iterations", "min_iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= (0 if name == "min_iterations" else 1)):
+                raise ExpertConfigError(f"SE3PlannerConfig.{name} must be an integer >= "
+                                        f"{0 if name == 'min_iterations' else 1}, got {v!r}")
         if len(self.xyz_low) != 3 or len(self.xyz_high) != 3 or any(
             lo >= hi for lo, hi in zip(self.xyz_low, self.xyz_high)
         ):

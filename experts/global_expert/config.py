@@ -46,6 +46,17 @@ class GlobalExpertConfig:
             (with one it runs on to convergence or the budget).
         retreat_clearance_m: a retreat stops once the sphere clearance reaches this [m].
         retreat_distance_m: longest retreat of the hand [m].
+        termination: "iterations" (deterministic: AIT* and the retreat fallback counted in AIT*
+            termination checks, the fields below; `time_limit_s` is only a safety cap whose firing
+            records `timeout`) or "time" (`planner_budget_s`, `min_time_s`,
+            `convergence_patience_s`, `retreat_after_s`; the path depends on the machine's load).
+        max_iterations: iterations mode: AIT* budget in termination checks (first attempt and
+            retreat attempt together).
+        min_iterations: iterations mode: once a solution exists, keep improving at least this long.
+        convergence_patience_iterations: iterations mode: stop when the best cost has not improved
+            by `convergence_epsilon` for this many checks.
+        retreat_after_iterations: iterations mode: the first attempt gives up after this many
+            checks without a solution (0: retreat first).
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
@@ -71,6 +82,11 @@ class GlobalExpertConfig:
     retreat_after_s: float = 0.4
     retreat_clearance_m: float = 0.03
     retreat_distance_m: float = 0.15
+    termination: str = "iterations"
+    max_iterations: int = 40000
+    min_iterations: int = 0
+    convergence_patience_iterations: int = 2000
+    retreat_after_iterations: int = 8000
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
@@ -99,6 +115,12 @@ class GlobalExpertConfig:
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
+        if self.termination not in ("iterations", "time"):
+            raise ExpertConfigError(f"GlobalExpertConfig.termination must be one of iterations, time, got {self.termination!r}")
+        for name in ("max_iterations", "convergence_patience_iterations", "min_iterations", "retreat_after_iterations"):
+            v, low = getattr(self, name), 1 if name in ("max_iterations", "convergence_patience_iterations") else 0
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
+                raise ExpertConfigError(f"GlobalExpertConfig.{name} must be an integer >= {low}, got {v!r}")
         if not self.rewire_factor > 0:
             raise ExpertConfigError(f"GlobalExpertConfig.rewire_factor must be positive, got {self.rewire_factor!r}")
         if self.checker not in PLANNING_CHECKERS:
@@ -111,11 +133,13 @@ class GlobalExpertConfig:
             object.__setattr__(self, "verify", VerifyConfig(**self.verify))
 
     def with_budget(self, budget_s: float) -> "GlobalExpertConfig":
-        """A copy with planner_budget_s = budget_s (time_limit_s raised when needed)."""
+        """A copy with planner_budget_s = budget_s (time_limit_s raised when needed); in iterations
+        mode max_iterations is scaled by budget_s / planner_budget_s as well."""
         import dataclasses
 
         limit = max(self.time_limit_s, budget_s + (self.time_limit_s - self.planner_budget_s))
-        return dataclasses.replace(self, planner_budget_s=float(budget_s), time_limit_s=float(limit))
+        iters = max(1, int(round(self.max_iterations * float(budget_s) / self.planner_budget_s)))
+        return dataclasses.replace(self, planner_budget_s=float(budget_s), time_limit_s=float(limit), max_iterations=iters)
 
 
 #: planning checker name -> "module:Class"; the class is built as Class(obstacles).

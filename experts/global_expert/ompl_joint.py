@@ -5,16 +5,25 @@ Per-state Python callbacks are slow, so a whole edge is checked in one call: the
 at ≤ `resolution_rad` per joint and hands every configuration to the batched validity function at
 once. Single sampled states still go through a ``StateValidityCheckerFn`` (one configuration each).
 
-Termination (:meth:`JointPlanner.plan`): the planner stops at the first of
- - the budget (or the caller's hard deadline, whichever is earlier), without an exact solution: failure;
- - an exact solution exists, at least `min_time_s` passed, and the best cost did not improve by
-   more than the relative `epsilon` for `patience_s` (cost convergence), or the budget is spent.
+Termination (:meth:`JointPlanner.plan`), in one of two modes (`termination`):
+ - ``"iterations"`` (deterministic): the work is counted in *termination checks*, the calls AIT*
+   makes to its termination condition (one per sampled state and one per search iteration, a
+   pure function of the seed and the problem). The planner stops at `max_iterations` without an
+   exact solution (failure) or after `give_up_iterations`; once one exists, when at least
+   `min_iterations` passed and the best cost did not improve by more than the relative `epsilon`
+   for `patience_iterations` checks, or at `max_iterations`. The wall clock (`deadline`, and
+   `budget_s` when given) is a hard safety cap only: when it fires the result has no path and
+   ``hit_deadline`` is set, whatever was found, so the caller records ``timeout`` and never a
+   load-dependent path.
+ - ``"time"``: the same rules in seconds (`budget_s`, `give_up_s`, `min_time_s`, `patience_s`);
+   where the search ends depends on the machine's speed and load.
 The check is a Python ``PlannerTerminationConditionFn`` evaluated by the planner between iterations.
 
-Determinism: :meth:`JointPlanner.plan` seeds OMPL's global seed generator (``ompl.util.RNG.setSeed``)
-before it builds the planner, so the same seed gives the same samples. The number of iterations
-depends on wall time (budget, convergence patience), so results are reproducible only while the
-planner ends for the same reason at the same iteration; shortcutting uses OMPL's RNG as well.
+Determinism: :meth:`JointPlanner.plan` and :meth:`JointPlanner.shortcut` seed OMPL's global seed
+generator (``ompl.util.RNG.setSeed``) before they build the planner or the simplifier, so every OMPL
+RNG they create draws the same seeds (verified: re-seeding in the same process after sampling has
+started gives the same samples, despite the error OMPL logs, which is silenced). With
+``termination="iterations"`` the same seed and problem give the same path, bit for bit.
 """
 
 from __future__ import annotations
@@ -29,6 +38,8 @@ from robot.constants import REAL_JOINT_LIMITS
 
 ValidityFn = Callable[[np.ndarray], np.ndarray]
 DOF = 7
+#: termination modes of :meth:`JointPlanner.plan`
+TERMINATION_MODES = ("iterations", "time")
 
 
 def _ompl():
@@ -90,7 +101,9 @@ class PlanResult:
         cost: path length of the solution (OMPL cost), inf without one.
         first_solution_s: time to the first exact solution [s] (inf without one).
         improvements: number of times the best cost improved.
-        hit_deadline: the hard deadline (not the budget) ended the search.
+        hit_deadline: the hard wall-clock cap ended the search (time mode: the deadline, not the
+            budget; iterations mode: the deadline or `budget_s`, and then `path` is None).
+        iterations: termination checks made by the planner (its deterministic work count).
     """
 
     path: np.ndarray | None
@@ -99,6 +112,7 @@ class PlanResult:
     first_solution_s: float
     improvements: int
     hit_deadline: bool
+    iterations: int = 0
 
 
 class JointPlanner:
@@ -167,25 +181,45 @@ class JointPlanner:
         start: np.ndarray,
         goals: np.ndarray,
         *,
-        budget_s: float,
         seed: int,
+        budget_s: float | None = None,
         min_time_s: float = 0.0,
         patience_s: float = 0.1,
         epsilon: float = 0.01,
         deadline: float | None = None,
         give_up_s: float | None = None,
+        termination: str = "time",
+        max_iterations: int | None = None,
+        min_iterations: int = 0,
+        patience_iterations: int = 1000,
+        give_up_iterations: int | None = None,
     ) -> PlanResult:
         """Plan from `start` (7,) to any of `goals` (K, 7) [rad]; see the module docstring.
 
         Args:
-            budget_s: planner budget [s].
             seed: OMPL seed (≥ 1).
-            min_time_s: keep improving at least this long after the start [s].
-            patience_s, epsilon: cost convergence (relative improvement < epsilon for patience_s).
+            budget_s: time mode: planner budget [s] (required); iterations mode: an optional extra
+                wall-clock safety cap [s] (None: the deadline alone).
+            min_time_s: time mode: keep improving at least this long after the start [s].
+            patience_s, epsilon: cost convergence (relative improvement < epsilon for patience_s;
+                epsilon is used by both modes).
             deadline: absolute ``time.perf_counter()`` value the search never passes.
-            give_up_s: stop after this long [s] when no exact solution exists yet (None: at the budget);
-                once one exists the search runs on to convergence or the budget.
+            give_up_s: time mode: stop after this long [s] when no exact solution exists yet (None: at
+                the budget); once one exists the search runs on to convergence or the budget.
+            termination: ``"iterations"`` (deterministic) or ``"time"``.
+            max_iterations: iterations mode: budget in termination checks (required).
+            min_iterations: iterations mode: keep improving at least this many checks.
+            patience_iterations: iterations mode: convergence patience in checks.
+            give_up_iterations: iterations mode: stop after this many checks without an exact
+                solution (None: at `max_iterations`).
         """
+        if termination not in TERMINATION_MODES:
+            raise ValueError(f"termination must be one of {', '.join(TERMINATION_MODES)}, got {termination!r}")
+        by_iterations = termination == "iterations"
+        if by_iterations and (max_iterations is None or max_iterations < 1):
+            raise ValueError(f"termination='iterations' needs max_iterations >= 1, got {max_iterations!r}")
+        if not by_iterations and budget_s is None:
+            raise ValueError("termination='time' needs budget_s")
         ob, og, ou = _ompl()
         start = np.asarray(start, dtype=np.float64)
         goals = np.atleast_2d(np.asarray(goals, dtype=np.float64))
@@ -210,29 +244,56 @@ class JointPlanner:
             planner.setup()
 
             t0 = time.perf_counter()
-            end = t0 + budget_s if deadline is None else min(t0 + budget_s, deadline)
-            track = {"best": np.inf, "since": t0, "first": np.inf, "improvements": 0, "deadline": False}
+            caps = [c for c in (deadline, None if budget_s is None else t0 + budget_s) if c is not None]
+            end = min(caps) if caps else np.inf
+            # time mode: "since" is a time [s]; iterations mode: a check count
+            track = {"best": np.inf, "since": t0, "first": np.inf, "improvements": 0, "deadline": False, "n": 0}
+            if by_iterations:
+                track["since"] = 0
+                max_n = int(max_iterations)
+                give_up_n = None if give_up_iterations is None else int(give_up_iterations)
 
-            def done() -> bool:
-                now = time.perf_counter()
-                if now >= end:
-                    track["deadline"] = deadline is not None and now >= deadline
-                    return True
-                if not pdef.hasExactSolution():
-                    return give_up_s is not None and now - t0 >= give_up_s
-                cost = planner.bestCost().value()
-                if not np.isfinite(track["first"]):
-                    track["first"] = now - t0
-                if cost < track["best"] * (1.0 - epsilon):
-                    track["best"], track["since"] = cost, now
-                    track["improvements"] += 1
-                return now - t0 >= min_time_s and now - track["since"] >= patience_s
+                def done() -> bool:
+                    track["n"] = n = track["n"] + 1
+                    if time.perf_counter() >= end:  # safety cap: the result is a timeout
+                        track["deadline"] = True
+                        return True
+                    if n >= max_n:
+                        return True
+                    if not pdef.hasExactSolution():
+                        return give_up_n is not None and n >= give_up_n
+                    cost = planner.bestCost().value()
+                    if not np.isfinite(track["first"]):
+                        track["first"] = time.perf_counter() - t0
+                    if cost < track["best"] * (1.0 - epsilon):
+                        track["best"], track["since"] = cost, n
+                        track["improvements"] += 1
+                    return n >= min_iterations and n - track["since"] >= patience_iterations
+            else:
+
+                def done() -> bool:
+                    track["n"] += 1
+                    now = time.perf_counter()
+                    if now >= end:
+                        track["deadline"] = deadline is not None and now >= deadline
+                        return True
+                    if not pdef.hasExactSolution():
+                        return give_up_s is not None and now - t0 >= give_up_s
+                    cost = planner.bestCost().value()
+                    if not np.isfinite(track["first"]):
+                        track["first"] = now - t0
+                    if cost < track["best"] * (1.0 - epsilon):
+                        track["best"], track["since"] = cost, now
+                        track["improvements"] += 1
+                    return now - t0 >= min_time_s and now - track["since"] >= patience_s
 
             ptc = ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done))
             planner.solve(ptc)
             elapsed = time.perf_counter() - t0
-            if not pdef.hasExactSolution():
-                return PlanResult(None, elapsed, np.inf, np.inf, 0, bool(track["deadline"]))
+            n_checks = int(track["n"])
+            capped = bool(track["deadline"])
+            if not pdef.hasExactSolution() or (by_iterations and capped):
+                return PlanResult(None, elapsed, np.inf, np.inf, 0, capped, n_checks)
             sol = pdef.getSolutionPath()
             path = np.array([state_to_array(sol.getState(i)) for i in range(sol.getStateCount())])
             path[0] = start
@@ -240,7 +301,8 @@ class JointPlanner:
             k = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
             path[-1] = goals[k]
             del keep
-            return PlanResult(path, elapsed, float(sol.length()), float(track["first"]), int(track["improvements"]), bool(track["deadline"]))
+            return PlanResult(path, elapsed, float(sol.length()), float(track["first"]), int(track["improvements"]),
+                              capped, n_checks)
         finally:
             ou.setLogLevel(level)
 

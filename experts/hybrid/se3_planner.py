@@ -6,17 +6,26 @@ validity and an edge's validity are both decided by a batched `collision_fn(pose
 (B,)` (the gripper alone): :class:`BatchedSE3MotionValidator` interpolates the whole edge (linear
 translation, quaternion slerp: OMPL's own SE(3) interpolation) and checks every pose in one call.
 
-OMPL's random numbers come from its process-global RNG (its seed can be set once per process, before
-any sampling), so a plan is not reproducible from a per-problem seed; the fabric that follows is
-deterministic.
+Determinism: OMPL's random numbers come from its process-global seed generator, which the Hybrid
+expert re-seeds (``ompl.util.RNG.setSeed``) from the problem's rng before each plan; every RNG the
+planner and the simplifier create then draws the same seeds (re-seeding works after sampling has
+started, despite the error OMPL logs).
 
-Termination: the budget, or once an exact solution exists and `min_time_s` has passed, when the best
-cost has not improved by a relative `convergence_epsilon` for `convergence_patience_s`.
+Termination (`SE3PlannerConfig.termination`):
+ - ``"iterations"`` (deterministic): counted in termination checks, the calls AIT* makes to its
+   termination condition (one per sampled state and one per search iteration): `max_iterations`,
+   or once an exact solution exists and `min_iterations` passed, when the best cost has not
+   improved by a relative `convergence_epsilon` for `convergence_patience_iterations` checks. The
+   wall clock (`deadline`) is a safety cap only: when it fires no path is returned
+   (:attr:`SE3PlanResult.hit_deadline`), so the caller records ``timeout``.
+ - ``"time"``: the budget [s], or once an exact solution exists and `min_time_s` has passed, when
+   the best cost has not improved by a relative `convergence_epsilon` for `convergence_patience_s`.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -78,12 +87,32 @@ def _make_motion_validator(ob, si, collision_fn: CollisionFn, config: SE3Planner
     return BatchedSE3MotionValidator()
 
 
+@dataclass(frozen=True)
+class SE3PlanResult:
+    """Result of :func:`plan_se3_result`.
+
+    Attributes:
+        poses: (N, 4, 4) `T_gripper_in_base` from start to goal, or None.
+        iterations: termination checks the planner made (0 when it did not run).
+        hit_deadline: the wall-clock safety cap (`deadline`) ended the search.
+        time_s: wall time of the search [s].
+    """
+
+    poses: np.ndarray | None
+    iterations: int = 0
+    hit_deadline: bool = False
+    time_s: float = 0.0
+
+
 def plan_se3(
     start_pose: np.ndarray,
     goal_pose: np.ndarray,
     collision_fn: CollisionFn,
     config: SE3PlannerConfig | None = None,
     budget_s: float | None = None,
+    *,
+    max_iterations: int | None = None,
+    deadline: float | None = None,
 ) -> np.ndarray | None:
     """Plan a collision-free path of the floating gripper from start_pose to goal_pose.
 
@@ -91,24 +120,47 @@ def plan_se3(
         start_pose, goal_pose: `T_gripper_in_base` (4, 4).
         collision_fn: batched gripper collision, poses (B, 4, 4) -> bool (B,).
         config: planner settings (default SE3PlannerConfig()).
-        budget_s: overrides `config.budget_s` (e.g. what is left of a hard timeout).
+        budget_s: time mode: overrides `config.budget_s` (e.g. what is left of a hard timeout);
+            ignored in iterations mode.
+        max_iterations: iterations mode: overrides `config.max_iterations`.
+        deadline: absolute ``time.perf_counter()`` value the search never passes (iterations mode:
+            the safety cap; when it fires the result is None).
 
     Returns:
         `config.waypoints` poses (N, 4, 4) from start to goal, evenly spaced in OMPL's SE(3)
         distance, or None when no exact solution was found (or start/goal are in collision).
     """
+    return plan_se3_result(start_pose, goal_pose, collision_fn, config, budget_s, max_iterations=max_iterations,
+                           deadline=deadline).poses
+
+
+def plan_se3_result(
+    start_pose: np.ndarray,
+    goal_pose: np.ndarray,
+    collision_fn: CollisionFn,
+    config: SE3PlannerConfig | None = None,
+    budget_s: float | None = None,
+    *,
+    max_iterations: int | None = None,
+    deadline: float | None = None,
+) -> SE3PlanResult:
+    """:func:`plan_se3` with the planner's iteration count and whether the safety cap fired."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
     config = config if config is not None else SE3PlannerConfig()
+    by_iterations = config.termination == "iterations"
     budget = config.budget_s if budget_s is None else float(budget_s)
-    if budget <= 0:
-        return None
+    max_n = int(config.max_iterations if max_iterations is None else max_iterations)
+    if (by_iterations and max_n <= 0) or (not by_iterations and budget <= 0):
+        return SE3PlanResult(None)
+    if deadline is not None and time.perf_counter() >= deadline:
+        return SE3PlanResult(None, hit_deadline=True)
     start_pose = np.asarray(start_pose, dtype=np.float64)
     goal_pose = np.asarray(goal_pose, dtype=np.float64)
     if np.any(collision_fn(np.stack([start_pose, goal_pose]))):
-        return None
+        return SE3PlanResult(None)
     ou.setLogLevel(ou.LOG_WARN)
 
     space = ob.SE3StateSpace()
@@ -133,7 +185,7 @@ def plan_se3(
     _set_state(start(), start_pose)
     _set_state(goal(), goal_pose)
     if not space.satisfiesBounds(start()) or not space.satisfiesBounds(goal()):
-        return None
+        return SE3PlanResult(None)
     pdef = ob.ProblemDefinition(si)
     pdef.setStartAndGoalStates(start, goal)
     pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
@@ -143,25 +195,38 @@ def plan_se3(
     planner.setup()
 
     t0 = time.perf_counter()
-    track = {"best": np.inf, "since": None, "first": None}
+    caps = [c for c in (deadline, None if by_iterations else t0 + budget) if c is not None]
+    end = min(caps) if caps else np.inf
+    track = {"best": np.inf, "since": None, "first": None, "n": 0, "capped": False}
+    eps = config.convergence_epsilon
 
     def done() -> bool:
+        track["n"] = n = track["n"] + 1
         now = time.perf_counter()
-        if now - t0 >= budget:
+        if now >= end:
+            track["capped"] = deadline is not None and now >= deadline
+            return True
+        if by_iterations and n >= max_n:
             return True
         if not pdef.hasExactSolution():
             return False
         cost = pdef.getSolutionPath().length()
+        clock = n if by_iterations else now  # progress is measured in checks or in seconds
         if track["first"] is None:
-            track["first"] = now
-        if cost < track["best"] * (1.0 - config.convergence_epsilon):
+            track["first"] = clock
+        if cost < track["best"] * (1.0 - eps):
             track["best"] = cost
-            track["since"] = now
-        return now - track["first"] >= config.min_time_s and now - track["since"] >= config.convergence_patience_s
+            track["since"] = clock
+        if by_iterations:
+            return (clock - track["first"] >= config.min_iterations
+                    and clock - track["since"] >= config.convergence_patience_iterations)
+        return clock - track["first"] >= config.min_time_s and clock - track["since"] >= config.convergence_patience_s
 
     planner.solve(ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done)))
-    if not pdef.hasExactSolution():
-        return None
+    elapsed = time.perf_counter() - t0
+    n, capped = int(track["n"]), bool(track["capped"])
+    if not pdef.hasExactSolution() or (by_iterations and capped):
+        return SE3PlanResult(None, n, capped, elapsed)
     path = pdef.getSolutionPath()
     if config.simplify:
         simplifier = og.PathSimplifier(si)
@@ -173,4 +238,4 @@ def plan_se3(
         poses[i] = make_pose(quat_to_matrix(q), p)
     poses[0] = start_pose
     poses[-1] = goal_pose
-    return poses
+    return SE3PlanResult(poses, n, capped, elapsed)

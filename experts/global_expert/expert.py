@@ -296,9 +296,11 @@ class GlobalExpert:
         c = self.config
         t0 = time.perf_counter()
         start = np.asarray(start, dtype=np.float64)
-        budget = c.planner_budget_s
-        give_up = c.retreat_after_s if c.retreat and c.retreat_after_s < budget else None
-        if give_up == 0.0:  # retreat first
+        by_iterations = c.termination == "iterations"  # budgets in AIT* termination checks, else seconds
+        budget = c.max_iterations if by_iterations else c.planner_budget_s
+        after = c.retreat_after_iterations if by_iterations else c.retreat_after_s
+        give_up = after if c.retreat and after < budget else None
+        if give_up == 0:  # retreat first
             plan = PlanResult(None, 0.0, np.inf, np.inf, 0, False)
         else:
             plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up)
@@ -309,7 +311,7 @@ class GlobalExpert:
                   resolution_rad=c.collision_resolution_rad)
         s_path = retreat_path(start, scene.is_valid, scene.checker.min_distance, **kw)
         g_paths = [retreat_path(g, scene.is_valid, scene.checker.min_distance, **kw) for g in goals]
-        rest = budget - (time.perf_counter() - t0)
+        rest = budget - (plan.iterations if by_iterations else time.perf_counter() - t0)
         if rest <= 0:
             return PlanResult(None, time.perf_counter() - t0, np.inf, np.inf, 0, False)
         ends = np.array([g[-1] for g in g_paths])
@@ -321,20 +323,28 @@ class GlobalExpert:
         path = np.vstack([s_path, plan2.path[1:], g_paths[k][::-1][1:]])
         path[0], path[-1] = start, goals[k]
         cost = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-        return PlanResult(path, elapsed, cost, first + plan2.first_solution_s, plan2.improvements, False)
+        return PlanResult(path, elapsed, cost, first + plan2.first_solution_s, plan2.improvements, False,
+                          plan.iterations + plan2.iterations)
 
     def _run_planner(self, scene, start, goals, budget_s, rng, deadline, give_up_s=None) -> PlanResult:
+        """One AIT* run; `budget_s` and `give_up_s` are termination checks in iterations mode."""
         c = self.config
+        by_iterations = c.termination == "iterations"
         return self._planner(scene).plan(
             np.asarray(start, dtype=np.float64),
             goals,
-            budget_s=budget_s,
+            budget_s=None if by_iterations else budget_s,
             seed=self._seed(rng),
             min_time_s=c.min_time_s,
             patience_s=c.convergence_patience_s,
             epsilon=c.convergence_epsilon,
             deadline=deadline,
-            give_up_s=give_up_s,
+            give_up_s=None if by_iterations else give_up_s,
+            termination=c.termination,
+            max_iterations=int(budget_s) if by_iterations else None,
+            min_iterations=c.min_iterations,
+            patience_iterations=c.convergence_patience_iterations,
+            give_up_iterations=give_up_s if by_iterations else None,
         )
 
     def solve_pair(self, pair, rng: np.random.Generator) -> tuple[ExpertOutcome, ExpertOutcome]:

@@ -83,10 +83,10 @@ class GlobalExpertConfig:
     retreat_clearance_m: float = 0.03
     retreat_distance_m: float = 0.15
     termination: str = "iterations"
-    max_iterations: int = 40000
+    max_iterations: int = 10000
     min_iterations: int = 0
-    convergence_patience_iterations: int = 2000
-    retreat_after_iterations: int = 8000
+    convergence_patience_iterations: int = 500
+    retreat_after_iterations: int = 2000
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)

@@ -63,9 +63,9 @@ class SE3PlannerConfig:
     batch_size: int = 100
     simplify: bool = True
     termination: str = "iterations"
-    max_iterations: int = 20000
+    max_iterations: int = 5000
     min_iterations: int = 0
-    convergence_patience_iterations: int = 1000
+    convergence_patience_iterations: int = 300
 
     def __post_init__(self) -> None:
         for name in ("xyz_low", "xyz_high"):

@@ -198,13 +198,18 @@ class HybridExpert:
              seed: int | None = None):
         """SE(3) waypoints (N, 4, 4) or None, the planner's wall time [s], and whether it hit the deadline.
 
-        `seed` (≥ 1) seeds OMPL's RNG first (same seed, same samples; the search still stops on
-        wall-clock conditions).
+        `seed` (≥ 1) seeds OMPL's RNG first (same seed, same samples). With
+        `planner.termination == "iterations"` the attempts' budgets are shares of
+        `planner.max_iterations` and the deadline is only a safety cap (deterministic); with "time"
+        they are shares of `planner.budget_s`.
         """
         if seed is not None:
             _seed_ompl(seed)
         t0 = time.perf_counter()
-        budget = min(self.config.planner.budget_s, deadline - t0)
+        pc = self.config.planner
+        by_iterations = pc.termination == "iterations"
+        budget_s = np.inf if by_iterations else pc.budget_s  # iterations mode: the deadline alone bounds time
+        budget = min(budget_s, deadline - t0)
         if budget <= 0:
             return None, 0.0, True
         ends = np.stack([start_pose, goal_pose])
@@ -213,18 +218,22 @@ class HybridExpert:
         waypoints = None
         margins = (self.config.planner_margin_m, 0.0) if self.config.planner_margin_m > 0 else (0.0,)
         for i, margin in enumerate(margins):
-            left = min(self.config.planner.budget_s, deadline - t0) - (time.perf_counter() - t0)
+            left = min(budget_s, deadline - t0) - (time.perf_counter() - t0)
             share = left * self.config.planner_margin_budget_share if i + 1 < len(margins) else left
             if share <= 0:
                 break
+            first_iters = int(round(pc.max_iterations * self.config.planner_margin_budget_share))
+            limits = {"deadline": deadline, "max_iterations": (first_iters if i + 1 < len(margins) else
+                                                               pc.max_iterations - first_iters * i)}
             checker = GripperChecker(
                 scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m
             )
             if (i + 1 == len(margins) or self.config.gripper_retreat_always) and self.config.gripper_retreat_m > 0:
                 # last attempt: plan between the poses backed out along the approach axis
-                waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share)
+                waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share, **limits)
             else:
-                waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share)
+                waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share,
+                                     **limits)
             if waypoints is not None:
                 break
         elapsed = time.perf_counter() - t0
@@ -257,11 +266,13 @@ class HybridExpert:
             end = ok[0]
         return poses[: max(end, 0) + 1]
 
-    def _plan_with_retreat(self, scene: _Scene, start_pose, goal_pose, checker: GripperChecker, budget_s: float):
-        """SE(3) plan between the retreat ends of start and goal, joined to the retreats."""
+    def _plan_with_retreat(self, scene: _Scene, start_pose, goal_pose, checker: GripperChecker, budget_s: float,
+                           **limits):
+        """SE(3) plan between the retreat ends of start and goal, joined to the retreats
+        (`limits`: plan_se3's max_iterations / deadline)."""
         a = self._retreat_poses(scene, start_pose)
         b = self._retreat_poses(scene, goal_pose)
-        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s)
+        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s, **limits)
         if mid is None:
             return None
         return np.concatenate([a[:-1], mid, b[::-1][1:]])

@@ -66,6 +66,7 @@ def write_synthetic_dataset(
                 first_scene_index=scene_index,
                 max_cuboids=max_cuboids,
                 max_cylinders=max_cylinders,
+                max_volumes=0,  # random volumes would not contain the replaced targets
             )
             scene_index += scenes_per_shard
             arrays = dict(base.arrays)

@@ -7,6 +7,10 @@ termination checks (calls of the planner's termination condition, the unit of th
 The median checks per second converts the time budgets into iteration budgets.
 
     .venv/bin/python bench/termination.py --per-type 3
+    .venv/bin/python bench/termination.py --per-type 3 --compare   # + full solves in both modes
+
+`--compare` also solves every pair with each expert in both modes (same seeds) and reports accepted
+trajectories and wall time, so the iteration defaults can be checked against the time defaults.
 
 Writes bench/results/termination.json and prints a markdown table. The rate depends on the machine
 and its load (recorded in the JSON).
@@ -98,6 +102,28 @@ def hybrid_plans(pairs, seed: int) -> list[dict]:
     return rows
 
 
+def compare_modes(name: str, pairs, seed: int) -> dict:
+    """Accepted and wall time of full solve_pair calls with termination="time" vs "iterations"."""
+    from dataclasses import replace
+
+    from experts.registry import get_expert, make_config
+
+    out = {}
+    for mode in ("time", "iterations"):
+        config = make_config(name, None)
+        config = replace(config, termination=mode) if name == "global" else replace(
+            config, planner=replace(config.planner, termination=mode))
+        expert = get_expert(name, config)
+        accepted, wall = 0, 0.0
+        for i, pair in enumerate(pairs):
+            t0 = time.perf_counter()
+            outcomes = expert.solve_pair(pair, np.random.default_rng([seed, i]))
+            wall += time.perf_counter() - t0
+            accepted += sum(o.accepted for o in outcomes)
+        out[mode] = {"accepted": accepted, "trajectories": 2 * len(pairs), "wall_s": wall}
+    return out
+
+
 def summarize(rows: list[dict]) -> dict:
     if not rows:
         return {"plans": 0}
@@ -113,6 +139,7 @@ def main(argv=None) -> int:
     parser.add_argument("--per-type", type=int, default=3)
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--expert", choices=("global", "hybrid", "both"), default="both")
+    parser.add_argument("--compare", action="store_true", help="also full solves in both termination modes")
     parser.add_argument("--out", default=str(_HERE / "results" / "termination.json"))
     args = parser.parse_args(argv)
     from experts.hybrid.expert import HybridExpert
@@ -121,6 +148,8 @@ def main(argv=None) -> int:
     result = {"load": os.getloadavg(), "cpus": os.cpu_count(), "per_type": args.per_type, "rows": {}}
     table = ["| expert | scene type | plans | solved | median checks | max checks | median wall [s] | checks/s |",
              "|---|---|---|---|---|---|---|---|"]
+    compare = ["| expert | scene type | accepted (time) | wall [s] (time) | accepted (iterations) | wall [s] (iterations) |",
+               "|---|---|---|---|---|---|"]
     for t_i, scene_type in enumerate(SCENE_TYPES):
         pairs = build_pairs(scene_type, args.per_type, args.seed + t_i)
         for name, fn in (("global", global_plans), ("hybrid", hybrid_plans)):
@@ -133,9 +162,18 @@ def main(argv=None) -> int:
                 table.append(f"| {name} | {scene_type} | {s['plans']} | {s['solved']} | {s['checks_median']:.0f} | "
                              f"{s['checks_max']:.0f} | {s['wall_median_s']:.2f} | {s['checks_per_s']:.0f} |")
             print(table[-1], file=sys.stderr, flush=True)
+            if args.compare:
+                cmp = compare_modes(name, pairs, args.seed)
+                result["rows"][f"{name}/{scene_type}"]["compare"] = cmp
+                compare.append(f"| {name} | {scene_type} | {cmp['time']['accepted']}/{cmp['time']['trajectories']} | "
+                               f"{cmp['time']['wall_s']:.2f} | {cmp['iterations']['accepted']}/"
+                               f"{cmp['iterations']['trajectories']} | {cmp['iterations']['wall_s']:.2f} |")
+                print(compare[-1], file=sys.stderr, flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1))
     print("\n".join(table))
+    if args.compare:
+        print("\n" + "\n".join(compare))
     print(f"\nload {result['load'][0]:.1f} on {result['cpus']} CPUs; written {args.out}")
     return 0
 

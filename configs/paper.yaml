@@ -12,7 +12,9 @@ scenes:
   order: mix                    # the paper's mix (scenes.config.ProblemMix default)
   candidates_per_set: 7         # 7 x 7 pairs a scene, forward and backward
 expert_configs:
-  global: {planner_budget_s: 20.0, min_time_s: 15.0, time_limit_s: 60.0}
+  # paper-style 20 s budget / 15 s minimum in planner iterations (deterministic; ~5k checks/s,
+  # bench/termination.py); time_limit_s is the safety cap
+  global: {max_iterations: 100000, min_iterations: 75000, time_limit_s: 60.0}
   hybrid: {time_limit_s: 60.0}
 split: {train: 0.9, val: 0.05, test: 0.05}
 ray:

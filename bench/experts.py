@@ -145,7 +145,11 @@ def budget_sweep(problems: dict[str, list], budgets: list[float], per_type: int,
     configs = [(f"{b:g}", GlobalExpertConfig().with_budget(b)) for b in budgets]
     if paper_budget > 0:  # paper-style: ≥ 15 s once solved (scaled when smaller), ≤ 20 s, convergence
         paper = GlobalExpertConfig().with_budget(paper_budget)
-        paper = dataclasses.replace(paper, min_time_s=0.75 * paper_budget, convergence_patience_s=0.1 * paper_budget)
+        paper = dataclasses.replace(paper, min_time_s=0.75 * paper_budget, convergence_patience_s=0.1 * paper_budget,
+                                    time_limit_s=max(paper.time_limit_s, 4 * paper_budget))  # a safety cap, not a budget
+        if getattr(paper, "termination", "time") == "iterations":  # the same in termination checks
+            paper = dataclasses.replace(paper, min_iterations=int(0.75 * paper.max_iterations),
+                                        convergence_patience_iterations=max(1, int(0.1 * paper.max_iterations)))
         configs.append((f"paper {paper_budget:g}", paper))
     per = {}
     for label, cfg in configs:

@@ -12,9 +12,14 @@ scenes:
   order: mix                    # the paper's mix (scenes.config.ProblemMix default)
   candidates_per_set: 7         # 7 x 7 pairs a scene, forward and backward
 expert_configs:
-  # paper-style 20 s budget / 15 s minimum in planner iterations (deterministic; ~5k checks/s,
-  # bench/termination.py); time_limit_s is the safety cap
-  global: {max_iterations: 100000, min_iterations: 75000, time_limit_s: 60.0}
+  # Our deterministic defaults (planner budgets counted in AIT* iterations, so a seed gives the same
+  # dataset; time_limit_s is only the safety cap, recorded as `timeout`). bench/experts.py measured
+  # their paths within ~10 % of a paper-style 20 s budget at a fraction of the time.
+  # To mimic the paper's budget instead (not bit-reproducible: it stops on wall time):
+  #   global: {termination: time, planner_budget_s: 20.0, min_time_s: 15.0, time_limit_s: 60.0}
+  # Counting the paper's 20 s in iterations does not work: the check rate falls as AIT*'s graph
+  # grows, so 100,000 checks take ~60 s and most problems would hit the cap.
+  global: {time_limit_s: 60.0}
   hybrid: {time_limit_s: 60.0}
 split: {train: 0.9, val: 0.05, test: 0.05}
 ray:

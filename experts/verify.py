@@ -108,11 +108,11 @@ def self_screen_checker(obstacles):
     """A SphereChecker that may *screen* the mesh self-collision check (and the env check).
 
     It tests every link pair the mesh checkers test (their ignore list,
-    ``robot.collision.pybullet_checker.SELF_COLLISION_IGNORE``, instead of the sphere model's longer
+    ``robot.collision.pairs.MESH_SELF_COLLISION_IGNORE``, instead of the sphere model's longer
     one), so, as the fitted spheres contain each link's collision hull, a configuration it calls
     self-free is self-free for both mesh checkers. Environment answers are the usual sphere ones.
     """
-    from robot.collision.pybullet_checker import SELF_COLLISION_IGNORE as MESH_IGNORE
+    from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE as MESH_IGNORE
     from robot.collision.spheres import SphereChecker
 
     return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE)

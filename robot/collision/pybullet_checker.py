@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, urdf_path
 from robot.kinematics import as_batch
 from robot.primitives import Obstacles
@@ -36,27 +37,8 @@ MAX_COMPOUND_SHAPES = 16
 #: Collision margin [m] pybullet's URDF loader puts around each convex mesh (its distances include it).
 MESH_MARGIN = 0.001
 
-#: Link pairs not checked for self collision: links joined by a joint (link7-link8-hand counts as
-#: one joint, link8 has no geometry), the gripper's own parts, and link7-hand as in the reference
-#: (its "link6-link8" in pybullet's 0-based link indices).
-SELF_COLLISION_IGNORE: frozenset[frozenset[str]] = frozenset(
-    frozenset(p)
-    for p in [
-        ("panda_link0", "panda_link1"),
-        ("panda_link1", "panda_link2"),
-        ("panda_link2", "panda_link3"),
-        ("panda_link3", "panda_link4"),
-        ("panda_link4", "panda_link5"),
-        ("panda_link5", "panda_link6"),
-        ("panda_link6", "panda_link7"),
-        ("panda_link7", "panda_link8"),
-        ("panda_link8", "panda_hand"),
-        ("panda_link7", "panda_hand"),
-        ("panda_hand", "panda_leftfinger"),
-        ("panda_hand", "panda_rightfinger"),
-        ("panda_leftfinger", "panda_rightfinger"),
-    ]
-)
+#: Link pairs not checked for self collision (see robot.collision.pairs).
+SELF_COLLISION_IGNORE = MESH_SELF_COLLISION_IGNORE
 
 
 @dataclass(frozen=True)

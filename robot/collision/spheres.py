@@ -20,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from robot.collision import _kernels as K
+from robot.collision.pairs import SPHERE_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, data_path
 from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
 from robot.primitives import Obstacles
@@ -31,33 +32,8 @@ MODEL_FILE = "panda_spheres.json"
 #: Links that make up the floating gripper (hand and both fingers).
 GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
-#: Link pairs whose spheres are not tested against each other for self collision.
-SELF_COLLISION_IGNORE: frozenset[frozenset[str]] = frozenset(
-    frozenset(p)
-    for p in [
-        # adjacent along the chain (link8 carries no geometry: link7 meets the hand)
-        ("panda_link0", "panda_link1"),
-        ("panda_link1", "panda_link2"),
-        ("panda_link2", "panda_link3"),
-        ("panda_link3", "panda_link4"),
-        ("panda_link4", "panda_link5"),
-        ("panda_link5", "panda_link6"),
-        ("panda_link6", "panda_link7"),
-        ("panda_link7", "panda_hand"),
-        ("panda_hand", "panda_leftfinger"),
-        ("panda_hand", "panda_rightfinger"),
-        ("panda_leftfinger", "panda_rightfinger"),
-        ("panda_link7", "panda_leftfinger"),
-        ("panda_link7", "panda_rightfinger"),
-        # link6 - link8 (the hand and fingers) as in the reference
-        ("panda_link6", "panda_hand"),
-        ("panda_link6", "panda_leftfinger"),
-        ("panda_link6", "panda_rightfinger"),
-        # link5 - link7 (across the short link6): their spheres overlap at the neutral config and in
-        # ~60 % of random configurations, the meshes in ~7 %. The mesh checkers do test this pair.
-        ("panda_link5", "panda_link7"),
-    ]
-)
+#: Link pairs whose spheres are not tested against each other (see robot.collision.pairs).
+SELF_COLLISION_IGNORE = SPHERE_SELF_COLLISION_IGNORE
 
 
 @lru_cache(maxsize=1)

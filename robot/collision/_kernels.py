@@ -145,6 +145,20 @@ def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
     return d
 
 
+
+@njit(cache=True, fastmath=False)
+def _group_centre(centres, b, s0, s1):
+    """Mean of the sphere centres s0..s1-1 of row b: the centre of that group's bounding sphere."""
+    mx = 0.0
+    my = 0.0
+    mz = 0.0
+    for s in range(s0, s1):
+        mx += centres[b, s, 0]
+        my += centres[b, s, 1]
+        mz += centres[b, s, 2]
+    inv = 1.0 / (s1 - s0)
+    return mx * inv, my * inv, mz * inv
+
 @njit(cache=True, fastmath=False)
 def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
     """True per row of centres (B, S, 3) where a sphere penetrates a primitive (sdf < radius)."""
@@ -158,17 +172,7 @@ def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
         for g in range(g_n):
             s0 = group_start[g]
             s1 = group_start[g + 1]
-            mx = 0.0
-            my = 0.0
-            mz = 0.0
-            for s in range(s0, s1):
-                mx += centres[b, s, 0]
-                my += centres[b, s, 1]
-                mz += centres[b, s, 2]
-            inv = 1.0 / (s1 - s0)
-            mx *= inv
-            my *= inv
-            mz *= inv
+            mx, my, mz = _group_centre(centres, b, s0, s1)
             for p in range(p_n):
                 ddx = mx - pc[p, 0]
                 ddy = my - pc[p, 1]
@@ -242,17 +246,7 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
         for g in range(g_n):
             s0 = group_start[g]
             s1 = group_start[g + 1]
-            mx = 0.0
-            my = 0.0
-            mz = 0.0
-            for s in range(s0, s1):
-                mx += centres[b, s, 0]
-                my += centres[b, s, 1]
-                mz += centres[b, s, 2]
-            inv = 1.0 / (s1 - s0)
-            mx *= inv
-            my *= inv
-            mz *= inv
+            mx, my, mz = _group_centre(centres, b, s0, s1)
             for p in range(p_n):
                 ddx = mx - pc[p, 0]
                 ddy = my - pc[p, 1]

@@ -29,6 +29,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from robot.constants import REAL_JOINT_LIMITS
+from robot.primitives import ARRAY_NAMES
 from robot.kinematics import fk
 from robot.transforms import pose7_to_matrix
 from training import sampling
@@ -36,16 +37,8 @@ from training.pointcloud import FaceTable, PointCloudSampler, gripper_pool, robo
 
 __all__ = ["TrajectoryStream", "ShardSamples", "normalize_np", "unnormalize_np", "PRIMITIVE_KEYS"]
 
-#: Keys of the padded primitive tensors in every item.
-PRIMITIVE_KEYS = (
-    "cuboid_centers",
-    "cuboid_dims",
-    "cuboid_quats",
-    "cylinder_centers",
-    "cylinder_radii",
-    "cylinder_heights",
-    "cylinder_quats",
-)
+#: Keys of the padded primitive tensors in every item: the dataset contract's obstacle arrays.
+PRIMITIVE_KEYS = ARRAY_NAMES
 
 _LO = REAL_JOINT_LIMITS[:, 0]
 _HI = REAL_JOINT_LIMITS[:, 1]

@@ -45,6 +45,8 @@ class GlobalExpertConfig:
         retreat_after_s: the first, plain attempt gives up after this long without a solution [s]
             (with one it runs on to convergence or the budget).
         retreat_clearance_m: a retreat stops once the sphere clearance reaches this [m].
+        retreat_first_clearance_m: when the start or a goal has less sphere clearance than this [m],
+            the retreat fallback runs at once, without the plain first attempt (0: never).
         retreat_distance_m: longest retreat of the hand [m].
         termination: "iterations" (deterministic: AIT* and the retreat fallback counted in AIT*
             termination checks, the fields below; `time_limit_s` is only a safety cap whose firing
@@ -57,6 +59,9 @@ class GlobalExpertConfig:
             by `convergence_epsilon` for this many checks.
         retreat_after_iterations: iterations mode: the first attempt gives up after this many
             checks without a solution (0: retreat first).
+        bridge_backward: solve_pair: when the forward plan ends at another IK solution of the goal pose
+            than the backward start, join the two by a straight joint-space segment when it is free
+            and reuse the plan reversed (else the backward direction is planned on its own).
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
@@ -81,12 +86,14 @@ class GlobalExpertConfig:
     retreat: bool = True
     retreat_after_s: float = 0.4
     retreat_clearance_m: float = 0.03
+    retreat_first_clearance_m: float = 0.005
     retreat_distance_m: float = 0.15
     termination: str = "iterations"
     max_iterations: int = 10000
     min_iterations: int = 0
     convergence_patience_iterations: int = 500
     retreat_after_iterations: int = 2000
+    bridge_backward: bool = True
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
@@ -97,7 +104,7 @@ class GlobalExpertConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")
-        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad", "retreat_after_s"):
+        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad", "retreat_after_s", "retreat_first_clearance_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be >= 0, got {v!r}")

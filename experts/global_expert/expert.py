@@ -9,7 +9,14 @@ watchdog covers that case.
 
 ``solve_pair`` plans once (forward start → forward goal configuration) and produces both
 directions from that plan: the forward path and the reversed path are shortcut (randomised) and
-smoothed separately and each is verified against its own problem, as the reference does.
+smoothed separately and each is verified against its own problem, as the reference does. When the plan
+ends at a near goal (another IK solution of the goal pose, nearest the start) instead of the pair's
+goal configuration (the backward start), a free straight joint-space segment from the backward start
+to that end is prepended to the reversed path (``bridge_backward``); only when that segment is not
+free, or the reversed path fails smoothing/verification, is the backward direction planned on its
+own. (Keeping only bridgeable near goals before planning was measured worse: dresser 97.5 -> 90 %
+success, EE paths 68 -> 106 cm on tabletop.) A start or
+goal with sphere clearance below ``retreat_first_clearance_m`` goes to the retreat fallback at once.
 
 Timing fields: ``plan_time_s`` is the planner's wall time (the same for both outcomes of a pair);
 ``total_time_s`` is each outcome's share of the work: half of the shared part (checker setup, IK,
@@ -19,6 +26,7 @@ index is the compute spent.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import time
 from dataclasses import dataclass
@@ -27,7 +35,7 @@ import numpy as np
 
 from experts import result as rc
 from experts.global_expert.config import PLANNING_CHECKERS, GlobalExpertConfig
-from experts.global_expert.ompl_joint import JointPlanner, PlanResult
+from experts.global_expert.ompl_joint import JointPlanner, PlanResult, segment_configs
 from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
@@ -186,6 +194,10 @@ class GlobalExpert:
         extra = self._near_ik(problem.goal.pose, start, scene, self.config.near_goals, exclude=configs)
         return np.vstack([configs, extra]) if extra.shape[0] else configs
 
+    def _bridge_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
+        """The straight joint-space segment a→b is free (limits + planning checker, planner resolution)."""
+        return bool(np.all(scene.is_valid(segment_configs(a, b, self.config.collision_resolution_rad))))
+
     def _seed(self, rng: np.random.Generator) -> int:
         return int(rng.integers(1, 2**31 - 1))
 
@@ -300,6 +312,12 @@ class GlobalExpert:
         budget = c.max_iterations if by_iterations else c.planner_budget_s
         after = c.retreat_after_iterations if by_iterations else c.retreat_after_s
         give_up = after if c.retreat and after < budget else None
+        if give_up and c.retreat_first_clearance_m > 0:
+            # a start or goal deep in a pocket (clearance below the threshold): retreat first instead of
+            # spending `after` on a plain attempt that rarely finds the narrow way out
+            ends = np.vstack([start[None], np.asarray(goals, dtype=np.float64).reshape(-1, 7)])
+            if float(np.min(scene.checker.min_distance(ends))) < c.retreat_first_clearance_m:
+                give_up = 0
         if give_up == 0:  # retreat first
             plan = PlanResult(None, 0.0, np.inf, np.inf, 0, False)
         else:
@@ -381,12 +399,24 @@ class GlobalExpert:
                 ExpertOutcome.failure(d, code, plan_time_s=plan.time_s, total_time_s=half) for d in ("forward", "backward")
             )
         reverse = plan.path[::-1].copy()
-        reuse = np.abs(reverse[0] - np.asarray(backward.start_config)).max() <= 1e-6
+        b_start = np.asarray(backward.start_config, dtype=np.float64)
+        reuse = np.abs(reverse[0] - b_start).max() <= 1e-6
+        if not reuse and self.config.bridge_backward:
+            # the plan ended at a near-start IK solution of the goal pose: join the backward start to
+            # it by a straight joint-space segment when that is free (checked at the planner's resolution)
+            if self._bridge_free(b_start, reverse[0], scene):
+                reverse = np.vstack([b_start[None], reverse])
+                reuse = True
         # the plan's cost is shared only when the backward direction reuses it
         shared = (time.perf_counter() - t0) / (2 if reuse else 1)
         fwd = self._finish("forward", plan.path, forward, scene, plan, shared, deadline, rng)
         if reuse:
             bwd = self._finish("backward", reverse, backward, scene, plan, shared, deadline, rng)
+            if not bwd.accepted and rc.TIMEOUT not in bwd.error_codes and time.perf_counter() < deadline:
+                # the reversed plan did not smooth/verify (e.g. high_jerk along a retreat): plan backward on its own
+                spent = bwd.total_time_s
+                bwd = self.solve(backward, rng, direction="backward")
+                bwd = dataclasses.replace(bwd, total_time_s=bwd.total_time_s + spent)
         else:
             # the plan ended at another IK solution of the target: plan backward on its own
             bwd = self.solve(backward, rng, direction="backward")

@@ -87,7 +87,8 @@ def test_near_goals_pick_the_ik_branch_nearest_the_start():
     _check_accepted(fwd, pair.problem("forward"))
     _check_accepted(bwd, pair.problem("backward"))
     assert np.linalg.norm(fwd.trajectory[-1] - start) < 0.5 * np.linalg.norm(far - start)
-    # the backward direction starts at the far branch (its problem's start) and was planned on its own
+    # the backward direction starts at the far branch (its problem's start): the reversed plan joined to
+    # it by a free straight segment (bridged near goal) or, when none is free, a plan of its own
     np.testing.assert_allclose(bwd.trajectory[0], far, atol=1e-12)
 
 

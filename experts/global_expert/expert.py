@@ -45,15 +45,6 @@ from robot.constants import REAL_JOINT_LIMITS
 from robot.ik import ik_batch
 
 
-def _problem(pair, direction: str):
-    """pair.direction(d) (architecture doc) or pair.problem(d)."""
-    for name in ("direction", "problem"):
-        fn = getattr(pair, name, None)
-        if callable(fn):
-            return fn(direction)
-    raise TypeError(f"{type(pair).__name__} has neither direction() nor problem()")
-
-
 @dataclass
 class _Scene:
     """Checkers for one obstacle set, shared by the directions of a pair."""
@@ -369,7 +360,7 @@ class GlobalExpert:
         """Forward and backward outcomes of a ProblemPair from one plan (see the module docstring)."""
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
-        forward, backward = _problem(pair, "forward"), _problem(pair, "backward")
+        forward, backward = pair.problem("forward"), pair.problem("backward")
         scene = self._scene(forward.obstacles)
         code = self._start_code(forward, scene)
         goals = None

@@ -74,15 +74,6 @@ class StageTimings:
         }
 
 
-def _problem(pair, direction: str):
-    """pair.direction(d) (architecture doc) or pair.problem(d)."""
-    for name in ("direction", "problem"):
-        fn = getattr(pair, name, None)
-        if callable(fn):
-            return fn(direction)
-    raise TypeError(f"{type(pair).__name__} has neither direction() nor problem()")
-
-
 class _Scene:
     """Everything built once per obstacle set: gripper checker, fabric, mesh ensemble (lazily)."""
 
@@ -405,7 +396,7 @@ class HybridExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
-        fwd, bwd = _problem(pair, "forward"), _problem(pair, "backward")
+        fwd, bwd = pair.problem("forward"), pair.problem("backward")
         scene = self._scene(fwd.obstacles)
         timings.setup = time.perf_counter() - t0
         codes = (self._start_code(fwd, scene), self._start_code(bwd, scene))

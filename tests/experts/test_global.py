@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -134,15 +136,21 @@ def _mold(q: np.ndarray, voxel: float = 0.014, band=(0.014, 0.03), pad: float = 
     return [Cuboid(center=p, dims=[voxel] * 3) for p in grid[(d >= band[0]) & (d <= band[1])]]
 
 
-def test_blocked_goal_is_no_plan():
+@pytest.mark.parametrize("termination", ["time", "iterations"])
+def test_blocked_goal_is_no_plan(termination):
     goal = Q0
     start = _q(Q0[0] - 1.5)
     obstacles = Obstacles.from_primitives(_mold(goal))
     problem = PlanningProblem(start_config=start, goal=_candidate(goal), obstacles=obstacles)
-    cfg = with_budget(CONFIG, 0.5)
+    # The mould has hundreds of cubes, so each check is slow: the safety cap is set far above the
+    # planner budget so that the planner's own budget (0.5 s, or 2000 checks) is what ends the search
+    # even on a loaded machine; a cap firing would be recorded as `timeout` instead.
+    cfg = dataclasses.replace(with_budget(CONFIG, 0.5), termination=termination, max_iterations=2000,
+                              time_limit_s=120.0)
     out = get_expert("global", cfg).solve(problem, np.random.default_rng(0))
     assert out.error_codes == (rc.NO_PLAN,)
-    assert out.plan_time_s >= 0.45
+    if termination == "time":
+        assert out.plan_time_s >= 0.45
 
 
 def test_start_and_goal_invalid():

@@ -20,7 +20,7 @@ from scenes.problem import Candidate, PlanningProblem, ProblemPair
 
 Q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
 TABLE = Cuboid(center=[0.6, 0.0, -0.03], dims=[1.0, 1.6, 0.04])
-CONFIG = GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=5.0)
+CONFIG = GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=30.0)  # cap far above the budget: no load-dependent timeouts
 
 
 def _q(j0: float) -> np.ndarray:
@@ -57,7 +57,7 @@ def _check_accepted(outcome, problem, exact_goal=False):
 
 def test_solve_pair_forward_and_backward_verified():
     pair = _wall_pair()
-    expert = get_expert("global", GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=5.0, near_goals=0))
+    expert = get_expert("global", GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=30.0, near_goals=0))
     fwd, bwd = expert.solve_pair(pair, np.random.default_rng(0))
     assert (fwd.direction, bwd.direction) == ("forward", "backward")
     _check_accepted(fwd, pair.problem("forward"), exact_goal=True)

@@ -35,7 +35,7 @@ from numba import njit
 
 from experts.hybrid.chain import chain_arrays, fk_into, joints_moving, point_jacobian_into
 from experts.hybrid.config import FabricConfig
-from experts.hybrid.leaves import attractor_leaf, barrier_leaf, box_distance, cylinder_distance
+from experts.hybrid.leaves import attractor_leaf, barrier_leaf, box_distance, cylinder_distance, transform_point
 from experts.hybrid.obstacles import PackedObstacles, pack_obstacles
 from robot.constants import REAL_JOINT_LIMITS, data_path
 from robot.kinematics import LINK_NAMES
@@ -358,13 +358,7 @@ def _rollout(  # pragma: no cover - compiled
         fk_into(q, parents, origins, joint_of, frames)
         # hand points and their Jacobians
         for k in range(3):
-            for a in range(3):
-                hp[k, a] = (
-                    frames[eef, a, 0] * hand_offsets[k, 0]
-                    + frames[eef, a, 1] * hand_offsets[k, 1]
-                    + frames[eef, a, 2] * hand_offsets[k, 2]
-                    + frames[eef, a, 3]
-                )
+            transform_point(frames[eef], hand_offsets[k], hp[k])
             point_jacobian_into(frames, 7, hp[k], jh[k])
         # waypoint bookkeeping
         while wp < n_wp - 1:
@@ -460,13 +454,7 @@ def _rollout(  # pragma: no cover - compiled
         collided = False
         for si in range(n_sph):
             f = sph_frame[si]
-            for a in range(3):
-                ps[a] = (
-                    frames[f, a, 0] * sph_center[si, 0]
-                    + frames[f, a, 1] * sph_center[si, 1]
-                    + frames[f, a, 2] * sph_center[si, 2]
-                    + frames[f, a, 3]
-                )
+            transform_point(frames[f], sph_center[si], ps)
             jac_done = False
             for oi in range(n_obs):
                 # cheap cull: the obstacle's bounding sphere is beyond the cut-off
@@ -533,13 +521,7 @@ def _rollout(  # pragma: no cover - compiled
         if n_self > 0:
             for si in range(n_sph):
                 f = sph_frame[si]
-                for a in range(3):
-                    cs[si, a] = (
-                        frames[f, a, 0] * sph_center[si, 0]
-                        + frames[f, a, 1] * sph_center[si, 1]
-                        + frames[f, a, 2] * sph_center[si, 2]
-                        + frames[f, a, 3]
-                    )
+                transform_point(frames[f], sph_center[si], cs[si])
             for pi in range(n_self):
                 sa = self_a[pi]
                 sb = self_b[pi]
@@ -681,13 +663,7 @@ def _robot_clearance(  # pragma: no cover - compiled
         best = 1e9
         for si in range(sph_frame.shape[0]):
             f = sph_frame[si]
-            for a in range(3):
-                ps[a] = (
-                    frames[f, a, 0] * sph_center[si, 0]
-                    + frames[f, a, 1] * sph_center[si, 1]
-                    + frames[f, a, 2] * sph_center[si, 2]
-                    + frames[f, a, 3]
-                )
+            transform_point(frames[f], sph_center[si], ps)
             for o in range(n_box):
                 d = box_distance(ps, box_c[o], box_r[o], box_h[o], g) - sph_radius[si]
                 if d < best:

@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from experts.hybrid.leaves import box_distance, cylinder_distance
+from experts.hybrid.leaves import box_distance, cylinder_distance, transform_point
 from experts.hybrid.obstacles import pack_obstacles
 from robot.constants import NEUTRAL_CONFIG, data_path
 from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
@@ -94,13 +94,7 @@ def _clearance(poses, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad
     for b in range(poses.shape[0]):
         best = 1e9
         for s in range(centers.shape[0]):
-            for a in range(3):
-                p[a] = (
-                    poses[b, a, 0] * centers[s, 0]
-                    + poses[b, a, 1] * centers[s, 1]
-                    + poses[b, a, 2] * centers[s, 2]
-                    + poses[b, a, 3]
-                )
+            transform_point(poses[b], centers[s], p)
             for o in range(n_box):
                 d = box_distance(p, box_c[o], box_r[o], box_h[o], g) - radii[s]
                 if d < best:

@@ -23,6 +23,13 @@ MIN_DISTANCE = 1e-4
 
 
 @njit(cache=True, inline="always")
+def transform_point(t, local, out):  # pragma: no cover - compiled
+    """out (3,) = T · local: the point `local` (3,) of a frame T (4, 4) (or (3, 4)) in the base frame."""
+    for a in range(3):
+        out[a] = t[a, 0] * local[0] + t[a, 1] * local[1] + t[a, 2] * local[2] + t[a, 3]
+
+
+@njit(cache=True, inline="always")
 def box_distance(p, center, rot, half, grad):  # pragma: no cover - compiled
     """Signed distance from p (3,) to a box (centre (3,), `R_box_in_base` (3, 3), half sides (3,)).
 

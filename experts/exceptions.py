@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mpigen.errors import MpigenError, UsageError
+from core.errors import MpigenError, UsageError
 
 
 class ExpertError(MpigenError):
@@ -15,14 +15,6 @@ class UnknownExpertError(ExpertError, UsageError):
 
 class ExpertConfigError(ExpertError, UsageError):
     """An expert configuration field out of range; the message names the field and the value."""
-
-
-class InfeasibleTargetError(ExpertError):
-    """No collision-free IK solution for a target pose (an expert records `no_ik` instead)."""
-
-
-class PlannerTimeoutError(ExpertError):
-    """A solve ran past its hard wall-clock limit (an expert records `timeout` instead)."""
 
 
 class ProblemFileError(ExpertError, UsageError):

@@ -5,8 +5,6 @@ This package is deliberately tiny: the version, the root exception and the comma
 datagen/, schemas/ and training/.
 """
 
-__version__ = "0.1.0"
-
-from mpigen.errors import MpigenError
+from core import MpigenError, __version__
 
 __all__ = ["MpigenError", "__version__"]

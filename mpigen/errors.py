@@ -1,9 +1,6 @@
-"""The root of every exception mpigen raises on purpose."""
+"""The CLI's view of the error root; the types live in the lowest package, core/ (kept here for
+backwards compatibility: ``from mpigen.errors import UsageError`` still works)."""
 
+from core.errors import InternalError, MpigenError, UsageError
 
-class MpigenError(Exception):
-    """Base class of mpigen's own errors. Bad user input raises a subclass of this (or ValueError)."""
-
-
-class UsageError(MpigenError, ValueError):
-    """Bad input from a user: the CLI prints its message on one line and exits with code 2."""
+__all__ = ["InternalError", "MpigenError", "UsageError"]

@@ -1,8 +1,8 @@
-"""Errors raised by scenes/. All derive from :class:`mpigen.errors.MpigenError`."""
+"""Errors raised by scenes/. All derive from :class:`core.errors.MpigenError`."""
 
 from __future__ import annotations
 
-from mpigen.errors import MpigenError, UsageError
+from core.errors import MpigenError, UsageError
 
 __all__ = ["ScenesError", "SceneConfigError", "SceneRejected", "CandidatesExhausted"]
 

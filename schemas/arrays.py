@@ -141,12 +141,6 @@ def chunking_for(spec: ArraySpec, shape: tuple[int, ...]) -> dict:
     return {"chunks": chunk, "shards": (nchunks * spec.chunk_rows, *chunk[1:])}
 
 
-def empty_arrays(num_cuboids: int = 1, num_cylinders: int = 1, num_volumes: int = 1) -> dict[str, np.ndarray]:
-    """Zero-row arrays of every spec (a shard with no trajectories and no scenes)."""
-    return {s.name: np.zeros(s.shape(0, num_cuboids, num_cylinders, num_volumes), dtype=s.dtype)
-            for s in ARRAYS.values()}
-
-
 def no_volumes(num_trajectories: int, num_scenes: int) -> dict[str, np.ndarray]:
     """The volume arrays meaning "no support volumes" (V = 1 padding row): what a shard written
     before the volume arrays reads as."""

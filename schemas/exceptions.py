@@ -1,8 +1,8 @@
-"""Errors raised by schemas/ (all derive from mpigen.errors.MpigenError)."""
+"""Errors raised by schemas/ (all derive from core.errors.MpigenError)."""
 
 from __future__ import annotations
 
-from mpigen.errors import MpigenError, UsageError
+from core.errors import MpigenError, UsageError
 
 
 class SchemaError(MpigenError):

@@ -32,7 +32,7 @@ from schemas.version import FORMAT_NAME, SCHEMA_VERSION
 
 
 def _created_by() -> str:
-    from mpigen import __version__
+    from core import __version__
 
     return f"mpigen {__version__}"
 

@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpigen.errors import UsageError
+    from core.errors import UsageError
 
     from datagen.stats import dataset_stats, format_report, plot_stats
 

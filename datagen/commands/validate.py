@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpigen.errors import UsageError
+    from core.errors import UsageError
 
     from datagen.validate import format_report, validate_dataset
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from experts import result as rc
 from experts.exceptions import ProblemFileError
-from mpigen.errors import UsageError
+from core.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

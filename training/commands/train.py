@@ -12,7 +12,7 @@ import argparse
 import os
 import sys
 
-from mpigen.errors import UsageError
+from core.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

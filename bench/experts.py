@@ -31,7 +31,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
+from scenes.registry import SCENE_TYPE_NAMES as SCENE_TYPES  # noqa: E402  (the one registration)
 PAPER = {  # Table 3 / appendix C of the paper
     "hybrid": {"ee_path_length_cm": "57 ± 31", "ee_rotation_deg": "95 ± 52", "smooth_pct_cubby": 99.22, "s_per_problem": 6.82},
     "global": {"ee_path_length_cm": "61 ± 39", "ee_rotation_deg": "113 ± 55", "smooth_pct_cubby": 56.86, "s_per_problem": 16.56},

@@ -23,7 +23,7 @@ from pathlib import Path
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
+from scenes.registry import SCENE_TYPE_NAMES as SCENE_TYPES  # noqa: E402  (the one registration)
 
 
 def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str) -> dict[str, Path]:

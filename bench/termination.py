@@ -30,7 +30,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
+from scenes.registry import SCENE_TYPE_NAMES as SCENE_TYPES  # noqa: E402  (the one registration)
 
 
 def build_pairs(scene_type: str, count: int, job_seed: int) -> list:

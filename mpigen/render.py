@@ -11,10 +11,9 @@ import argparse
 from pathlib import Path
 
 from mpigen.errors import UsageError
+from scenes.registry import SCENE_TYPE_NAMES as SCENE_TYPES  # names only: imports no generator
 
 __all__ = ["add_arguments", "run", "parse_config"]
-
-SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
 
 
 def parse_config(text: str):

@@ -18,7 +18,6 @@ reference's one-sided U(0, 0.25) is a known flaw), clipped to the real limits.
 
 from __future__ import annotations
 
-from types import MappingProxyType
 from typing import Callable
 
 import numpy as np
@@ -28,10 +27,10 @@ from robot.kinematics import eef_pose
 from robot.transforms import make_pose, quat_to_matrix, rpy_to_matrix
 from scenes.config import CandidateConfig, TabletopConfig
 from scenes.problem import Candidate, Scene
+from scenes.registry import resolve
 from scenes.volumes import sample_in
 
 __all__ = [
-    "TARGET_SAMPLERS",
     "sample_target_poses",
     "task_candidates",
     "neutral_candidates",
@@ -129,20 +128,10 @@ def _drawer_poses(scene: Scene, region: int | None, n: int, rng: np.random.Gener
     return make_pose(rot, pos)
 
 
-TARGET_SAMPLERS: "MappingProxyType[str, Callable[..., np.ndarray]]" = MappingProxyType(
-    {
-        "tabletop": _tabletop_poses,
-        "cubby": _pocket_poses,
-        "merged_cubby": _pocket_poses,
-        "dresser": _drawer_poses,
-    }
-)
-
-
 def sample_target_poses(scene: Scene, n: int, rng: np.random.Generator, region: int | None = None) -> np.ndarray:
     """n task-oriented target poses T_right_gripper_in_base (n, 4, 4) in `region` (an index into
     scene.regions; None: a random region per pose; ignored for tabletop)."""
-    return TARGET_SAMPLERS[scene.scene_type](scene, region, n, rng)
+    return resolve(scene.scene_type, "target_sampler")(scene, region, n, rng)
 
 
 # ---- collision checks ----------------------------------------------------------------------------

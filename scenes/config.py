@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from scenes.exceptions import SceneConfigError
+from scenes.registry import SCENE_TYPE_NAMES, SCENE_TYPE_SPECS, resolve
 
 __all__ = [
     "SCENE_TYPES",
@@ -424,15 +425,13 @@ class CandidateConfig:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
 
 
-_REGISTRY: Mapping[str, type[SceneConfig]] = MappingProxyType(
-    {c.scene_type: c for c in (TabletopConfig, CubbyConfig, MergedCubbyConfig, DresserConfig)}
-)
-SCENE_TYPES: tuple[str, ...] = tuple(_REGISTRY)
+#: The registered scene types (scenes/registry.py holds each type's one registration).
+SCENE_TYPES: tuple[str, ...] = SCENE_TYPE_NAMES
 
 
 def check_scene_type(scene_type: Any) -> str:
     """`scene_type` if it is a registered name, else SceneConfigError listing the valid names."""
-    if scene_type not in _REGISTRY:
+    if scene_type not in SCENE_TYPE_SPECS:
         raise SceneConfigError(f"unknown scene type {scene_type!r}; valid scene types: {', '.join(SCENE_TYPES)}")
     return scene_type
 
@@ -448,7 +447,7 @@ def check_problem_type(problem_type: Any) -> str:
 
 def config_class(scene_type: str) -> type[SceneConfig]:
     """The config class registered under `scene_type`."""
-    return _REGISTRY[check_scene_type(scene_type)]
+    return resolve(check_scene_type(scene_type), "config")
 
 
 def scene_config(scene_type: str, ranges: str = "reference", **overrides: Any) -> SceneConfig:

@@ -12,8 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from types import MappingProxyType
-from typing import Callable
 
 import numpy as np
 
@@ -28,14 +26,11 @@ from scenes.config import (
     check_scene_type,
     config_class,
 )
-from scenes.cubby import generate_cubby, generate_merged_cubby
-from scenes.dresser import generate_dresser
 from scenes.exceptions import CandidatesExhausted, SceneConfigError, SceneRejected
 from scenes.problem import ProblemPair, Scene
-from scenes.tabletop import generate_tabletop
+from scenes.registry import resolve
 
 __all__ = [
-    "GENERATORS",
     "MAX_CUBOIDS",
     "MAX_CYLINDERS",
     "generate_scene",
@@ -44,14 +39,6 @@ __all__ = [
     "scene_rng",
 ]
 
-GENERATORS: "MappingProxyType[str, Callable[[SceneConfig, np.random.Generator], Scene]]" = MappingProxyType(
-    {
-        "tabletop": generate_tabletop,
-        "cubby": generate_cubby,
-        "merged_cubby": generate_merged_cubby,
-        "dresser": generate_dresser,
-    }
-)
 
 
 def scene_rng(job_seed: int, scene_index: int) -> np.random.Generator:
@@ -74,7 +61,7 @@ def generate_scene(scene_type: str, config: SceneConfig | None, rng: np.random.G
         raise SceneConfigError(f"scene type {scene_type!r} needs a {cls.__name__}, got {type(config).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise SceneConfigError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    scene = GENERATORS[scene_type](config, rng)
+    scene = resolve(scene_type, "generator")(config, rng)
     obs = scene.obstacles
     if obs.num_cuboids >= MAX_CUBOIDS:
         raise SceneRejected("too_many_cuboids", f"{obs.num_cuboids} cuboids (limit {MAX_CUBOIDS - 1})")

@@ -143,3 +143,15 @@ def test_candidate_config_validation():
         CandidateConfig(neutral_noise=(0.25, 0.0))
     with pytest.raises(SceneConfigError, match="ik_retries must be an integer >= 1"):
         CandidateConfig(ik_retries=0)
+
+
+def test_one_registration_per_scene_type_read_by_everything():
+    """scenes/registry.py is the one table: configs, generators, samplers and the format agree."""
+    from schemas.index import SCENE_TYPES as FORMAT_SCENE_TYPES
+    from scenes.config import config_class
+    from scenes.registry import SCENE_TYPE_SPECS, resolve
+
+    assert tuple(SCENE_TYPE_SPECS) == SCENE_TYPES == FORMAT_SCENE_TYPES
+    for name in SCENE_TYPES:
+        assert config_class(name) is resolve(name, "config") and config_class(name).scene_type == name
+        assert callable(resolve(name, "generator")) and callable(resolve(name, "target_sampler"))

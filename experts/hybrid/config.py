@@ -32,7 +32,7 @@ class SE3PlannerConfig:
 
     Attributes:
         budget_s: wall-clock budget of AIT* [s] (reference 5 s, paper 2 s).
-        min_time_s: once an exact solution exists, keep improving it at least this long [s].
+        min_time_s: keep improving at least this long after the start [s] (experts/termination.py).
         convergence_patience_s: stop when the best cost has not improved by `convergence_epsilon`
             (relative) for this long after an exact solution [s].
         convergence_epsilon: relative cost improvement that counts as progress.
@@ -46,7 +46,7 @@ class SE3PlannerConfig:
             checks; the Hybrid expert's `time_limit_s` is only a safety cap whose firing records
             `timeout`) or "time" (`budget_s`, `min_time_s`, `convergence_patience_s`).
         max_iterations: iterations mode: AIT* budget in termination checks.
-        min_iterations: iterations mode: once a solution exists, keep improving at least this long.
+        min_iterations: iterations mode: keep improving at least this many checks after the start.
         convergence_patience_iterations: iterations mode: stop when the best cost has not improved
             by `convergence_epsilon` for this many checks after an exact solution.
     """
@@ -98,6 +98,16 @@ class SE3PlannerConfig:
             raise ExpertConfigError(
                 f"SE3PlannerConfig xyz bounds must be 3 values with low < high, got {self.xyz_low!r}, {self.xyz_high!r}"
             )
+
+    def termination_rule(self) -> "TerminationRule":
+        """The AIT* stopping rule (experts/termination.py) in this config's mode and units."""
+        from experts.termination import TerminationRule
+
+        if self.termination == "iterations":
+            return TerminationRule("iterations", maximum=self.max_iterations, minimum=self.min_iterations,
+                                   patience=self.convergence_patience_iterations, epsilon=self.convergence_epsilon)
+        return TerminationRule("time", maximum=self.budget_s, minimum=self.min_time_s,
+                               patience=self.convergence_patience_s, epsilon=self.convergence_epsilon)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,8 @@ Termination (`SE3PlannerConfig.termination`):
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -31,6 +33,7 @@ from typing import Callable
 import numpy as np
 
 from experts.hybrid.config import SE3PlannerConfig
+from experts.termination import Termination
 from robot.transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 CollisionFn = Callable[[np.ndarray], np.ndarray]
@@ -194,37 +197,17 @@ def plan_se3_result(
     planner.setProblemDefinition(pdef)
     planner.setup()
 
-    t0 = time.perf_counter()
-    caps = [c for c in (deadline, None if by_iterations else t0 + budget) if c is not None]
-    end = min(caps) if caps else np.inf
-    track = {"best": np.inf, "since": None, "first": None, "n": 0, "capped": False}
-    eps = config.convergence_epsilon
+    rule = config.termination_rule()
+    rule = dataclasses.replace(rule, maximum=max_n if by_iterations else budget)
+    term = Termination(rule, deadline=deadline)
 
     def done() -> bool:
-        track["n"] = n = track["n"] + 1
-        now = time.perf_counter()
-        if now >= end:
-            track["capped"] = deadline is not None and now >= deadline
-            return True
-        if by_iterations and n >= max_n:
-            return True
-        if not pdef.hasExactSolution():
-            return False
-        cost = pdef.getSolutionPath().length()
-        clock = n if by_iterations else now  # progress is measured in checks or in seconds
-        if track["first"] is None:
-            track["first"] = clock
-        if cost < track["best"] * (1.0 - eps):
-            track["best"] = cost
-            track["since"] = clock
-        if by_iterations:
-            return (clock - track["first"] >= config.min_iterations
-                    and clock - track["since"] >= config.convergence_patience_iterations)
-        return clock - track["first"] >= config.min_time_s and clock - track["since"] >= config.convergence_patience_s
+        has = pdef.hasExactSolution()
+        return term.check(has, planner.bestCost().value() if has else math.inf)
 
     planner.solve(ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done)))
-    elapsed = time.perf_counter() - t0
-    n, capped = int(track["n"]), bool(track["capped"])
+    elapsed = term.elapsed()
+    n, capped = term.checks, term.capped
     if not pdef.hasExactSolution() or (by_iterations and capped):
         return SE3PlanResult(None, n, capped, elapsed)
     path = pdef.getSolutionPath()

@@ -24,6 +24,7 @@ import numpy as np
 from datagen.exceptions import SolverProcessError
 from datagen.protocol import FrameEOF, FrameTimeout, recv, send
 from schemas.ids import DIRECTIONS, problem_id
+from schemas.index import METRIC_COLUMNS
 
 #: Arrays of the solver's scene answer that are not obstacle arrays.
 _SCENE_EXTRAS = ("target_pose", "volume_centers", "volume_dims", "volume_quats", "goal_volume",
@@ -130,8 +131,7 @@ def _row(config: dict, scene_index: int, pair_index: int, expert: str, direction
         "plan_time_s": outcome["plan_time_s"], "total_time_s": outcome["total_time_s"],
     }
     for k, v in outcome.get("metrics", {}).items():
-        if k in ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee", "final_position_error_m",
-                 "final_rotation_error_deg", "max_jerk"):
+        if k in METRIC_COLUMNS:
             row[k] = float(v) if v is not None else float("nan")
     return row
 

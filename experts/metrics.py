@@ -17,6 +17,20 @@ next to the paper's; nothing is rejected on SPARC.
 The paper computes SPARC with the sample rate 1 / 0.08 s = 12.5 Hz of the 50 stored steps, so its
 10 Hz cut-off lies above the 6.25 Hz Nyquist frequency and the band includes part of the mirrored
 spectrum. :func:`trajectory_metrics` follows the paper (dt = 0.08 s) so the figures are comparable.
+
+Quality measures a user checks before training (issue 14; all NaN without a trajectory):
+
+- ``ee_rotation_excess_deg``: the hand rotation travelled (``ee_rotation_deg``, the sum of the angles
+  between successive `right_gripper` orientations) minus the angle of the direct rotation from the
+  first to the last orientation [deg] (≥ 0 up to round-off: a geodesic on SO(3) is the shortest;
+  large values are spins).
+- ``first_step_ratio`` / ``last_step_ratio``: ‖q₁ − q₀‖ and ‖q₄₉ − q₄₈‖ divided by the mean joint
+  step ‖Δq‖ over the 49 steps. A rest-to-rest minimum-jerk profile gives ≈ 0.004 (a policy trained
+  on q_t → q_{t+1} learns to stand still at a start); the time-optimal retiming ≈ 0.05–0.15.
+- ``joint_step_cv``: coefficient of variation (population std / mean) of the 49 joint step lengths
+  ‖Δq‖: 0 for constant speed, ≈ 0.65 for a minimum-jerk bell.
+- ``duration_s``: the trajectory's time span T [s] (49 equal steps, dt = T / 49), given by the
+  retimer (experts.smoothing); velocities are Δq / dt. NaN when not given.
 """
 
 from __future__ import annotations
@@ -40,6 +54,12 @@ METRIC_KEYS: tuple[str, ...] = (
     "final_position_error_m",
     "final_rotation_error_deg",
     "max_jerk",
+    # quality measures (issue 14); schemas.index.QUALITY_COLUMNS
+    "duration_s",
+    "ee_rotation_excess_deg",
+    "first_step_ratio",
+    "last_step_ratio",
+    "joint_step_cv",
 )
 
 
@@ -105,6 +125,17 @@ def max_jerk(trajectory: np.ndarray) -> float:
     return float(np.abs(np.diff(traj, n=3, axis=0)).max())
 
 
+def step_profile(trajectory: np.ndarray) -> dict[str, float]:
+    """first_step_ratio, last_step_ratio and joint_step_cv of a (T, 7) trajectory [rad] (see the module
+    docstring); NaN when the trajectory does not move (mean joint step 0)."""
+    steps = np.linalg.norm(np.diff(np.asarray(trajectory, dtype=np.float64), axis=0), axis=1)
+    mean = float(steps.mean()) if steps.size else 0.0
+    if not mean > 0:
+        return {"first_step_ratio": float("nan"), "last_step_ratio": float("nan"), "joint_step_cv": float("nan")}
+    return {"first_step_ratio": float(steps[0] / mean), "last_step_ratio": float(steps[-1] / mean),
+            "joint_step_cv": float(steps.std() / mean)}
+
+
 def pose_errors(T_ee_in_base: np.ndarray, T_target_in_base: np.ndarray) -> tuple[float, float]:
     """Position error [m] (Euclidean) and orientation error [deg] between two poses (4, 4).
 
@@ -122,6 +153,7 @@ def trajectory_metrics(
     *,
     dt: float = PAPER_DT,
     ee_poses: np.ndarray | None = None,
+    duration_s: float | None = None,
 ) -> dict[str, float]:
     """The index's metric columns for a (T, 7) trajectory [rad] and a target `T_target_in_base` (4, 4).
 
@@ -130,11 +162,14 @@ def trajectory_metrics(
         target_pose: (4, 4) requested `right_gripper` pose, or None (errors are then NaN).
         dt: time between steps [s] for SPARC (the paper's 0.08 s by default).
         ee_poses: (T, 4, 4) precomputed `right_gripper` poses, to save an FK call.
+        duration_s: the trajectory's time span [s] from the retimer (SmoothedPath.duration_s);
+            None records NaN.
 
     Returns:
         dict with the keys of :data:`METRIC_KEYS`: ee_path_length_m [m], ee_rotation_deg [deg]
         (sum of the angles between successive EE orientations), sparc_joint, sparc_ee,
-        final_position_error_m [m], final_rotation_error_deg [deg], max_jerk [rad].
+        final_position_error_m [m], final_rotation_error_deg [deg], max_jerk [rad], duration_s [s],
+        ee_rotation_excess_deg [deg], first_step_ratio, last_step_ratio, joint_step_cv.
     """
     traj = np.asarray(trajectory, dtype=np.float64)
     if traj.ndim != 2 or traj.shape[1] != 7 or traj.shape[0] < 2:
@@ -142,14 +177,19 @@ def trajectory_metrics(
     poses = eef_pose(traj) if ee_poses is None else np.asarray(ee_poses, dtype=np.float64)
     pos = poses[:, :3, 3]
     rot = poses[:, :3, :3]
+    travelled = float(np.degrees(rotation_angle(rot[:-1], rot[1:])).sum())
+    direct = float(np.degrees(rotation_angle(rot[0], rot[-1])))
     out = {
         "ee_path_length_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()),
-        "ee_rotation_deg": float(np.degrees(rotation_angle(rot[:-1], rot[1:])).sum()),
+        "ee_rotation_deg": travelled,
         "sparc_joint": sparc(joint_speed(traj, dt), dt),
         "sparc_ee": sparc(ee_speed(pos, dt), dt),
         "final_position_error_m": float("nan"),
         "final_rotation_error_deg": float("nan"),
         "max_jerk": max_jerk(traj),
+        "duration_s": float("nan") if duration_s is None else float(duration_s),
+        "ee_rotation_excess_deg": max(0.0, travelled - direct),
+        **step_profile(traj),
     }
     if target_pose is not None:
         p, a = pose_errors(poses[-1], np.asarray(target_pose, dtype=np.float64))

@@ -17,11 +17,31 @@ Method:
  3. Curvature warp (``curvature_warp``): the curve is re-parametrised so that bends get more of
     the parameter range (see :func:`_warp_by_curvature`), which slows the motion through corners
     and keeps the third differences of the 50 outputs small.
- 4. Retiming: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the curve (zero velocity
-    and acceleration at both ends). With q(t) = c(s(t / T)) the joint velocity scales as 1/T and the
-    acceleration as 1/T², so the shortest duration T that keeps |q̇| ≤ v_max and |q̈| ≤ a_max on a
-    dense τ grid is found in closed form: T = max(max|c′ s′| / v_max, sqrt(max|c″ s′² + c′ s″| / a_max)).
-    The 50 outputs are c(s(τ_k)) at τ_k = k / 49 (evenly spaced in time, dt = T / 49).
+ 4. Retiming, picked by name (``SmoothingConfig.retiming``, :data:`RETIMERS`):
+
+    - ``"toppra"`` (default, the reference's "consistent configuration-space velocity profile"):
+      the time-optimal path parameterisation of the curve under the Panda's joint velocity and
+      acceleration limits (:mod:`toppra`, TOPP-RA by reachability analysis, Pham & Pham 2018),
+      rest to rest. The result runs at near-constant speed between short acceleration and
+      deceleration ramps, slowing only where a limit binds (corners). The curve is used as it is
+      (no curvature warp: TOPP is invariant to the parameterisation and slows through bends itself).
+      The full limits are used by default: the time-optimal profile is short, so dt = T / 49 is
+      small and the 50-step third differences stay well below the verifier's 0.15 rad (lower than
+      with min_jerk on the same paths, docs/reference-differences.md). ``toppra_acceleration_scale``
+      is a margin knob should a robot need softer ramps (smaller values lengthen the ramps and
+      *lower* the first-step ratio). Should TOPP-RA fail on a curve, the minimum-jerk retiming is
+      used and ``SmoothedPath.retiming`` says so.
+    - ``"min_jerk"``: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the (curvature
+      warped) curve, zero velocity and acceleration at both ends. With q(t) = c(s(t / T)) the joint
+      velocity scales as 1/T and the acceleration as 1/T², so the shortest duration T that keeps
+      |q̇| ≤ v_max and |q̈| ≤ a_max on a dense τ grid is found in closed form:
+      T = max(max|c′ s′| / v_max, sqrt(max|c″ s′² + c′ s″| / a_max)). Its first and last steps are
+      ≈ 0 (a rest-to-rest bell).
+
+    The 50 outputs are q(t_k) at t_k = k T / 49 (evenly spaced in time, dt = T / 49). The stored
+    duration T is stretched, if needed, until the finite differences of the 50 outputs respect the
+    limits exactly (|Δq| / dt ≤ v_max, |Δ²q| / dt² ≤ a_max): a uniform time stretch leaves the 50
+    configurations unchanged, so users recover velocities from (trajectory, duration_s) alone.
 
 Everything is deterministic: the same path gives the same trajectory.
 """
@@ -39,6 +59,9 @@ from robot.constants import ACCELERATION_LIMITS, VELOCITY_LIMITS
 #: A batched validity test: (B, 7) configurations [rad] -> bool (B,) True where valid.
 ValidityFn = Callable[[np.ndarray], np.ndarray]
 
+#: Retimers selectable by ``SmoothingConfig.retiming`` (see the module docstring).
+RETIMERS: tuple[str, ...] = ("toppra", "min_jerk")
+
 
 @dataclass(frozen=True)
 class SmoothingConfig:
@@ -55,9 +78,17 @@ class SmoothingConfig:
     # fraction of VELOCITY_LIMITS / ACCELERATION_LIMITS that the retimed trajectory may use
     velocity_scale: float = 1.0
     acceleration_scale: float = 1.0
-    # τ grid used to find the duration (velocity/acceleration maxima)
+    # time parameterisation, one of RETIMERS: "toppra" (time-optimal under the limits, near-constant
+    # speed between short ramps) or "min_jerk" (rest-to-rest bell, first/last steps ≈ 0)
+    retiming: str = "toppra"
+    # toppra only: extra factor on the acceleration limits (a softer-ramp margin; longer ramps, smaller
+    # first steps); 1.0 = time-optimal at the full limits, whose third differences are already small
+    toppra_acceleration_scale: float = 1.0
+    # toppra only: path grid intervals of the reachability analysis (constraints hold at the grid)
+    toppra_gridpoints: int = 100
+    # τ grid used to find the duration (velocity/acceleration maxima; min_jerk only)
     timing_samples: int = 2000
-    # re-parametrise the curve so that time is spent where it bends (slower through corners)
+    # min_jerk only: re-parametrise the curve so that time is spent where it bends (slower through corners)
     curvature_warp: bool = True
     # samples of the re-parametrised curve (knots of the warped spline)
     warp_samples: int = 400
@@ -71,7 +102,11 @@ class SmoothingConfig:
             raise ValueError(f"max_refinements must be >= 0, got {self.max_refinements!r}")
         if self.max_knots < 2:
             raise ValueError(f"max_knots must be >= 2, got {self.max_knots!r}")
-        for name in ("velocity_scale", "acceleration_scale"):
+        if self.retiming not in RETIMERS:
+            raise ValueError(f"retiming must be one of {', '.join(RETIMERS)}, got {self.retiming!r}")
+        if self.toppra_gridpoints < 10:
+            raise ValueError(f"toppra_gridpoints must be >= 10, got {self.toppra_gridpoints!r}")
+        for name in ("velocity_scale", "acceleration_scale", "toppra_acceleration_scale"):
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {v!r}")
@@ -92,6 +127,8 @@ class SmoothedPath:
             (the polyline, stopping at each vertex) or "unchecked" (no validity test given).
         refinements: number of knot densifications used.
         valid: False when even the polyline failed `is_valid` (the caller should reject it).
+        retiming: the retimer that produced the timing ("toppra" or "min_jerk"; "min_jerk" also
+            when toppra was asked for but failed on the curve).
     """
 
     trajectory: np.ndarray
@@ -99,6 +136,7 @@ class SmoothedPath:
     method: str
     refinements: int
     valid: bool
+    retiming: str = "min_jerk"
 
 
 def min_jerk(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -203,9 +241,94 @@ def _warp_by_curvature(spline: CubicSpline, config: SmoothingConfig) -> CubicSpl
     return CubicSpline(sigma[keep], spline(u[keep]), axis=0, bc_type="natural")
 
 
-def _retime_spline(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.ndarray, float]:
+def _limits(config: SmoothingConfig, toppra: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(v_max (7,) [rad/s], a_max (7,) [rad/s²]) the retimer works with."""
     vmax = VELOCITY_LIMITS * config.velocity_scale
     amax = ACCELERATION_LIMITS * config.acceleration_scale
+    if toppra:
+        amax = amax * config.toppra_acceleration_scale
+    return vmax, amax
+
+
+def consistent_duration(traj: np.ndarray, duration: float, config: SmoothingConfig) -> float:
+    """`duration` [s], stretched (if needed) until the 50 outputs' finite differences respect the limits.
+
+    With dt = T / (steps − 1): |Δq| / dt ≤ v_max and |Δ²q| / dt² ≤ a_max (the configured limits).
+    A uniform time stretch by k divides velocities by k and accelerations by k², and leaves the
+    sampled configurations unchanged, so only the duration grows.
+    """
+    if not duration > 0 or traj.shape[0] < 3:
+        return float(duration)
+    vmax, amax = _limits(config)
+    dt = duration / (traj.shape[0] - 1)
+    rv = float((np.abs(np.diff(traj, axis=0)) / (vmax * dt)).max())
+    ra = float((np.abs(np.diff(traj, n=2, axis=0)) / (amax * dt * dt)).max())
+    return float(duration * max(1.0, rv, np.sqrt(ra)))
+
+
+class _SplinePath:
+    """A scipy spline c(u), u ∈ [0, 1], as a toppra geometric path (the curve that was collision-checked)."""
+
+    def __init__(self, spline: Callable[..., np.ndarray]):
+        self._spline = spline
+
+    def __call__(self, path_positions, order: int = 0) -> np.ndarray:
+        return self._spline(np.asarray(path_positions, dtype=np.float64), order)
+
+    @property
+    def dof(self) -> int:
+        return 7
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        return np.array([0.0, 1.0])
+
+    @property
+    def waypoints(self):
+        return None
+
+    def eval(self, s):
+        return self(s, 0)
+
+    def evald(self, s):
+        return self(s, 1)
+
+    def evaldd(self, s):
+        return self(s, 2)
+
+
+def _toppra(curve: Callable[..., np.ndarray], config: SmoothingConfig, steps: int) -> tuple[np.ndarray, float] | None:
+    """Time-optimal rest-to-rest retiming of c(u), u ∈ [0, 1], sampled at `steps` times evenly in
+    [0, T]; None when TOPP-RA finds no parameterisation (the caller falls back to min_jerk)."""
+    import toppra
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    vmax, amax = _limits(config, toppra=True)
+    toppra.setup_logging("WARNING")
+    velocity = constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1))
+    accel = constraint.JointAccelerationConstraint(
+        np.stack([-amax, amax], axis=1), discretization_scheme=constraint.DiscretizationType.Interpolation)
+    path = _SplinePath(curve)  # toppra duck-types its paths (AbstractGeometricPath's interface)
+    instance = algo.TOPPRA([velocity, accel], path, gridpoints=np.linspace(0.0, 1.0, config.toppra_gridpoints + 1),
+                           parametrizer="ParametrizeConstAccel")
+    try:
+        timed = instance.compute_trajectory(0.0, 0.0)
+    except Exception:  # noqa: BLE001 - toppra raises plain exceptions on degenerate curves: fall back
+        return None
+    if timed is None:
+        return None
+    T = float(timed.duration)
+    if not np.isfinite(T) or T <= 0:
+        return None
+    traj = np.asarray(timed(np.linspace(0.0, T, steps)), dtype=np.float64)
+    if not np.all(np.isfinite(traj)):
+        return None
+    return traj, T
+
+
+def _retime_min_jerk(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.ndarray, float]:
+    vmax, amax = _limits(config)
     tau = np.linspace(0.0, 1.0, config.timing_samples)
     s, ds, dds = min_jerk(tau)
     T = _duration(spline(s, 1), spline(s, 2), ds, dds, vmax, amax)
@@ -213,11 +336,47 @@ def _retime_spline(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.nda
     return spline(s_out), T
 
 
-def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarray, float]:
-    """Polyline retimed with a minimum-jerk scaling per segment (stopping at each vertex)."""
-    vmax = VELOCITY_LIMITS * config.velocity_scale
-    amax = ACCELERATION_LIMITS * config.acceleration_scale
-    delta = np.abs(np.diff(knots, axis=0))  # (S, 7)
+def _retime_spline(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.ndarray, float, str]:
+    """(trajectory (steps, 7), duration T [s], retimer used) of the curve c(u) by ``config.retiming``."""
+    if config.retiming == "toppra":
+        out = _toppra(spline, config, config.steps)
+        if out is not None:
+            return out[0], out[1], "toppra"
+    traj, T = _retime_min_jerk(spline, config)
+    return traj, T, "min_jerk"
+
+
+def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarray, float, str]:
+    """Polyline retimed segment by segment, stopping at each vertex (the path has corners there).
+
+    min_jerk: a minimum-jerk scaling per segment. toppra: each straight segment gets its
+    time-optimal rest-to-rest profile under the limits (a trapezoid in path speed), found by
+    TOPP-RA on the segment; the 50 outputs are sampled evenly over the sum of the segment times.
+    """
+    vmax, amax = _limits(config, toppra=config.retiming == "toppra")
+    delta = np.diff(knots, axis=0)  # (S, 7)
+    if config.retiming == "toppra":
+        segs = []
+        for a, d in zip(knots[:-1], delta):
+            out = _toppra_segment(a, d, config)
+            if out is None:
+                segs = None
+                break
+            segs.append(out)
+        if segs is not None:
+            bounds = np.concatenate([[0.0], np.cumsum([T for _, T in segs])])
+            T = float(bounds[-1])
+            t = np.linspace(0.0, T, config.steps)
+            idx = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(segs) - 1)
+            traj = np.empty((config.steps, knots.shape[1]))
+            for i in np.unique(idx):  # one call per segment, not per output
+                sel = idx == i
+                timed = segs[i][0]
+                traj[sel] = timed(np.clip(t[sel] - bounds[i], 0.0, segs[i][1]))
+            traj[-1] = knots[-1]
+            return traj, T, "toppra"
+        vmax, amax = _limits(config)
+    delta = np.abs(delta)
     # min-jerk peaks: |s′| = 1.875, |s″| = 5.7735 (per unit duration)
     t_seg = np.maximum((1.875 * delta / vmax).max(axis=1), np.sqrt((5.7735 * delta / amax).max(axis=1)))
     t_seg = np.maximum(t_seg * 1.001, 1e-6)
@@ -229,7 +388,31 @@ def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarr
     s, _, _ = min_jerk(tau)
     traj = knots[idx] + s[:, None] * (knots[idx + 1] - knots[idx])
     traj[-1] = knots[-1]
-    return traj, T
+    return traj, T, "min_jerk"
+
+
+def _toppra_segment(a: np.ndarray, d: np.ndarray, config: SmoothingConfig):
+    """(timed path q(t) callable, duration T) of the straight segment a + u d, u ∈ [0, 1], or None."""
+    import toppra
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    vmax, amax = _limits(config, toppra=True)
+    toppra.setup_logging("WARNING")
+    line = _SplinePath(lambda u, order=0: (a + np.multiply.outer(u, d)) if order == 0
+                       else (np.broadcast_to(d, np.shape(u) + d.shape).copy() if order == 1
+                             else np.zeros(np.shape(u) + d.shape)))
+    velocity = constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1))
+    accel = constraint.JointAccelerationConstraint(
+        np.stack([-amax, amax], axis=1), discretization_scheme=constraint.DiscretizationType.Interpolation)
+    try:
+        timed = algo.TOPPRA([velocity, accel], line, gridpoints=np.linspace(0.0, 1.0, 51),
+                            parametrizer="ParametrizeConstAccel").compute_trajectory(0.0, 0.0)
+    except Exception:  # noqa: BLE001 - see _toppra
+        return None
+    if timed is None or not float(timed.duration) > 0:
+        return None
+    return timed, float(timed.duration)
 
 
 def smooth_path(
@@ -257,7 +440,7 @@ def smooth_path(
     if knots.shape[0] == 1:
         traj = np.repeat(knots, config.steps, axis=0)
         ok = True if is_valid is None else bool(np.all(is_valid(knots)))
-        return SmoothedPath(traj, 0.0, "spline" if is_valid is not None else "unchecked", 0, ok)
+        return SmoothedPath(traj, 0.0, "spline" if is_valid is not None else "unchecked", 0, ok, config.retiming)
     if knots.shape[0] > config.max_knots:
         knots = resample_polyline(knots, config.max_knots)
     # a bound on the per-joint length of the curve (spline overshoot is caught by the grid refinement)
@@ -267,17 +450,18 @@ def smooth_path(
         dense = densify(knots, k)
         spline = _spline(dense)
         if is_valid is None or _check_curve(spline, length_bound, res, is_valid):
-            timed = _warp_by_curvature(spline, config) if config.curvature_warp else spline
+            warp = config.curvature_warp and config.retiming == "min_jerk"
+            timed = _warp_by_curvature(spline, config) if warp else spline
             if timed is not spline and is_valid is not None and not _check_curve(timed, length_bound, res, is_valid):
                 timed = spline  # the warped spline interpolates the checked one; keep it only if it is valid too
-            traj, T = _retime_spline(timed, config)
+            traj, T, retimer = _retime_spline(timed, config)
             traj[0], traj[-1] = path[0], path[-1]
             method = "unchecked" if is_valid is None else ("spline" if k == 0 else "refined")
-            return SmoothedPath(traj, T, method, k, True)
-    traj, T = _retime_linear(knots, config)
+            return SmoothedPath(traj, consistent_duration(traj, T, config), method, k, True, retimer)
+    traj, T, retimer = _retime_linear(knots, config)
     traj[0], traj[-1] = path[0], path[-1]
     ok = _check_polyline(knots, res, is_valid)
-    return SmoothedPath(traj, T, "linear", config.max_refinements, ok)
+    return SmoothedPath(traj, consistent_duration(traj, T, config), "linear", config.max_refinements, ok, retimer)
 
 
 def _check_polyline(knots: np.ndarray, res: float, is_valid: ValidityFn) -> bool:

@@ -8,8 +8,9 @@ dictionary-encodes them on disk); `error_codes` is list<string>; nothing needs u
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import pyarrow as pa
 
@@ -42,8 +43,15 @@ class Column:
     doc: str
 
 
+# --- trajectory quality (issue 14): added within schema v1; datasets written before read them as null
+QUALITY_COLUMNS = ("duration_s", "ee_rotation_excess_deg", "first_step_ratio", "last_step_ratio", "joint_step_cv")
+
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
-                  "final_position_error_m", "final_rotation_error_deg", "max_jerk")
+                  "final_position_error_m", "final_rotation_error_deg", "max_jerk") + QUALITY_COLUMNS
+
+#: Columns added within schema v1 and the value that rows written before them read as (None: null).
+#: Readers fill them in (:func:`with_added_columns`), so old datasets stay readable and comparable.
+ADDED_COLUMN_DEFAULTS: Mapping[str, object] = MappingProxyType({name: None for name in QUALITY_COLUMNS})
 
 INDEX_COLUMNS: tuple[Column, ...] = (
     Column("problem_id", pa.int64(), "unique, stable problem id (schemas.ids.problem_id)"),
@@ -70,6 +78,13 @@ INDEX_COLUMNS: tuple[Column, ...] = (
     Column("final_position_error_m", pa.float32(), "final right_gripper position error [m]"),
     Column("final_rotation_error_deg", pa.float32(), "final right_gripper rotation error [deg]"),
     Column("max_jerk", pa.float32(), "max |third difference| of the 50 steps [rad]"),
+    # trajectory quality (issue 14; null in datasets written before these columns)
+    Column("duration_s", pa.float32(), "time span T of the 49 equal steps [s] (dt = T / 49; velocities Δq / dt)"),
+    Column("ee_rotation_excess_deg", pa.float32(),
+           "hand rotation travelled beyond the direct start→end rotation [deg] (ee_rotation_deg − direct angle)"),
+    Column("first_step_ratio", pa.float32(), "first joint step ‖q1 − q0‖ / mean joint step"),
+    Column("last_step_ratio", pa.float32(), "last joint step ‖q49 − q48‖ / mean joint step"),
+    Column("joint_step_cv", pa.float32(), "coefficient of variation (std / mean) of the 49 joint step lengths"),
 )
 
 COLUMN_NAMES = tuple(c.name for c in INDEX_COLUMNS)
@@ -86,7 +101,8 @@ def index_schema(shard_ids: Iterable[str] | None = None) -> pa.Schema:
 
 
 def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
-    """Build an index table from row dicts (missing metric values become NaN).
+    """Build an index table from row dicts (missing metric values become NaN; missing columns of
+    :data:`ADDED_COLUMN_DEFAULTS` their default, null for the quality columns).
 
     Raises:
         ValueError: a row lacks a required (non-metric) column or has a column the schema lacks.
@@ -101,6 +117,8 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
         for n in COLUMN_NAMES:
             if n in r:
                 v = r[n]
+            elif n in ADDED_COLUMN_DEFAULTS:
+                v = ADDED_COLUMN_DEFAULTS[n]
             elif n in METRIC_COLUMNS or n in ("plan_time_s", "total_time_s"):
                 v = float("nan")
             else:
@@ -109,12 +127,24 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
     return pa.Table.from_pydict(data, schema=index_schema())
 
 
+def with_added_columns(table: pa.Table, wanted: Sequence[str] | None = None) -> pa.Table:
+    """`table` plus the columns of :data:`ADDED_COLUMN_DEFAULTS` it lacks (all, or those in `wanted`),
+    filled with their defaults: how a dataset written before a column reads it."""
+    types = {c.name: c.type for c in INDEX_COLUMNS}
+    for name, default in ADDED_COLUMN_DEFAULTS.items():
+        if name not in table.column_names and (wanted is None or name in wanted):
+            table = table.append_column(pa.field(name, types[name]), pa.array([default] * table.num_rows, types[name]))
+    return table
+
+
 def conform(table: pa.Table) -> pa.Table:
     """Cast `table` to the index schema (column order and types), dropping schema metadata.
+    Columns added within v1 that an older table lacks are filled in (:func:`with_added_columns`).
 
     Raises:
         ValueError: a column is missing.
     """
+    table = with_added_columns(table)
     missing = [n for n in COLUMN_NAMES if n not in table.column_names]
     if missing:
         raise ValueError(f"index table lacks columns {missing}")

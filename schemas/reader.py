@@ -23,7 +23,7 @@ import pyarrow.compute as pc
 
 from schemas.arrays import ARRAYS, OBSTACLE_ARRAYS, VOLUME_ARRAYS, no_volumes
 from schemas.exceptions import DatasetNotFoundError, SchemaError
-from schemas.index import INDEX_SHARDS_KEY, index_schema
+from schemas.index import ADDED_COLUMN_DEFAULTS, INDEX_SHARDS_KEY, index_schema, with_added_columns
 from schemas.layout import INDEX_PATH, MANIFEST_PATH
 from schemas.manifest import Manifest, ShardEntry
 from schemas.storage import Location
@@ -167,7 +167,7 @@ class Shard:
 
     def read_index(self, columns: Sequence[str] | None = None) -> pa.Table:
         """The shard's index rows (all attempted problems)."""
-        return self._location.read_parquet(self.entry.index_path, columns=list(columns) if columns else None)
+        return _read_index_file(self._location, self.entry.index_path, list(columns) if columns else None)
 
 
 class Dataset:
@@ -221,9 +221,9 @@ class Dataset:
         read_cols = None if cols is None else sorted(set(cols) | ({"split"} if split else set()), key=cols_order)
         entries = self.shards(split)
         if self._index_is_current():
-            table = self.location.read_parquet(INDEX_PATH, columns=read_cols)
+            table = _read_index_file(self.location, INDEX_PATH, read_cols)
         elif entries:
-            table = pa.concat_tables([self.location.read_parquet(e.index_path, columns=read_cols)
+            table = pa.concat_tables([_read_index_file(self.location, e.index_path, read_cols)
                                       .replace_schema_metadata(None) for e in entries])
         else:
             schema = index_schema()
@@ -248,6 +248,19 @@ class Dataset:
     def trajectory(self, shard_id: str, row: int) -> np.ndarray:
         """One trajectory (50, 7) float32 by (shard, row) as given in the index."""
         return self.open_shard(shard_id).trajectory(row)
+
+
+def _read_index_file(location: Location, rel: str, columns: list[str] | None) -> pa.Table:
+    """One index Parquet file (`columns` in that order, or all in schema order); columns added
+    within v1 that the file predates read as their defaults (schemas.index.ADDED_COLUMN_DEFAULTS)."""
+    present = columns
+    if columns is not None and any(c in ADDED_COLUMN_DEFAULTS for c in columns):
+        names = set(location.parquet_metadata(rel).names)
+        present = [c for c in columns if c in names or c not in ADDED_COLUMN_DEFAULTS]
+    table = with_added_columns(location.read_parquet(rel, columns=present), columns)
+    if columns is None:
+        columns = sorted(table.column_names, key=cols_order)
+    return table.select(columns)
 
 
 def cols_order(name: str) -> int:

@@ -226,7 +226,7 @@ class GlobalExpert:
         traj = smoothed.trajectory
         codes = verify(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
                        self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble)
-        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]), duration_s=smoothed.duration_s)
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
         if codes:

@@ -336,7 +336,7 @@ class HybridExpert:
                                 ensemble_factory=lambda: scene.ensemble))
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
-            metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+            metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]), duration_s=smoothed.duration_s)
             timings.verify.append(time.perf_counter() - t)
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj, metrics)

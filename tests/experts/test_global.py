@@ -183,18 +183,28 @@ def test_hard_time_limit_records_timeout():
 
 
 def test_velocity_and_acceleration_limits_of_retimed_trajectory():
+    """The stored trajectory and its duration (metrics["duration_s"]) respect the Panda's limits, and
+    re-smoothing that collision-free trajectory (a valid path, unlike the straight start→goal line
+    through the wall) gives a valid spline whose retiming respects them too."""
+    from experts.smoothing import smooth_path
+
     expert = get_expert("global", CONFIG)
     pair = _wall_pair()
     problem = pair.problem("forward")
-    raw = np.stack([pair.start.config, pair.goal.config])
-    from experts.smoothing import smooth_path
-
+    fwd, _ = expert.solve_pair(pair, np.random.default_rng(0))
+    assert fwd.accepted
     scene = expert._scene(problem.obstacles)
-    sm = smooth_path(raw, is_valid=scene.is_valid)
-    if sm.valid:
-        dt = sm.duration_s / 49
-        assert np.all(np.abs(np.diff(sm.trajectory, axis=0)) / dt <= VELOCITY_LIMITS * 1.01)
-        assert np.all(np.abs(np.diff(sm.trajectory, n=2, axis=0)) / dt**2 <= ACCELERATION_LIMITS * 1.05)
+    sm = smooth_path(fwd.trajectory, is_valid=scene.is_valid)
+    assert sm.valid and sm.retiming == "toppra"
+    for traj, duration in ((fwd.trajectory, fwd.metrics["duration_s"]), (sm.trajectory, sm.duration_s)):
+        assert duration > 0
+        dt = duration / 49
+        assert np.all(np.abs(np.diff(traj, axis=0)) / dt <= VELOCITY_LIMITS * (1 + 1e-6))
+        assert np.all(np.abs(np.diff(traj, n=2, axis=0)) / dt**2 <= ACCELERATION_LIMITS * (1 + 1e-6))
+        steps = np.linalg.norm(np.diff(traj, axis=0), axis=1)
+        # a ramp, not a rest-to-rest bell (≈ 0.004): this short move never cruises, so it sits near
+        # the 2/49 floor of an acceleration-limited profile (tests/experts/test_smoothing.py)
+        assert steps[0] >= 0.03 * steps.mean()
 
 
 def test_config_validation():

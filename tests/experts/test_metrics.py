@@ -11,6 +11,7 @@ from experts.metrics import (
     max_jerk,
     pose_errors,
     sparc,
+    step_profile,
     trajectory_metrics,
 )
 from robot.constants import NEUTRAL_CONFIG
@@ -78,3 +79,37 @@ def test_trajectory_metrics_straight_joint_motion():
     assert m["ee_path_length_m"] < 1e-6  # right_gripper lies on joint 7's axis
     assert m["max_jerk"] < 1e-12
     assert np.isnan(trajectory_metrics(traj, None)["final_position_error_m"])
+    # constant speed: no rotation beyond the direct one, first/last step = mean step, no spread
+    assert m["ee_rotation_excess_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert m["first_step_ratio"] == pytest.approx(1.0) and m["last_step_ratio"] == pytest.approx(1.0)
+    assert m["joint_step_cv"] == pytest.approx(0.0, abs=1e-9)
+    assert np.isnan(m["duration_s"])
+    assert trajectory_metrics(traj, target, duration_s=1.25)["duration_s"] == 1.25
+
+
+def test_rotation_beyond_direct_counts_a_spin():
+    """Joint 7 turns the hand +2.5 rad and back to +0.5 rad: 4.5 rad travelled, 0.5 rad direct,
+    so 4.0 rad (229°) beyond the direct rotation."""
+    q0 = np.asarray(NEUTRAL_CONFIG)
+    traj = np.repeat(q0[None], 50, axis=0)
+    traj[:, 6] += np.concatenate([np.linspace(0, 2.5, 25), np.linspace(2.5, 0.5, 26)[1:]])
+    m = trajectory_metrics(traj, None)
+    assert m["ee_rotation_deg"] == pytest.approx(np.degrees(4.5), rel=1e-6)
+    assert m["ee_rotation_excess_deg"] == pytest.approx(np.degrees(4.0), rel=1e-6)
+
+
+def test_step_profile_of_a_min_jerk_bell_and_a_still_trajectory():
+    """A rest-to-rest minimum-jerk bell sampled at 50 steps: first step ≈ 0.4 % of the mean step (the
+    figure issue 14 measured on the old data), CV of the steps ≈ 0.65; a still trajectory: NaN."""
+    q0 = np.asarray(NEUTRAL_CONFIG)
+    tau = np.linspace(0, 1, 50)
+    s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+    traj = q0 + s[:, None] * np.linspace(0.2, 1.0, 7)
+    p = step_profile(traj)
+    steps = np.diff(s)
+    assert p["first_step_ratio"] == pytest.approx(steps[0] / steps.mean(), rel=1e-9)
+    assert 0.003 < p["first_step_ratio"] < 0.005 and p["last_step_ratio"] == pytest.approx(p["first_step_ratio"])
+    assert p["joint_step_cv"] == pytest.approx(steps.std() / steps.mean(), rel=1e-9)
+    assert 0.6 < p["joint_step_cv"] < 0.7
+    still = step_profile(np.repeat(q0[None], 50, axis=0))
+    assert all(np.isnan(v) for v in still.values())

@@ -1,21 +1,40 @@
-"""Spline smoothing and retiming under the Panda's velocity and acceleration limits."""
+"""Spline smoothing and retiming under the Panda's velocity and acceleration limits: the
+time-optimal (toppra) default with its near-constant speed between short ramps, and minimum-jerk."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from experts.metrics import max_jerk
-from experts.smoothing import SmoothingConfig, interpolate_path, resample_polyline, smooth_path
-from robot.constants import ACCELERATION_LIMITS, NEUTRAL_CONFIG, VELOCITY_LIMITS
+from experts.metrics import max_jerk, step_profile
+from experts.smoothing import RETIMERS, SmoothingConfig, interpolate_path, resample_polyline, smooth_path
+from robot.constants import ACCELERATION_LIMITS, NEUTRAL_CONFIG, REAL_JOINT_LIMITS, VELOCITY_LIMITS
+
+MIN_JERK = SmoothingConfig(retiming="min_jerk")
 
 
 def _limits_hold(traj: np.ndarray, duration: float) -> None:
+    """The stored (trajectory, duration) respects the limits: the duration is stretched until the
+    finite differences of the 50 steps do, so this holds to round-off, not to a tolerance."""
     dt = duration / (traj.shape[0] - 1)
     vel = np.diff(traj, axis=0) / dt
     acc = np.diff(traj, n=2, axis=0) / dt**2
-    assert np.all(np.abs(vel) <= VELOCITY_LIMITS * 1.01)
-    assert np.all(np.abs(acc) <= ACCELERATION_LIMITS * 1.05)
+    assert np.all(np.abs(vel) <= VELOCITY_LIMITS * (1 + 1e-9))
+    assert np.all(np.abs(acc) <= ACCELERATION_LIMITS * (1 + 1e-9))
+
+
+def _random_paths(n: int = 24, seed: int = 0) -> list[np.ndarray]:
+    """A fixed set of joint-space paths (2–8 knots, steps of ≈ 0.1–1.2 rad per joint) inside the limits."""
+    rng = np.random.default_rng(seed)
+    lo, hi = REAL_JOINT_LIMITS[:, 0] + 0.1, REAL_JOINT_LIMITS[:, 1] - 0.1
+    out = []
+    for i in range(n):
+        k = 2 + i % 7
+        scale = rng.uniform(0.1, 1.2)
+        steps = rng.normal(0.0, scale, (k - 1, 7))
+        path = np.clip(np.asarray(NEUTRAL_CONFIG) + np.concatenate([np.zeros((1, 7)), np.cumsum(steps, axis=0)]), lo, hi)
+        out.append(path)
+    return out
 
 
 def _corner_path() -> np.ndarray:
@@ -27,19 +46,98 @@ def _corner_path() -> np.ndarray:
     return np.stack([a, b, c])
 
 
-def test_spline_endpoints_limits_and_jerk():
+@pytest.mark.parametrize("retiming", RETIMERS)
+def test_spline_endpoints_limits_and_jerk(retiming):
     path = _corner_path()
-    out = smooth_path(path)
+    out = smooth_path(path, config=SmoothingConfig(retiming=retiming))
     assert out.trajectory.shape == (50, 7)
     np.testing.assert_array_equal(out.trajectory[0], path[0])
     np.testing.assert_array_equal(out.trajectory[-1], path[-1])
-    assert out.method == "unchecked"
+    assert out.method == "unchecked" and out.retiming == retiming
     assert out.duration_s > 0
     _limits_hold(out.trajectory, out.duration_s)
     assert max_jerk(out.trajectory) < 0.15
-    # starts and ends at rest: the first and last steps are tiny compared to the middle ones
     steps = np.linalg.norm(np.diff(out.trajectory, axis=0), axis=1)
-    assert steps[0] < 0.05 * steps.max() and steps[-1] < 0.05 * steps.max()
+    if retiming == "min_jerk":  # a rest-to-rest bell: the first and last steps are tiny
+        assert steps[0] < 0.05 * steps.max() and steps[-1] < 0.05 * steps.max()
+    else:  # short ramps: the first and last steps are a sizeable share of the mean step
+        assert steps[0] >= 0.05 * steps.mean() and steps[-1] >= 0.05 * steps.mean()
+
+
+def test_toppra_duration_matches_the_analytic_time_optimum():
+    """One joint moving L rad (velocity-limited): the time-optimal rest-to-rest motion is a trapezoid
+    with T = L / v + v / a; in the middle the 50 steps are equal (constant speed at the limit)."""
+    q0 = np.asarray(NEUTRAL_CONFIG)
+    for joint, length in ((0, 3.0), (1, 2.5), (6, 4.0)):
+        goal = q0.copy()
+        goal[joint] = q0[joint] + length if q0[joint] + length < REAL_JOINT_LIMITS[joint, 1] else q0[joint] - length
+        out = smooth_path(np.stack([q0, goal]))
+        v, a = VELOCITY_LIMITS[joint], ACCELERATION_LIMITS[joint]
+        assert out.retiming == "toppra"
+        assert out.duration_s == pytest.approx(length / v + v / a, rel=0.02)
+        steps = np.abs(np.diff(out.trajectory[:, joint]))
+        ramp = int(np.ceil((v / a) / (out.duration_s / 49))) + 1  # steps inside an acceleration ramp
+        middle = steps[ramp:-ramp]
+        assert middle.size > 20 and np.ptp(middle) < 1e-3 * middle.mean()
+        assert middle.mean() == pytest.approx(v * out.duration_s / 49, rel=0.01)
+        _limits_hold(out.trajectory, out.duration_s)
+    # an acceleration-limited short move: a triangle, T = 2 sqrt(L / a)
+    goal = q0.copy()
+    goal[0] += 0.2
+    out = smooth_path(np.stack([q0, goal]))
+    assert out.duration_s == pytest.approx(2 * np.sqrt(0.2 / ACCELERATION_LIMITS[0]), rel=0.02)
+
+
+def test_first_step_ratio_on_a_fixed_set_of_paths():
+    """The default retiming gives the paths of a fixed set a first (and last) step of at least 5 % of
+    the mean step (≥ 90 % of them; the issue's target is 95 % of real expert paths) and never below
+    the floor of a rest-to-rest move that never cruises (a triangle in path speed sampled at 49 equal
+    steps: first step / mean step = 2 / 49 ≈ 4.1 %); minimum-jerk (the old default) gives each of
+    them well under 1 %."""
+    paths = _random_paths()
+    new = [step_profile(smooth_path(p).trajectory) for p in paths]
+    old = [step_profile(smooth_path(p, config=MIN_JERK).trajectory) for p in paths]
+    for key in ("first_step_ratio", "last_step_ratio"):
+        ratios = np.array([m[key] for m in new])
+        assert np.mean(ratios >= 0.05) >= 0.9 and ratios.min() >= 0.04 and np.median(ratios) >= 0.08, (key, ratios)
+    assert max(m["first_step_ratio"] for m in old) < 0.01
+    # near-constant speed between short ramps: much less spread of the step lengths than the bell
+    assert np.median([m["joint_step_cv"] for m in new]) < 0.6 * np.median([m["joint_step_cv"] for m in old])
+
+
+def test_triangle_floor_of_the_first_step_ratio():
+    """A short straight move never reaches cruise speed: T = 2 sqrt(L / a) and q(dt) = a dt² / 2,
+    so first step / mean step = 2 / 49 whatever L (the floor quoted in docs/reference-differences.md)."""
+    q0 = np.asarray(NEUTRAL_CONFIG)
+    for length in (0.05, 0.1, 0.2):
+        goal = q0.copy()
+        goal[2] += length
+        m = step_profile(smooth_path(np.stack([q0, goal])).trajectory)
+        assert m["first_step_ratio"] == pytest.approx(2 / 49, rel=0.03)
+
+
+@pytest.mark.parametrize("retiming", RETIMERS)
+def test_duration_consistent_with_limits_on_a_fixed_set(retiming):
+    """Velocities and accelerations recovered from (trajectory, duration_s) are within the limits,
+    and the limit binds (the duration is not padded): the largest ratio is close to 1."""
+    cfg = SmoothingConfig(retiming=retiming)
+    for path in _random_paths(12, seed=1):
+        out = smooth_path(path, config=cfg)
+        assert out.retiming == retiming
+        _limits_hold(out.trajectory, out.duration_s)
+        dt = out.duration_s / 49
+        rv = (np.abs(np.diff(out.trajectory, axis=0)) / dt / VELOCITY_LIMITS).max()
+        ra = (np.abs(np.diff(out.trajectory, n=2, axis=0)) / dt**2 / ACCELERATION_LIMITS).max()
+        assert max(rv, ra) > (0.9 if retiming == "toppra" else 0.3)  # min_jerk bounds the continuous curve
+        if retiming == "toppra":  # short time-optimal profiles: small third differences (the jerk check)
+            assert max_jerk(out.trajectory) < 0.15
+
+
+def test_retiming_deterministic():
+    for path in _random_paths(4, seed=2):
+        a, b = smooth_path(path), smooth_path(path.copy())
+        assert a.duration_s == b.duration_s
+        np.testing.assert_array_equal(a.trajectory, b.trajectory)
 
 
 def test_collision_aware_falls_back_when_spline_cuts_the_corner():
@@ -64,9 +162,16 @@ def test_spline_accepted_when_free():
     assert out.method == "spline" and out.refinements == 0 and out.valid
 
 
-def test_invalid_polyline_reported():
-    out = smooth_path(_corner_path(), is_valid=lambda q: np.zeros(len(q), dtype=bool))
-    assert not out.valid and out.method == "linear"
+@pytest.mark.parametrize("retiming", RETIMERS)
+def test_invalid_polyline_reported(retiming):
+    path = _corner_path()
+    out = smooth_path(path, is_valid=lambda q: np.zeros(len(q), dtype=bool), config=SmoothingConfig(retiming=retiming))
+    assert not out.valid and out.method == "linear" and out.retiming == retiming
+    _limits_hold(out.trajectory, out.duration_s)
+    # the polyline stops at its corner: the steps around the vertex are small, the trajectory stays on the edges
+    on_first = np.abs(out.trajectory[:, 1] - path[0, 1]) < 1e-12
+    on_second = np.abs(out.trajectory[:, 0] - path[1, 0]) < 1e-12
+    assert np.all(on_first | on_second)
 
 
 def test_dense_path_resampled_and_degenerate_path():
@@ -92,3 +197,7 @@ def test_config_validation():
         SmoothingConfig(velocity_scale=1.5)
     with pytest.raises(ValueError, match="shape"):
         smooth_path(np.zeros((3, 6)))
+    with pytest.raises(ValueError, match="retiming must be one of toppra, min_jerk, got 'trapezoid'"):
+        SmoothingConfig(retiming="trapezoid")
+    with pytest.raises(ValueError, match="toppra_acceleration_scale"):
+        SmoothingConfig(toppra_acceleration_scale=0.0)

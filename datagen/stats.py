@@ -6,6 +6,12 @@ whose final pose is within 1 cm / 5 cm / 15° / 30° of the target, time per acc
 (median and p95 of total_time_s, and all expert time / accepted), EE path length and orientation
 travelled (mean ± std over accepted) and smooth % (SPARC of joint and EE speed both < -1.6, the
 paper's reading).
+
+Trajectory quality (``quality`` per group, over accepted trajectories; the second table; issue 14):
+hand rotation travelled (mean ± std, and % turning the hand more than 270°), rotation beyond the
+direct start→end rotation (mean ± std), first-step ratio (first joint step ÷ mean step: median and
+% ≥ 5 %; likewise the last step), coefficient of variation of the joint step lengths (median) and
+duration [s] (mean ± std). Datasets written before these index columns show "-" (null).
 """
 
 from __future__ import annotations
@@ -21,9 +27,14 @@ from schemas.reader import open_dataset
 
 FAILURE_CODES = ("env_collision", "self_collision", "joint_limit", "timeout")
 SMOOTH_SPARC = -1.6
+#: A trajectory "spins" the hand when it turns it more than this in total [deg].
+SPIN_DEG = 270.0
+#: A first (last) step under this share of the mean step stands still at the start (end).
+STEP_RATIO_MIN = 0.05
+QUALITY_COLUMNS = ["duration_s", "ee_rotation_excess_deg", "first_step_ratio", "last_step_ratio", "joint_step_cv"]
 STATS_COLUMNS = ["scene_type", "expert", "accepted", "error_codes", "total_time_s", "ee_path_length_m",
                  "ee_rotation_deg", "sparc_joint", "sparc_ee", "final_position_error_m",
-                 "final_rotation_error_deg"]
+                 "final_rotation_error_deg", *QUALITY_COLUMNS]
 
 
 def _f(x) -> float | None:
@@ -71,7 +82,40 @@ def _group(mask: np.ndarray, cols: dict[str, np.ndarray], codes: dict[str, np.nd
         out[key] = {"mean": _f(v.mean()) if len(v) else None, "std": _f(v.std()) if len(v) else None}
     smooth = acc & (cols["sparc_joint"] < SMOOTH_SPARC) & (cols["sparc_ee"] < SMOOTH_SPARC)
     out["smooth_pct"] = _f(100.0 * smooth.sum() / na) if na else None
+    out["quality"] = quality(acc, cols)
     return out
+
+
+def _finite(cols: dict[str, np.ndarray], name: str, mask: np.ndarray) -> np.ndarray:
+    v = cols[name][mask]
+    return v[np.isfinite(v)]
+
+
+def quality(mask: np.ndarray, cols: dict[str, np.ndarray]) -> dict:
+    """Trajectory-quality summary of the rows in `mask` (accepted ones; see the module docstring).
+
+    Every statistic is over the rows whose value is recorded (finite); None when there is none.
+    """
+    def mean_std(name):
+        v = _finite(cols, name, mask)
+        return {"mean": _f(v.mean()) if len(v) else None, "std": _f(v.std()) if len(v) else None, "n": int(len(v))}
+
+    def ratio(name):
+        v = _finite(cols, name, mask)
+        return {"median": _f(np.median(v)) if len(v) else None,
+                "pct_ge_5": _f(100.0 * np.mean(v >= STEP_RATIO_MIN)) if len(v) else None, "n": int(len(v))}
+
+    rot = _finite(cols, "ee_rotation_deg", mask)
+    cv = _finite(cols, "joint_step_cv", mask)
+    return {
+        "rotation_deg": {**mean_std("ee_rotation_deg"),
+                         "pct_over_270": _f(100.0 * np.mean(rot > SPIN_DEG)) if len(rot) else None},
+        "rotation_beyond_direct_deg": mean_std("ee_rotation_excess_deg"),
+        "first_step_ratio": ratio("first_step_ratio"),
+        "last_step_ratio": ratio("last_step_ratio"),
+        "joint_step_cv": {"median": _f(np.median(cv)) if len(cv) else None, "n": int(len(cv))},
+        "duration_s": mean_std("duration_s"),
+    }
 
 
 def compute_stats(table: pa.Table) -> dict:
@@ -79,8 +123,11 @@ def compute_stats(table: pa.Table) -> dict:
     n = table.num_rows
     cols: dict[str, np.ndarray] = {}
     for c in ("total_time_s", "ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
-              "final_position_error_m", "final_rotation_error_deg"):
-        cols[c] = np.asarray(table[c].to_numpy(zero_copy_only=False), dtype=np.float64)
+              "final_position_error_m", "final_rotation_error_deg", *QUALITY_COLUMNS):
+        if c in table.column_names:  # null (an older dataset) reads as NaN
+            cols[c] = np.asarray(table[c].to_numpy(zero_copy_only=False), dtype=np.float64)
+        else:
+            cols[c] = np.full(n, np.nan)
     cols["accepted"] = np.asarray(table["accepted"].to_numpy(zero_copy_only=False), dtype=bool)
     codes = _code_masks(table["error_codes"], n)
     stype = table["scene_type"].combine_chunks().dictionary_encode()
@@ -117,6 +164,36 @@ def _fmt(v, digits=1) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
+def _render(head: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+    lines = ["  ".join(h.rjust(wd) if i > 1 else h.ljust(wd) for i, (h, wd) in enumerate(zip(head, widths)))]
+    lines.append("  ".join("-" * wd for wd in widths))
+    for r in rows:
+        lines.append("  ".join(c.rjust(wd) if i > 1 else c.ljust(wd) for i, (c, wd) in enumerate(zip(r, widths))))
+    return "\n".join(lines)
+
+
+def _pm(d: dict, digits: int) -> str:
+    return "-" if d["mean"] is None else f"{_fmt(d['mean'], digits)}±{_fmt(d['std'], digits)}"
+
+
+def format_quality_table(stats: dict) -> str:
+    """The trajectory-quality table (accepted trajectories) of compute_stats' groups."""
+    head = ["scene_type", "expert", "accepted", "rot deg", ">270°%", "beyond deg", "1st med", "1st≥5%",
+            "last med", "last≥5%", "step cv", "dur s"]
+    rows = []
+    for g in stats["groups"]:
+        q = g["quality"]
+        rows.append([
+            g["scene_type"], g["expert"], str(g["accepted"]), _pm(q["rotation_deg"], 0),
+            _fmt(q["rotation_deg"]["pct_over_270"]), _pm(q["rotation_beyond_direct_deg"], 0),
+            _fmt(q["first_step_ratio"]["median"], 3), _fmt(q["first_step_ratio"]["pct_ge_5"]),
+            _fmt(q["last_step_ratio"]["median"], 3), _fmt(q["last_step_ratio"]["pct_ge_5"]),
+            _fmt(q["joint_step_cv"]["median"], 2), _pm(q["duration_s"], 2),
+        ])
+    return _render(head, rows)
+
+
 def format_table(stats: dict) -> str:
     """A fixed-width text table of compute_stats' groups."""
     head = ["scene_type", "expert", "problems", "accepted", "acc%", "env%", "self%", "limit%", "tmout%",
@@ -133,12 +210,7 @@ def format_table(stats: dict) -> str:
             f"{_fmt(g['ee_rotation_deg']['mean'], 0)}±{_fmt(g['ee_rotation_deg']['std'], 0)}",
             _fmt(g["smooth_pct"]),
         ])
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
-    lines = ["  ".join(h.rjust(wd) if i > 1 else h.ljust(wd) for i, (h, wd) in enumerate(zip(head, widths)))]
-    lines.append("  ".join("-" * wd for wd in widths))
-    for r in rows:
-        lines.append("  ".join(c.rjust(wd) if i > 1 else c.ljust(wd) for i, (c, wd) in enumerate(zip(r, widths))))
-    return "\n".join(lines)
+    return _render(head, rows)
 
 
 def format_report(stats: dict) -> str:
@@ -148,12 +220,15 @@ def format_report(stats: dict) -> str:
             f"{stats['problems']} problems, {stats['accepted']} trajectories "
             f"(train {stats.get('splits', {}).get('train', 0)}, val {stats.get('splits', {}).get('val', 0)}, "
             f"test {stats.get('splits', {}).get('test', 0)})")
-    return head + "\n" + format_table(stats)
+    return (head + "\n" + format_table(stats) + "\n\ntrajectory quality (accepted trajectories)\n"
+            + format_quality_table(stats))
 
 
 def plot_stats(path: str, out_png: str) -> None:
-    """Histograms: EE path length and time per accepted trajectory by scene type, failure modes
-    and acceptance by scene type (2 x 2 PNG)."""
+    """A 3 x 3 PNG: EE path length and time per accepted trajectory by scene type, error codes and
+    acceptance by scene type and expert, then the trajectory quality per expert x scene type (bars;
+    accepted trajectories): hand rotation travelled and rotation beyond direct (mean ± std), first-step
+    ratio (median, with the 5 % line), CV of the joint step lengths (median) and duration (mean ± std)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -166,7 +241,7 @@ def plot_stats(path: str, out_png: str) -> None:
     st = np.asarray(table["scene_type"].to_pylist() if table.num_rows < 200_000
                     else table["scene_type"].to_numpy(zero_copy_only=False))
     types = [s for s in SCENE_TYPES if s in set(st.tolist())]
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    fig, axes = plt.subplots(3, 3, figsize=(17, 12))
     path_len = np.asarray(table["ee_path_length_m"].to_numpy(zero_copy_only=False), dtype=float)
     times = np.asarray(table["total_time_s"].to_numpy(zero_copy_only=False), dtype=float)
     for s in types:
@@ -179,7 +254,7 @@ def plot_stats(path: str, out_png: str) -> None:
             axes[0, 1].hist(v, bins=30, histtype="step", linewidth=1.5, label=s)
     axes[0, 0].set(title="EE path length of accepted trajectories", xlabel="m", ylabel="count")
     axes[0, 1].set(title="expert time per accepted trajectory", xlabel="s", ylabel="count")
-    for ax in axes[0]:
+    for ax in axes[0, :2]:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     per_type = {}
@@ -196,19 +271,40 @@ def plot_stats(path: str, out_png: str) -> None:
         has = np.zeros(table.num_rows, dtype=bool)
         has[parents[flat == code]] = True
         vals = [100.0 * (has & (st == s)).sum() / max(1, (st == s).sum()) for s in types]
-        axes[1, 0].bar(x + k * width, vals, width, label=code)
-    axes[1, 0].set_xticks(x + 0.4 - width / 2, types)
-    axes[1, 0].set(title="error codes by scene type (% of problems; a problem may have several)", ylabel="%")
+        axes[0, 2].bar(x + k * width, vals, width, label=code)
+    axes[0, 2].set_xticks(x + 0.4 - width / 2, types)
+    axes[0, 2].set(title="error codes by scene type (% of problems; may overlap)", ylabel="%")
     if shown:
-        axes[1, 0].legend(fontsize=8)
+        axes[0, 2].legend(fontsize=7)
     experts = sorted({g["expert"] for g in stats["groups"] if g["expert"] != "all"})
-    for k, e in enumerate(experts):
-        vals = [next((g["acceptance_pct"] or 0 for g in per_type.get(s, []) if g["expert"] == e), 0) for s in types]
-        axes[1, 1].bar(x + k * 0.4, vals, 0.4, label=e)
-    axes[1, 1].set_xticks(x + 0.2 * (len(experts) - 1), types)
-    axes[1, 1].set(title="acceptance by scene type and expert", ylabel="% accepted", ylim=(0, 100))
-    if experts:
-        axes[1, 1].legend(fontsize=8)
+    bw = 0.8 / max(1, len(experts))
+
+    def bars(ax, value, title, ylabel, err=None, hline=None):
+        for k, e in enumerate(experts):
+            groups = [next((g for g in per_type.get(s, []) if g["expert"] == e), None) for s in types]
+            vals = [np.nan if g is None or value(g) is None else value(g) for g in groups]
+            errs = None if err is None else [0.0 if g is None or err(g) is None else err(g) for g in groups]
+            ax.bar(x + k * bw, vals, bw, yerr=errs, capsize=3, label=e)
+        ax.set_xticks(x + bw * (len(experts) - 1) / 2, types)
+        ax.set(title=title, ylabel=ylabel)
+        if hline is not None:
+            ax.axhline(hline, color="k", linestyle="--", linewidth=1)
+        if experts:
+            ax.legend(fontsize=8)
+
+    bars(axes[1, 0], lambda g: g["acceptance_pct"], "acceptance by scene type and expert", "% accepted")
+    axes[1, 0].set_ylim(0, 100)
+    bars(axes[1, 1], lambda g: g["quality"]["rotation_deg"]["mean"], "hand rotation travelled (mean ± std)", "deg",
+         err=lambda g: g["quality"]["rotation_deg"]["std"])
+    bars(axes[1, 2], lambda g: g["quality"]["rotation_beyond_direct_deg"]["mean"],
+         "rotation beyond the direct start→end rotation (mean ± std)", "deg",
+         err=lambda g: g["quality"]["rotation_beyond_direct_deg"]["std"])
+    bars(axes[2, 0], lambda g: g["quality"]["first_step_ratio"]["median"],
+         "first step ÷ mean step (median; dashed: 5 %)", "ratio", hline=STEP_RATIO_MIN)
+    bars(axes[2, 1], lambda g: g["quality"]["joint_step_cv"]["median"],
+         "CV of the joint step lengths (median; 0 = constant speed)", "std / mean")
+    bars(axes[2, 2], lambda g: g["quality"]["duration_s"]["mean"], "duration (mean ± std)", "s",
+         err=lambda g: g["quality"]["duration_s"]["std"])
     fig.suptitle(f"{path}: {stats['problems']} problems, {stats['accepted']} accepted")
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)

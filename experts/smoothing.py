@@ -29,8 +29,10 @@ Method:
       small and the 50-step third differences stay well below the verifier's 0.15 rad (lower than
       with min_jerk on the same paths, docs/reference-differences.md). ``toppra_acceleration_scale``
       is a margin knob should a robot need softer ramps (smaller values lengthen the ramps and
-      *lower* the first-step ratio). Should TOPP-RA fail on a curve, the minimum-jerk retiming is
-      used and ``SmoothedPath.retiming`` says so.
+      *lower* the first-step ratio). A short move that never reaches a speed limit (a triangle in
+      path speed: first step ≈ 2/49 of the mean step) is retimed with a speed cap below its peak
+      so that it cruises between short ramps (the cruise rule of :func:`_toppra`). Should TOPP-RA
+      fail on a curve, the minimum-jerk retiming is used and ``SmoothedPath.retiming`` says so.
     - ``"min_jerk"``: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the (curvature
       warped) curve, zero velocity and acceleration at both ends. With q(t) = c(s(t / T)) the joint
       velocity scales as 1/T and the acceleration as 1/T², so the shortest duration T that keeps
@@ -86,6 +88,12 @@ class SmoothingConfig:
     toppra_acceleration_scale: float = 1.0
     # toppra only: path grid intervals of the reachability analysis (constraints hold at the grid)
     toppra_gridpoints: int = 100
+    # toppra only, the cruise rule (see _toppra): a profile whose first or last step is shorter than this
+    # share of the mean step (a move that never cruises) is retimed with the speed capped at
+    # toppra_cruise_fraction of the peak it reached, up to toppra_max_slowdowns times; 0 disables
+    toppra_min_end_step_ratio: float = 0.05
+    toppra_cruise_fraction: float = 0.5
+    toppra_max_slowdowns: int = 2
     # τ grid used to find the duration (velocity/acceleration maxima; min_jerk only)
     timing_samples: int = 2000
     # min_jerk only: re-parametrise the curve so that time is spent where it bends (slower through corners)
@@ -106,6 +114,12 @@ class SmoothingConfig:
             raise ValueError(f"retiming must be one of {', '.join(RETIMERS)}, got {self.retiming!r}")
         if self.toppra_gridpoints < 10:
             raise ValueError(f"toppra_gridpoints must be >= 10, got {self.toppra_gridpoints!r}")
+        if not 0 <= self.toppra_min_end_step_ratio < 1:
+            raise ValueError(f"toppra_min_end_step_ratio must be in [0, 1), got {self.toppra_min_end_step_ratio!r}")
+        if not 0 < self.toppra_cruise_fraction < 1:
+            raise ValueError(f"toppra_cruise_fraction must be in (0, 1), got {self.toppra_cruise_fraction!r}")
+        if self.toppra_max_slowdowns < 0:
+            raise ValueError(f"toppra_max_slowdowns must be >= 0, got {self.toppra_max_slowdowns!r}")
         for name in ("velocity_scale", "acceleration_scale", "toppra_acceleration_scale"):
             v = getattr(self, name)
             if not 0 < v <= 1:
@@ -297,34 +311,70 @@ class _SplinePath:
         return self(s, 2)
 
 
-def _toppra(curve: Callable[..., np.ndarray], config: SmoothingConfig, steps: int) -> tuple[np.ndarray, float] | None:
-    """Time-optimal rest-to-rest retiming of c(u), u ∈ [0, 1], sampled at `steps` times evenly in
-    [0, T]; None when TOPP-RA finds no parameterisation (the caller falls back to min_jerk)."""
+def _toppra_solve(path: _SplinePath, vmax: np.ndarray, amax: np.ndarray, gridpoints: int):
+    """toppra's rest-to-rest time-optimal parameterisation of `path` under |q̇| ≤ vmax, |q̈| ≤ amax
+    (constraints on `gridpoints` + 1 path points, interpolation discretisation): the timed path
+    (callable q(t), q̇(t) by order) or None when TOPP-RA finds none."""
     import toppra
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
-    vmax, amax = _limits(config, toppra=True)
     toppra.setup_logging("WARNING")
     velocity = constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1))
     accel = constraint.JointAccelerationConstraint(
         np.stack([-amax, amax], axis=1), discretization_scheme=constraint.DiscretizationType.Interpolation)
-    path = _SplinePath(curve)  # toppra duck-types its paths (AbstractGeometricPath's interface)
-    instance = algo.TOPPRA([velocity, accel], path, gridpoints=np.linspace(0.0, 1.0, config.toppra_gridpoints + 1),
+    instance = algo.TOPPRA([velocity, accel], path, gridpoints=np.linspace(0.0, 1.0, gridpoints + 1),
                            parametrizer="ParametrizeConstAccel")
     try:
         timed = instance.compute_trajectory(0.0, 0.0)
     except Exception:  # noqa: BLE001 - toppra raises plain exceptions on degenerate curves: fall back
         return None
-    if timed is None:
+    if timed is None or not (np.isfinite(float(timed.duration)) and float(timed.duration) > 0):
         return None
-    T = float(timed.duration)
-    if not np.isfinite(T) or T <= 0:
-        return None
-    traj = np.asarray(timed(np.linspace(0.0, T, steps)), dtype=np.float64)
-    if not np.all(np.isfinite(traj)):
-        return None
-    return traj, T
+    return timed
+
+
+def _end_step_ratio(traj: np.ndarray) -> float:
+    """min(first, last) joint step ‖Δq‖ divided by the mean step of a (steps, 7) trajectory."""
+    steps = np.linalg.norm(np.diff(traj, axis=0), axis=1)
+    mean = steps.mean()
+    return float(min(steps[0], steps[-1]) / mean) if mean > 0 else 1.0
+
+
+def _toppra(curve: Callable[..., np.ndarray], config: SmoothingConfig, steps: int) -> tuple[np.ndarray, float] | None:
+    """Time-optimal rest-to-rest retiming of c(u), u ∈ [0, 1], sampled at `steps` times evenly in
+    [0, T]; None when TOPP-RA finds no parameterisation (the caller falls back to min_jerk).
+
+    Cruise rule: a short move may never reach a speed limit (accelerate then decelerate, a
+    triangle in path speed); sampled at 49 equal steps its first step is only ≈ 2/49 of the mean
+    step. When min(first, last) step < ``toppra_min_end_step_ratio`` × mean step, the velocity
+    limits are capped at ``toppra_cruise_fraction`` of the peak joint-speed ratio the profile
+    reached and the curve is retimed again (up to ``toppra_max_slowdowns`` times), so the motion
+    cruises between short ramps (a triangle becomes a trapezoid; a straight move takes 25 % longer
+    with the default 0.5). The profile with the largest end-step ratio is kept.
+    """
+    vmax, amax = _limits(config, toppra=True)
+    path = _SplinePath(curve)  # toppra duck-types its paths (AbstractGeometricPath's interface)
+    best: tuple[np.ndarray, float] | None = None
+    best_ratio = -1.0
+    for _ in range(1 + config.toppra_max_slowdowns):
+        timed = _toppra_solve(path, vmax, amax, config.toppra_gridpoints)
+        if timed is None:
+            break
+        T = float(timed.duration)
+        traj = np.asarray(timed(np.linspace(0.0, T, steps)), dtype=np.float64)
+        if not np.all(np.isfinite(traj)):
+            break
+        ratio = _end_step_ratio(traj)
+        if ratio > best_ratio:
+            best, best_ratio = (traj, T), ratio
+        if best_ratio >= config.toppra_min_end_step_ratio:
+            break
+        peak = float((np.abs(np.asarray(timed(np.linspace(0.0, T, 4 * steps), 1))) / vmax).max())
+        if not peak > 0:
+            break
+        vmax = vmax * min(1.0, peak) * config.toppra_cruise_fraction
+    return best
 
 
 def _retime_min_jerk(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.ndarray, float]:
@@ -393,26 +443,12 @@ def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarr
 
 def _toppra_segment(a: np.ndarray, d: np.ndarray, config: SmoothingConfig):
     """(timed path q(t) callable, duration T) of the straight segment a + u d, u ∈ [0, 1], or None."""
-    import toppra
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
-
     vmax, amax = _limits(config, toppra=True)
-    toppra.setup_logging("WARNING")
     line = _SplinePath(lambda u, order=0: (a + np.multiply.outer(u, d)) if order == 0
                        else (np.broadcast_to(d, np.shape(u) + d.shape).copy() if order == 1
                              else np.zeros(np.shape(u) + d.shape)))
-    velocity = constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1))
-    accel = constraint.JointAccelerationConstraint(
-        np.stack([-amax, amax], axis=1), discretization_scheme=constraint.DiscretizationType.Interpolation)
-    try:
-        timed = algo.TOPPRA([velocity, accel], line, gridpoints=np.linspace(0.0, 1.0, 51),
-                            parametrizer="ParametrizeConstAccel").compute_trajectory(0.0, 0.0)
-    except Exception:  # noqa: BLE001 - see _toppra
-        return None
-    if timed is None or not float(timed.duration) > 0:
-        return None
-    return timed, float(timed.duration)
+    timed = _toppra_solve(line, vmax, amax, 50)
+    return None if timed is None else (timed, float(timed.duration))
 
 
 def smooth_path(

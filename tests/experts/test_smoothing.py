@@ -11,6 +11,7 @@ from experts.smoothing import RETIMERS, SmoothingConfig, interpolate_path, resam
 from robot.constants import ACCELERATION_LIMITS, NEUTRAL_CONFIG, REAL_JOINT_LIMITS, VELOCITY_LIMITS
 
 MIN_JERK = SmoothingConfig(retiming="min_jerk")
+NO_CRUISE = SmoothingConfig(toppra_min_end_step_ratio=0.0)  # purely time-optimal
 
 
 def _limits_hold(traj: np.ndarray, duration: float) -> None:
@@ -81,39 +82,48 @@ def test_toppra_duration_matches_the_analytic_time_optimum():
         assert middle.size > 20 and np.ptp(middle) < 1e-3 * middle.mean()
         assert middle.mean() == pytest.approx(v * out.duration_s / 49, rel=0.01)
         _limits_hold(out.trajectory, out.duration_s)
-    # an acceleration-limited short move: a triangle, T = 2 sqrt(L / a)
+    # an acceleration-limited short move (the cruise rule off): a triangle, T = 2 sqrt(L / a)
     goal = q0.copy()
     goal[0] += 0.2
-    out = smooth_path(np.stack([q0, goal]))
+    out = smooth_path(np.stack([q0, goal]), config=NO_CRUISE)
     assert out.duration_s == pytest.approx(2 * np.sqrt(0.2 / ACCELERATION_LIMITS[0]), rel=0.02)
 
 
 def test_first_step_ratio_on_a_fixed_set_of_paths():
-    """The default retiming gives the paths of a fixed set a first (and last) step of at least 5 % of
-    the mean step (≥ 90 % of them; the issue's target is 95 % of real expert paths) and never below
-    the floor of a rest-to-rest move that never cruises (a triangle in path speed sampled at 49 equal
-    steps: first step / mean step = 2 / 49 ≈ 4.1 %); minimum-jerk (the old default) gives each of
-    them well under 1 %."""
+    """The default retiming gives every path of a fixed set a first and last step of at least 5 % of
+    the mean step; the purely time-optimal profile does for most (short moves that never cruise sit
+    at ≈ 2/49); minimum-jerk (the old default) gives each of them well under 1 %."""
     paths = _random_paths()
     new = [step_profile(smooth_path(p).trajectory) for p in paths]
+    optimal = [step_profile(smooth_path(p, config=NO_CRUISE).trajectory) for p in paths]
     old = [step_profile(smooth_path(p, config=MIN_JERK).trajectory) for p in paths]
     for key in ("first_step_ratio", "last_step_ratio"):
         ratios = np.array([m[key] for m in new])
-        assert np.mean(ratios >= 0.05) >= 0.9 and ratios.min() >= 0.04 and np.median(ratios) >= 0.08, (key, ratios)
+        assert ratios.min() >= 0.05 and np.median(ratios) >= 0.08, (key, ratios)
+        ratios = np.array([m[key] for m in optimal])
+        assert np.mean(ratios >= 0.05) >= 0.85 and ratios.min() >= 0.04, (key, ratios)
     assert max(m["first_step_ratio"] for m in old) < 0.01
     # near-constant speed between short ramps: much less spread of the step lengths than the bell
     assert np.median([m["joint_step_cv"] for m in new]) < 0.6 * np.median([m["joint_step_cv"] for m in old])
 
 
-def test_triangle_floor_of_the_first_step_ratio():
-    """A short straight move never reaches cruise speed: T = 2 sqrt(L / a) and q(dt) = a dt² / 2,
-    so first step / mean step = 2 / 49 whatever L (the floor quoted in docs/reference-differences.md)."""
+def test_cruise_rule_turns_a_triangle_into_a_trapezoid():
+    """A short straight move never reaches cruise speed: time-optimally T = 2 sqrt(L / a) and
+    q(dt) = a dt² / 2, so first step / mean step = 2 / 49 whatever L. The cruise rule caps the speed
+    at half the peak: a trapezoid with ramps of 1/5 of T, first step / mean step = 1 / (98 · 0.2 · 0.8),
+    25 % slower (T = 2.5 sqrt(L / a))."""
     q0 = np.asarray(NEUTRAL_CONFIG)
+    a = ACCELERATION_LIMITS[2]
     for length in (0.05, 0.1, 0.2):
         goal = q0.copy()
         goal[2] += length
-        m = step_profile(smooth_path(np.stack([q0, goal])).trajectory)
-        assert m["first_step_ratio"] == pytest.approx(2 / 49, rel=0.03)
+        path = np.stack([q0, goal])
+        optimal = smooth_path(path, config=NO_CRUISE)
+        assert step_profile(optimal.trajectory)["first_step_ratio"] == pytest.approx(2 / 49, rel=0.03)
+        cruise = smooth_path(path)
+        assert step_profile(cruise.trajectory)["first_step_ratio"] == pytest.approx(1 / (98 * 0.2 * 0.8), rel=0.05)
+        assert cruise.duration_s == pytest.approx(2.5 * np.sqrt(length / a), rel=0.02)
+        _limits_hold(cruise.trajectory, cruise.duration_s)
 
 
 @pytest.mark.parametrize("retiming", RETIMERS)
@@ -201,3 +211,5 @@ def test_config_validation():
         SmoothingConfig(retiming="trapezoid")
     with pytest.raises(ValueError, match="toppra_acceleration_scale"):
         SmoothingConfig(toppra_acceleration_scale=0.0)
+    with pytest.raises(ValueError, match="toppra_cruise_fraction"):
+        SmoothingConfig(toppra_cruise_fraction=1.0)

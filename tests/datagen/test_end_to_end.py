@@ -1,5 +1,7 @@
 """End to end on an in-process local Ray: every scene type, both experts, then stats and validate,
-and the output read back with plain zarr + pyarrow; a corrupted chunk makes validate fail and name it."""
+and the output read back with plain zarr + pyarrow; per-row invariants of every index row (shard
+row, re-verification, duration within the limits, metrics, retiming ramps); a corrupted chunk makes
+validate fail and name it."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 import yaml
@@ -70,6 +73,56 @@ def test_generate_every_scene_type_both_experts(dataset):
         assert split_of.setdefault(r["scene_id"], r["split"]) == r["split"]
 
 
+def test_every_row_keeps_its_invariants(dataset):
+    """Per row, not only any(accepted): every scene type has accepted trajectories of both experts;
+    an accepted row points at its shard row, re-verifies with the full ensemble, has a positive
+    duration whose velocities and accelerations are within the Panda's limits, metrics that match
+    a recomputation from the stored trajectory, and the retiming's ramps (first/last step ≥ 5 % of
+    the mean step, not the ≈ 0.4 % of a minimum-jerk bell); a rejected row has codes and no row."""
+    from datagen.validate import validate_dataset
+    from experts.metrics import trajectory_metrics
+    from robot.constants import ACCELERATION_LIMITS, VELOCITY_LIMITS
+    from schemas.index import QUALITY_COLUMNS
+    from schemas.reader import open_dataset
+
+    out, _ = dataset
+    ds = open_dataset(out)
+    index = ds.read_index()
+    rows = index.to_pylist()
+    accepted = [r for r in rows if r["accepted"]]
+    for expert in ("global", "hybrid"):
+        for scene_type in ("tabletop", "cubby", "merged_cubby", "dresser"):
+            assert any(r["expert"] == expert and r["scene_type"] == scene_type for r in accepted), (expert, scene_type)
+    first = []
+    shards = {e.id: ds.open_shard(e) for e in ds.shards()}
+    for r in rows:
+        if not r["accepted"]:
+            assert r["row"] == -1 and r["error_codes"]
+            continue
+        assert r["error_codes"] == [] and r["shard"] in shards
+        traj = shards[r["shard"]].trajectory(r["row"]).astype(np.float64)
+        assert 0 <= r["row"] < shards[r["shard"]].entry.num_trajectories
+        assert all(r[c] is not None and np.isfinite(r[c]) for c in QUALITY_COLUMNS), r
+        duration = r["duration_s"]
+        assert duration > 0
+        dt = duration / 49
+        assert np.all(np.abs(np.diff(traj, axis=0)) / dt <= VELOCITY_LIMITS * 1.001), r["problem_id"]
+        assert np.all(np.abs(np.diff(traj, n=2, axis=0)) / dt**2 <= ACCELERATION_LIMITS * 1.01), r["problem_id"]
+        m = trajectory_metrics(traj, None)
+        for key in ("ee_path_length_m", "ee_rotation_deg", "ee_rotation_excess_deg", "first_step_ratio",
+                    "last_step_ratio", "joint_step_cv", "max_jerk"):
+            assert m[key] == pytest.approx(r[key], rel=1e-3, abs=1e-3), (key, r["problem_id"])
+        assert r["final_position_error_m"] < 0.01 and r["final_rotation_error_deg"] < 15.0
+        assert r["max_jerk"] <= 0.15
+        first.append(min(r["first_step_ratio"], r["last_step_ratio"]))
+    first = np.array(first)
+    assert first.min() > 0.02 and np.mean(first >= 0.05) >= 0.95, first
+    # every accepted trajectory re-verifies (verify on a problem rebuilt from the stored arrays)
+    report = validate_dataset(str(out), sample=len(accepted))
+    assert report.ok, [str(f) for f in report.findings]
+    assert report.reverified == len(accepted)
+
+
 def test_stats_json_and_plot(dataset, tmp_path, capsys):
     out, _ = dataset
     assert _run(["stats", str(out), "--json", "--plot", str(tmp_path / "s.png")]) == 0
@@ -80,6 +133,26 @@ def test_stats_json_and_plot(dataset, tmp_path, capsys):
     assert total["accepted"] == sum(index["accepted"].to_pylist())
     assert {g["scene_type"] for g in stats["groups"]} == {"tabletop", "cubby", "merged_cubby", "dresser", "all"}
     assert (tmp_path / "s.png").stat().st_size > 10_000
+    # the trajectory-quality block per expert x scene type, over the accepted rows
+    acc = index.filter(index["accepted"])
+    for g in stats["groups"]:
+        q = g["quality"]
+        sel = acc
+        if g["expert"] != "all":
+            sel = sel.filter(pc.equal(sel["expert"], g["expert"]))
+        if g["scene_type"] != "all":
+            sel = sel.filter(pc.equal(sel["scene_type"], g["scene_type"]))
+        if not sel.num_rows:
+            continue
+        dur = sel["duration_s"].to_numpy().astype(float)
+        assert q["duration_s"]["n"] == sel.num_rows and q["duration_s"]["mean"] == pytest.approx(dur.mean(), rel=1e-6)
+        fsr = sel["first_step_ratio"].to_numpy().astype(float)
+        assert q["first_step_ratio"]["median"] == pytest.approx(np.median(fsr), rel=1e-6)
+        assert q["first_step_ratio"]["pct_ge_5"] == pytest.approx(100 * np.mean(fsr >= 0.05))
+        rot = sel["ee_rotation_deg"].to_numpy().astype(float)
+        assert q["rotation_deg"]["pct_over_270"] == pytest.approx(100 * np.mean(rot > 270))
+        assert q["joint_step_cv"]["median"] == pytest.approx(np.median(sel["joint_step_cv"].to_numpy().astype(float)), rel=1e-6)
+        assert q["rotation_beyond_direct_deg"]["mean"] >= 0
 
 
 def test_validate_ok_then_corrupt_chunk_named(dataset, tmp_path, capsys):

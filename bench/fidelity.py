@@ -26,7 +26,8 @@ difference.
     .venv/bin/python bench/fidelity.py --trajectories 40       # fewer (a loaded machine)
     .venv/bin/python bench/fidelity.py --retiming min_jerk     # the old retiming, for comparison
 
-Writes bench/results/fidelity.json (or --out) and prints a markdown table. Single process; the
+Writes bench/results/fidelity.json (or --out; `--records FILE` adds every attempt with its metrics
+as JSON lines) and prints a markdown table. Single process; the
 load average is recorded next to every figure (the throughput figure needs an idle core).
 """
 
@@ -308,6 +309,7 @@ def main(argv=None) -> int:
     ap.add_argument("--expert", choices=("global", "hybrid", "both"), default="both")
     ap.add_argument("--retiming", choices=("toppra", "min_jerk"), default=None, help="override the configs' retiming")
     ap.add_argument("--out", type=Path, default=_HERE / "results" / "fidelity.json")
+    ap.add_argument("--records", type=Path, default=None, help="also write every attempt (JSON lines) here")
     ap.add_argument("--progress", action="store_true", help="a line per scene on stderr")
     args = ap.parse_args(argv)
     if args.trajectories < 2:
@@ -322,10 +324,12 @@ def main(argv=None) -> int:
         "loadavg": {"start": list(load0), "end": list(os.getloadavg())}, "cpu_count": os.cpu_count(),
         "paper": PAPER, "targets": TARGETS,
         "summary": {n: summarize(records, n) for n in args.experts},
-        "records": records,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    if args.records is not None:  # every attempt with its metrics, one compact JSON line each
+        args.records.parent.mkdir(parents=True, exist_ok=True)
+        args.records.write_text("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records))
     print(markdown(result))
     print(f"\nwrote {args.out}")
     return 0

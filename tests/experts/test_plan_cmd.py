@@ -48,6 +48,8 @@ def test_round_trip_from_scene_verifies(tmp_path, scene_file, capsys):
     assert verify(traj, problem) == ()
     np.testing.assert_allclose(traj[-1], problem.goal.config, atol=1e-9)
     assert cfg["metrics"]["final_position_error_m"] < 0.01 and cfg["plan_time_s"] > 0
+    # the result reports the trajectory's duration and quality measures (issue 14), like the index
+    assert cfg["metrics"]["duration_s"] > 0 and cfg["metrics"]["first_step_ratio"] > 0.02
     # a goal given as a pose goes through IK: it reaches the pose, maybe with another configuration
     pose = by_name["pose"]
     assert pose["status"] == "solved", pose["error_codes"]

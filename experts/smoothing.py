@@ -399,33 +399,35 @@ def _retime_spline(spline: CubicSpline, config: SmoothingConfig) -> tuple[np.nda
 def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarray, float, str]:
     """Polyline retimed segment by segment, stopping at each vertex (the path has corners there).
 
-    min_jerk: a minimum-jerk scaling per segment. toppra: each straight segment gets its
-    time-optimal rest-to-rest profile under the limits (a trapezoid in path speed), found by
-    TOPP-RA on the segment; the 50 outputs are sampled evenly over the sum of the segment times.
+    min_jerk: a minimum-jerk scaling per segment. toppra: each straight segment a + s d, s ∈ [0, 1],
+    gets its time-optimal rest-to-rest profile under the box limits, which for a straight line is
+    known in closed form (what TOPP-RA finds on it; tests/experts/test_smoothing.py compares the two):
+    path-speed limit ṡ_max = min_j v_j / |d_j|, acceleration s̈_max = min_j a_j / |d_j|, a trapezoid in
+    ṡ (a triangle when 1 < ṡ_max² / s̈_max). All segments at once, no loop; the 50 outputs are
+    sampled evenly over the sum of the segment times.
     """
-    vmax, amax = _limits(config, toppra=config.retiming == "toppra")
     delta = np.diff(knots, axis=0)  # (S, 7)
+    mag = np.maximum(np.abs(delta), 1e-12)
     if config.retiming == "toppra":
-        segs = []
-        for a, d in zip(knots[:-1], delta):
-            out = _toppra_segment(a, d, config)
-            if out is None:
-                segs = None
-                break
-            segs.append(out)
-        if segs is not None:
-            bounds = np.concatenate([[0.0], np.cumsum([T for _, T in segs])])
-            T = float(bounds[-1])
-            t = np.linspace(0.0, T, config.steps)
-            idx = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(segs) - 1)
-            traj = np.empty((config.steps, knots.shape[1]))
-            for i in np.unique(idx):  # one call per segment, not per output
-                sel = idx == i
-                timed = segs[i][0]
-                traj[sel] = timed(np.clip(t[sel] - bounds[i], 0.0, segs[i][1]))
-            traj[-1] = knots[-1]
-            return traj, T, "toppra"
-        vmax, amax = _limits(config)
+        vmax, amax = _limits(config, toppra=True)
+        sd_max = (vmax / mag).min(axis=1)  # (S,) path-speed limit
+        sdd_max = (amax / mag).min(axis=1)  # (S,) path-acceleration limit
+        peak = np.minimum(sd_max, np.sqrt(sdd_max))  # cruise speed, or the triangle's peak
+        t_acc = peak / sdd_max
+        s_acc = 0.5 * sdd_max * t_acc**2
+        t_seg = 2.0 * t_acc + (1.0 - 2.0 * s_acc) / peak
+        bounds = np.concatenate([[0.0], np.cumsum(t_seg)])
+        T = float(bounds[-1])
+        t = np.linspace(0.0, T, config.steps)
+        idx = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(t_seg) - 1)
+        tl = np.clip(t - bounds[idx], 0.0, t_seg[idx])  # time within the segment
+        a_i, p_i, ta_i, sa_i, T_i = sdd_max[idx], peak[idx], t_acc[idx], s_acc[idx], t_seg[idx]
+        s = np.where(tl < ta_i, 0.5 * a_i * tl**2,
+                     np.where(tl > T_i - ta_i, 1.0 - 0.5 * a_i * (T_i - tl) ** 2, sa_i + p_i * (tl - ta_i)))
+        traj = knots[idx] + np.clip(s, 0.0, 1.0)[:, None] * delta[idx]
+        traj[-1] = knots[-1]
+        return traj, T, "toppra"
+    vmax, amax = _limits(config)
     delta = np.abs(delta)
     # min-jerk peaks: |s′| = 1.875, |s″| = 5.7735 (per unit duration)
     t_seg = np.maximum((1.875 * delta / vmax).max(axis=1), np.sqrt((5.7735 * delta / amax).max(axis=1)))
@@ -439,16 +441,6 @@ def _retime_linear(knots: np.ndarray, config: SmoothingConfig) -> tuple[np.ndarr
     traj = knots[idx] + s[:, None] * (knots[idx + 1] - knots[idx])
     traj[-1] = knots[-1]
     return traj, T, "min_jerk"
-
-
-def _toppra_segment(a: np.ndarray, d: np.ndarray, config: SmoothingConfig):
-    """(timed path q(t) callable, duration T) of the straight segment a + u d, u ∈ [0, 1], or None."""
-    vmax, amax = _limits(config, toppra=True)
-    line = _SplinePath(lambda u, order=0: (a + np.multiply.outer(u, d)) if order == 0
-                       else (np.broadcast_to(d, np.shape(u) + d.shape).copy() if order == 1
-                             else np.zeros(np.shape(u) + d.shape)))
-    timed = _toppra_solve(line, vmax, amax, 50)
-    return None if timed is None else (timed, float(timed.duration))
 
 
 def smooth_path(

@@ -172,6 +172,21 @@ def test_spline_accepted_when_free():
     assert out.method == "spline" and out.refinements == 0 and out.valid
 
 
+def test_closed_form_segment_profile_equals_toppra():
+    """The polyline fallback's closed-form time-optimal profile of a straight segment equals what
+    TOPP-RA finds on the same segment (a two-knot spline is that straight line)."""
+    from experts.smoothing import _retime_linear
+
+    q0 = np.asarray(NEUTRAL_CONFIG)
+    for d in (np.array([1.5, -0.4, 0.3, 0.8, 0.0, 0.2, -1.0]), np.array([0.05, 0.02, 0, 0, 0, 0, -0.03])):
+        knots = np.stack([q0, q0 + d])
+        closed, T_closed, name = _retime_linear(knots, NO_CRUISE)
+        via_toppra = smooth_path(knots, config=NO_CRUISE)
+        assert name == "toppra" and via_toppra.retiming == "toppra"
+        assert T_closed == pytest.approx(via_toppra.duration_s, rel=5e-3)
+        np.testing.assert_allclose(closed, via_toppra.trajectory, atol=2e-3 * np.abs(d).max())
+
+
 @pytest.mark.parametrize("retiming", RETIMERS)
 def test_invalid_polyline_reported(retiming):
     path = _corner_path()

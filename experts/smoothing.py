@@ -14,9 +14,9 @@ Method:
     batched call. If the spline leaves the valid set, the knots are densified along the input
     polyline (each segment halved, up to `max_refinements` times), which pulls the spline onto the
     polyline; if that still fails, the polyline itself is used ("linear", stopping at each vertex).
- 3. Curvature warp (``curvature_warp``): the curve is re-parametrised so that bends get more of
-    the parameter range (see :func:`_warp_by_curvature`), which slows the motion through corners
-    and keeps the third differences of the 50 outputs small.
+ 3. Curvature warp (``curvature_warp``, min_jerk only): the curve is re-parametrised so that bends
+    get more of the parameter range (see :func:`_warp_by_curvature`), which slows the motion through
+    corners and keeps the third differences of the 50 outputs small.
  4. Retiming, picked by name (``SmoothingConfig.retiming``, :data:`RETIMERS`):
 
     - ``"toppra"`` (default, the reference's "consistent configuration-space velocity profile"):
@@ -33,6 +33,8 @@ Method:
       path speed: first step ≈ 2/49 of the mean step) is retimed with a speed cap below its peak
       so that it cruises between short ramps (the cruise rule of :func:`_toppra`). Should TOPP-RA
       fail on a curve, the minimum-jerk retiming is used and ``SmoothedPath.retiming`` says so.
+      The polyline fallback ("linear") stops at each vertex; each straight segment gets its
+      time-optimal profile in closed form (:func:`_retime_linear`).
     - ``"min_jerk"``: a minimum-jerk time scaling s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ along the (curvature
       warped) curve, zero velocity and acceleration at both ends. With q(t) = c(s(t / T)) the joint
       velocity scales as 1/T and the acceleration as 1/T², so the shortest duration T that keeps

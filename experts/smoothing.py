@@ -317,11 +317,14 @@ def _toppra_solve(path: _SplinePath, vmax: np.ndarray, amax: np.ndarray, gridpoi
     """toppra's rest-to-rest time-optimal parameterisation of `path` under |q̇| ≤ vmax, |q̈| ≤ amax
     (constraints on `gridpoints` + 1 path points, interpolation discretisation): the timed path
     (callable q(t), q̇(t) by order) or None when TOPP-RA finds none."""
-    import toppra
+    import logging
+
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
-    toppra.setup_logging("WARNING")
+    # quiet without toppra.setup_logging, which adds a handler on every call; a failed
+    # parameterisation is handled by the caller (min_jerk fallback), not reported by toppra
+    logging.getLogger("toppra").setLevel(logging.ERROR)
     velocity = constraint.JointVelocityConstraint(np.stack([-vmax, vmax], axis=1))
     accel = constraint.JointAccelerationConstraint(
         np.stack([-amax, amax], axis=1), discretization_scheme=constraint.DiscretizationType.Interpolation)

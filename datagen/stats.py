@@ -280,11 +280,16 @@ def plot_stats(path: str, out_png: str) -> None:
     bw = 0.8 / max(1, len(experts))
 
     def bars(ax, value, title, ylabel, err=None, hline=None):
+        shown = False
         for k, e in enumerate(experts):
             groups = [next((g for g in per_type.get(s, []) if g["expert"] == e), None) for s in types]
             vals = [np.nan if g is None or value(g) is None else value(g) for g in groups]
             errs = None if err is None else [0.0 if g is None or err(g) is None else err(g) for g in groups]
             ax.bar(x + k * bw, vals, bw, yerr=errs, capsize=3, label=e)
+            shown |= bool(np.isfinite(vals).any())
+        if not shown:
+            ax.text(0.5, 0.5, "not recorded\n(the dataset predates this column)", ha="center", va="center",
+                    transform=ax.transAxes, color="0.4")
         ax.set_xticks(x + bw * (len(experts) - 1) / 2, types)
         ax.set(title=title, ylabel=ylabel)
         if hline is not None:

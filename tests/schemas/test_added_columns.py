@@ -47,3 +47,18 @@ def test_rows_without_the_columns_get_defaults_and_rows_with_them_keep_values():
     assert t["duration_s"].to_pylist() == [None, 1.5]
     assert t["first_step_ratio"].to_pylist()[1] == np.float32(0.08)
     assert np.isnan(t["ee_path_length_m"].to_pylist()[0])  # the older metric columns stay NaN
+
+
+def test_stats_of_an_old_dataset_show_the_quality_as_not_recorded():
+    """`mpigen stats` on a dataset written before the quality columns: the quality block is None
+    ("-" in the table), everything else as before."""
+    from datagen.stats import dataset_stats, format_report
+
+    stats = dataset_stats(str(ART / "golden_v1_pre_volumes"))
+    total = next(g for g in stats["groups"] if g["scene_type"] == "all" and g["expert"] == "all")
+    assert total["accepted"] > 0 and total["ee_rotation_deg"]["mean"] is not None
+    q = total["quality"]
+    assert q["duration_s"]["mean"] is None and q["duration_s"]["n"] == 0
+    assert q["first_step_ratio"]["median"] is None and q["joint_step_cv"]["median"] is None
+    assert q["rotation_deg"]["mean"] == total["ee_rotation_deg"]["mean"]  # an older column: still there
+    assert "trajectory quality" in format_report(stats)

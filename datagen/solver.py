@@ -127,6 +127,8 @@ class _State:
                 "direction": o.direction, "accepted": bool(o.accepted), "error_codes": list(o.error_codes),
                 "plan_time_s": float(o.plan_time_s), "total_time_s": float(o.total_time_s),
                 "metrics": {k: float(v) for k, v in o.metrics.items()},
+                # the target the trajectory reached (symmetric grasps: T or T·Rz(π)); None: the requested one
+                "target_pose": None if o.target_pose is None else [float(v) for v in o.target_pose],
             })
             if o.accepted:
                 arrays[o.direction] = np.asarray(o.trajectory, dtype=np.float64)

@@ -200,7 +200,9 @@ def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids
                 if row["accepted"]:
                     row["traj"] = len(trajectories)
                     trajectories.append(trajs[d].astype(np.float32))
-                    target_poses.append(targets[k, DIRECTIONS.index(d)].astype(np.float32))
+                    reached = outcome.get("target_pose")  # symmetric grasps: the twin the expert reached
+                    target_poses.append((targets[k, DIRECTIONS.index(d)] if reached is None
+                                         else np.asarray(reached)).astype(np.float32))
                     goal_volumes.append(int(goal_vol[k, DIRECTIONS.index(d)]))
                     negative_volumes.append(np.asarray(neg_vol[k, DIRECTIONS.index(d)], bool))
                 rows.append(row)

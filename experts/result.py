@@ -62,6 +62,10 @@ class ExpertOutcome:
         total_time_s: wall time of the whole solve (IK, plan, smoothing, verification) [s].
         metrics: the index's metric columns (see :data:`experts.metrics.METRIC_KEYS`); NaN when there
             is no trajectory.
+        target_pose: (7,) float64 pose7 (xyz [m] + quaternion w, x, y, z) of the `right_gripper`
+            target the trajectory was judged against, i.e. the one it reached: with symmetric
+            grasps the nearer of T, T·Rz(π) (experts.grasp); None when there is no trajectory or
+            the expert did not say (datagen then stores the requested target).
     """
 
     direction: str
@@ -71,6 +75,7 @@ class ExpertOutcome:
     plan_time_s: float
     total_time_s: float
     metrics: dict[str, float] = field(default_factory=dict)
+    target_pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.direction not in DIRECTIONS:
@@ -89,6 +94,12 @@ class ExpertOutcome:
             traj.flags.writeable = False
             object.__setattr__(self, "trajectory", traj)
         object.__setattr__(self, "error_codes", sort_codes(self.error_codes))
+        if self.target_pose is not None:
+            tp = np.array(self.target_pose, dtype=np.float64)
+            if tp.shape != (7,) or not np.all(np.isfinite(tp)):
+                raise ValueError(f"target_pose must be 7 finite numbers (xyz + wxyz), got shape {tp.shape}")
+            tp.flags.writeable = False
+            object.__setattr__(self, "target_pose", tp)
 
     @classmethod
     def failure(
@@ -100,6 +111,7 @@ class ExpertOutcome:
         total_time_s: float = 0.0,
         trajectory: np.ndarray | None = None,
         metrics: dict[str, float] | None = None,
+        target_pose: np.ndarray | None = None,
     ) -> "ExpertOutcome":
         """A rejected outcome with `codes` (one code or several)."""
         from experts.metrics import empty_metrics
@@ -113,6 +125,7 @@ class ExpertOutcome:
             plan_time_s=float(plan_time_s),
             total_time_s=float(total_time_s),
             metrics=dict(metrics) if metrics is not None else empty_metrics(),
+            target_pose=target_pose,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -125,6 +138,7 @@ class ExpertOutcome:
             "plan_time_s": self.plan_time_s,
             "total_time_s": self.total_time_s,
             "metrics": {k: _jsonable(v) for k, v in self.metrics.items()},
+            "target_pose": None if self.target_pose is None else self.target_pose.tolist(),
         }
 
 

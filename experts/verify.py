@@ -18,7 +18,8 @@
 - ``miss_position`` (> 1 cm) and ``miss_orientation`` (> 15°): final `right_gripper` pose vs the
   requested target pose. When the goal has no pose, or is "any of several configurations"
   (``problem.target_from_configs``), the target is the FK of the goal configuration nearest to
-  the final configuration.
+  the final configuration. With ``symmetric_grasp=True`` a pose target T is judged against the
+  nearer of T and T·Rz(π) (experts.grasp: the parallel gripper's symmetry).
 - ``wrong_volume``: the final `right_gripper` origin outside the goal's support volume, or inside one
   of its negative volumes (skipped when the goal has no volume and no negative volumes).
 - ``high_jerk``: max |third difference| of the 50 waypoints > 0.15 rad (the reference's test).
@@ -76,16 +77,23 @@ def points_in_cuboid(points: np.ndarray, cuboid) -> np.ndarray:
     return np.all(np.abs(local) <= half, axis=1)
 
 
-def target_pose_for(problem, final_config: np.ndarray) -> np.ndarray:
+def target_pose_for(problem, final_config: np.ndarray, symmetric_grasp: bool = False) -> np.ndarray:
     """The requested `T_target_in_base` (4, 4): the goal's pose, else the FK of the nearest goal config.
 
     A problem with ``target_from_configs`` True (a goal of several configurations, any of them) is
     judged against the FK of the goal configuration nearest (max joint difference) to the final one.
+    With `symmetric_grasp`, a pose goal T gives the one of T, T·Rz(π) whose rotation is nearer to
+    the hand's at `final_config` (experts.grasp.nearer_twin): the target the trajectory reached.
     """
     goal = problem.goal
     pose = getattr(goal, "pose", None)
     if pose is not None and not getattr(problem, "target_from_configs", False):
-        return np.asarray(pose, dtype=np.float64)
+        pose = np.asarray(pose, dtype=np.float64)
+        if symmetric_grasp:
+            from experts.grasp import nearer_twin
+
+            return nearer_twin(pose, eef_pose(np.asarray(final_config, dtype=np.float64)[None])[0, :3, :3])
+        return pose
     configs = goal_configs_of(problem)
     if configs.shape[0] == 0:
         raise ValueError("the goal has neither a pose nor configurations")
@@ -177,6 +185,7 @@ def verify(
     spheres=None,
     self_screen=None,
     ensemble_factory=None,
+    symmetric_grasp: bool = False,
 ) -> tuple[str, ...]:
     """Every error code that applies to a trajectory for a problem (empty: accepted).
 
@@ -189,6 +198,8 @@ def verify(
         spheres: a prebuilt SphereChecker (only used when screening is enabled).
         self_screen: a prebuilt :func:`self_screen_checker` (only used when screening is enabled).
         ensemble_factory: called for the ensemble when `ensemble` is None and the meshes are needed.
+        symmetric_grasp: judge the final pose against the nearer of T, T·Rz(π) (see
+            :func:`target_pose_for`).
 
     Returns:
         Error codes sorted as :data:`experts.result.ERROR_CODES`.
@@ -208,7 +219,7 @@ def verify(
         )
     )
     final_pose = eef_pose(traj[-1:])[0]
-    target = target_pose_for(problem, traj[-1])
+    target = target_pose_for(problem, traj[-1], symmetric_grasp)
     pos_err, rot_err = pose_errors(final_pose, target)
     if pos_err > config.position_tolerance_m:
         codes.append(rc.MISS_POSITION)

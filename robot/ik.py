@@ -1,5 +1,7 @@
 """Inverse kinematics of the Panda's `right_gripper`: closed form with q7 as the redundancy
-parameter, every branch verified by FK, and collision-free IK over random q7 draws.
+parameter, every branch verified by FK, collision-free IK over random q7 draws, and the posture
+rule (:func:`posture_ik_many`, :func:`ranked_ik`): the collision-free solution nearest a reference
+configuration in a weighted joint metric over a dense, even q7 sweep (docs/scenes.md).
 
 The derivation (frames, and which joint angle comes from which geometric relation) is in
 :mod:`robot.ik_closed_form`; refinement of near-miss branches in :mod:`robot.ik_refine`.
@@ -23,12 +25,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot.constants import DOF, REAL_JOINT_LIMITS
+from robot.constants import DOF, NEUTRAL_CONFIG, REAL_JOINT_LIMITS
 from robot.ik_closed_form import BRANCHES, closed_form, within_limits, wrap_into_limits
 from robot.ik_refine import newton_refine, pose_error
 
 __all__ = [
     "BRANCHES",
+    "POSTURE_Q7_SAMPLES",
+    "POSTURE_WEIGHTS",
     "POSITION_TOLERANCE",
     "ROTATION_TOLERANCE",
     "check_poses",
@@ -38,6 +42,10 @@ __all__ = [
     "ik",
     "ik_batch",
     "pose_error",
+    "posture_distance",
+    "posture_ik_many",
+    "q7_sweep",
+    "ranked_ik",
 ]
 
 #: A solution's FK must match the pose within these [m], [rad].
@@ -47,6 +55,13 @@ ROTATION_TOLERANCE = 1e-5
 _REFINE_POSITION = 1e-2
 _REFINE_ROTATION = 1e-1
 _DUPLICATE_TOL = 1e-9
+#: Weights of the posture metric d(q, q_ref)² = Σ_j w_j (q_j − q_ref,j)²: the shoulder and elbow
+#: joints (which move the whole arm) count fully, the wrist less, joint 7 (which only turns the
+#: hand about its approach axis) least.
+POSTURE_WEIGHTS = np.array([1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.25])
+POSTURE_WEIGHTS.flags.writeable = False
+#: Evenly spaced q7 values of the posture rule's sweep (≈ 5.5° apart over joint 7's range).
+POSTURE_Q7_SAMPLES = 64
 
 
 def check_poses(poses: np.ndarray, name: str = "pose") -> np.ndarray:
@@ -349,3 +364,116 @@ def collision_free_ik_solutions(
             kept = np.vstack([kept, cand[0]])
             cand = cand[1:][np.abs(cand[1:] - cand[0]).max(-1) >= min_distance]
     return kept
+
+
+# ---- the posture rule ------------------------------------------------------------------------------
+def posture_distance(q: np.ndarray, reference: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Weighted joint distance sqrt(Σ_j w_j (q_j − ref_j)²) [rad] of configurations (..., 7) to a
+    reference (7,) or (..., 7); weights (7,) default :data:`POSTURE_WEIGHTS`."""
+    w = POSTURE_WEIGHTS if weights is None else np.asarray(weights, dtype=np.float64)
+    d = np.asarray(q, dtype=np.float64) - np.asarray(reference, dtype=np.float64)
+    return np.sqrt(np.sum(w * d * d, axis=-1))
+
+
+def q7_sweep(samples: int = POSTURE_Q7_SAMPLES, extra: np.ndarray | float | None = None) -> np.ndarray:
+    """`samples` evenly spaced q7 values [rad] strictly inside joint 7's real limits (1e-6 rad in),
+    followed by `extra` (clipped to the same range), shape (samples + len(extra),)."""
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 2:
+        raise ValueError(f"samples must be an integer >= 2, got {samples!r}")
+    lo, hi = REAL_JOINT_LIMITS[6]
+    eps = 1e-6
+    q7 = np.linspace(lo + eps, hi - eps, int(samples))
+    if extra is not None:
+        q7 = np.concatenate([q7, np.clip(np.atleast_1d(np.asarray(extra, dtype=np.float64)), lo + eps, hi - eps)])
+    return q7
+
+
+def ranked_ik(
+    poses: np.ndarray,
+    reference: np.ndarray,
+    q7_samples: int = POSTURE_Q7_SAMPLES,
+    weights: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every verified IK solution of one or more poses over the q7 sweep, nearest `reference` first.
+
+    The sweep is :func:`q7_sweep` (`q7_samples`) plus the reference's own q7; solutions of all the
+    poses (e.g. a grasp and its symmetric twin) are pooled and sorted (stably) by
+    :func:`posture_distance` to `reference`.
+
+    Args:
+        poses: T_gripper_in_base, (4, 4) or (P, 4, 4).
+        reference: (7,) [rad], e.g. the start configuration or NEUTRAL_CONFIG.
+        q7_samples: evenly spaced q7 values, ≥ 2.
+        weights: (7,) posture weights (default :data:`POSTURE_WEIGHTS`).
+
+    Returns:
+        solutions (M, 7) [rad] sorted by distance and the index (M,) of the pose each one reaches.
+    """
+    poses = check_poses(poses, "poses")
+    reference = np.asarray(reference, dtype=np.float64).reshape(DOF)
+    q7 = q7_sweep(q7_samples, reference[6])
+    sols, valid = ik_batch(poses, np.broadcast_to(q7, (poses.shape[0], q7.size)))
+    which = np.broadcast_to(np.arange(poses.shape[0])[:, None, None], valid.shape)[valid]
+    cand = sols[valid]
+    order = np.argsort(posture_distance(cand, reference, weights), kind="stable")
+    return cand[order], which[order]
+
+
+def posture_ik_many(
+    obstacles,
+    poses: np.ndarray,
+    reference: np.ndarray | None = None,
+    checker=None,
+    q7_samples: int = POSTURE_Q7_SAMPLES,
+    weights: np.ndarray | None = None,
+    chunk: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The posture rule: per pose, the collision-free IK solution nearest `reference`.
+
+    Every branch of the closed-form IK over a dense, even q7 sweep (:func:`q7_sweep`, plus the
+    reference's own q7) is ranked by the weighted joint distance :func:`posture_distance` to the
+    reference; the candidates are collision-checked in that order, `chunk` per pose and round,
+    and each pose gets its first free one. No randomness: the answer is a function of the pose,
+    the reference and the checker.
+
+    Args:
+        obstacles: the scene (robot.primitives.Obstacles); used only when `checker` is None.
+        poses: T_gripper_in_base, (P, 4, 4) or (4, 4).
+        reference: (7,) or (P, 7) [rad] nominal posture (default NEUTRAL_CONFIG).
+        checker: object with `in_collision(q (B, 7)) -> bool (B,)`; default CollisionEnsemble.
+        q7_samples: evenly spaced q7 values of the sweep, ≥ 2.
+        weights: (7,) posture weights (default :data:`POSTURE_WEIGHTS`).
+        chunk: candidates checked per pose and round, ≥ 1.
+
+    Returns:
+        configs (P, 7) [rad] (NaN where none is free) and found (P,) bool.
+    """
+    poses = check_poses(poses, "poses")
+    _check_search_args(np.random.default_rng(0), chunk=chunk)
+    if checker is None:
+        checker = _default_checker(obstacles)
+    p = poses.shape[0]
+    ref = np.broadcast_to(np.asarray(NEUTRAL_CONFIG if reference is None else reference, dtype=np.float64), (p, DOF))
+    q7 = np.concatenate([np.broadcast_to(q7_sweep(q7_samples), (p, int(q7_samples))),
+                         np.clip(ref[:, 6:7], *(REAL_JOINT_LIMITS[6] + [1e-6, -1e-6]))], axis=1)
+    sols, valid = ik_batch(poses, q7)
+    sols = sols.reshape(p, -1, DOF)
+    valid = valid.reshape(p, -1)
+    dist = np.where(valid, posture_distance(np.nan_to_num(sols), ref[:, None], weights), np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")
+    sols = np.take_along_axis(sols, order[..., None], axis=1)
+    ranked = np.isfinite(np.take_along_axis(dist, order, axis=1))
+    configs = np.full((p, DOF), np.nan)
+    found = np.zeros(p, dtype=bool)
+    for r in range(0, sols.shape[1], chunk):
+        todo = np.flatnonzero(~found & ranked[:, r])
+        if todo.size == 0:
+            break
+        block, ok = sols[todo, r:r + chunk], ranked[todo, r:r + chunk]
+        free = np.zeros_like(ok)
+        free[ok] = ~_collision_mask(checker, block[ok])
+        hit = free.any(axis=1)
+        first = np.argmax(free, axis=1)
+        configs[todo[hit]] = block[hit, first[hit]]
+        found[todo[hit]] = True
+    return configs, found

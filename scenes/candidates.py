@@ -1,6 +1,13 @@
 """Start/target candidates: task-oriented target poses per scene type and neutral configurations,
-each with a collision-free configuration (robot.ik.collision_free_ik_many) and a collision-free
-floating gripper at its pose.
+each with a collision-free configuration and a collision-free floating gripper at its pose.
+
+Posture rule (``CandidateConfig.ik_rule = "posture"``, the default; docs/scenes.md): a task
+candidate's configuration is the collision-free IK solution of its pose nearest NEUTRAL_CONFIG in
+the weighted joint metric of robot.ik.posture_distance, over an even sweep of q7
+(robot.ik.posture_ik_many). Every start and goal of a scene therefore sits on the neutral posture's
+IK branch where that branch is free, so a start and a goal with nearby poses have nearby
+configurations. ("random": the first free solution over random q7 draws in random branch order,
+the behaviour before; start and goal then usually sit on different branches.)
 
 Target orientations (``right_gripper`` frame; its z axis is the approach direction):
 - tabletop: rpy with roll U(3π/4, 5π/4), pitch U(±π/8), yaw U(±π/2) (a grasp from above) at a
@@ -210,7 +217,8 @@ def task_candidates(
     """Up to n task-oriented candidates in `region` (None: any region of the scene).
 
     Each round draws ``config.batch`` poses, keeps those where the floating gripper is free, solves
-    collision-free IK for them at once and keeps the ensemble-verified solutions; at most
+    collision-free IK for them at once (by ``config.ik_rule``: the posture rule nearest
+    NEUTRAL_CONFIG by default) and keeps the ensemble-verified solutions; at most
     ``config.max_rounds`` rounds. Every candidate's position lies in its region's box, so inside its
     support volume.
     """
@@ -231,9 +239,12 @@ def task_candidates(
         poses, which = poses[keep], which[keep]
         if len(poses) == 0:
             continue
-        configs, found = collision_free_ik_many(
-            scene.obstacles, poses, rng, retries=cfg.ik_retries, checker=checks.fast
-        )
+        if cfg.ik_rule == "posture":
+            poses, configs, found = _posture_configs(poses, checks, cfg)
+        else:
+            configs, found = collision_free_ik_many(
+                scene.obstacles, poses, rng, retries=cfg.ik_retries, checker=checks.fast
+            )
         poses, which, configs = poses[found], which[found], configs[found]
         ok = checks.verified(configs)
         for pose, r, q in zip(poses[ok], which[ok], configs[ok]):
@@ -254,6 +265,46 @@ def task_candidates(
                     )
                 )
     return out
+
+
+#: Rz(π) in the gripper frame: T·_FLIP is T's symmetric twin (experts.grasp holds the experts' copy;
+#: scenes/ imports nothing from experts/).
+_FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def _posture_configs(poses: np.ndarray, checks: CandidateChecks, cfg: CandidateConfig):
+    """The posture rule for poses (P, 4, 4): (poses, configs (P, 7), found (P,)).
+
+    With ``cfg.symmetric_grasp`` each pose is first replaced by its twin (T or T·Rz(π)) nearer in
+    rotation to the neutral hand (FK(NEUTRAL_CONFIG)), a smooth choice, so nearby targets pick the
+    same twin; when that twin has no free solution (or its floating gripper collides), the other
+    one is tried.
+    """
+    from robot.ik import posture_ik_many
+    from robot.transforms import rotation_angle
+
+    def solve(t):
+        return posture_ik_many(None, t, NEUTRAL_CONFIG, checker=checks.fast, q7_samples=cfg.ik_q7_samples)
+
+    if not cfg.symmetric_grasp:
+        configs, found = solve(poses)
+        return poses, configs, found
+    flipped = poses @ _FLIP
+    r_neutral = eef_pose(NEUTRAL_CONFIG[None])[0, :3, :3]
+    use_flip = rotation_angle(r_neutral, flipped[:, :3, :3]) < rotation_angle(r_neutral, poses[:, :3, :3])
+    use_flip &= checks.gripper_free(flipped)
+    first = np.where(use_flip[:, None, None], flipped, poses)
+    configs, found = solve(first)
+    miss = np.flatnonzero(~found)
+    if miss.size:
+        other = np.where(use_flip[miss, None, None], poses[miss], flipped[miss])
+        other_ok = use_flip[miss] | checks.gripper_free(other)
+        c2, f2 = solve(other)
+        f2 &= other_ok
+        first[miss[f2]] = other[f2]
+        configs[miss[f2]] = c2[f2]
+        found[miss[f2]] = True
+    return first, configs, found
 
 
 def neutral_candidates(

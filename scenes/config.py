@@ -394,6 +394,10 @@ class DresserConfig(SceneConfig):
             raise SceneConfigError("DresserConfig.drawer_depth_fraction must be > 0")
 
 
+#: How a task candidate's IK solution is chosen (CandidateConfig.ik_rule).
+IK_RULES = ("posture", "random")
+
+
 @dataclass(frozen=True)
 class CandidateConfig:
     """How start/target candidates are drawn (all scene types).
@@ -403,7 +407,18 @@ class CandidateConfig:
     """
 
     neutral_noise: Range = (-0.25, 0.25)
-    #: q7 draws per target pose in collision-free IK.
+    #: Which IK solution a task candidate gets: "posture" (the collision-free solution nearest
+    #: NEUTRAL_CONFIG in robot.ik.POSTURE_WEIGHTS' metric over an even q7 sweep of `ik_q7_samples`
+    #: values; docs/scenes.md) or "random" (the first free one over random q7 draws and a random
+    #: branch order, at most `ik_retries` draws: the behaviour before issue 14).
+    ik_rule: str = "posture"
+    #: q7 values of the posture rule's sweep.
+    ik_q7_samples: int = 64
+    #: Posture rule: a sampled target T and its twin T·Rz(π) about the approach axis are the same
+    #: parallel-gripper grasp (experts.grasp); the candidate takes the twin whose free IK solution
+    #: is nearer NEUTRAL_CONFIG (so the hand needs less yaw from the neutral posture).
+    symmetric_grasp: bool = True
+    #: q7 draws per target pose in collision-free IK ("random" rule).
     ik_retries: int = 1000
     #: Target poses (or neutral configs) drawn per round, and the most rounds per candidate set.
     batch: int = 16
@@ -417,6 +432,11 @@ class CandidateConfig:
         )
         for name in ("ik_retries", "batch", "max_rounds"):
             object.__setattr__(self, name, _check_int("CandidateConfig", name, getattr(self, name), lo=1))
+        object.__setattr__(self, "ik_q7_samples", _check_int("CandidateConfig", "ik_q7_samples", self.ik_q7_samples, lo=2))
+        if self.ik_rule not in IK_RULES:
+            raise SceneConfigError(f"CandidateConfig.ik_rule must be one of {', '.join(IK_RULES)}, got {self.ik_rule!r}")
+        if not isinstance(self.symmetric_grasp, bool):
+            raise SceneConfigError(f"CandidateConfig.symmetric_grasp must be a bool, got {self.symmetric_grasp!r}")
         if not isinstance(self.verify_with_ensemble, bool):
             raise SceneConfigError(f"CandidateConfig.verify_with_ensemble must be a bool, got {self.verify_with_ensemble!r}")
 

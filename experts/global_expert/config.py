@@ -35,7 +35,8 @@ class GlobalExpertConfig:
             is invalid or its max jerk exceeds the verification threshold; the best one is kept.
         ik_goals: goal configurations to plan to when the goal is given as a pose.
         ik_retries: IK solutions checked (nearest to the start first) for the goals of a pose goal.
-        ik_q7_samples: evenly spaced q7 values whose IK branches are the candidates for those goals.
+        ik_q7_samples: evenly spaced q7 values whose IK branches are the candidates for those goals
+            (the posture rule: ranked by robot.ik.posture_distance to the start).
         near_goals: for a goal given as a pose with a configuration (our scenes' candidates), this
             many extra IK solutions of the pose nearest to the start join the goal set (0: plan to
             the given configuration only). Configuration goals of `mpigen plan` files stay exact.
@@ -61,7 +62,15 @@ class GlobalExpertConfig:
             checks without a solution (0: retreat first).
         bridge_backward: solve_pair: when the forward plan ends at another IK solution of the goal pose
             than the backward start, join the two by a straight joint-space segment when it is free
-            and reuse the plan reversed (else the backward direction is planned on its own).
+            and short (`bridge_max_joint_rad`, `bridge_max_rotation_deg`) and reuse the plan
+            reversed (else the backward direction is planned on its own).
+        bridge_max_joint_rad: longest bridge: max |Δq_j| over the joints [rad].
+        bridge_max_rotation_deg: longest bridge: hand rotation travelled along it (FK at the
+            planner's resolution) [deg]; a bridge between two IK solutions of one pose can spin the
+            hand in place.
+        symmetric_grasp: a target T and T·Rz(π) about the approach axis are the same grasp
+            (experts.grasp): the goal set holds IK solutions of both, verification judges the
+            final pose against the nearer, and the outcome's target_pose is the one reached.
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
@@ -81,7 +90,7 @@ class GlobalExpertConfig:
     smoothing_attempts: int = 3
     ik_goals: int = 4
     ik_retries: int = 200
-    ik_q7_samples: int = 24
+    ik_q7_samples: int = 64
     near_goals: int = 2
     retreat: bool = True
     retreat_after_s: float = 0.4
@@ -94,13 +103,16 @@ class GlobalExpertConfig:
     convergence_patience_iterations: int = 500
     retreat_after_iterations: int = 2000
     bridge_backward: bool = True
+    bridge_max_joint_rad: float = 0.5
+    bridge_max_rotation_deg: float = 20.0
+    symmetric_grasp: bool = True
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
 
     def __post_init__(self) -> None:
         for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad",
-                     "retreat_clearance_m", "retreat_distance_m"):
+                     "retreat_clearance_m", "retreat_distance_m", "bridge_max_joint_rad", "bridge_max_rotation_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")
@@ -122,6 +134,9 @@ class GlobalExpertConfig:
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
+        for name in ("bridge_backward", "symmetric_grasp", "retreat"):
+            if not isinstance(getattr(self, name), bool):
+                raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.termination not in ("iterations", "time"):
             raise ExpertConfigError(f"GlobalExpertConfig.termination must be one of iterations, time, got {self.termination!r}")
         for name in ("max_iterations", "convergence_patience_iterations", "min_iterations", "retreat_after_iterations"):

@@ -12,9 +12,16 @@ directions from that plan: the forward path and the reversed path are shortcut (
 smoothed separately and each is verified against its own problem, as the reference does. When the plan
 ends at a near goal (another IK solution of the goal pose, nearest the start) instead of the pair's
 goal configuration (the backward start), a free straight joint-space segment from the backward start
-to that end is prepended to the reversed path (``bridge_backward``); only when that segment is not
-free, or the reversed path fails smoothing/verification, is the backward direction planned on its
-own. (Keeping only bridgeable near goals before planning was measured worse: dresser 97.5 -> 90 %
+to that end is prepended to the reversed path (``bridge_backward``) when it is short (at most
+``bridge_max_joint_rad`` on any joint and ``bridge_max_rotation_deg`` of hand rotation: a straight
+joint segment between two IK solutions of one pose can spin the hand in place); only when that
+segment is not free or too long, or the reversed path fails smoothing/verification, is the
+backward direction planned on its own.
+
+Posture rule and symmetric grasps: pose goals get the collision-free IK solutions nearest the start
+in the weighted joint metric of :func:`robot.ik.posture_distance` over an even q7 sweep, of the
+target and (``symmetric_grasp``) of its twin T·Rz(π) (experts.grasp); verification judges the final
+pose against the nearer twin, and the outcome's ``target_pose`` is that twin. (Keeping only bridgeable near goals before planning was measured worse: dresser 97.5 -> 90 %
 success, EE paths 68 -> 106 cm on tabletop.) A start or
 goal with sphere clearance below ``retreat_first_clearance_m`` goes to the retreat fallback at once.
 
@@ -40,9 +47,11 @@ from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
+from experts.grasp import twins
 from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
-from robot.constants import REAL_JOINT_LIMITS
-from robot.ik import ik_batch
+from robot.ik import ranked_ik
+from robot.kinematics import eef_pose
+from robot.transforms import matrix_to_pose7, rotation_angle
 
 
 @dataclass
@@ -135,29 +144,24 @@ class GlobalExpert:
                  exclude: np.ndarray | None = None) -> np.ndarray:
         """Up to `count` collision-free IK solutions (K, 7) of a `right_gripper` pose, nearest to `start`.
 
-        Every branch of the closed-form IK over `ik_q7_samples` evenly spaced q7 values (plus the
-        start's own q7) is sorted by joint-space distance (L2, the planner's metric) to `start` and
-        checked in that order (sphere checker, then the mesh ensemble); solutions closer than 0.2 rad
-        (max joint difference) to one already kept or to an `exclude` row are skipped. Picking the
-        branch nearest the start instead of a random one roughly halves the joint distance the
-        planner must cover (random IK branches put start and goal 5-17 rad apart).
+        The posture rule (docs/experts.md): every branch of the closed-form IK over `ik_q7_samples`
+        evenly spaced q7 values (plus the start's own q7), of the pose and, with `symmetric_grasp`,
+        of its twin T·Rz(π), is ranked by :func:`robot.ik.posture_distance` to `start` and checked
+        in that order (sphere checker, then the mesh ensemble), at most `ik_retries` of them;
+        solutions closer than 0.2 rad (max joint difference) to one already kept or to an `exclude`
+        row are skipped. Deterministic: no random draws.
         """
         c = self.config
         if count <= 0:
             return np.zeros((0, 7))
-        lo, hi = REAL_JOINT_LIMITS[6]
-        eps = 1e-6
-        q7 = np.concatenate([np.linspace(lo + eps, hi - eps, c.ik_q7_samples), [np.clip(start[6], lo + eps, hi - eps)]])
-        sols, valid = ik_batch(np.asarray(pose, dtype=np.float64)[None], q7[None])
-        cand = sols[valid]
+        cand, _ = ranked_ik(twins(pose, c.symmetric_grasp), start, q7_samples=c.ik_q7_samples)
         found: list[np.ndarray] = []
         if cand.shape[0] == 0:
             return np.zeros((0, 7))
-        cand = cand[np.argsort(np.linalg.norm(cand - start, axis=1), kind="stable")]
         others = [] if exclude is None else list(np.asarray(exclude).reshape(-1, 7))
         chunk = 16
         for i in range(0, min(cand.shape[0], c.ik_retries), chunk):
-            block = cand[i:i + chunk]
+            block = cand[i:min(i + chunk, c.ik_retries)]
             block = block[scene.strictly_valid(block)]
             for q in block:
                 if all(np.abs(q - f).max() > 0.2 for f in found + others):
@@ -186,8 +190,17 @@ class GlobalExpert:
         return np.vstack([configs, extra]) if extra.shape[0] else configs
 
     def _bridge_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
-        """The straight joint-space segment a→b is free (limits + planning checker, planner resolution)."""
-        return bool(np.all(scene.is_valid(segment_configs(a, b, self.config.collision_resolution_rad))))
+        """The straight joint-space segment a→b is short and free: max |Δq_j| ≤ `bridge_max_joint_rad`,
+        hand rotation along it (FK at the planner's resolution) ≤ `bridge_max_rotation_deg`, and
+        every configuration valid (limits + planning checker)."""
+        c = self.config
+        if np.abs(b - a).max() > c.bridge_max_joint_rad:
+            return False
+        seg = segment_configs(a, b, c.collision_resolution_rad)
+        rot = eef_pose(np.vstack([a[None], seg]))[:, :3, :3]
+        if np.degrees(rotation_angle(rot[:-1], rot[1:]).sum()) > c.bridge_max_rotation_deg:
+            return False
+        return bool(np.all(scene.is_valid(seg)))
 
     def _seed(self, rng: np.random.Generator) -> int:
         return int(rng.integers(1, 2**31 - 1))
@@ -225,13 +238,16 @@ class GlobalExpert:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
         codes = verify(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
-                       self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble)
-        metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+                       self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble,
+                       symmetric_grasp=c.symmetric_grasp)
+        reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
+        metrics = trajectory_metrics(traj, reached)
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
         if codes:
             return fail(codes, traj, metrics)
-        return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics)
+        return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics,
+                             target_pose=matrix_to_pose7(reached))
 
     def _shortcut_and_smooth(self, raw_path, scene: _Scene, rng, deadline):
         """Shortcut (randomised) and smooth; retried with fresh shortcuts while the jerk is too high.
@@ -394,7 +410,7 @@ class GlobalExpert:
         reuse = np.abs(reverse[0] - b_start).max() <= 1e-6
         if not reuse and self.config.bridge_backward:
             # the plan ended at a near-start IK solution of the goal pose: join the backward start to
-            # it by a straight joint-space segment when that is free (checked at the planner's resolution)
+            # it by a straight joint-space segment when that is short and free (planner's resolution)
             if self._bridge_free(b_start, reverse[0], scene):
                 reverse = np.vstack([b_start[None], reverse])
                 reuse = True

@@ -100,6 +100,12 @@ class SE3PlannerConfig:
             )
 
 
+#: FabricConfig.energy_metric values.
+ENERGY_METRICS = ("pulled_back", "euclidean")
+#: HybridExpertConfig.posture_target values.
+POSTURE_TARGETS = ("start", "nominal", "none")
+
+
 @dataclass(frozen=True)
 class FabricConfig:
     """Geometric fabric controller (see docs/derivations.md for the equations).
@@ -140,11 +146,21 @@ class FabricConfig:
         settle_rotation_tol: ... and the rotation error below this [rad].
         settle_speed_tol: ... and max |q̇_j| below this [rad/s].
         collision_abort: stop the rollout when a sphere penetrates an obstacle deeper than this [m].
-        posture_gain: gain of the joint-space attractor toward the goal configuration [rad/s²]
-            (0 switches it off; used only when a goal configuration is given).
-        posture_metric: its metric (the identity times this).
+        posture_gain: gain of the posture leaf, a joint-space attractor toward a posture
+            configuration (the start or the nominal posture, HybridExpertConfig.posture_target)
+            [rad/s²]; its weight is constant over the rollout (0 switches it off; used only when a
+            posture configuration is given).
+        posture_metric: its metric (the identity times this; only when not `posture_nullspace`).
         posture_sharpness: α of its soft normalisation [1/rad].
-        posture_ramp_power: its weight is (progress along the waypoints)^power, 1 while settling.
+        posture_nullspace: True: the posture acceleration is projected onto the null space of the
+            hand points' Jacobian (N = I − Jᵀ(JJᵀ + λI)⁻¹J, λ = `posture_damping`²) and added
+            directly, so it moves only the arm's redundancy (elbow), never the hand; False: a plain
+            attractor leaf pulled back through the metric (a conservative potential).
+        posture_damping: λ of the damped projector [m].
+        energy_metric: the metric of the energy the geometry is energised with: "pulled_back"
+            (½ q̇ᵀ M q̇, the same M the forcing goes through, with the ½ q̇ᵀ Ṁ q̇ term; the fabric's
+            convergence guarantee holds, docs/derivations.md §6) or "euclidean" (½ ‖q̇‖², the
+            behaviour before issue 14).
         settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
         max_duration_s: cap on the simulated time of one rollout [s] (the reference's per-waypoint
@@ -189,10 +205,12 @@ class FabricConfig:
     settle_rotation_tol: float = 0.087
     settle_speed_tol: float = 0.5
     collision_abort: float = 0.02
-    posture_gain: float = 40.0
+    posture_gain: float = 10.0
     posture_metric: float = 0.2
     posture_sharpness: float = 2.0
-    posture_ramp_power: float = 2.0
+    posture_nullspace: bool = True
+    posture_damping: float = 0.01
+    energy_metric: str = "pulled_back"
     settle_stall_s: float = 0.25
     max_duration_s: float = 8.0
     self_barrier_gain: float = 10.0
@@ -250,8 +268,14 @@ class FabricConfig:
             posture_gain=self.posture_gain,
             posture_metric=self.posture_metric,
             posture_sharpness=self.posture_sharpness,
-            posture_ramp_power=self.posture_ramp_power,
+            posture_damping=self.posture_damping,
         )
+        if not isinstance(self.posture_nullspace, bool):
+            raise ExpertConfigError(f"FabricConfig.posture_nullspace must be a bool, got {self.posture_nullspace!r}")
+        if self.energy_metric not in ENERGY_METRICS:
+            raise ExpertConfigError(
+                f"FabricConfig.energy_metric must be one of {', '.join(ENERGY_METRICS)}, got {self.energy_metric!r}"
+            )
         if self.dt > 0.05:
             raise ExpertConfigError(f"FabricConfig.dt must be <= 0.05 s for explicit integration, got {self.dt!r}")
 
@@ -282,8 +306,14 @@ class HybridExpertConfig:
             smooth again with twice the knots, up to this many times.
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
             reversed instead of planning again (the SE(3) problem is symmetric).
-        posture_to_goal_config: give the fabric the goal candidate's configuration for its posture
-            leaf (see FabricController.rollout); False follows the hand waypoints only.
+        posture_target: the configuration of the fabric's posture leaf: "start" (the problem's
+            start configuration: the rollout keeps the start's redundancy branch), "nominal"
+            (NEUTRAL_CONFIG) or "none" (no posture leaf). Never the goal candidate's configuration
+            (an IK branch the hand attractor need not agree with).
+        symmetric_grasp: a target T and T·Rz(π) about the approach axis are the same grasp
+            (experts.grasp): the SE(3) plan goes to the twin nearer the start's hand rotation,
+            verification judges the final pose against the nearer twin, and the outcome's
+            target_pose is the one reached.
         gripper_retreat_m: the last SE(3) attempt (without margin) plans between the start and goal
             poses backed out along the gripper's approach axis by up to this much [m] (until 3 cm
             clearance; each retreat pose collision-free), joined by the straight retreat segments
@@ -306,7 +336,8 @@ class HybridExpertConfig:
     smoothing_points: int = 12
     smoothing_refinements: int = 2
     reuse_plan_backward: bool = True
-    posture_to_goal_config: bool = True
+    posture_target: str = "start"
+    symmetric_grasp: bool = True
     fallback_rollouts: int = 3
     gripper_retreat_m: float = 0.15
     gripper_retreat_always: bool = True
@@ -336,6 +367,13 @@ class HybridExpertConfig:
             raise ExpertConfigError(
                 f"HybridExpertConfig.planner_margin_budget_share must be in (0, 1], got {self.planner_margin_budget_share!r}"
             )
+        if self.posture_target not in POSTURE_TARGETS:
+            raise ExpertConfigError(
+                f"HybridExpertConfig.posture_target must be one of {', '.join(POSTURE_TARGETS)}, got {self.posture_target!r}"
+            )
+        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always"):
+            if not isinstance(getattr(self, name), bool):
+                raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 3):
             raise ExpertConfigError(f"HybridExpertConfig.fallback_rollouts must be 0..3, got {self.fallback_rollouts!r}")
         if not (isinstance(self.smoothing_refinements, int) and self.smoothing_refinements >= 0):

@@ -16,8 +16,15 @@ Stages (timings per stage are returned by :meth:`HybridExpert.solve_pair_with_ti
 4. **verify**: :func:`experts.verify.verify` (mesh ensemble, self collision, limits, the final pose
    against the *requested* target within 1 cm / 15°, volumes, jerk).
 
+Posture and symmetric grasps: the fabric's posture leaf pulls (in the hand Jacobian's null space,
+with a constant weight) toward the start configuration (`posture_target`), never toward the goal
+candidate's IK branch. With `symmetric_grasp` the SE(3) plan goes to the twin of the target (T or
+T·Rz(π), experts.grasp) nearer the start's hand rotation; verification judges the final pose
+against the nearer twin and the outcome's `target_pose` is the one reached.
+
 `solve_pair` plans once and uses the SE(3) path forward and reversed (the floating-gripper problem is
-symmetric); each direction has its own rollout, smoothing and verification. As in the Global expert,
+symmetric; when forward went to the flipped twin, the reversed path is flipped as well, so it starts
+at the backward start's own hand pose); each direction has its own rollout, smoothing and verification. As in the Global expert,
 `plan_time_s` is the planner's wall time (the same for both outcomes of a pair) and `total_time_s` is
 each outcome's share: half of the shared work (scene setup, planning) plus its own stages.
 
@@ -42,8 +49,12 @@ from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
+from experts.grasp import flip
 from experts.verify import target_pose_for, verify, within_limits
+from robot.constants import NEUTRAL_CONFIG
+from robot.ik import posture_distance, ranked_ik
 from robot.kinematics import eef_pose
+from robot.transforms import matrix_to_pose7
 
 __all__ = ["FabricConfig", "HybridExpert", "HybridExpertConfig", "SE3PlannerConfig", "StageTimings"]
 
@@ -179,7 +190,7 @@ class HybridExpert:
         q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
         box = Cuboid(center=np.array([2.0, 2.0, 2.0]), dims=np.array([0.1, 0.1, 0.1]))
         scene = _Scene(Obstacles.from_primitives([box]), self.config)
-        scene.fabric.rollout(q0, eef_pose(q0)[None], goal_config=q0)
+        scene.fabric.rollout(q0, eef_pose(q0)[None], posture_config=q0)
         scene.is_valid(q0[None])
         scene.gripper_exact.gripper_collision(eef_pose(q0)[None])
         self._warm = True
@@ -230,17 +241,34 @@ class HybridExpert:
         elapsed = time.perf_counter() - t0
         return waypoints, elapsed, waypoints is None and time.perf_counter() >= deadline
 
-    def _variants(self, problem, waypoints):
-        """(waypoints, posture config) of the rollouts tried in order (see `fallback_rollouts`):
-        the planned poses with the posture leaf, without it, then the target pose alone with and
-        without it (without a goal configuration only the two posture-free ones)."""
-        goal_config = getattr(problem.goal, "config", None) if self.config.posture_to_goal_config else None
+    def _variants(self, problem, waypoints, goal_pose):
+        """(waypoints, posture config, null-space posture) of the rollouts tried in order (see
+        `fallback_rollouts`): the planned poses with the posture leaf toward `posture_target` (in the
+        hand Jacobian's null space), then the planned poses and the target pose alone with a plain,
+        constant-weight posture attractor toward the goal's own configuration (when it reaches the
+        pose planned to: its minimum is the hand attractor's, a conservative potential), then the
+        target pose alone without posture."""
         target = waypoints[-1:]
-        if goal_config is None:
-            variants = [(waypoints, None), (target, None)]
+        posture = self._posture_config(problem)
+        goal_config = getattr(problem.goal, "config", None)
+        if goal_config is not None and not np.allclose(eef_pose(np.asarray(goal_config)[None])[0], goal_pose, atol=1e-6):
+            goal_config = None  # it reaches the other twin
+        variants = [(waypoints, posture, True)]
+        if goal_config is not None:
+            variants += [(waypoints, goal_config, False), (target, goal_config, False)]
         else:
-            variants = [(waypoints, goal_config), (waypoints, None), (target, goal_config), (target, None)]
+            variants += [(waypoints, None, True)]
+        variants += [(target, None, True)]
         return variants[: 1 + self.config.fallback_rollouts]
+
+    def _posture_config(self, problem) -> np.ndarray | None:
+        """The posture leaf's configuration (7,) by `posture_target`, or None."""
+        which = self.config.posture_target
+        if which == "start":
+            return np.asarray(problem.start_config, dtype=np.float64)
+        if which == "nominal":
+            return np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
+        return None
 
     def _retreat_poses(self, scene: _Scene, pose: np.ndarray, step: float = 0.01) -> np.ndarray:
         """Poses (K, 4, 4), K ≥ 1, backing the gripper out along −z of `right_gripper` from `pose`:
@@ -276,21 +304,24 @@ class HybridExpert:
         """
         t0 = time.perf_counter()
         first = None
-        for waypoints_i, goal_config in self._variants(problem, waypoints):
-            out = self._follow_once(direction, problem, scene, waypoints_i, goal_config, plan_s, timings, deadline)
+        for waypoints_i, posture, nullspace in self._variants(problem, waypoints, waypoints[-1]):
+            out = self._follow_once(direction, problem, scene, waypoints_i, posture, plan_s, timings, deadline,
+                                    nullspace)
             if out.accepted or rc.TIMEOUT in out.error_codes:
                 first = out if out.accepted or first is None else first
                 break
             first = first or out
         total = shared_s + time.perf_counter() - t0
         if first.accepted:
-            return ExpertOutcome(direction, True, (), first.trajectory, plan_s, total, first.metrics)
+            return ExpertOutcome(direction, True, (), first.trajectory, plan_s, total, first.metrics,
+                                 target_pose=first.target_pose)
         return ExpertOutcome.failure(
             direction, first.error_codes, plan_time_s=plan_s, total_time_s=total, trajectory=first.trajectory,
             metrics=first.metrics,
         )
 
-    def _follow_once(self, direction, problem, scene: _Scene, waypoints, goal_config, plan_s, timings, deadline):
+    def _follow_once(self, direction, problem, scene: _Scene, waypoints, posture, plan_s, timings, deadline,
+                     nullspace: bool = True):
         """One rollout (given waypoints and posture configuration), smoothing and verification."""
         c = self.config
 
@@ -300,7 +331,8 @@ class HybridExpert:
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
         t = time.perf_counter()
-        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, goal_config)
+        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, posture,
+                                                  posture_nullspace=nullspace)
         timings.rollout.append(time.perf_counter() - t)
         timings.fabric_steps.append(roll.steps)
         timings.fabric_status.append(roll.status_name)
@@ -333,15 +365,16 @@ class HybridExpert:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
             codes = list(verify(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                                ensemble_factory=lambda: scene.ensemble))
+                                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp))
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
-            metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+            reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
+            metrics = trajectory_metrics(traj, reached)
             timings.verify.append(time.perf_counter() - t)
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj, metrics)
             if not codes:
-                return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics)
+                return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics, target_pose=matrix_to_pose7(reached))
             first = first or fail(rc.sort_codes(codes), traj, metrics)
             if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= roll.path.shape[0]:
                 break
@@ -355,8 +388,31 @@ class HybridExpert:
             return rc.START_INVALID
         return None
 
+    def _goal_pose(self, problem, scene: _Scene | None = None) -> np.ndarray:
+        """The pose the SE(3) plan goes to: the target T or, with `symmetric_grasp`, its twin
+        T·Rz(π) when the twin has a valid IK solution nearer the start (posture rule:
+        robot.ik.posture_distance over the q7 sweep) than the goal's own configuration (or, with
+        none given, than T's nearest valid solution)."""
+        start = np.asarray(problem.start_config, dtype=np.float64)
+        target = target_pose_for(problem, start)
+        if not self.config.symmetric_grasp or getattr(problem, "target_from_configs", False) or scene is None:
+            return target
+
+        def nearest(pose) -> float:
+            sols, _ = ranked_ik(pose, start)
+            for i in range(0, min(len(sols), 64), 16):
+                ok = scene.is_valid(sols[i:i + 16])
+                if ok.any():
+                    return float(posture_distance(sols[i:i + 16][np.argmax(ok)], start))
+            return np.inf
+
+        goal_config = getattr(problem.goal, "config", None)
+        own = float(posture_distance(goal_config, start)) if goal_config is not None else nearest(target)
+        twin = flip(target)
+        return twin if nearest(twin) < own else target
+
     @staticmethod
-    def _goal_pose(problem) -> np.ndarray:
+    def _requested_pose(problem) -> np.ndarray:
         return target_pose_for(problem, np.asarray(problem.start_config, dtype=np.float64))
 
     # -- public API ------------------------------------------------------------------------------
@@ -378,7 +434,7 @@ class HybridExpert:
         if code is not None:
             return ExpertOutcome.failure(direction, code, total_time_s=time.perf_counter() - t0)
         start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
-        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(rng))
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem, scene), deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
@@ -411,7 +467,8 @@ class HybridExpert:
                 timings,
             )
         start_pose = eef_pose(np.asarray(fwd.start_config, dtype=np.float64))
-        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(fwd), deadline, _seed_of(rng))
+        fwd_goal = self._goal_pose(fwd, scene)
+        waypoints, plan_s, hit = self.plan(scene, start_pose, fwd_goal, deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
@@ -421,17 +478,24 @@ class HybridExpert:
                 ExpertOutcome.failure("backward", code, plan_time_s=plan_s, total_time_s=half),
                 timings,
             )
+        back_waypoints = None
         if self.config.reuse_plan_backward:
-            back_waypoints = waypoints[::-1].copy()
-            back_waypoints[-1] = self._goal_pose(bwd)
-        else:
-            back_waypoints = None
+            fwd_flipped = not np.allclose(fwd_goal, self._requested_pose(fwd))
+            bwd_goal = self._goal_pose(bwd, scene)
+            if fwd_flipped == (not np.allclose(bwd_goal, self._requested_pose(bwd))):
+                back_waypoints = waypoints[::-1].copy()
+                if fwd_flipped:
+                    # both directions go to twins: the reversed path flipped starts at the backward
+                    # start's own hand pose and ends at the start pose's twin
+                    back_waypoints = flip(back_waypoints)
+                back_waypoints[-1] = bwd_goal
+            # else the directions disagree on the twin: the backward direction is planned on its own
         shared = (time.perf_counter() - t0) / 2
         out_f = self._follow("forward", fwd, scene, waypoints, plan_s, shared, deadline, timings)
         if back_waypoints is None:
             t1 = time.perf_counter()
             start_pose = eef_pose(np.asarray(bwd.start_config, dtype=np.float64))
-            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd), deadline, _seed_of(rng))
+            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd, scene), deadline, _seed_of(rng))
             timings.plan += plan_b
             if back_waypoints is None:
                 code = rc.TIMEOUT if hit else rc.NO_PLAN

@@ -15,9 +15,14 @@ docs/derivations.md):
 
 The leaves are pulled back, M = Σ Jᵢᵀ Mᵢ Jᵢ + base_inertia·I and f = Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇), where
 J̇ᵢ q̇ is the backward finite difference (Jᵢ(q_t) − Jᵢ(q_{t−1})) q̇_t / dt of the stored previous leaf
-Jacobians (clipped). The geometry q̈_g = −M⁻¹ f is energised with the kinetic energy ½‖q̇‖² (its
-component along q̇ is removed, so the geometry bends paths without changing the speed), then forced
-by the attractor potentials pulled back through M⁻¹ and damped.
+Jacobians (clipped). The geometry q̈_g = −M⁻¹ f is energised with the kinetic energy of the same
+metric, ½ q̇ᵀ M q̇ (``energy_metric = "pulled_back"``: q̈ = q̈_g + α q̇ with
+α = −(q̇ᵀ M q̈_g + ½ q̇ᵀ Ṁ q̇) / (q̇ᵀ M q̇), Ṁ by a backward difference), so the geometry bends paths
+without changing that energy; the forcing by the attractor potentials goes through M⁻¹ and the
+damping −β q̇ removes β q̇ᵀ M q̇ ≥ 0 a second: H = ½ q̇ᵀ M q̇ + ψ never grows while the target is
+fixed (docs/derivations.md §6). "euclidean" energises with ½‖q̇‖² instead (the form before issue
+14, which does not match the M⁻¹ forcing). The posture leaf (toward the start or nominal posture,
+constant weight) acts in the null space of the hand Jacobian.
 
 The whole rollout runs inside one compiled function (:func:`_rollout`), vectorised in the sense that
 every sphere × obstacle pair is a compiled inner loop: no Python runs per step.
@@ -85,12 +90,14 @@ _P_NAMES = (
     "posture_gain",
     "posture_metric",
     "posture_sharpness",
-    "posture_ramp_power",
+    "posture_nullspace",
     "settle_stall_s",
     "self_barrier_gain",
     "self_barrier_metric",
     "self_barrier_cutoff",
     "self_barrier_margin",
+    "posture_damping",
+    "energy_metric",
 )
 _P = {name: i for i, name in enumerate(_P_NAMES)}
 
@@ -178,6 +185,13 @@ def self_barrier_pairs(spheres: RobotSpheres) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64)
 
 
+def _param(config: FabricConfig, name: str) -> float:
+    """The compiled kernel's parameter `name` (energy_metric: 1.0 for "pulled_back", 0.0 for "euclidean")."""
+    if name == "energy_metric":
+        return 1.0 if config.energy_metric == "pulled_back" else 0.0
+    return float(getattr(config, name))
+
+
 class FabricController:
     """The fabric of one scene: robot spheres, packed obstacles and the gains of a FabricConfig.
 
@@ -195,7 +209,7 @@ class FabricController:
         self.self_pairs = self_barrier_pairs(self.spheres) if self.config.self_barrier_gain > 0 else (
             np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         c = self.config
-        self._params = np.array([float(getattr(c, n)) for n in _P_NAMES])
+        self._params = np.array([_param(c, n) for n in _P_NAMES])
         off = c.hand_point_offset
         #: hand points in the right_gripper frame: origin, +x, +y.
         self.hand_offsets = np.array([[0.0, 0.0, 0.0], [off, 0.0, 0.0], [0.0, off, 0.0]])
@@ -209,16 +223,18 @@ class FabricController:
         self,
         q0: np.ndarray,
         waypoints: np.ndarray,
-        goal_config: np.ndarray | None = None,
+        posture_config: np.ndarray | None = None,
         qd0: np.ndarray | None = None,
+        posture_nullspace: bool | None = None,
     ) -> FabricResult:
         """Follow waypoints (N, 4, 4) `T_gripper_in_base` from q0 (7,) and settle on the last one.
 
-        `goal_config` (7,), a configuration whose hand pose is the last waypoint (the goal's IK
-        solution), switches on the posture leaf: a joint-space attractor toward it whose weight
-        grows with the progress along the waypoints (`posture_ramp_power`); it agrees with the
-        hand attractor at the goal and picks the redundancy (elbow, wrist) the goal was found with.
-        `qd0` (7,) [rad/s] sets the initial joint velocity (default: `initial_speed` along the first
+        `posture_config` (7,) switches on the posture leaf: a joint-space attractor toward it with a
+        constant weight (`posture_gain`), projected onto the null space of the hand Jacobian when
+        `posture_nullspace` (then it only chooses the redundancy, e.g. keeps the start's elbow, and
+        never pulls the hand off the waypoints; `posture_nullspace` overrides the config's choice:
+        False makes it a plain attractor leaf, a conservative potential whose minimum agrees with
+        the hand attractor's when FK(posture_config) is the last waypoint). `qd0` (7,) [rad/s] sets the initial joint velocity (default: `initial_speed` along the first
         acceleration, as the reference).
 
         Per waypoint: step until every hand point is within `lookahead` of it (several waypoints may
@@ -241,8 +257,12 @@ class FabricController:
         lo = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0])
         hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
         stats = np.zeros(4)
-        has_posture = goal_config is not None and c.posture_gain > 0
-        posture = np.ascontiguousarray(goal_config if has_posture else q0, dtype=np.float64).reshape(7)
+        has_posture = posture_config is not None and c.posture_gain > 0
+        posture = np.ascontiguousarray(posture_config if has_posture else q0, dtype=np.float64).reshape(7)
+        params = self._params
+        if posture_nullspace is not None:
+            params = params.copy()
+            params[_P["posture_nullspace"]] = 1.0 if posture_nullspace else 0.0
         has_qd0 = qd0 is not None
         qd_init = np.ascontiguousarray(qd0 if has_qd0 else np.zeros(7), dtype=np.float64).reshape(7)
         steps, status = _rollout(
@@ -250,7 +270,7 @@ class FabricController:
             sp.frame, sp.joints, sp.center, sp.radius,
             ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
             lo, hi, ch.parents, ch.origins, ch.joint_of, ch.eef,
-            self._params, max_steps, out, stats, self.self_pairs[0], self.self_pairs[1],
+            params, max_steps, out, stats, self.self_pairs[0], self.self_pairs[1],
         )
         return FabricResult(
             path=out[: steps + 1].copy(),
@@ -308,12 +328,14 @@ def _rollout(  # pragma: no cover - compiled
     k_post = prm[34]
     m_post = prm[35]
     a_post = prm[36]
-    ramp_pow = prm[37]
+    post_null = prm[37] > 0.5
     stall_s = prm[38]
     k_self = prm[39]
     lam_self = prm[40]
     cut_self = prm[41]
     margin_self = prm[42]
+    post_lam = prm[43]
+    energy_pb = prm[44] > 0.5
     n_self = self_a.shape[0]
 
     n_frames = parents.shape[0]
@@ -335,6 +357,10 @@ def _rollout(  # pragma: no cover - compiled
     jx = np.empty(7)
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))
+    mm_prev = np.zeros((7, 7))
+    post_acc = np.zeros(7)
+    jj = np.empty((9, 9))
+    jg = np.empty(9)
     cs = np.empty((n_sph, 3))
     js_all = np.empty((n_sph, 3, 7))
     js_step = np.full(n_sph, -1, dtype=np.int64)
@@ -437,19 +463,41 @@ def _rollout(  # pragma: no cover - compiled
             for a in range(3):
                 for j in range(7):
                     jh_prev[k, a, j] = jh[k, a, j]
-        # posture leaf: x = q − q_goal, J = I, weight ramped with the progress along the waypoints
+        # posture leaf: x = q − q_posture, constant weight; in the hand Jacobian's null space
+        # (N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J the 9×7 hand-point Jacobian, added as an
+        # acceleration) or a plain attractor leaf pulled back through M
         if has_posture:
-            prog = 1.0 if n_wp < 2 else wp / (n_wp - 1.0)
-            wgt = prog**ramp_pow
             r2 = 0.0
             for j in range(7):
                 e = q[j] - posture[j]
                 r2 += e * e
             r = np.sqrt(r2)
             m, s = attractor_leaf(r, k_post, a_post, m_post, m_post, 1.0)
-            for j in range(7):
-                mm[j, j] += wgt * m
-                rhs[j, 1] += wgt * s * (q[j] - posture[j])
+            if post_null:
+                for u in range(9):
+                    ku = u // 3
+                    au = u % 3
+                    acc = 0.0
+                    for j in range(7):
+                        acc += jh[ku, au, j] * s * (q[j] - posture[j])
+                    jg[u] = acc
+                    for v in range(9):
+                        kv = v // 3
+                        av = v % 3
+                        acc = 0.0
+                        for j in range(7):
+                            acc += jh[ku, au, j] * jh[kv, av, j]
+                        jj[u, v] = acc + (post_lam * post_lam if u == v else 0.0)
+                y = np.linalg.solve(jj, jg)
+                for j in range(7):
+                    acc = s * (q[j] - posture[j])
+                    for u in range(9):
+                        acc -= jh[u // 3, u % 3, j] * y[u]
+                    post_acc[j] = acc
+            else:
+                for j in range(7):
+                    mm[j, j] += m
+                    rhs[j, 1] += s * (q[j] - posture[j])
         # obstacle barriers: every sphere x every obstacle
         collided = False
         for si in range(n_sph):
@@ -564,13 +612,36 @@ def _rollout(  # pragma: no cover - compiled
             mm[j, j] += m
             rhs[j, 0] -= fl
         sol = np.linalg.solve(mm, rhs)
-        # energise the geometry with ½‖q̇‖²: remove its component along q̇
-        vv = 0.0
-        vg = 0.0
-        for j in range(7):
-            vv += qd[j] * qd[j]
-            vg += qd[j] * sol[j, 0]
-        proj = vg / vv if vv > 1e-12 else 0.0
+        # energise the geometry q̈_g = −sol[:, 0]: q̈ = q̈_g + α q̇ keeps the energy constant
+        if energy_pb:
+            # ½ q̇ᵀ M q̇: α = (q̇ᵀ M sol₀ − ½ q̇ᵀ Ṁ q̇) / (q̇ᵀ M q̇), Ṁ ≈ (M_t − M_{t−1}) / dt
+            vv = 0.0
+            vg = 0.0
+            vdm = 0.0
+            for a in range(7):
+                mq = 0.0
+                dq = 0.0
+                for b in range(7):
+                    mq += mm[a, b] * qd[b]
+                    dq += (mm[a, b] - mm_prev[a, b]) * qd[b]
+                vv += qd[a] * mq
+                vg += mq * sol[a, 0]
+                if step > 0:
+                    vdm += qd[a] * dq
+            proj = (vg - 0.5 * vdm / dt) / vv if vv > 1e-12 else 0.0
+            # explicit Euler: a step never reverses the velocity (|α| dt ≤ 0.5)
+            proj = min(0.5 / dt, max(-0.5 / dt, proj))
+            for a in range(7):
+                for b in range(7):
+                    mm_prev[a, b] = mm[a, b]
+        else:
+            # ½‖q̇‖²: remove the geometry's component along q̇
+            vv = 0.0
+            vg = 0.0
+            for j in range(7):
+                vv += qd[j] * qd[j]
+                vg += qd[j] * sol[j, 0]
+            proj = vg / vv if vv > 1e-12 else 0.0
         # damping: stronger near the goal, plus speed control on the hand speed
         beta = b_near if pos_err < b_radius else b_far
         vee2 = 0.0
@@ -584,7 +655,7 @@ def _rollout(  # pragma: no cover - compiled
             beta += k_speed * (vee / v_target - 1.0)
         ok = True
         for j in range(7):
-            qdd = -sol[j, 0] + proj * qd[j] - sol[j, 1] - beta * qd[j]
+            qdd = -sol[j, 0] + proj * qd[j] - sol[j, 1] - beta * qd[j] - post_acc[j]
             if not np.isfinite(qdd):
                 ok = False
             q[j] += dt * qd[j]

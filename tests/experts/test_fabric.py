@@ -126,15 +126,15 @@ def test_joint_limits_are_respected():
     q_goal = Q0.copy()
     q_goal[3] = 0.3
     goal = eef_pose(q_goal)[None]
-    cfg = FabricConfig(posture_gain=200.0, posture_metric=1.0, attractor_gain=1.0, orientation_gain=1.0)
-    res = FabricController(Obstacles(), cfg).rollout(Q0, goal, goal_config=q_goal)
+    cfg = FabricConfig(posture_gain=200.0, posture_metric=1.0, posture_nullspace=False, attractor_gain=1.0, orientation_gain=1.0)
+    res = FabricController(Obstacles(), cfg).rollout(Q0, goal, posture_config=q_goal)
     assert np.all(res.path >= REAL_JOINT_LIMITS[:, 0]) and np.all(res.path <= REAL_JOINT_LIMITS[:, 1])
     upper = REAL_JOINT_LIMITS[3, 1]
     assert res.path[:, 3].max() < upper - 1e-3
     assert res.path[:, 3].max() > upper - 0.2  # it did go towards the limit
     # without the limit leaves only the hard clamp holds the joint: it sits on the limit
-    raw = FabricConfig(posture_gain=200.0, posture_metric=1.0, attractor_gain=1.0, orientation_gain=1.0, limit_gain=0.0, limit_metric=0.0)
-    clamped = FabricController(Obstacles(), raw).rollout(Q0, goal, goal_config=q_goal)
+    raw = FabricConfig(posture_gain=200.0, posture_metric=1.0, posture_nullspace=False, attractor_gain=1.0, orientation_gain=1.0, limit_gain=0.0, limit_metric=0.0)
+    clamped = FabricController(Obstacles(), raw).rollout(Q0, goal, posture_config=q_goal)
     assert clamped.path[:, 3].max() == pytest.approx(upper, abs=1e-12)
 
 
@@ -208,9 +208,10 @@ def test_self_barriers_keep_the_gripper_off_the_forearm():
     folded = qs[pair_min(qs) < -0.02][:3]
     assert len(folded) == 3
     far = Obstacles.from_primitives([Cuboid(center=[3.0, 3.0, 3.0], dims=[0.1, 0.1, 0.1])])
-    on = FabricController(far, FabricConfig())
-    off = FabricController(far, FabricConfig(self_barrier_gain=0.0))
+    # a plain posture attractor toward the folded configuration (its minimum is the target's) drives the fold
+    on = FabricController(far, FabricConfig(posture_gain=40.0))
+    off = FabricController(far, FabricConfig(posture_gain=40.0, self_barrier_gain=0.0))
     for q in folded:
         target = eef_pose(q[None])
-        assert pair_min(on.rollout(q0, target, q).path).min() > -0.002
-        assert pair_min(off.rollout(q0, target, q).path).min() < -0.02
+        assert pair_min(on.rollout(q0, target, q, posture_nullspace=False).path).min() > -0.002
+        assert pair_min(off.rollout(q0, target, q, posture_nullspace=False).path).min() < -0.02

@@ -7,12 +7,14 @@ import numpy as np
 
 from experts.global_expert.config import GlobalExpertConfig
 from experts.global_expert.expert import GlobalExpert
+from experts.grasp import flip
 from experts.verify import verify
 from robot.collision.spheres import SphereChecker
 from robot.constants import NEUTRAL_CONFIG, REAL_JOINT_LIMITS
 from robot.ik import ik_batch
 from robot.kinematics import eef_pose
 from robot.primitives import Cuboid, Obstacles
+from robot.transforms import pose7_to_matrix
 from scenes.problem import Candidate, ProblemPair
 
 Q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
@@ -53,13 +55,52 @@ def _far_branch_pair() -> ProblemPair:
 def _accepted(out, problem):
     assert out.accepted, out.error_codes
     np.testing.assert_allclose(out.trajectory[0], problem.start_config, atol=1e-12)
-    np.testing.assert_allclose(eef_pose(out.trajectory[-1:])[0], problem.goal.pose, atol=1e-6)
-    assert verify(out.trajectory, problem) == ()
+    reached = pose7_to_matrix(out.target_pose)  # the goal pose or its symmetric twin
+    assert np.allclose(reached, problem.goal.pose, atol=1e-9) or np.allclose(reached, flip(problem.goal.pose), atol=1e-9)
+    np.testing.assert_allclose(eef_pose(out.trajectory[-1:])[0], reached, atol=1e-6)
+    assert verify(out.trajectory, problem, symmetric_grasp=True) == ()
+
+
+#: bridge caps that let any free bridge through (the behaviour before the caps)
+UNCAPPED = dict(bridge_max_joint_rad=10.0, bridge_max_rotation_deg=1e4)
+
+
+def test_long_bridges_are_refused_and_the_backward_direction_is_planned():
+    """The far branch is more than the default caps away from the near branch the plan ends at: no
+    bridge (it would swing the arm through a long straight joint segment), a backward plan instead."""
+    pair = _far_branch_pair()
+    cfg = GlobalExpertConfig(near_goals=4)
+    expert = GlobalExpert(cfg)
+    calls = _counting(expert)
+    fwd, bwd = expert.solve_pair(pair, np.random.default_rng(3))
+    _accepted(fwd, pair.problem("forward"))
+    _accepted(bwd, pair.problem("backward"))
+    gap = np.abs(fwd.trajectory[-1] - pair.goal.config).max()
+    assert gap > cfg.bridge_max_joint_rad  # the bridge would have been long
+    assert len(calls) == 2  # so the backward direction was planned on its own
+    assert not expert._bridge_free(np.asarray(pair.goal.config), fwd.trajectory[-1], expert._scene(pair.obstacles))
+
+
+def test_bridge_caps_in_joint_and_hand_rotation():
+    expert = GlobalExpert(GlobalExpertConfig())
+    scene = expert._scene(Obstacles.from_primitives([TABLE]))
+    a = Q0.copy()
+    b = a.copy()
+    b[1] += 0.3  # short, little hand rotation
+    assert expert._bridge_free(a, b, scene)
+    c = a.copy()
+    c[1] += 0.6  # beyond 0.5 rad on one joint
+    assert not expert._bridge_free(a, c, scene)
+    d = a.copy()
+    d[6] += 0.45  # within 0.5 rad, but the hand turns 26° > 20° about its axis
+    assert not expert._bridge_free(a, d, scene)
+    loose = GlobalExpert(GlobalExpertConfig(**UNCAPPED))
+    assert loose._bridge_free(a, c, loose._scene(scene.obstacles)) and loose._bridge_free(a, d, loose._scene(scene.obstacles))
 
 
 def test_bridged_near_goals_give_one_plan_for_both_directions():
     pair = _far_branch_pair()
-    cfg = GlobalExpertConfig(near_goals=4)
+    cfg = GlobalExpertConfig(near_goals=4, **UNCAPPED)
     expert = GlobalExpert(cfg)
     calls = _counting(expert)
     fwd, bwd = expert.solve_pair(pair, np.random.default_rng(3))
@@ -68,7 +109,7 @@ def test_bridged_near_goals_give_one_plan_for_both_directions():
     assert len(calls) == 1  # the backward direction is the forward plan reversed
     assert fwd.plan_time_s == bwd.plan_time_s
     # without bridging the plan ends at a near branch and the backward direction is planned again
-    plain = GlobalExpert(GlobalExpertConfig(near_goals=4, bridge_backward=False))
+    plain = GlobalExpert(GlobalExpertConfig(near_goals=4, bridge_backward=False, **UNCAPPED))
     plain_calls = _counting(plain)
     fwd2, bwd2 = plain.solve_pair(pair, np.random.default_rng(3))
     assert np.abs(fwd2.trajectory[-1] - pair.goal.config).max() > 0.1  # ended at another branch

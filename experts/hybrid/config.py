@@ -311,7 +311,8 @@ class HybridExpertConfig:
             (NEUTRAL_CONFIG) or "none" (no posture leaf). Never the goal candidate's configuration
             (an IK branch the hand attractor need not agree with).
         symmetric_grasp: a target T and T·Rz(π) about the approach axis are the same grasp
-            (experts.grasp): the SE(3) plan goes to the twin nearer the start's hand rotation,
+            (experts.grasp): for a goal given as a bare pose the SE(3) plan goes to the twin nearer
+            the start's hand rotation (a goal with a configuration is planned to as it is),
             verification judges the final pose against the nearer twin, and the outcome's
             target_pose is the one reached.
         gripper_retreat_m: the last SE(3) attempt (without margin) plans between the start and goal

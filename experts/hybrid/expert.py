@@ -19,7 +19,8 @@ Stages (timings per stage are returned by :meth:`HybridExpert.solve_pair_with_ti
 Posture and symmetric grasps: the fabric's posture leaf pulls (in the hand Jacobian's null space,
 with a constant weight) toward the start configuration (`posture_target`), never toward the goal
 candidate's IK branch. With `symmetric_grasp` the SE(3) plan goes to the twin of the target (T or
-T·Rz(π), experts.grasp) nearer the start's hand rotation; verification judges the final pose
+T·Rz(π), experts.grasp) nearer the start's hand rotation when the goal is a bare pose (scene
+candidates come with the twin the posture rule chose); verification judges the final pose
 against the nearer twin and the outcome's `target_pose` is the one reached.
 
 `solve_pair` plans once and uses the SE(3) path forward and reversed (the floating-gripper problem is
@@ -49,10 +50,9 @@ from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.grasp import flip
+from experts.grasp import flip, nearer_twin
 from experts.verify import target_pose_for, verify, within_limits
 from robot.constants import NEUTRAL_CONFIG
-from robot.ik import posture_distance, ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7
 
@@ -388,28 +388,20 @@ class HybridExpert:
             return rc.START_INVALID
         return None
 
-    def _goal_pose(self, problem, scene: _Scene | None = None) -> np.ndarray:
-        """The pose the SE(3) plan goes to: the target T or, with `symmetric_grasp`, its twin
-        T·Rz(π) when the twin has a valid IK solution nearer the start (posture rule:
-        robot.ik.posture_distance over the q7 sweep) than the goal's own configuration (or, with
-        none given, than T's nearest valid solution)."""
+    def _goal_pose(self, problem) -> np.ndarray:
+        """The pose the SE(3) plan goes to: the target T or, with `symmetric_grasp` and a goal
+        without a configuration (a pose goal of `mpigen plan`), the twin of T (experts.grasp)
+        nearer in rotation to the start's hand. A goal with a configuration (our scenes'
+        candidates, whose twin the posture rule already chose) is planned to as it is: flipping
+        those at solve time was measured worse (cubby / merged cubby / dresser, 36 Hybrid
+        trajectories: 28 accepted with the flip by joint distance, 31 without; hand rotation
+        164 / 152° vs 114 / 119° in cubby / merged cubby). Verification accepts either twin."""
         start = np.asarray(problem.start_config, dtype=np.float64)
         target = target_pose_for(problem, start)
-        if not self.config.symmetric_grasp or getattr(problem, "target_from_configs", False) or scene is None:
+        if (not self.config.symmetric_grasp or getattr(problem, "target_from_configs", False)
+                or getattr(problem.goal, "config", None) is not None):
             return target
-
-        def nearest(pose) -> float:
-            sols, _ = ranked_ik(pose, start)
-            for i in range(0, min(len(sols), 64), 16):
-                ok = scene.is_valid(sols[i:i + 16])
-                if ok.any():
-                    return float(posture_distance(sols[i:i + 16][np.argmax(ok)], start))
-            return np.inf
-
-        goal_config = getattr(problem.goal, "config", None)
-        own = float(posture_distance(goal_config, start)) if goal_config is not None else nearest(target)
-        twin = flip(target)
-        return twin if nearest(twin) < own else target
+        return nearer_twin(target, eef_pose(start[None])[0, :3, :3])
 
     @staticmethod
     def _requested_pose(problem) -> np.ndarray:
@@ -434,7 +426,7 @@ class HybridExpert:
         if code is not None:
             return ExpertOutcome.failure(direction, code, total_time_s=time.perf_counter() - t0)
         start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
-        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem, scene), deadline, _seed_of(rng))
+        waypoints, plan_s, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
@@ -467,7 +459,7 @@ class HybridExpert:
                 timings,
             )
         start_pose = eef_pose(np.asarray(fwd.start_config, dtype=np.float64))
-        fwd_goal = self._goal_pose(fwd, scene)
+        fwd_goal = self._goal_pose(fwd)
         waypoints, plan_s, hit = self.plan(scene, start_pose, fwd_goal, deadline, _seed_of(rng))
         timings.plan = plan_s
         if waypoints is None:
@@ -481,7 +473,7 @@ class HybridExpert:
         back_waypoints = None
         if self.config.reuse_plan_backward:
             fwd_flipped = not np.allclose(fwd_goal, self._requested_pose(fwd))
-            bwd_goal = self._goal_pose(bwd, scene)
+            bwd_goal = self._goal_pose(bwd)
             if fwd_flipped == (not np.allclose(bwd_goal, self._requested_pose(bwd))):
                 back_waypoints = waypoints[::-1].copy()
                 if fwd_flipped:
@@ -495,7 +487,7 @@ class HybridExpert:
         if back_waypoints is None:
             t1 = time.perf_counter()
             start_pose = eef_pose(np.asarray(bwd.start_config, dtype=np.float64))
-            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd, scene), deadline, _seed_of(rng))
+            back_waypoints, plan_b, hit = self.plan(scene, start_pose, self._goal_pose(bwd), deadline, _seed_of(rng))
             timings.plan += plan_b
             if back_waypoints is None:
                 code = rc.TIMEOUT if hit else rc.NO_PLAN

@@ -244,10 +244,11 @@ class FabricController:
         `settle_stall_s`. The whole rollout never exceeds `max_duration_s` of simulated time.
         """
         c = self.config
-        q0 = np.ascontiguousarray(q0, dtype=np.float64).reshape(7)
+        # fresh writable copies: a read-only input would make numba compile another specialisation
+        q0 = np.array(q0, dtype=np.float64, copy=True).reshape(7)
         waypoints = np.asarray(waypoints, dtype=np.float64).reshape(-1, 4, 4)
         points = np.ascontiguousarray(self.hand_points(waypoints))
-        goal_rot = np.ascontiguousarray(waypoints[-1, :3, :3])
+        goal_rot = np.array(waypoints[-1, :3, :3], dtype=np.float64, copy=True)
         n_wp = waypoints.shape[0]
         max_steps = int(np.ceil(min(n_wp * c.waypoint_timeout_s + c.settle_timeout_s, c.max_duration_s) / c.dt)) + 1
         out = np.empty((max_steps + 1, 7))
@@ -258,13 +259,13 @@ class FabricController:
         hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
         stats = np.zeros(4)
         has_posture = posture_config is not None and c.posture_gain > 0
-        posture = np.ascontiguousarray(posture_config if has_posture else q0, dtype=np.float64).reshape(7)
+        posture = np.array(posture_config if has_posture else q0, dtype=np.float64, copy=True).reshape(7)
         params = self._params
         if posture_nullspace is not None:
             params = params.copy()
             params[_P["posture_nullspace"]] = 1.0 if posture_nullspace else 0.0
         has_qd0 = qd0 is not None
-        qd_init = np.ascontiguousarray(qd0 if has_qd0 else np.zeros(7), dtype=np.float64).reshape(7)
+        qd_init = np.array(qd0 if has_qd0 else np.zeros(7), dtype=np.float64, copy=True).reshape(7)
         steps, status = _rollout(
             q0, qd_init, has_qd0, points, goal_rot, self.hand_offsets, posture, has_posture,
             sp.frame, sp.joints, sp.center, sp.radius,
@@ -707,7 +708,7 @@ def robot_clearance(controller: FabricController, q: np.ndarray) -> np.ndarray:
 
     Uses the controller's spheres and obstacles (the fabric's own collision model).
     """
-    qb = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 7))
+    qb = np.array(np.asarray(q, dtype=np.float64).reshape(-1, 7), copy=True)  # writable: one numba specialisation
     ch = chain_arrays()
     sp = controller.spheres
     ob = controller.obstacles

@@ -215,3 +215,59 @@ def test_self_barriers_keep_the_gripper_off_the_forearm():
         target = eef_pose(q[None])
         assert pair_min(on.rollout(q0, target, q, posture_nullspace=False).path).min() > -0.002
         assert pair_min(off.rollout(q0, target, q, posture_nullspace=False).path).min() < -0.02
+
+
+def _attractor_power(fc, path, target, steps):
+    """Oracle for the energy balance of an undamped, attractor-only rollout (docs/derivations.md §6).
+
+    Independent of the kernel: hand points from robot.kinematics FK, their Jacobians by central
+    differences, the attractor metric M and potential gradient ∇ψ rebuilt from the config. Returns
+    the per-step power residual P_t = q̇ᵀ M q̈ + ½ q̇ᵀ Ṁ q̇ + ∇ψᵀ q̇ (= dH/dt for H = ½ q̇ᵀ M q̇ + ψ) and
+    the potential's power ∇ψᵀ q̇, over `steps` steps from the third (explicit Euler:
+    q̇_t = (q_{t+1} − q_t)/dt exactly).
+    """
+    c = fc.config
+    goal = fc.hand_points(target[None])[0]
+    q = path[:-1]
+    qd = np.diff(path, axis=0) / c.dt
+
+    def pts(qs):
+        return fc.hand_points(eef_pose(qs))
+
+    p, eps = pts(q), 1e-6
+    jac = np.stack([(pts(q + eps * np.eye(7)[j]) - pts(q - eps * np.eye(7)[j])) / (2 * eps) for j in range(7)], axis=-1)
+    metric = np.broadcast_to(c.base_inertia * np.eye(7), (len(q), 7, 7)).copy()
+    grad = np.zeros((len(q), 7))
+    for k in range(3):
+        gain = c.attractor_gain if k == 0 else c.orientation_gain
+        x = p[:, k] - goal[k]
+        r = np.linalg.norm(x, axis=1)
+        m = (c.attractor_metric_near - c.attractor_metric_far) * np.exp(-((r / c.attractor_metric_radius) ** 2)) + c.attractor_metric_far
+        metric += m[:, None, None] * np.einsum("bai,baj->bij", jac[:, k], jac[:, k])
+        grad += np.einsum("bai,ba->bi", jac[:, k], (gain * np.tanh(c.attractor_sharpness * r) / r)[:, None] * x)
+    t = np.arange(2, 2 + steps)
+    qdd = (qd[t + 1] - qd[t]) / c.dt
+    work = np.einsum("bi,bi->b", grad[t], qd[t])
+    residual = (np.einsum("bi,bij,bj->b", qd[t], metric[t], qdd)
+                + 0.5 * np.einsum("bi,bij,bj->b", qd[t], metric[t] - metric[t - 1], qd[t]) / c.dt + work)
+    return residual, work
+
+
+def test_pulled_back_energisation_keeps_the_energy_balance_and_euclidean_does_not():
+    """Issue 14 item 6: with the forcing through M⁻¹, energising with ½ q̇ᵀ M q̇ (and its Ṁ term)
+    makes H = ½ q̇ᵀ M q̇ + ψ constant without damping (dH/dt = 0 up to rounding), so with damping
+    it can only fall; the Euclidean ½‖q̇‖² of before leaves a residual of the order of the
+    potential's own power."""
+    far = Obstacles.from_primitives([Cuboid(center=[3.0, 3.0, 3.0], dims=[0.1, 0.1, 0.1])])
+    q_goal = Q0 + np.random.default_rng(0).uniform(-0.6, 0.6, 7)
+    target = eef_pose(q_goal[None])[0]
+    rel = {}
+    for metric in ("pulled_back", "euclidean"):
+        cfg = FabricConfig(energy_metric=metric, damping_far=0.0, damping_near=0.0, speed_gain=0.0, limit_gain=0.0,
+                           limit_metric=0.0, self_barrier_gain=0.0, speed_limit=100.0, settle_timeout_s=0.1)
+        fc = FabricController(far, cfg)
+        res = fc.rollout(Q0, target[None], qd0=np.full(7, 0.05))
+        residual, work = _attractor_power(fc, res.path, target, steps=10)
+        rel[metric] = np.abs(residual).sum() / np.abs(work).sum()
+    assert rel["pulled_back"] < 1e-4, rel
+    assert rel["euclidean"] > 1e-2, rel

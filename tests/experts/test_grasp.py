@@ -50,10 +50,12 @@ def test_nearer_twin_and_rotation_to_it():
     assert rotation_to_nearer(R_near_twin, T, symmetric=False) == pytest.approx(np.pi - 0.2)
 
 
-def _twin_problem() -> tuple[PlanningProblem, np.ndarray]:
+def _twin_problem(pose_goal: bool = False):
     """Start with the hand turned π about its approach axis from the goal pose (q7 + π), 12 cm away.
 
     The requested target T needs a 180° turn of the hand; its twin T·Rz(π) needs almost none.
+    `pose_goal`: the goal is a bare pose (as `mpigen plan` pose goals), else a scene-style
+    candidate with the configuration that reaches T.
     """
     q_goal = np.asarray(NEUTRAL_CONFIG, dtype=np.float64).copy()
     q_goal[6] = -2.5
@@ -61,6 +63,11 @@ def _twin_problem() -> tuple[PlanningProblem, np.ndarray]:
     q_start[0] += 0.25
     q_start[6] += np.pi  # 0.64 rad: within joint 7's limits
     T_goal = eef_pose(q_goal[None])[0]
+    if pose_goal:
+        from experts.problem_file import UserGoal, UserProblem
+
+        return UserProblem("twin", q_start, UserGoal("pose", None, T_goal), Obstacles.from_primitives([TABLE]),
+                           np.zeros((0, 7))), T_goal
     problem = PlanningProblem(
         start_config=q_start,
         goal=Candidate(config=q_goal, pose=T_goal, kind="task"),
@@ -70,9 +77,9 @@ def _twin_problem() -> tuple[PlanningProblem, np.ndarray]:
     return problem, T_goal
 
 
-@pytest.mark.parametrize("name", ["global", "hybrid"])
-def test_expert_reaches_the_twin_and_reports_it(name):
-    problem, T_goal = _twin_problem()
+@pytest.mark.parametrize("name, pose_goal", [("global", False), ("global", True), ("hybrid", True)])
+def test_expert_reaches_the_twin_and_reports_it(name, pose_goal):
+    problem, T_goal = _twin_problem(pose_goal)
     if name == "global":
         config = GlobalExpertConfig(planner_budget_s=0.5, time_limit_s=30.0)
     else:
@@ -92,6 +99,18 @@ def test_expert_reaches_the_twin_and_reports_it(name):
     assert rc.MISS_ORIENTATION in verify(out.trajectory, problem, symmetric_grasp=False)
     # no half turn of the hand on the way
     assert _hand_rotation_deg(out.trajectory) < 60.0
+
+
+def test_hybrid_accepts_the_twin_it_reaches_for_a_candidate_goal():
+    """A scene-style goal (with its configuration) is planned to as given; whichever twin the
+    rollout ends at is the one verified and stored."""
+    problem, T_goal = _twin_problem()
+    out = get_expert("hybrid", HybridExpertConfig(time_limit_s=30.0)).solve(problem, np.random.default_rng(0))
+    assert out.accepted, out.error_codes
+    reached = pose7_to_matrix(out.target_pose)
+    assert np.allclose(reached, T_goal, atol=1e-9) or np.allclose(reached, flip(T_goal), atol=1e-9)
+    np.testing.assert_allclose(reached, target_pose_for(problem, out.trajectory[-1], symmetric_grasp=True), atol=1e-12)
+    assert verify(out.trajectory, problem, symmetric_grasp=True) == ()
 
 
 def test_symmetric_grasp_off_keeps_the_requested_target():

@@ -312,3 +312,46 @@ def test_collision_free_ik_with_the_sphere_checker_under_a_shelf():
     q = collision_free_ik(obstacles, pose, np.random.default_rng(2), retries=200, checker=checker)
     assert q is not None and not checker.in_collision(q[None])[0]
     _assert_solutions_reach(q[None], pose[None])
+
+
+def test_posture_ik_is_the_free_solution_nearest_the_reference():
+    """Oracle: every solution of ik() over the same sweep, the free ones, the nearest in the metric."""
+    from robot.ik import POSTURE_WEIGHTS, posture_ik_many, q7_sweep
+
+    rng = np.random.default_rng(3)
+    q = np.clip(NEUTRAL_CONFIG + rng.uniform(-0.6, 0.6, (8, 7)), LO, HI)
+    poses = eef_pose(q)
+    checker = _ceiling(0.55)
+    configs, found = posture_ik_many(None, poses, NEUTRAL_CONFIG, checker=checker, q7_samples=32)
+    for k in range(len(poses)):
+        sols = ik(poses[k], q7_sweep(32, NEUTRAL_CONFIG[6]))
+        free = sols[~checker.in_collision(sols)] if len(sols) else sols
+        assert found[k] == (len(free) > 0)
+        if found[k]:
+            d = np.sqrt((POSTURE_WEIGHTS * (free - NEUTRAL_CONFIG) ** 2).sum(axis=1))
+            np.testing.assert_allclose(configs[k], free[np.argmin(d)], atol=1e-9)
+    _assert_solutions_reach(configs[found], poses[found])
+    # deterministic: no rng involved
+    again, _ = posture_ik_many(None, poses, NEUTRAL_CONFIG, checker=_ceiling(0.55), q7_samples=32)
+    np.testing.assert_array_equal(np.nan_to_num(configs), np.nan_to_num(again))
+
+
+def test_posture_ik_puts_near_poses_on_near_configurations():
+    """Hand poses 20° apart get configurations < 1 rad apart by the posture rule; the random rule
+    (random q7, random branch order) typically puts them on different branches."""
+    from robot.ik import posture_ik_many
+
+    base = eef_pose(NEUTRAL_CONFIG[None])[0]
+    base[:3, 3] += [0.15, 0.1, -0.1]
+    turned = base.copy()
+    turned[:3, :3] = rot_z(np.radians(20.0)) @ base[:3, :3]
+    poses = np.stack([base, turned])
+    free = _floor(-1.0)  # nothing collides
+    configs, found = posture_ik_many(None, poses, NEUTRAL_CONFIG, checker=free)
+    assert found.all()
+    assert np.abs(configs[0] - configs[1]).max() < 1.0
+    gaps = []
+    for seed in range(20):
+        rnd, ok = collision_free_ik_many(None, poses, np.random.default_rng(seed), retries=64, checker=free)
+        gaps.append(np.abs(rnd[0] - rnd[1]).max())
+    assert np.median(gaps) > 1.0

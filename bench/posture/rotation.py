@@ -68,12 +68,13 @@ def run(expert_name: str, problems, seed: int, fabric: dict, hybrid: dict | None
         expert.warmup()
     out = {}
     for scene_type, pairs in problems.items():
-        rows, modes, wall, jd = [], Counter(), 0.0, []
+        rows, modes, wall, cpu, jd = [], Counter(), 0.0, 0.0, []
         for i, pair in enumerate(pairs):
             jd.append(float(np.abs(pair.start.config - pair.goal.config).max()))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             outcomes = expert.solve_pair(pair, np.random.default_rng([seed, i]))
             wall += time.perf_counter() - t0
+            cpu += time.process_time() - c0
             for o in outcomes:
                 modes.update(o.error_codes)
                 if o.accepted:
@@ -93,6 +94,8 @@ def run(expert_name: str, problems, seed: int, fabric: dict, hybrid: dict | None
             "failure_modes": dict(sorted(modes.items())),
             "wall_s": wall,
             "accepted_per_core_hour": 3600.0 * len(rows) / wall if wall > 0 else float("nan"),
+            "cpu_s": cpu,
+            "accepted_per_cpu_hour": 3600.0 * len(rows) / cpu if cpu > 0 else float("nan"),
             "_rows": a.tolist(),
         }
         r = out[scene_type]
@@ -107,6 +110,7 @@ def run(expert_name: str, problems, seed: int, fabric: dict, hybrid: dict | None
         "beyond_direct_deg": _ms(allrows[:, 2]),
         "over_270_pct": 100.0 * float(np.mean(allrows[:, 1] > 270)) if len(allrows) else float("nan"),
         "accepted_per_core_hour": 3600.0 * len(allrows) / sum(r["wall_s"] for r in out.values() if "wall_s" in r),
+        "accepted_per_cpu_hour": 3600.0 * len(allrows) / sum(r["cpu_s"] for r in out.values() if "cpu_s" in r),
     }
     return out
 

@@ -375,8 +375,8 @@ class HybridExpertConfig:
         for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
-        if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 3):
-            raise ExpertConfigError(f"HybridExpertConfig.fallback_rollouts must be 0..3, got {self.fallback_rollouts!r}")
+        if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):
+            raise ExpertConfigError(f"HybridExpertConfig.fallback_rollouts must be 0..4, got {self.fallback_rollouts!r}")
         if not (isinstance(self.smoothing_refinements, int) and self.smoothing_refinements >= 0):
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_refinements must be >= 0, got {self.smoothing_refinements!r}")
         if self.smoothing_points < 4:

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from experts import result as rc
+from experts.grasp import flip, nearer_twin
 from experts.hybrid.config import FabricConfig, HybridExpertConfig, SE3PlannerConfig
 from experts.hybrid.fabric import COLLISION, DIVERGED, FabricController, FabricResult, robot_clearance
 from experts.hybrid.gripper import GripperChecker
@@ -50,7 +51,6 @@ from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.grasp import flip, nearer_twin
 from experts.verify import target_pose_for, verify, within_limits
 from robot.constants import NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
@@ -247,7 +247,7 @@ class HybridExpert:
         hand Jacobian's null space), then the planned poses and the target pose alone with a plain,
         constant-weight posture attractor toward the goal's own configuration (when it reaches the
         pose planned to: its minimum is the hand attractor's, a conservative potential), then the
-        target pose alone without posture."""
+        target pose alone and the planned poses without posture."""
         target = waypoints[-1:]
         posture = self._posture_config(problem)
         goal_config = getattr(problem.goal, "config", None)
@@ -256,9 +256,9 @@ class HybridExpert:
         variants = [(waypoints, posture, True)]
         if goal_config is not None:
             variants += [(waypoints, goal_config, False), (target, goal_config, False)]
-        else:
-            variants += [(waypoints, None, True)]
         variants += [(target, None, True)]
+        if posture is not None:
+            variants += [(waypoints, None, True)]  # only with fallback_rollouts = 4 (measured: no gain in cubby)
         return variants[: 1 + self.config.fallback_rollouts]
 
     def _posture_config(self, problem) -> np.ndarray | None:

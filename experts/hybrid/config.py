@@ -205,7 +205,7 @@ class FabricConfig:
     settle_rotation_tol: float = 0.087
     settle_speed_tol: float = 0.5
     collision_abort: float = 0.02
-    posture_gain: float = 10.0
+    posture_gain: float = 40.0
     posture_metric: float = 0.2
     posture_sharpness: float = 2.0
     posture_nullspace: bool = True

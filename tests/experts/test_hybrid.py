@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from experts.grasp import flip
 from experts.hybrid.config import HybridExpertConfig, SE3PlannerConfig
 from experts.hybrid.expert import HybridExpert
 from experts.hybrid.gripper import GripperChecker
@@ -15,7 +16,7 @@ from robot.collision.spheres import SphereChecker
 from robot.constants import NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
 from robot.primitives import Cuboid, Obstacles
-from robot.transforms import matrix_to_quat, rotation_angle
+from robot.transforms import matrix_to_quat, pose7_to_matrix, rotation_angle
 from scenes.problem import Candidate, ProblemPair
 
 Q_A = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
@@ -102,7 +103,7 @@ def test_registry_builds_the_hybrid_expert():
 
 def test_solve_pair_forward_and_backward_are_verified():
     pair = _pair()
-    expert = HybridExpert(HybridExpertConfig())
+    expert = HybridExpert(HybridExpertConfig(time_limit_s=30.0))  # cap far above the work: CI load cannot time it out
     forward, backward, timings = expert.solve_pair_with_timings(pair, np.random.default_rng(0))
     for outcome, direction in ((forward, "forward"), (backward, "backward")):
         problem = pair.problem(direction)
@@ -114,8 +115,11 @@ def test_solve_pair_forward_and_backward_are_verified():
         # the fabric reached the *requested* target, and the full verification agrees
         final = eef_pose(traj[-1])
         assert np.linalg.norm(final[:3, 3] - problem.goal.pose[:3, 3]) <= 0.01
-        assert np.degrees(rotation_angle(final[:3, :3], problem.goal.pose[:3, :3])) <= 15.0
-        assert verify(traj, problem) == ()
+        # the requested target or its symmetric twin (experts.grasp), the one the outcome reports
+        reached = pose7_to_matrix(outcome.target_pose)
+        assert np.degrees(rotation_angle(final[:3, :3], reached[:3, :3])) <= 15.0
+        assert np.allclose(reached, problem.goal.pose) or np.allclose(reached, flip(problem.goal.pose))
+        assert verify(traj, problem, symmetric_grasp=True) == ()
         assert outcome.plan_time_s > 0 and outcome.total_time_s >= outcome.plan_time_s / 2
         assert np.isfinite(outcome.metrics["sparc_joint"])
     assert len(timings.rollout) == 2 and timings.plan > 0

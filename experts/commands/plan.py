@@ -110,6 +110,7 @@ def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dic
         plan_time_s=d["plan_time_s"],
         total_time_s=d["total_time_s"],
         metrics=d["metrics"],
+        target_pose=d["target_pose"],  # the target reached (symmetric grasps: T or T·Rz(π)), xyz + wxyz
     )
     return entry
 

@@ -449,7 +449,8 @@ def posture_ik_many(
         configs (P, 7) [rad] (NaN where none is free) and found (P,) bool.
     """
     poses = check_poses(poses, "poses")
-    _check_search_args(np.random.default_rng(0), chunk=chunk)
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
     if checker is None:
         checker = _default_checker(obstacles)
     p = poses.shape[0]

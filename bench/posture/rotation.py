@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--types", default="", help="comma-separated scene types (default: all four)")
     p.add_argument("--hybrid", action="append", default=[], help="HybridExpertConfig override NAME=VALUE")
+    p.add_argument("--planner", action="append", default=[], help="SE3PlannerConfig override NAME=VALUE (Hybrid)")
     p.add_argument("--fabric", action="append", default=[], help="FabricConfig override NAME=VALUE (Hybrid)")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
@@ -138,6 +139,10 @@ def main(argv=None) -> int:
         return out
 
     fabric, hybrid = overrides(args.fabric), overrides(args.hybrid)
+    if args.planner:
+        from experts.hybrid.config import SE3PlannerConfig
+
+        hybrid["planner"] = dataclasses.replace(SE3PlannerConfig(), **overrides(args.planner))
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     problems = _problem_set(args.per_type, args.job_seed, args.pairs_per_scene)

@@ -42,6 +42,8 @@ class SE3PlannerConfig:
         edge_resolution_rad: ... and [rad]; the finer of the two decides.
         batch_size: AIT* samples per batch.
         simplify: shortcut / smooth the SE(3) path with OMPL's PathSimplifier before interpolating.
+        rotation_weight: weight of the rotation angle [rad] against the translation [m] in the
+            SE(3) distance that AIT*'s path-length objective sums (OMPL's default 1).
         termination: "iterations" (deterministic: the fields below, counted in AIT* termination
             checks; the Hybrid expert's `time_limit_s` is only a safety cap whose firing records
             `timeout`) or "time" (`budget_s`, `min_time_s`, `convergence_patience_s`).
@@ -62,6 +64,7 @@ class SE3PlannerConfig:
     edge_resolution_rad: float = 0.05
     batch_size: int = 100
     simplify: bool = True
+    rotation_weight: float = 1.0
     termination: str = "iterations"
     max_iterations: int = 5000
     min_iterations: int = 0
@@ -79,6 +82,7 @@ class SE3PlannerConfig:
             convergence_patience_s=self.convergence_patience_s,
             edge_resolution_m=self.edge_resolution_m,
             edge_resolution_rad=self.edge_resolution_rad,
+            rotation_weight=self.rotation_weight,
         )
         _non_negative("SE3PlannerConfig", min_time_s=self.min_time_s, convergence_epsilon=self.convergence_epsilon)
         if self.waypoints < 2:

@@ -1,7 +1,8 @@
 """OMPL AIT* for the floating gripper in SE(3), with batched edge checks.
 
 The state space is `ompl.base.SE3StateSpace` with xyz bounds from :class:`SE3PlannerConfig`; the
-path-length objective is OMPL's SE(3) distance (translation [m] + rotation angle [rad]). A state's
+path-length objective is OMPL's SE(3) distance (translation [m] + `rotation_weight` × rotation
+angle [rad]). A state's
 validity and an edge's validity are both decided by a batched `collision_fn(poses (B, 4, 4)) -> bool
 (B,)` (the gripper alone): :class:`BatchedSE3MotionValidator` interpolates the whole edge (linear
 translation, quaternion slerp: OMPL's own SE(3) interpolation) and checks every pose in one call.
@@ -169,6 +170,8 @@ def plan_se3_result(
         bounds.setLow(i, float(config.xyz_low[i]))
         bounds.setHigh(i, float(config.xyz_high[i]))
     space.setBounds(bounds)
+    if config.rotation_weight != 1.0:
+        space.setSubspaceWeight(1, float(config.rotation_weight))  # SO(3) part of the distance (path cost)
     si = ob.SpaceInformation(space)
 
     def valid(s) -> bool:

@@ -28,13 +28,30 @@ def _fail(path: str, message: str) -> JobConfigError:
     return JobConfigError(f"job config field {path}: {message}")
 
 
-def _int(path: str, v: Any, lo: int | None = None, allow_none: bool = False) -> int | None:
+#: Upper bounds of counts and seeds (docs/cluster.md, "Limits"): far above any real job (the paper's
+#: dataset is 3.27 M problems), low enough that a typo is refused at once instead of planning for
+#: hours while memory grows. Seeds must fit the index's int64 `seed` column.
+MAX_PROBLEMS = 50_000_000
+MAX_SCENES = 10_000_000
+MAX_SEED = 2**63 - 1
+MAX_CANDIDATES_PER_SET = 64
+MAX_PAIRS = 4096
+MAX_SCENES_PER_SHARD = 100_000
+MAX_TIMEOUT_S = 86_400.0
+MAX_RETRIES = 100
+MAX_IN_FLIGHT = 100_000
+MAX_CPUS = 100_000
+
+
+def _int(path: str, v: Any, lo: int | None = None, allow_none: bool = False, hi: int | None = None) -> int | None:
     if v is None and allow_none:
         return None
     if isinstance(v, bool) or not isinstance(v, int):
         raise _fail(path, f"must be an integer{' or null' if allow_none else ''}, got {v!r}")
     if lo is not None and v < lo:
         raise _fail(path, f"must be >= {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise _fail(path, f"must be <= {hi} (the documented limit), got {v!r}")
     return int(v)
 
 
@@ -99,8 +116,8 @@ class SceneJobConfig:
             object.__setattr__(self, "mix", mix)
         if self.order not in SCENE_ORDERS:
             raise _fail("scenes.order", f"must be one of {', '.join(SCENE_ORDERS)}, got {self.order!r}")
-        _int("scenes.candidates_per_set", self.candidates_per_set, 1)
-        _int("scenes.max_pairs", self.max_pairs, 1, allow_none=True)
+        _int("scenes.candidates_per_set", self.candidates_per_set, 1, hi=MAX_CANDIDATES_PER_SET)
+        _int("scenes.max_pairs", self.max_pairs, 1, allow_none=True, hi=MAX_PAIRS)
         object.__setattr__(self, "types", {k: _mapping(f"scenes.types.{k}", v)
                                            for k, v in _mapping("scenes.types", self.types).items()})
         object.__setattr__(self, "candidates", _mapping("scenes.candidates", self.candidates))
@@ -156,11 +173,11 @@ class RayConfig:
     cpus_per_task: float = 1.0
 
     def __post_init__(self):
-        _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True)
-        _int("ray.scenes_per_task", self.scenes_per_task, 1)
-        _int("ray.max_retries", self.max_retries, 0)
-        _int("ray.num_cpus", self.num_cpus, 1, allow_none=True)
-        _float("ray.cpus_per_task", self.cpus_per_task, 0.0, strict_lo=True)
+        _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True, hi=MAX_IN_FLIGHT)
+        _int("ray.scenes_per_task", self.scenes_per_task, 1, hi=MAX_SCENES_PER_SHARD)
+        _int("ray.max_retries", self.max_retries, 0, hi=MAX_RETRIES)
+        _int("ray.num_cpus", self.num_cpus, 1, allow_none=True, hi=MAX_CPUS)
+        _float("ray.cpus_per_task", self.cpus_per_task, 0.0, hi=float(MAX_CPUS), strict_lo=True)
         if not isinstance(self.include_dashboard, bool):
             raise _fail("ray.include_dashboard", f"must be true or false, got {self.include_dashboard!r}")
 
@@ -203,18 +220,18 @@ class JobConfig:
     debug_hang_problem_ids: tuple[int, ...] = ()
 
     def __post_init__(self):
-        _int("num_problems", self.num_problems, 1, allow_none=True)
-        _int("num_scenes", self.num_scenes, 1, allow_none=True)
+        _int("num_problems", self.num_problems, 1, allow_none=True, hi=MAX_PROBLEMS)
+        _int("num_scenes", self.num_scenes, 1, allow_none=True, hi=MAX_SCENES)
         if self.num_problems is None and self.num_scenes is None:
             raise _fail("num_problems", "set num_problems or num_scenes")
         if self.experts not in EXPERT_CHOICES:
             raise _fail("experts", f"must be one of {', '.join(EXPERT_CHOICES)}, got {self.experts!r}")
-        _int("seed", self.seed, 0)
+        _int("seed", self.seed, 0, hi=MAX_SEED)
         if not isinstance(self.output, str) or not self.output:
             raise _fail("output", f"must be a non-empty path or URL, got {self.output!r}")
-        _int("scenes_per_shard", self.scenes_per_shard, 1)
-        _float("problem_timeout_s", self.problem_timeout_s, 0.0, strict_lo=True)
-        _float("scene_timeout_s", self.scene_timeout_s, 0.0, strict_lo=True)
+        _int("scenes_per_shard", self.scenes_per_shard, 1, hi=MAX_SCENES_PER_SHARD)
+        _float("problem_timeout_s", self.problem_timeout_s, 0.0, MAX_TIMEOUT_S, strict_lo=True)
+        _float("scene_timeout_s", self.scene_timeout_s, 0.0, MAX_TIMEOUT_S, strict_lo=True)
         for name, typ in (("scenes", SceneJobConfig), ("split", SplitConfig), ("ray", RayConfig)):
             if not isinstance(getattr(self, name), typ):
                 raise _fail(name, f"must be a mapping, got {getattr(self, name)!r}")
@@ -230,6 +247,9 @@ class JobConfig:
         if not isinstance(ids, (list, tuple)) or any(isinstance(i, bool) or not isinstance(i, int) for i in ids):
             raise _fail("debug_hang_problem_ids", f"must be a list of integer problem ids, got {ids!r}")
         object.__setattr__(self, "debug_hang_problem_ids", tuple(int(i) for i in ids))
+        if self.total_scenes > MAX_SCENES:
+            raise _fail("num_problems", f"plans {self.total_scenes} scenes, more than the limit {MAX_SCENES}; "
+                                        f"split the job (e.g. by seed)")
 
     @property
     def expert_names(self) -> tuple[str, ...]:
@@ -335,14 +355,45 @@ def build_dataclass(cls: type, values: Any, path: str):
         raise _fail(path, msg) from None
 
 
+class _DuplicateKeyError(ValueError):
+    pass
+
+
+def _unique_key_loader():
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        """yaml.SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+
+        def construct_mapping(self, node, deep=False):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.setdefault(key, key_node.start_mark.line + 1)
+                except TypeError:  # an unhashable key: SafeLoader reports it
+                    continue
+                if first != key_node.start_mark.line + 1:
+                    raise _DuplicateKeyError(f"key {key!r} is given twice (lines {first} and "
+                                             f"{key_node.start_mark.line + 1})")
+            return super().construct_mapping(node, deep=deep)
+
+    return UniqueKeyLoader
+
+
 def load_job_config(path: str | None, overrides: Mapping[str, Any] | None = None) -> JobConfig:
     """Read a YAML job config (None: all defaults) and apply top-level `overrides` (CLI flags).
 
+    An empty file (or one of comments only) is refused: it is far more often a truncated or wrong
+    file than a wish for defaults, which `{}` states explicitly. A key given twice in one mapping
+    is refused too (plain YAML would keep the last silently).
+
     Raises:
-        JobConfigError: unreadable file, bad YAML, or an invalid field.
+        JobConfigError: unreadable or empty file, bad YAML, a duplicate key, or an invalid field.
     """
     import yaml
 
+    _UniqueKeyLoader = _unique_key_loader()
     values: dict = {}
     if path is not None:
         try:
@@ -350,8 +401,13 @@ def load_job_config(path: str | None, overrides: Mapping[str, Any] | None = None
                 text = f.read()
         except OSError as exc:
             raise JobConfigError(f"cannot read job config {path}: {exc.strerror}") from None
+        if not text.strip() or all(not line.strip() or line.lstrip().startswith("#") for line in text.splitlines()):
+            raise JobConfigError(f"job config {path} is empty; write `{{}}` for a job of all defaults, or "
+                                 f"leave --config out for the demo job")
         try:
-            loaded = yaml.safe_load(text)
+            loaded = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        except _DuplicateKeyError as exc:
+            raise JobConfigError(f"job config {path}: {exc}") from None
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             where = f" (line {mark.line + 1})" if mark is not None else ""

@@ -20,7 +20,10 @@ from schemas.writer import DatasetWriter
 from datagen.assemble import assemble_shard
 from datagen.config import JobConfig
 from datagen.exceptions import DatagenError
+from datagen.lease import holds_writer_lease
 from datagen.plan import ShardPlan, job_plan
+from datagen.repair import uncommit_damaged_shards
+from datagen.runtime import init_ray, shutdown_ray
 
 
 @dataclass
@@ -39,22 +42,6 @@ class JobSummary:
     wall_s: float = 0.0
     dashboard_url: str | None = None
     removed: list[str] = field(default_factory=list)
-
-
-def _init_ray(config: JobConfig, address: str | None):
-    import ray
-
-    kwargs = dict(log_to_driver=False, configure_logging=True, logging_level="WARNING")
-    if address:
-        ctx = ray.init(address=address, **kwargs)
-    else:
-        ctx = ray.init(num_cpus=config.ray.num_cpus,
-                       include_dashboard=None if config.ray.include_dashboard else False,
-                       dashboard_host="127.0.0.1", _node_ip_address="127.0.0.1", **kwargs)
-    url = getattr(ctx, "dashboard_url", None) or None
-    if url and not url.startswith("http"):
-        url = "http://" + url
-    return ray, url
 
 
 class _Progress:
@@ -87,6 +74,7 @@ class _Progress:
             self.bar.close()
 
 
+@holds_writer_lease
 def run_job(config: JobConfig, *, address: str | None = None, resume: bool = False, progress: bool = True,
             log=None) -> JobSummary:
     """Run (or resume) a job to completion.
@@ -105,6 +93,8 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.monotonic()
+    if resume:
+        uncommit_damaged_shards(config, log)  # a committed shard failing its checksums is regenerated
     plan = job_plan(config)
     writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume)
     committed = writer.committed()
@@ -116,7 +106,7 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     if summary.shards_skipped:
         log(f"resuming: {summary.shards_skipped} of {len(plan)} shards already committed")
     if todo:
-        ray, url = _init_ray(config, address)  # before anything is written: a bad address writes nothing
+        ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
         summary.dashboard_url = url
         if url:
             log(f"Ray dashboard: {url}")
@@ -124,7 +114,7 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
             writer.start()
             _run_tasks(ray, config, todo, writer, summary, plan, progress)
         finally:
-            ray.shutdown()
+            shutdown_ray(ray)
     writer.start()
     writer.write_index()
     summary.wall_s = time.monotonic() - t0

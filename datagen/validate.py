@@ -13,7 +13,12 @@ Checks, each reported as a Finding naming the file / chunk / shard / row:
     step, target pose, and the goal's support volume and negative volumes), so `wrong_volume` is
     re-checked too. A shard written before the volume arrays existed has no volumes: its
     trajectories are re-verified without `wrong_volume`, and a note says so.
-Uncommitted leftovers in shards/ are reported as notes, not failures.
+ 5. index.parquet against the manifest's checksum of it (`Manifest.index`, when it covers the
+    committed shards); a manifest written before index checksums existed gets a WARN line.
+Every fault is a FAIL line, never a crash: a shard whose files fail is not re-verified (a note
+says so), and a re-verification that cannot read its inputs is a finding too. Uncommitted
+leftovers in shards/ are reported as notes, not failures. `--repair` (datagen.repair) regenerates
+the shards with findings.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from schemas.index import check_values, conform
 from schemas.integrity import Finding, check_arrays, check_files
 from schemas.layout import INDEX_PATH, SHARDS_DIR
 from schemas.reader import Dataset, open_dataset
+from schemas.storage import digest
 
 
 @dataclass
@@ -42,6 +48,7 @@ class ValidationReport:
     reverified: int = 0
     findings: list[Finding] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -50,7 +57,7 @@ class ValidationReport:
     def to_dict(self) -> dict:
         return {"path": self.path, "schema_version": self.schema_version, "ok": self.ok, "shards": self.shards,
                 "problems": self.problems, "trajectories": self.trajectories, "reverified": self.reverified,
-                "findings": [str(f) for f in self.findings], "notes": self.notes}
+                "findings": [str(f) for f in self.findings], "notes": self.notes, "warnings": self.warnings}
 
 
 def _check_rows(ds: Dataset, report: ValidationReport) -> dict:
@@ -108,7 +115,32 @@ def _check_rows(ds: Dataset, report: ValidationReport) -> dict:
         where = sorted({shard_names[o] for o in owners[ids == pid]})
         report.findings.append(Finding(f"{SHARDS_DIR}/{where[0]}.parquet",
                                        f"problem_id {int(pid)} appears more than once (shards {', '.join(where)})"))
-    if ds._index_is_current():  # noqa: SLF001 - same package family; reader decides currency
+    _check_index(ds, tables, uniq, report)
+    return tables
+
+
+def _check_index(ds: Dataset, tables: dict, uniq: np.ndarray, report: ValidationReport) -> None:
+    """index.parquet: its checksum (when the manifest records one for the committed shards), then
+    its rows against the shards'."""
+    m = ds.manifest
+    exists = ds.location.exists(INDEX_PATH)
+    if m.index_covers_shards():
+        if not exists:
+            report.findings.append(Finding(INDEX_PATH, "missing (its checksum is in the manifest)"))
+            return
+        try:
+            found = digest(ds.location.read_bytes(INDEX_PATH))
+        except OSError as exc:
+            report.findings.append(Finding(INDEX_PATH, f"unreadable: {type(exc).__name__}: {exc}"))
+            return
+        if found != m.index.checksum:
+            report.findings.append(Finding(INDEX_PATH, f"checksum mismatch: manifest {m.index.checksum}, file {found}"))
+            return
+    elif exists and ds._index_is_current():  # noqa: SLF001 - same package family; reader decides currency
+        report.warnings.append(f"{INDEX_PATH} has no checksum in the manifest (written by an mpigen before index "
+                               f"checksums, or a job killed while writing it): its bytes are not verified; "
+                               f"`mpigen validate --repair` or `generate --resume` adds one")
+    if ds._index_is_current():  # noqa: SLF001
         try:
             whole = ds.location.read_parquet(INDEX_PATH, columns=["problem_id", "shard"])
             expect = sum(t.num_rows for t in tables.values())
@@ -116,10 +148,9 @@ def _check_rows(ds: Dataset, report: ValidationReport) -> dict:
                 report.findings.append(Finding(INDEX_PATH, f"{whole.num_rows} rows do not match the shards' {expect}"))
         except Exception as exc:  # noqa: BLE001
             report.findings.append(Finding(INDEX_PATH, f"unreadable: {type(exc).__name__}: {exc}"))
-    elif ds.location.exists(INDEX_PATH):
+    elif exists:
         report.notes.append(f"{INDEX_PATH} does not list the committed shards (job running or killed); "
                             f"per-shard rows were used")
-    return tables
 
 
 def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, seed: int) -> None:
@@ -148,13 +179,19 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
     without_volumes: set[str] = set()
     for k in sorted(picks.tolist()):
         sid, row, expert, pid, stype, ptype = candidates[k]
-        shard = shards.setdefault(sid, ds.open_shard(sid))
-        traj = shard.trajectory(row).astype(np.float64)
-        target = shard.array("target_pose")[row].astype(np.float64)
-        scene_row = int(shard.array("scene_row")[row])
-        scene = shard.scene(scene_row)
-        obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
-        volume, negatives = shard.volumes(row)
+        try:
+            shard = shards.setdefault(sid, ds.open_shard(sid))
+            traj = shard.trajectory(row).astype(np.float64)
+            target = shard.array("target_pose")[row].astype(np.float64)
+            scene_row = int(shard.array("scene_row")[row])
+            scene = shard.scene(scene_row)
+            obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
+            volume, negatives = shard.volumes(row)
+        except Exception as exc:  # noqa: BLE001 - a damaged input is a finding, never a crash
+            report.findings.append(Finding(f"{SHARDS_DIR}/{sid}.zarr row {row}",
+                                           f"problem {pid}: cannot read it for re-verification: "
+                                           f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"))
+            continue
         if not shard.has_volumes:
             without_volumes.add(sid)
         try:
@@ -173,7 +210,12 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
                 vcfg = job.expert_config(expert).verify
             except Exception:  # noqa: BLE001
                 vcfg = None
-        codes = list(verify(traj, problem, config=vcfg))
+        try:
+            codes = list(verify(traj, problem, config=vcfg))
+        except Exception as exc:  # noqa: BLE001 - e.g. non-finite stored values
+            report.findings.append(Finding(f"{shard.entry.path} row {row}",
+                                           f"problem {pid}: re-verification failed: {type(exc).__name__}: {exc}"))
+            continue
         report.reverified += 1
         if codes:
             report.findings.append(Finding(f"{shard.entry.path} row {row}",
@@ -202,23 +244,43 @@ def validate_dataset(path: str, *, sample: int = 8, seed: int = 0, reverify: boo
     report.problems = sum(e.num_problems for e in entries)
     report.trajectories = sum(e.num_trajectories for e in entries)
     for e in entries:
-        report.findings.extend(check_files(ds.location, e))
-        report.findings.extend(check_arrays(ds.location, e))
+        for check in (check_files, check_arrays):
+            try:
+                report.findings.extend(check(ds.location, e))
+            except Exception as exc:  # noqa: BLE001 - an unreadable file is a finding, never a crash
+                report.findings.append(Finding(e.path, f"unreadable: {type(exc).__name__}: {exc}"))
     listed = {n for e in entries for n in (e.path.split("/")[-1], e.index_path.split("/")[-1])}
     for name in ds.location.listdir(SHARDS_DIR):
         if name not in listed:
             report.notes.append(f"{SHARDS_DIR}/{name} is not committed (leftover of an interrupted job; "
                                 f"the next `generate --resume` deletes it)")
     tables = _check_rows(ds, report)
+    damaged = set(damaged_shards(ds, report))
     if reverify and sample > 0:
-        _reverify(ds, tables, report, sample, seed)
+        intact = {sid: t for sid, t in tables.items() if sid not in damaged}
+        if damaged:
+            report.notes.append(f"not re-verified: {len(damaged)} damaged shard(s) ({', '.join(sorted(damaged))})")
+        _reverify(ds, intact, report, sample, seed)
     return report
+
+
+def damaged_shards(ds: Dataset, report: ValidationReport) -> dict[str, list[Finding]]:
+    """{shard id: findings} of the committed shards that the report's findings name."""
+    from datagen.repair import shard_of
+
+    out: dict[str, list[Finding]] = {}
+    for f in report.findings:
+        sid = shard_of(f.where, ds.manifest)
+        if sid is not None:
+            out.setdefault(sid, []).append(f)
+    return out
 
 
 def format_report(report: ValidationReport) -> str:
     lines = [f"{report.path}: schema v{report.schema_version}, {report.shards} shards, {report.problems} problems, "
              f"{report.trajectories} trajectories; re-verified {report.reverified}"]
     lines += [f"note: {n}" for n in report.notes]
+    lines += [f"WARN {w}" for w in report.warnings]
     lines += [f"FAIL {f}" for f in report.findings]
     lines.append("OK" if report.ok else f"INVALID: {len(report.findings)} problem(s)")
     return "\n".join(lines)

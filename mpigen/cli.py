@@ -7,7 +7,8 @@ Each command lives in the package that owns it and exposes two functions:
 
 A command is listed only when its module exists, so `mpigen --help` never shows a command that is
 not built yet. Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints
-one line on stderr and exits with code 2.
+one line on stderr and exits with code 2; any other `MpigenError` (a job that failed for a reason
+other than its input, e.g. a task beyond its retries) prints one line and exits with code 1.
 
 OMPL 1.7.0 crashes in interpreter teardown after planning correctly; a process that imported
 `ompl` therefore leaves through `os._exit` after flushing, so the exit code survives.
@@ -63,7 +64,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
 
 
 def _run(argv: Sequence[str] | None) -> int:
-    from mpigen.errors import UsageError
+    from mpigen.errors import MpigenError, UsageError
 
     parser, modules = build_parser()
     try:
@@ -76,11 +77,19 @@ def _run(argv: Sequence[str] | None) -> int:
     try:
         return int(modules[args.command].run(args) or 0)
     except (UsageError, ValueError, FileNotFoundError) as exc:
-        print(f"mpigen {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mpigen {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except MpigenError as exc:
+        print(f"mpigen {args.command}: failed: {_one_line(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"mpigen {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -88,6 +88,36 @@ class ShardEntry:
 
 
 @dataclass(frozen=True)
+class IndexEntry:
+    """The checksum of index.parquet as last written, and the shards it covers.
+
+    index.parquet is rewritten after shards commit, so it covers the committed shards only when
+    `shards` equals them; otherwise it is an older index (a job running or killed) and readers use
+    the per-shard Parquet files. Manifests written before this entry existed have none (validate
+    then prints a WARN line and `--repair` or `generate --resume` adds it).
+
+    Attributes:
+        path: relative path (INDEX_PATH).
+        checksum: CHECKSUM_ALGORITHM hex digest of the file's bytes.
+        shards: ids of the shards whose rows it holds, sorted.
+        num_rows: its rows.
+    """
+
+    path: str
+    checksum: str
+    shards: tuple[str, ...]
+    num_rows: int
+
+    def to_json(self) -> dict:
+        return {"path": self.path, "checksum": self.checksum, "shards": list(self.shards), "num_rows": self.num_rows}
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> IndexEntry:
+        return cls(path=str(d["path"]), checksum=str(d["checksum"]), shards=tuple(str(x) for x in d["shards"]),
+                   num_rows=int(d["num_rows"]))
+
+
+@dataclass(frozen=True)
 class Manifest:
     """The whole manifest.json.
 
@@ -98,6 +128,8 @@ class Manifest:
         format: FORMAT_NAME.
         checksum_algorithm: CHECKSUM_ALGORITHM.
         created_by: producer name and version.
+        index: checksum of index.parquet and the shards it covers (None: a manifest written before
+            index checksums existed, or no index written yet).
     """
 
     job: Mapping
@@ -106,6 +138,20 @@ class Manifest:
     format: str = FORMAT_NAME
     checksum_algorithm: str = CHECKSUM_ALGORITHM
     created_by: str = ""
+    index: IndexEntry | None = None
+
+    def with_index(self, entry: IndexEntry) -> Manifest:
+        """A new manifest recording index.parquet's checksum."""
+        return replace(self, index=entry)
+
+    def without_shards(self, ids) -> Manifest:
+        """A new manifest in which the shards `ids` are no longer committed (to regenerate them)."""
+        drop = set(ids)
+        return replace(self, shards=tuple(s for s in self.shards if s.id not in drop))
+
+    def index_covers_shards(self) -> bool:
+        """Whether the recorded index checksum is for exactly the committed shards."""
+        return self.index is not None and set(self.index.shards) == self.shard_ids()
 
     def with_shard(self, entry: ShardEntry) -> Manifest:
         """A new manifest with `entry` committed (replacing an entry with the same id)."""
@@ -124,12 +170,15 @@ class Manifest:
         }
 
     def to_json(self) -> dict:
-        return {
+        d = {
             "format": self.format, "schema_version": self.schema_version,
             "checksum_algorithm": self.checksum_algorithm, "created_by": self.created_by,
             "job": dict(self.job), "counts": self.counts(),
-            "shards": [s.to_json() for s in self.shards],
         }
+        if self.index is not None:
+            d["index"] = self.index.to_json()
+        d["shards"] = [s.to_json() for s in self.shards]
+        return d
 
     def dumps(self) -> bytes:
         """JSON text: the header keys indented, one compact line per shard entry."""
@@ -164,6 +213,7 @@ class Manifest:
                 schema_version=int(version), format=d["format"],
                 checksum_algorithm=str(d.get("checksum_algorithm", CHECKSUM_ALGORITHM)),
                 created_by=str(d.get("created_by", "")),
+                index=IndexEntry.from_json(d["index"]) if d.get("index") is not None else None,
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise SchemaError(f"{where}: malformed shard entry ({type(exc).__name__}: {exc})") from None

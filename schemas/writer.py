@@ -25,7 +25,7 @@ from schemas.exceptions import DatasetExistsError
 from schemas.index import index_schema
 from schemas.layout import (INDEX_PATH, MANIFEST_PATH, SHARDS_DIR, TEMP_PREFIX, shard_group_path,
                             shard_index_path)
-from schemas.manifest import ArrayEntry, Manifest, ShardEntry
+from schemas.manifest import ArrayEntry, IndexEntry, Manifest, ShardEntry
 from schemas.shard import ShardData
 from schemas.storage import Location, digest, parquet_bytes
 from schemas.version import FORMAT_NAME, SCHEMA_VERSION
@@ -201,7 +201,14 @@ class DatasetWriter:
         tables = [self.location.read_parquet(s.index_path) for s in shards]
         schema = index_schema(self.committed())
         table = pa.concat_tables([t.cast(index_schema()) for t in tables]) if tables else schema.empty_table()
-        self.location.write_atomic(INDEX_PATH, parquet_bytes(table.replace_schema_metadata(schema.metadata)))
+        data = parquet_bytes(table.replace_schema_metadata(schema.metadata))
+        self.location.write_atomic(INDEX_PATH, data)
+        # then its checksum into the manifest (a crash in between leaves an index the manifest does
+        # not vouch for: validate warns, the next --resume rewrites both)
+        self.manifest = self.manifest.with_index(IndexEntry(path=INDEX_PATH, checksum=digest(data),
+                                                            shards=tuple(sorted(self.committed())),
+                                                            num_rows=table.num_rows))
+        self._write_manifest()
         return self.location.path(INDEX_PATH)
 
 

@@ -58,7 +58,10 @@ def run(args: argparse.Namespace) -> int:
     from datagen.driver import run_job
     from datagen.stats import dataset_stats, format_report
 
+    from datagen.runtime import check_address
+
     config = build_config(args)
+    check_address(args.address)  # an unreachable cluster: one line, exit 2, before anything is written
     demo = _is_demo(args)
     summary = run_job(config, address=args.address, resume=args.resume or demo,
                       progress=not args.no_progress)

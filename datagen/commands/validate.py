@@ -1,6 +1,11 @@
-"""`mpigen validate PATH`: schema, manifest vs files, checksums, shapes, index vs rows, and a
-re-verification of a random sample of trajectories. Exit 0 when valid, 1 when not, 2 when PATH
-is not a readable dataset."""
+"""`mpigen validate PATH [--repair]`: schema, manifest vs files, checksums (shards and
+index.parquet), shapes, index vs rows, and a re-verification of a random sample of trajectories.
+Every fault is one FAIL line. Exit 0 when valid, 1 when not, 2 when PATH is not a readable dataset
+(or another job writes it and --repair was asked).
+
+`--repair` regenerates the shards with findings from the job config in the manifest (shards are
+pure functions of config, seed and shard; datagen.repair), rebuilds index.parquet, says what it
+did, and validates again: exit 0 when the repaired dataset is valid."""
 
 from __future__ import annotations
 
@@ -14,6 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trajectories to re-verify with the collision ensemble (default 8; 0: none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the re-verification sample")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--repair", action="store_true",
+                        help="regenerate the shards that fail (and index.parquet) on Ray, then validate again")
+    parser.add_argument("--address", metavar="RAY_ADDRESS", default=None,
+                        help="with --repair: join this Ray cluster (default: an in-process local Ray on 127.0.0.1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -23,6 +32,37 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sample < 0:
         raise UsageError(f"--sample must be >= 0, got {args.sample}")
+    if args.address is not None and not args.repair:
+        raise UsageError("--address is only used with --repair")
+    if args.repair:
+        from datagen.runtime import check_address
+
+        check_address(args.address)
     report = validate_dataset(args.path, sample=args.sample, seed=args.seed)
     print(json.dumps(report.to_dict(), indent=1) if args.json else format_report(report))
-    return 0 if report.ok else 1
+    if not args.repair or (report.ok and not report.warnings):
+        return 0 if report.ok else 1
+    return _repair(args, report)
+
+
+def _repair(args: argparse.Namespace, report) -> int:
+    import sys
+
+    from schemas.reader import open_dataset
+
+    from datagen.repair import repair_dataset
+    from datagen.validate import damaged_shards, format_report, validate_dataset
+
+    ds = open_dataset(args.path)
+    reasons = damaged_shards(ds, report)
+    other = [f for f in report.findings if not any(f in v for v in reasons.values())]
+    print(f"repair: regenerating {len(reasons)} shard(s){': ' + ', '.join(sorted(reasons)) if reasons else ''}"
+          f" and rebuilding index.parquet", file=sys.stderr, flush=True)
+    summary = repair_dataset(args.path, reasons, address=args.address, progress=False)
+    print(f"repair: regenerated {summary.shards_written} shard(s), {summary.problems} problems; "
+          f"index.parquet rewritten with its checksum"
+          + (f"; {len(other)} finding(s) outside any shard were addressed by the rebuild" if other else ""),
+          file=sys.stderr, flush=True)
+    again = validate_dataset(args.path, sample=args.sample, seed=args.seed)
+    print(json.dumps(again.to_dict(), indent=1) if args.json else format_report(again))
+    return 0 if again.ok else 1

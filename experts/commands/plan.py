@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import re
 import sys
 import time
@@ -183,16 +185,65 @@ def _safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name)[:100] or "problem"
 
 
-def run(args: argparse.Namespace) -> int:
-    from experts.problem_file import load_problems
-    from experts.registry import expert_names, make_config, with_budget
+#: Upper bounds of `mpigen plan`'s numbers (docs/api/cli.md).
+MAX_BUDGET_S = 3600.0
+MAX_WORKERS = 1024
+MAX_SEED = 2**63 - 1
+
+
+def _check_output_file(flag: str, value: str) -> None:
+    """A file we will write: not a folder, in an existing writable folder."""
+    p = Path(value)
+    if p.is_dir():
+        raise UsageError(f"{flag} {value!r} is a folder; give a file name, e.g. {value.rstrip('/')}/result.json")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise UsageError(f"{flag} {value!r}: folder {str(parent)!r} does not exist; create it first")
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {value!r}: {str(parent)!r} is a file, not a folder")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UsageError(f"{flag} {value!r} is not writable")
+
+
+def _check_output_dir(flag: str, value: str) -> None:
+    """A folder we will create (with its parents) and fill: not a file, nor under one; writable."""
+    p = Path(value)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {value!r} is a file; give a folder for the PNGs")
+    q = p
+    while not q.exists():
+        if q.parent == q:
+            break
+        q = q.parent
+    if q.exists() and not q.is_dir():
+        raise UsageError(f"{flag} {value!r} is under {str(q)!r}, which is a file")
+    if q.exists() and not os.access(q, os.W_OK):
+        raise UsageError(f"{flag} {value!r} is not writable ({str(q)!r})")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Every flag of `mpigen plan` checked before anything is planned or written (UsageError)."""
+    from experts.registry import expert_names
 
     if args.expert not in expert_names():
         raise UsageError(f"--expert must be one of {', '.join(expert_names())}, got {args.expert!r}")
-    if args.budget is not None and not args.budget > 0:
-        raise UsageError(f"--budget must be positive [s], got {args.budget!r}")
-    if args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers!r}")
+    if args.budget is not None and not (math.isfinite(args.budget) and 0 < args.budget <= MAX_BUDGET_S):
+        raise UsageError(f"--budget must be a finite number of seconds in (0, {MAX_BUDGET_S:g}], got {args.budget!r}")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise UsageError(f"--workers must be in 1..{MAX_WORKERS}, got {args.workers!r}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must be in 0..2**63-1, got {args.seed!r}")
+    if args.out is not None:
+        _check_output_file("--out", args.out)
+    if args.render is not None:
+        _check_output_dir("--render", args.render)
+
+
+def run(args: argparse.Namespace) -> int:
+    from experts.problem_file import load_problems
+    from experts.registry import make_config, with_budget
+
+    check_arguments(args)
     config = make_config(args.expert)  # fails early on an unbuildable expert
     if args.budget is not None:
         with_budget(config, args.budget)

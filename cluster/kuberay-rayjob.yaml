@@ -1,5 +1,8 @@
 # KubeRay RayJob: a cluster that runs one mpigen generation job and goes away (kubectl apply -f).
-# Needs the KubeRay operator (>= 1.1) and an image with mpigen installed (see docs/cluster.md).
+# Needs the KubeRay operator (>= 1.5: SidecarMode) and an image with mpigen installed (see docs/cluster.md).
+# Security: Ray's job API (dashboard, 8265) is unauthenticated and runs any command it is sent, so it
+# listens on 127.0.0.1 in the head pod only; the submitter runs as a sidecar of the head pod and
+# reaches it there. Humans reach it with `kubectl port-forward` (docs/cluster.md, "Security").
 apiVersion: ray.io/v1
 kind: RayJob
 metadata:
@@ -11,12 +14,13 @@ spec:
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
   backoffLimit: 3                    # a failed driver is restarted; --resume continues its dataset
+  submissionMode: SidecarMode        # the submitter talks to the job API over the pod's loopback
   rayClusterSpec:
     rayVersion: "2.61.0"
     headGroupSpec:
       rayStartParams:
         num-cpus: "0"                # the driver never plans
-        dashboard-host: "0.0.0.0"
+        dashboard-host: "127.0.0.1"  # never 0.0.0.0: the job API stays inside the head pod
       template:
         spec:
           serviceAccountName: mpigen-s3-writer   # IRSA / workload identity for the object store

@@ -49,6 +49,10 @@ def test_kuberay_rayjob():
     assert args.address == "auto" and args.resume and args.out.startswith("s3://")
     head = doc["spec"]["rayClusterSpec"]["headGroupSpec"]
     assert head["rayStartParams"]["num-cpus"] == "0"
+    # the unauthenticated job API stays inside the head pod (the submitter is its sidecar)
+    assert head["rayStartParams"]["dashboard-host"] == "127.0.0.1"
+    assert doc["spec"]["submissionMode"] == "SidecarMode"
+    assert "0.0.0.0" not in yaml.safe_dump(doc)
     import ray
 
     assert doc["spec"]["rayClusterSpec"]["rayVersion"] == ray.__version__

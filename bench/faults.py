@@ -29,6 +29,12 @@ import tempfile
 import time
 from pathlib import Path
 
+# run as a script, sys.path[0] is bench/, whose datagen.py would shadow the datagen package
+_BENCH = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _BENCH]
+if os.path.dirname(_BENCH) not in sys.path:
+    sys.path.insert(0, os.path.dirname(_BENCH))
+
 KEYS = ["problem_id", "scene_id", "scene_index", "pair_index", "scene_type", "problem_type", "expert",
         "direction", "split", "shard", "scene_row", "seed"]
 

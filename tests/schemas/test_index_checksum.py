@@ -47,6 +47,9 @@ def test_write_index_records_checksum_and_a_flip_fails(tmp_path):
     report = validate_dataset(ds, sample=0)
     assert [str(f).split(":")[0] for f in report.findings] == ["index.parquet"]
     assert "checksum mismatch" in report.findings[0].message
+    from mpigen.cli import _run
+
+    assert _run(["stats", str(ds)]) == 1  # stats from a damaged index would be silently wrong
     (ds / "index.parquet").unlink()
     report = validate_dataset(ds, sample=0)
     assert any(f.where == "index.parquet" and "missing" in f.message for f in report.findings)

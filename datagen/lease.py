@@ -44,7 +44,7 @@ import time
 import uuid
 from dataclasses import asdict, dataclass
 
-from mpigen.errors import UsageError
+from core.errors import UsageError
 
 from schemas.storage import Location
 

@@ -10,9 +10,10 @@ into `ray_constants.ENABLE_RAY_CLUSTER`) its node IP stays 127.0.0.1 and every s
 127.0.0.1 only. The setting is in force only while `ray.init` starts the cluster (the processes
 inherit it) and is restored afterwards.
 
-When the driver is SIGKILLed, Ray's own fate-sharing stops GCS, raylet and workers at once, but
+The loopback-only local cluster and its reaper live in :mod:`core.local_ray` (so `mpigen plan
+--workers N`, below datagen, starts the same cluster). When the driver is SIGKILLed, Ray's own fate-sharing stops GCS, raylet and workers at once, but
 the dashboard and runtime-env agents first try to report the raylet's death to the (dead) GCS
-for 60 s. A small reaper process (`python -m datagen.runtime`) therefore holds a pipe from the
+for 60 s. A small reaper process (`python -m core.local_ray`) therefore holds a pipe from the
 driver; when the pipe closes (the driver ended, however) it SIGKILLs the processes of this
 cluster that are still alive, identified by pid *and* start time (never a recycled pid).
 
@@ -23,20 +24,16 @@ in seconds with one line instead of Ray's endless reconnect loop.
 
 from __future__ import annotations
 
-import os
 import socket
-import subprocess
-import sys
 import time
 
-from mpigen.errors import UsageError
+from core.errors import UsageError
+from core.local_ray import LOOPBACK_ENV, shutdown_ray, start_local_ray  # noqa: F401 (re-exported)
 
 #: TCP connection attempts to a `host:port` Ray address before giving up.
 ADDRESS_PROBE_TRIES = 3
 #: Seconds per attempt (and between attempts).
 ADDRESS_PROBE_TIMEOUT_S = 1.0
-#: Environment switch that keeps a local Ray node on the loopback interface (see the docstring).
-LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
 class RayAddressError(UsageError):
@@ -121,102 +118,4 @@ def init_ray(config, address: str | None):
 
 
 def _init_local(ray, config):
-    from ray._private import ray_constants
-
-    before_env, before_const = os.environ.get(LOOPBACK_ENV), ray_constants.ENABLE_RAY_CLUSTER
-    os.environ[LOOPBACK_ENV] = "0"
-    ray_constants.ENABLE_RAY_CLUSTER = False
-    try:
-        ctx = ray.init(address="local", num_cpus=config.ray.num_cpus,
-                       include_dashboard=None if config.ray.include_dashboard else False,
-                       dashboard_host="127.0.0.1", _node_ip_address="127.0.0.1",
-                       log_to_driver=False, configure_logging=True, logging_level="WARNING")
-    finally:
-        ray_constants.ENABLE_RAY_CLUSTER = before_const
-        if before_env is None:
-            os.environ.pop(LOOPBACK_ENV, None)
-        else:
-            os.environ[LOOPBACK_ENV] = before_env
-    _start_reaper(ray)
-    return ctx
-
-
-# ----------------------------------------------------------------------------- reaper
-def _start_time(pid: int) -> int | None:
-    """Start time of `pid` in clock ticks since boot (/proc/<pid>/stat field 22); None if gone."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            fields = f.read().rsplit(b")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    if fields and fields[0] == b"Z":
-        return None
-    return int(fields[19])
-
-
-def _descendants(root: int) -> list[int]:
-    children: dict[int, list[int]] = {}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat", "rb") as f:
-                    ppid = int(f.read().rsplit(b")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            children.setdefault(ppid, []).append(int(d))
-    out, todo = [], [root]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
-def _start_reaper(ray) -> None:
-    """Hand this cluster's processes (pid, start time) to a reaper that outlives a killed driver."""
-    if not sys.platform.startswith("linux"):
-        return
-    procs = [(p, t) for p in _descendants(os.getpid()) if (t := _start_time(p)) is not None]
-    if not procs:
-        return
-    reaper = subprocess.Popen([sys.executable, "-m", "datagen.runtime", *(f"{p}:{t}" for p, t in procs)],
-                              stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True, close_fds=True)
-    # the pipe's write end lives only in this process: it closes when the driver ends, however
-    # it ends; keep it (and the Popen, so no ResourceWarning) on the ray module's worker object
-    ray._private.worker.global_worker._mpigen_reaper = reaper  # noqa: SLF001
-
-
-def shutdown_ray(ray) -> None:
-    """ray.shutdown(), then let the reaper (if any) clean up and exit."""
-    ray.shutdown()
-    reaper = getattr(ray._private.worker.global_worker, "_mpigen_reaper", None)  # noqa: SLF001
-    if reaper is not None:
-        ray._private.worker.global_worker._mpigen_reaper = None  # noqa: SLF001
-        reaper.stdin.close()
-        try:
-            reaper.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            reaper.kill()
-            reaper.wait()
-
-
-def _reap(targets: list[tuple[int, int]]) -> None:
-    """Block until stdin closes (the driver ended), then SIGKILL the targets still alive."""
-    import signal
-
-    try:
-        while sys.stdin.buffer.read(1):
-            pass
-    except OSError:
-        pass
-    for pid, started in targets:
-        if _start_time(pid) == started:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-
-
-if __name__ == "__main__":
-    _reap([(int(p), int(t)) for p, t in (a.split(":") for a in sys.argv[1:])])
+    return start_local_ray(ray, num_cpus=config.ray.num_cpus, include_dashboard=config.ray.include_dashboard)

@@ -125,10 +125,11 @@ def _solve_ray(file_doc: dict, expert: str, budget, seeds: list[int], workers: i
     """Each problem as a Ray task on a local cluster (127.0.0.1, `workers` CPUs)."""
     import ray
 
+    from core.local_ray import shutdown_ray, start_local_ray
+
     started = False
-    if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1",
-                 log_to_driver=False, configure_logging=False)
+    if not ray.is_initialized():  # our own cluster on 127.0.0.1, never one already running here
+        start_local_ray(ray, num_cpus=workers, configure_logging=False)
         started = True
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
@@ -136,7 +137,7 @@ def _solve_ray(file_doc: dict, expert: str, budget, seeds: list[int], workers: i
         return list(ray.get(refs))
     finally:
         if started:
-            ray.shutdown()
+            shutdown_ray(ray)
 
 
 def _ray_task(doc: dict, expert: str, budget, seed: int) -> dict:

@@ -71,7 +71,8 @@ class Termination:
 
     Attributes (read after the search):
         checks: termination checks made; capped: the safety cap ended the search;
-        first: progress at the first exact solution (``math.inf``: none); best: best cost seen;
+        first: progress at the first exact solution (``math.inf``: none); first_s: the same in
+        seconds since the start; best: best cost seen;
         improvements: number of improvements (the first solution counts).
     """
 
@@ -84,6 +85,7 @@ class Termination:
         self.checks = 0
         self.capped = False
         self.first = math.inf
+        self.first_s = math.inf
         self.best = math.inf
         self.since = 0.0
         self.improvements = 0
@@ -111,7 +113,7 @@ class Termination:
         if not has_solution:
             return rule.give_up is not None and progress >= rule.give_up
         if math.isinf(self.first):
-            self.first = progress
+            self.first, self.first_s = progress, now - self._t0
         if cost < self.best * (1.0 - rule.epsilon):
             self.best, self.since = float(cost), progress
             self.improvements += 1

@@ -28,18 +28,18 @@ started gives the same samples, despite the error OMPL logs, which is silenced).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from experts.termination import TERMINATION_MODES, Termination, TerminationRule
 from robot.constants import REAL_JOINT_LIMITS
 
 ValidityFn = Callable[[np.ndarray], np.ndarray]
 DOF = 7
-#: termination modes of :meth:`JointPlanner.plan`
-TERMINATION_MODES = ("iterations", "time")
 
 
 def _ompl():
@@ -243,55 +243,27 @@ class JointPlanner:
             planner.setProblemDefinition(pdef)
             planner.setup()
 
-            t0 = time.perf_counter()
-            caps = [c for c in (deadline, None if budget_s is None else t0 + budget_s) if c is not None]
-            end = min(caps) if caps else np.inf
-            # time mode: "since" is a time [s]; iterations mode: a check count
-            track = {"best": np.inf, "since": t0, "first": np.inf, "improvements": 0, "deadline": False, "n": 0}
             if by_iterations:
-                track["since"] = 0
-                max_n = int(max_iterations)
-                give_up_n = None if give_up_iterations is None else int(give_up_iterations)
-
-                def done() -> bool:
-                    track["n"] = n = track["n"] + 1
-                    if time.perf_counter() >= end:  # safety cap: the result is a timeout
-                        track["deadline"] = True
-                        return True
-                    if n >= max_n:
-                        return True
-                    if not pdef.hasExactSolution():
-                        return give_up_n is not None and n >= give_up_n
-                    cost = planner.bestCost().value()
-                    if not np.isfinite(track["first"]):
-                        track["first"] = time.perf_counter() - t0
-                    if cost < track["best"] * (1.0 - epsilon):
-                        track["best"], track["since"] = cost, n
-                        track["improvements"] += 1
-                    return n >= min_iterations and n - track["since"] >= patience_iterations
+                rule = TerminationRule("iterations", maximum=int(max_iterations), minimum=min_iterations,
+                                       patience=patience_iterations, epsilon=epsilon, give_up=give_up_iterations)
             else:
+                rule = TerminationRule("time", maximum=budget_s, minimum=min_time_s, patience=patience_s,
+                                       epsilon=epsilon, give_up=give_up_s)
+            t0 = time.perf_counter()
+            # iterations mode: budget_s is an extra wall-clock safety cap (its firing is a timeout)
+            caps = [c for c in (deadline, t0 + budget_s if by_iterations and budget_s is not None else None)
+                    if c is not None]
+            term = Termination(rule, deadline=min(caps) if caps else None)
 
-                def done() -> bool:
-                    track["n"] += 1
-                    now = time.perf_counter()
-                    if now >= end:
-                        track["deadline"] = deadline is not None and now >= deadline
-                        return True
-                    if not pdef.hasExactSolution():
-                        return give_up_s is not None and now - t0 >= give_up_s
-                    cost = planner.bestCost().value()
-                    if not np.isfinite(track["first"]):
-                        track["first"] = now - t0
-                    if cost < track["best"] * (1.0 - epsilon):
-                        track["best"], track["since"] = cost, now
-                        track["improvements"] += 1
-                    return now - t0 >= min_time_s and now - track["since"] >= patience_s
+            def done() -> bool:
+                has = pdef.hasExactSolution()
+                return term.check(has, planner.bestCost().value() if has else math.inf)
 
             ptc = ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done))
             planner.solve(ptc)
             elapsed = time.perf_counter() - t0
-            n_checks = int(track["n"])
-            capped = bool(track["deadline"])
+            n_checks = term.checks
+            capped = term.capped
             if not pdef.hasExactSolution() or (by_iterations and capped):
                 return PlanResult(None, elapsed, np.inf, np.inf, 0, capped, n_checks)
             sol = pdef.getSolutionPath()
@@ -301,8 +273,7 @@ class JointPlanner:
             k = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
             path[-1] = goals[k]
             del keep
-            return PlanResult(path, elapsed, float(sol.length()), float(track["first"]), int(track["improvements"]),
-                              capped, n_checks)
+            return PlanResult(path, elapsed, float(sol.length()), term.first_s, term.improvements, capped, n_checks)
         finally:
             ou.setLogLevel(level)
 

@@ -24,6 +24,8 @@ NO_IK = "no_ik"
 NO_PLAN = "no_plan"
 START_INVALID = "start_invalid"
 GOAL_INVALID = "goal_invalid"
+#: free of the obstacles, but the certified mesh clearance of the motion is below the margin
+LOW_CLEARANCE = "low_clearance"
 
 #: Every error code, in the order the docs list them.
 ERROR_CODES: tuple[str, ...] = (
@@ -39,6 +41,7 @@ ERROR_CODES: tuple[str, ...] = (
     NO_PLAN,
     START_INVALID,
     GOAL_INVALID,
+    LOW_CLEARANCE,
 )
 
 #: Number of waypoints of every stored trajectory.

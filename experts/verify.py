@@ -2,8 +2,15 @@
 
 :func:`verify` returns every error code that applies (an empty tuple means accepted):
 
-- ``env_collision``: any configuration in collision with the obstacles, at the 50 waypoints *and*
-  between them (the polyline is sampled at ≤ 3° per joint). The mesh checkers of
+- ``env_collision`` / ``low_clearance`` (certified, the default): the *continuous* polyline through
+  the 50 waypoints is proven to keep a mesh clearance of at least the required margin
+  (``clearance_margin_m``, 5 mm, capped at half the clearance of the first and last configuration)
+  by :mod:`robot.collision.certify` (conservative advancement: spheres first, pybullet's hull
+  distances per link where the spheres cannot decide). ``env_collision`` when a checked
+  configuration penetrates (hull distance < 0), ``low_clearance`` when the motion stays free but
+  cannot be certified at the margin. ``certify=False`` restores the sampled check below.
+- ``env_collision`` (sampled, ``certify=False``): any configuration in collision with the obstacles,
+  at the 50 waypoints *and* between them (the polyline is sampled at ≤ 3° per joint). The mesh checkers of
   :class:`robot.collision.ensemble.CollisionEnsemble` decide in ``mode="any"`` (strict: a collision
   if any mesh checker reports one). The sphere checker only *screens*: a configuration whose sphere
   clearance exceeds ``screen_margin_m`` (default 0) is taken as free without the mesh check. This is
@@ -50,8 +57,20 @@ class VerifyConfig:
     orientation_tolerance_deg: float = 15.0
     jerk_threshold_rad: float = 0.15
     limit_tolerance_rad: float = LIMIT_TOLERANCE
+    # certify the continuous motion between waypoints (robot.collision.certify); False: sample it at
+    # collision_resolution_rad as before (environment only; self collision is always sampled)
+    certify: bool = True
+    # minimum mesh clearance [m] over the certified motion (capped at half the clearance of the
+    # trajectory's first and last configuration); below it: low_clearance
+    clearance_margin_m: float = 0.005
+    # halvings per segment of the mesh stage of the certificate
+    certify_max_depth: int = 14
 
     def __post_init__(self) -> None:
+        if not 0 <= self.clearance_margin_m <= 0.1:
+            raise ValueError(f"clearance_margin_m must be in [0, 0.1] m, got {self.clearance_margin_m!r}")
+        if not 1 <= self.certify_max_depth <= 30:
+            raise ValueError(f"certify_max_depth must be in [1, 30], got {self.certify_max_depth!r}")
         if not 0 < self.collision_resolution_rad <= 0.5:
             raise ValueError(f"collision_resolution_rad must be in (0, 0.5], got {self.collision_resolution_rad!r}")
         if self.screen_margin_m is not None and self.screen_margin_m < 0:
@@ -127,8 +146,11 @@ def collision_codes(
     screen_margin_m: float | None = 0.0,
     self_screen=None,
     ensemble_factory=None,
+    env: bool = True,
 ) -> tuple[str, ...]:
     """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble.
+
+    ``env=False`` skips the environment test (verify certifies it instead).
 
     The ensemble is `ensemble`, else `ensemble_factory()`, else a new CollisionEnsemble, obtained
     only when some configuration needs the meshes (with screening, often none does).
@@ -155,17 +177,122 @@ def collision_codes(
             self_screen = self_screen_checker(obstacles)
         if spheres is None:
             spheres = self_screen
-        if screen_margin_m == 0.0:
+        if not env:
+            flagged = np.zeros(configs.shape[0], dtype=bool)
+        elif screen_margin_m == 0.0:
             flagged = np.asarray(spheres.env_collision(configs), dtype=bool)
         else:
             flagged = ~(np.asarray(spheres.min_distance(configs)) > screen_margin_m)
         to_check = configs[flagged]
         self_check = configs[np.asarray(self_screen.self_collision(configs), dtype=bool)]
-    if to_check.shape[0] and np.any(get_ensemble().env_collision(to_check, mode="any")):
+    if env and to_check.shape[0] and np.any(get_ensemble().env_collision(to_check, mode="any")):
         codes.append(rc.ENV_COLLISION)
     if self_check.shape[0] and np.any(get_ensemble().self_collision(self_check)):
         codes.append(rc.SELF_COLLISION)
     return tuple(codes)
+
+
+@dataclass(frozen=True)
+class EnvCertificate:
+    """What :func:`certified_env` found.
+
+    Attributes:
+        code: None (certified), ``env_collision`` or ``low_clearance``.
+        min_clearance_m: the smallest mesh (hull) distance to the scene found at the configurations
+            the certificate checked [m] (+inf without obstacles); negative = penetration.
+        required_m: the clearance that was certified [m].
+        mesh_checked: configurations that went to pybullet.
+    """
+
+    code: str | None
+    min_clearance_m: float
+    required_m: float
+    mesh_checked: int
+
+
+def certified_env(traj: np.ndarray, obstacles, *, margin_m: float, spheres=None, get_ensemble=None,
+                  max_depth: int = 14, probe: int = 3) -> EnvCertificate:
+    """Certify the polyline `traj` (T, 7) [rad] against the obstacles; see docs/verification.md §2.
+
+    Required clearance, per link: ``min(margin_m, d_0 / 2, d_T / 2)`` with d_0, d_T the link's mesh
+    clearance at the first and last configuration (ends that sit close to an obstacle, a target in a
+    pocket, the base on its mount, stay admissible; half, so that the segment next to such an end can
+    still be certified). ``required_m`` reports the smallest of them.
+
+    Stage 1, spheres: segments certified by the sphere model (a lower bound of the mesh distance)
+    need no mesh query. Stage 2, meshes: what is left is certified with pybullet's per-link hull
+    distances, halving up to `max_depth` times. min_clearance_m: the mesh distance at every stage-2
+    configuration and at the `probe` waypoints of smallest sphere clearance.
+    """
+    from robot.collision.certify import certify_polyline, certify_segments, mesh_distance_fn, reach_table, sphere_distance_fn
+
+    traj = np.atleast_2d(np.asarray(traj, dtype=np.float64))
+    if len(obstacles) == 0:
+        return EnvCertificate(None, float("inf"), margin_m, 0)
+    if spheres is None:
+        from robot.collision.spheres import SphereChecker
+
+        spheres = SphereChecker(obstacles)
+    if get_ensemble is None:
+        from robot.collision.ensemble import CollisionEnsemble
+
+        holder = []
+
+        def get_ensemble():
+            if not holder:
+                holder.append(CollisionEnsemble(obstacles))
+            return holder[0]
+
+    sfn = sphere_distance_fn(spheres)
+    sd = sfn(traj)
+    smin = sd.min(axis=1)
+    pyb = get_ensemble().pybullet
+    mfn, mreach = mesh_distance_fn(pyb)
+    # the waypoints to probe with the meshes: both ends (for the required margin) and the closest ones
+    probe_idx = np.unique(np.concatenate([[0, traj.shape[0] - 1], np.argsort(smin, kind="stable")[:probe]]))
+    md = mfn(traj[probe_idx])
+    min_clear = float(md.min())
+    if min(md[0].min(), md[-1].min()) < 0:
+        return EnvCertificate(rc.ENV_COLLISION, min_clear, margin_m, len(probe_idx))
+    # per link: the margin, capped at half the link's clearance at either end
+    req_mesh = np.clip(np.minimum(margin_m, 0.5 * np.minimum(md[0], md[-1])), 0.0, None)
+    req_link = np.full(len(reach_table().link), float(margin_m))
+    req_link[pyb.collision_link_rows] = req_mesh
+    required = float(req_mesh.min())
+    checked = len(probe_idx)
+
+    def run(req_l: np.ndarray, req_m: np.ndarray):
+        """(certified, smallest mesh distance seen, mesh configurations checked) at these requirements."""
+        if traj.shape[0] == 1:
+            return True, np.inf, 0
+        stage1 = certify_polyline(traj, sfn, reach_table().sphere, req_l[spheres.model.link], max_depth=3,
+                                  stop_on_violation=False)
+        if stage1.certified:
+            return True, np.inf, 0
+        stage2 = certify_segments(stage1.open_a, stage1.open_b, mfn, mreach, req_m, max_depth=max_depth)
+        return stage2.certified, stage2.min_checked_m, stage2.num_checked
+
+    ok = not np.any(md < req_mesh)
+    if ok:
+        ok, low, n = run(req_link, req_mesh)
+        min_clear, checked = min(min_clear, low), checked + n
+    if ok:
+        return EnvCertificate(None, min_clear, required, checked)
+    if min_clear >= 0 and required > 0:
+        # stopped at a configuration below the margin: search on at margin 0 to tell a penetration
+        _, low, n = run(np.zeros_like(req_link), np.zeros_like(req_mesh))
+        min_clear, checked = min(min_clear, low), checked + n
+    code = rc.ENV_COLLISION if min_clear < 0 else rc.LOW_CLEARANCE
+    return EnvCertificate(code, min_clear, required, checked)
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """:func:`verify_report`'s result: the error codes and the trajectory's minimum clearance [m]
+    (mesh distance over the certified motion, :class:`EnvCertificate`; NaN when not certified)."""
+
+    codes: tuple[str, ...]
+    min_clearance_m: float
 
 
 def verify(
@@ -180,6 +307,24 @@ def verify(
 ) -> tuple[str, ...]:
     """Every error code that applies to a trajectory for a problem (empty: accepted).
 
+    The codes of :func:`verify_report` (same arguments).
+    """
+    return verify_report(trajectory, problem, config=config, ensemble=ensemble, spheres=spheres,
+                         self_screen=self_screen, ensemble_factory=ensemble_factory).codes
+
+
+def verify_report(
+    trajectory: np.ndarray,
+    problem,
+    *,
+    config: VerifyConfig | None = None,
+    ensemble=None,
+    spheres=None,
+    self_screen=None,
+    ensemble_factory=None,
+) -> VerifyReport:
+    """Every error code that applies to a trajectory for a problem (empty: accepted), and its clearance.
+
     Args:
         trajectory: (50, 7) joint positions [rad] (any T ≥ 1 works).
         problem: a :class:`scenes.problem.PlanningProblem` (start_config, goal: Candidate with
@@ -191,7 +336,8 @@ def verify(
         ensemble_factory: called for the ensemble when `ensemble` is None and the meshes are needed.
 
     Returns:
-        Error codes sorted as :data:`experts.result.ERROR_CODES`.
+        :class:`VerifyReport`: error codes sorted as :data:`experts.result.ERROR_CODES`, and the
+        minimum clearance (NaN with ``certify=False``).
     """
     config = config or VerifyConfig()
     traj = np.asarray(trajectory, dtype=np.float64)
@@ -201,12 +347,41 @@ def verify(
     if not np.all(within_limits(traj, config.limit_tolerance_rad)):
         codes.append(rc.JOINT_LIMIT)
     dense = interpolate_path(traj, config.collision_resolution_rad)
-    codes.extend(
-        collision_codes(
-            dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
-            self_screen=self_screen, ensemble_factory=ensemble_factory,
+    min_clearance = float("nan")
+    if config.certify:
+        holder = [ensemble]
+
+        def get_ensemble():
+            if holder[0] is None:
+                if ensemble_factory is not None:
+                    holder[0] = ensemble_factory()
+                else:
+                    from robot.collision.ensemble import CollisionEnsemble
+
+                    holder[0] = CollisionEnsemble(problem.obstacles)
+            return holder[0]
+
+        if self_screen is None and config.screen_margin_m is not None:
+            self_screen = self_screen_checker(problem.obstacles)
+        cert = certified_env(traj, problem.obstacles, margin_m=config.clearance_margin_m,
+                             spheres=spheres if spheres is not None else self_screen, get_ensemble=get_ensemble,
+                             max_depth=config.certify_max_depth)
+        min_clearance = cert.min_clearance_m
+        if cert.code is not None:
+            codes.append(cert.code)
+        codes.extend(
+            collision_codes(
+                dense, problem.obstacles, ensemble=holder[0], spheres=spheres, screen_margin_m=config.screen_margin_m,
+                self_screen=self_screen, ensemble_factory=get_ensemble, env=False,
+            )
         )
-    )
+    else:
+        codes.extend(
+            collision_codes(
+                dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
+                self_screen=self_screen, ensemble_factory=ensemble_factory,
+            )
+        )
     final_pose = eef_pose(traj[-1:])[0]
     target = target_pose_for(problem, traj[-1])
     pos_err, rot_err = pose_errors(final_pose, target)
@@ -218,7 +393,7 @@ def verify(
         codes.append(rc.WRONG_VOLUME)
     if max_jerk(traj) > config.jerk_threshold_rad:
         codes.append(rc.HIGH_JERK)
-    return rc.sort_codes(codes)
+    return VerifyReport(rc.sort_codes(codes), min_clearance)
 
 
 def _wrong_volume(hand_position: np.ndarray, goal) -> bool:

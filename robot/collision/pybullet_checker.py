@@ -107,6 +107,11 @@ class PybulletChecker:
             for b in links[i + 1 :]
             if frozenset((names[a], names[b])) not in self_collision_ignore
         )
+        from robot.kinematics import LINK_NAMES
+
+        # pybullet link index -> column of link_distances, and the LINK_NAMES row of each column
+        self._link_column = {pb: i for i, pb in enumerate(links)}
+        self.collision_link_rows = np.array([LINK_NAMES.index(names[pb]) for pb in links], dtype=np.int64)
         if obstacles is not None:
             self.set_obstacles(obstacles)
 
@@ -251,3 +256,26 @@ class PybulletChecker:
                 if pts:
                     out[i] = min(min(pt[8] for pt in pts) + MESH_MARGIN, max_distance)
         return out[0] if single else out
+
+    def link_distances(self, q: np.ndarray, max_distance: float = 0.2) -> np.ndarray:
+        """Per link with geometry, the hull-obstacle distance [m] (negative = penetration), (B, L).
+
+        Columns follow :attr:`collision_link_rows` (LINK_NAMES indices). pybullet's mesh margin is
+        added back (true hull surfaces); a link with nothing within `max_distance` reads max_distance.
+        """
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        out = np.full((len(qb), len(self.collision_link_rows)), float(max_distance))
+        if bool(self._bodies):
+            col = self._link_column
+            for i, qi in enumerate(qb):
+                self._set(qi)
+                row = out[i]
+                for body in self._bodies:
+                    for pt in p.getClosestPoints(self.robot, body, max_distance, physicsClientId=self.client):
+                        c = col[pt[3]]
+                        d = pt[8] + MESH_MARGIN
+                        if d < row[c]:
+                            row[c] = d
+        return out

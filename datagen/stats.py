@@ -23,7 +23,7 @@ FAILURE_CODES = ("env_collision", "self_collision", "joint_limit", "timeout")
 SMOOTH_SPARC = -1.6
 STATS_COLUMNS = ["scene_type", "expert", "accepted", "error_codes", "total_time_s", "ee_path_length_m",
                  "ee_rotation_deg", "sparc_joint", "sparc_ee", "final_position_error_m",
-                 "final_rotation_error_deg"]
+                 "final_rotation_error_deg", "min_clearance_m"]
 
 
 def _f(x) -> float | None:
@@ -98,7 +98,72 @@ def compute_stats(table: pa.Table) -> dict:
                 groups.append({"scene_type": s, "expert": e, **_group(m, cols, codes)})
         groups.append({"scene_type": "all", "expert": e, **_group(em, cols, codes)})
     groups.append({"scene_type": "all", "expert": "all", **_group(everything, cols, codes)})
-    return {"problems": n, "accepted": int(cols["accepted"].sum()), "groups": groups}
+    return {"problems": n, "accepted": int(cols["accepted"].sum()), "groups": groups,
+            "clearance": clearance_stats(table)}
+
+
+# ---- minimum clearance (index column min_clearance_m; null in datasets written before it) --------
+CLEARANCE_THRESHOLDS_M = (0.005, 0.01)
+
+
+def _clearances(table: pa.Table) -> np.ndarray:
+    """min_clearance_m [m] of the accepted rows that have one (finite)."""
+    if "min_clearance_m" not in table.column_names:
+        return np.zeros(0)
+    acc = np.asarray(table["accepted"].to_numpy(zero_copy_only=False), dtype=bool)
+    v = np.asarray(pc.fill_null(table["min_clearance_m"], float("nan")).to_numpy(zero_copy_only=False), dtype=np.float64)
+    v = v[acc]
+    return v[np.isfinite(v)]
+
+
+def clearance_stats(table: pa.Table) -> dict:
+    """Minimum clearance of the accepted trajectories: count with a value, min, p5, median [m], and
+    the share (%) under each of CLEARANCE_THRESHOLDS_M."""
+    v = _clearances(table)
+    out = {"count": int(len(v)), "min_m": None, "p5_m": None, "median_m": None}
+    if len(v):
+        out.update(min_m=_f(v.min()), p5_m=_f(np.percentile(v, 5)), median_m=_f(np.median(v)))
+    out["under_pct"] = {f"{1000 * t:g}mm": (_f(100.0 * (v < t).mean()) if len(v) else None)
+                        for t in CLEARANCE_THRESHOLDS_M}
+    return out
+
+
+def format_clearance(c: dict) -> str:
+    """One line: the minimum clearance of accepted trajectories (or that the dataset has none)."""
+    if not c or not c.get("count"):
+        return "min clearance: - (no accepted trajectory with min_clearance_m; written before the column?)"
+    mm = lambda v: _fmt(None if v is None else 1000 * v, 1)  # noqa: E731
+    under = ", ".join(f"< {k}: {_fmt(v)}%" for k, v in c["under_pct"].items())
+    return (f"min clearance of {c['count']} accepted: min {mm(c['min_m'])} mm, p5 {mm(c['p5_m'])} mm, "
+            f"median {mm(c['median_m'])} mm; {under}")
+
+
+def plot_clearance(table: pa.Table, out_png: str) -> bool:
+    """Histogram of min_clearance_m [mm] of the accepted trajectories by expert; False when none."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not len(_clearances(table)):
+        return False
+    fig, ax = plt.subplots(figsize=(7, 4))
+    experts = table["expert"].to_pylist()
+    for e in sorted(set(experts)):
+        v = _clearances(table.filter(pc.equal(table["expert"], e)))
+        if len(v):
+            ax.hist(1000 * np.minimum(v, 0.1), bins=40, histtype="step", linewidth=1.5, label=f"{e} (n={len(v)})")
+    for t in CLEARANCE_THRESHOLDS_M:
+        ax.axvline(1000 * t, color="grey", linestyle=":", linewidth=1)
+    ax.set(title="minimum mesh clearance of accepted trajectories (capped at 100 mm)", xlabel="mm", ylabel="count")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+    # the clearance histogram goes next to it: FILE_clearance.png
+    stem, dot, ext = str(out_png).rpartition(".")
+    plot_clearance(table, f"{stem}_clearance.{ext}" if dot else f"{out_png}_clearance.png")
+    return True
 
 
 def dataset_stats(path: str) -> dict:
@@ -148,7 +213,7 @@ def format_report(stats: dict) -> str:
             f"{stats['problems']} problems, {stats['accepted']} trajectories "
             f"(train {stats.get('splits', {}).get('train', 0)}, val {stats.get('splits', {}).get('val', 0)}, "
             f"test {stats.get('splits', {}).get('test', 0)})")
-    return head + "\n" + format_table(stats)
+    return head + "\n" + format_table(stats) + "\n" + format_clearance(stats.get("clearance", {}))
 
 
 def plot_stats(path: str, out_png: str) -> None:

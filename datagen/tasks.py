@@ -131,7 +131,7 @@ def _row(config: dict, scene_index: int, pair_index: int, expert: str, direction
     }
     for k, v in outcome.get("metrics", {}).items():
         if k in ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee", "final_position_error_m",
-                 "final_rotation_error_deg", "max_jerk"):
+                 "final_rotation_error_deg", "max_jerk", "min_clearance_m"):
             row[k] = float(v) if v is not None else float("nan")
     return row
 

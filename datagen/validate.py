@@ -8,8 +8,9 @@ Checks, each reported as a Finding naming the file / chunk / shard / row:
  3. index vs shard rows: row counts, split and shard columns, accepted rows <-> trajectory rows,
     problem_id and scene_row arrays, problem_id unique across the dataset, each scene in one split,
     index.parquet (when current) equal to the per-shard rows;
- 4. re-verification of a random sample of accepted trajectories with the full collision ensemble
-    (experts.verify.verify on a problem rebuilt from the stored arrays: obstacles, start = first
+ 4. re-verification of a random sample (``--all``: every one) of accepted trajectories with the
+    same motion certificate and clearance margin as at generation (experts.verify.verify, the job's
+    verify config; robot.collision.certify) on a problem rebuilt from the stored arrays: obstacles, start = first
     step, target pose, and the goal's support volume and negative volumes), so `wrong_volume` is
     re-checked too. A shard written before the volume arrays existed has no volumes: its
     trajectories are re-verified without `wrong_volume`, and a note says so.
@@ -139,7 +140,10 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
     if not candidates:
         return
     rng = np.random.default_rng(seed)
-    picks = rng.choice(len(candidates), size=min(sample, len(candidates)), replace=False)
+    if sample is None:  # --all
+        picks = np.arange(len(candidates))
+    else:
+        picks = rng.choice(len(candidates), size=min(sample, len(candidates)), replace=False)
     try:
         job = JobConfig.from_mapping({k: v for k, v in ds.job.items() if k != "total_scenes"})
     except Exception:  # noqa: BLE001 - a foreign job config: verify with defaults
@@ -173,6 +177,7 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
                 vcfg = job.expert_config(expert).verify
             except Exception:  # noqa: BLE001
                 vcfg = None
+        # the same certificate as at generation (robot.collision.certify, the job's clearance margin)
         codes = list(verify(traj, problem, config=vcfg))
         report.reverified += 1
         if codes:
@@ -189,8 +194,8 @@ def _cuboid(box):
     return Cuboid(center=box.center, dims=box.dims, quat=box.quat)
 
 
-def validate_dataset(path: str, *, sample: int = 8, seed: int = 0, reverify: bool = True) -> ValidationReport:
-    """Run every check; see the module docstring.
+def validate_dataset(path: str, *, sample: int | None = 8, seed: int = 0, reverify: bool = True) -> ValidationReport:
+    """Run every check; see the module docstring. ``sample=None`` re-verifies every accepted trajectory.
 
     Raises:
         DatasetNotFoundError, SchemaVersionError: not a readable mpigen dataset.
@@ -210,7 +215,7 @@ def validate_dataset(path: str, *, sample: int = 8, seed: int = 0, reverify: boo
             report.notes.append(f"{SHARDS_DIR}/{name} is not committed (leftover of an interrupted job; "
                                 f"the next `generate --resume` deletes it)")
     tables = _check_rows(ds, report)
-    if reverify and sample > 0:
+    if reverify and (sample is None or sample > 0):
         _reverify(ds, tables, report, sample, seed)
     return report
 

@@ -153,17 +153,28 @@ def densify(path: np.ndarray, times: int) -> np.ndarray:
     return path
 
 
-def _check_curve(curve: Callable[[np.ndarray], np.ndarray], length_bound: float, res: float, is_valid: ValidityFn) -> bool:
-    """True when the curve c(u), u ∈ [0, 1], is valid on a grid with joint steps ≤ `res`."""
+#: A polyline certificate: (N, 7) configurations [rad] -> True when the straight segments between them
+#: are proven free (robot.collision.certify.SphereCertifier).
+CertifyFn = Callable[[np.ndarray], bool]
+
+
+def _grid_ok(q: np.ndarray, is_valid: ValidityFn, certify: CertifyFn | None) -> bool:
+    return bool(np.all(is_valid(q))) and (certify is None or bool(certify(q)))
+
+
+def _check_curve(curve: Callable[[np.ndarray], np.ndarray], length_bound: float, res: float, is_valid: ValidityFn,
+                 certify: CertifyFn | None = None) -> bool:
+    """True when the curve c(u), u ∈ [0, 1], is valid on a grid with joint steps ≤ `res` (and, with
+    `certify`, the polyline through that grid is certified free)."""
     n = max(2, int(np.ceil(length_bound / res)) + 1)
     for _ in range(6):
         u = np.linspace(0.0, 1.0, n)
         q = curve(u)
         step = np.abs(np.diff(q, axis=0)).max()
         if step <= res:
-            return bool(np.all(is_valid(q)))
+            return _grid_ok(q, is_valid, certify)
         n = int(np.ceil(n * step / res * 1.05)) + 1
-    return bool(np.all(is_valid(q)))  # pragma: no cover - the grid converges in one or two rounds
+    return _grid_ok(q, is_valid, certify)  # pragma: no cover - the grid converges in one or two rounds
 
 
 def _spline(knots: np.ndarray) -> CubicSpline:
@@ -237,6 +248,7 @@ def smooth_path(
     *,
     is_valid: ValidityFn | None = None,
     config: SmoothingConfig | None = None,
+    certify: CertifyFn | None = None,
 ) -> SmoothedPath:
     """Fit, check and retime a joint-space path; see the module docstring.
 
@@ -245,6 +257,10 @@ def smooth_path(
         is_valid: batched validity test ((B, 7) -> bool (B,)) applied along the continuous
             spline; None skips the collision awareness (method "unchecked").
         config: :class:`SmoothingConfig`.
+        certify: with `is_valid`, a polyline certificate (robot.collision.certify.SphereCertifier,
+            the verification's rule in sphere form): the checked grid *and* the 50-step output
+            polyline, which is what verification certifies, must pass it; a spline whose output
+            fails is refined like one that collides.
 
     Returns:
         :class:`SmoothedPath` whose trajectory starts at path[0] and ends at path[-1].
@@ -266,22 +282,26 @@ def smooth_path(
     for k in range(config.max_refinements + 1):
         dense = densify(knots, k)
         spline = _spline(dense)
-        if is_valid is None or _check_curve(spline, length_bound, res, is_valid):
+        if is_valid is None or _check_curve(spline, length_bound, res, is_valid, certify):
             timed = _warp_by_curvature(spline, config) if config.curvature_warp else spline
-            if timed is not spline and is_valid is not None and not _check_curve(timed, length_bound, res, is_valid):
+            if timed is not spline and is_valid is not None and not _check_curve(timed, length_bound, res, is_valid, certify):
                 timed = spline  # the warped spline interpolates the checked one; keep it only if it is valid too
             traj, T = _retime_spline(timed, config)
             traj[0], traj[-1] = path[0], path[-1]
+            if is_valid is not None and certify is not None and not certify(traj):
+                continue  # the stored polyline cuts a corner the spline did not: refine
             method = "unchecked" if is_valid is None else ("spline" if k == 0 else "refined")
             return SmoothedPath(traj, T, method, k, True)
     traj, T = _retime_linear(knots, config)
     traj[0], traj[-1] = path[0], path[-1]
-    ok = _check_polyline(knots, res, is_valid)
+    ok = _check_polyline(knots, res, is_valid, certify)
     return SmoothedPath(traj, T, "linear", config.max_refinements, ok)
 
 
-def _check_polyline(knots: np.ndarray, res: float, is_valid: ValidityFn) -> bool:
-    return bool(np.all(is_valid(interpolate_path(knots, res))))
+def _check_polyline(knots: np.ndarray, res: float, is_valid: ValidityFn, certify: CertifyFn | None = None) -> bool:
+    if is_valid is None:
+        return True
+    return _grid_ok(interpolate_path(knots, res), is_valid, certify)
 
 
 def interpolate_path(path: np.ndarray, resolution_rad: float) -> np.ndarray:

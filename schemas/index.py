@@ -43,7 +43,11 @@ class Column:
 
 
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
-                  "final_position_error_m", "final_rotation_error_deg", "max_jerk")
+                  "final_position_error_m", "final_rotation_error_deg", "max_jerk", "min_clearance_m")
+
+#: Columns added to schema v1 after its first datasets were written: a table without one of them
+#: (an older dataset) reads it as nulls (:func:`fill_added_columns`).
+ADDED_COLUMNS: tuple[str, ...] = ("min_clearance_m",)
 
 INDEX_COLUMNS: tuple[Column, ...] = (
     Column("problem_id", pa.int64(), "unique, stable problem id (schemas.ids.problem_id)"),
@@ -70,6 +74,8 @@ INDEX_COLUMNS: tuple[Column, ...] = (
     Column("final_position_error_m", pa.float32(), "final right_gripper position error [m]"),
     Column("final_rotation_error_deg", pa.float32(), "final right_gripper rotation error [deg]"),
     Column("max_jerk", pa.float32(), "max |third difference| of the 50 steps [rad]"),
+    Column("min_clearance_m", pa.float32(),
+           "smallest mesh distance to the scene over the certified motion [m] (NaN: not certified; null: older dataset)"),
 )
 
 COLUMN_NAMES = tuple(c.name for c in INDEX_COLUMNS)
@@ -86,7 +92,7 @@ def index_schema(shard_ids: Iterable[str] | None = None) -> pa.Schema:
 
 
 def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
-    """Build an index table from row dicts (missing metric values become NaN).
+    """Build an index table from row dicts (missing metric values become NaN, missing ADDED_COLUMNS null).
 
     Raises:
         ValueError: a row lacks a required (non-metric) column or has a column the schema lacks.
@@ -101,6 +107,8 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
         for n in COLUMN_NAMES:
             if n in r:
                 v = r[n]
+            elif n in ADDED_COLUMNS:
+                v = None  # as an older dataset reads it
             elif n in METRIC_COLUMNS or n in ("plan_time_s", "total_time_s"):
                 v = float("nan")
             else:
@@ -109,12 +117,23 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
     return pa.Table.from_pydict(data, schema=index_schema())
 
 
+def fill_added_columns(table: pa.Table, columns: Iterable[str] | None = None) -> pa.Table:
+    """`table` with every :data:`ADDED_COLUMNS` column it lacks (of `columns`, default all) appended as nulls."""
+    types = {c.name: c.type for c in INDEX_COLUMNS}
+    for name in ADDED_COLUMNS if columns is None else [c for c in columns if c in ADDED_COLUMNS]:
+        if name not in table.column_names:
+            table = table.append_column(pa.field(name, types[name]), pa.nulls(table.num_rows, types[name]))
+    return table
+
+
 def conform(table: pa.Table) -> pa.Table:
     """Cast `table` to the index schema (column order and types), dropping schema metadata.
+    Columns of :data:`ADDED_COLUMNS` that `table` lacks are filled with nulls.
 
     Raises:
         ValueError: a column is missing.
     """
+    table = fill_added_columns(table)
     missing = [n for n in COLUMN_NAMES if n not in table.column_names]
     if missing:
         raise ValueError(f"index table lacks columns {missing}")

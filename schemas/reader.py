@@ -221,9 +221,9 @@ class Dataset:
         read_cols = None if cols is None else sorted(set(cols) | ({"split"} if split else set()), key=cols_order)
         entries = self.shards(split)
         if self._index_is_current():
-            table = self.location.read_parquet(INDEX_PATH, columns=read_cols)
+            table = self._read_rows(INDEX_PATH, read_cols)
         elif entries:
-            table = pa.concat_tables([self.location.read_parquet(e.index_path, columns=read_cols)
+            table = pa.concat_tables([self._read_rows(e.index_path, read_cols)
                                       .replace_schema_metadata(None) for e in entries])
         else:
             schema = index_schema()
@@ -234,6 +234,18 @@ class Dataset:
         if cols is not None:
             table = table.select(cols)
         return table.replace_schema_metadata(None)
+
+    def _read_rows(self, rel: str, cols: list[str] | None) -> pa.Table:
+        """Index rows of one Parquet file; columns added since the file was written read as nulls."""
+        from schemas.index import ADDED_COLUMNS, fill_added_columns
+
+        if cols is None:
+            return fill_added_columns(self.location.read_parquet(rel))
+        if any(c in ADDED_COLUMNS for c in cols):
+            names = set(self.location.parquet_metadata(rel).names)
+            present = [c for c in cols if c in names or c not in ADDED_COLUMNS]
+            return fill_added_columns(self.location.read_parquet(rel, columns=present), cols).select(cols)
+        return self.location.read_parquet(rel, columns=cols)
 
     def _index_is_current(self) -> bool:
         if not self.location.exists(INDEX_PATH):

@@ -8,12 +8,17 @@ labels 0 / 1 / 2, in the robot base frame [m].
   to its pool share (its surface area), drawn with replacement per sample, and moved by one batched
   (B, n_link, 3) @ (B, 3, 3) product per link with the FK of the (noisy) configuration.
 * Target points: a pool of gripper points in the ``right_gripper`` frame, 128 drawn per sample and
-  moved to the target pose.
+  moved to the target pose (the stream's ``target_points``: FK of the trajectory's final
+  configuration, as the reference, by default; or the stored target pose).
 * Obstacle points: every primitive is cut into planar or curved *faces* once per shard
   (:class:`FaceTable`: six rectangles per cuboid; two discs and a side per cylinder), each
   ``p = c + α a + β b + γ n`` with (α, β, γ) from two uniforms. Per sample, face counts are one
-  multinomial draw over the scene's face areas (exactly area-weighted sampling), points are laid
-  out face by face with ``np.repeat``, and all B × 4096 points are computed in a few array passes.
+  multinomial draw over the scene's faces, points are laid out face by face with ``np.repeat``, and
+  all B × 4096 points are computed in a few array passes. The face weights follow the allocation
+  (:data:`OBSTACLE_ALLOCATIONS`): ``"reference"`` (default, the MπNets loader): primitive p gets
+  ``int(area_p / Σ area × 4096) + 500`` points, spread over its faces by area, and the 4096 are
+  drawn from the union of those (with replacement: the same expected count per primitive as the
+  reference's draw from the union), so small objects are seen; ``"area"``: exactly area-weighted.
 """
 
 from __future__ import annotations
@@ -34,6 +39,9 @@ __all__ = [
     "OBSTACLE_LABEL",
     "TARGET_LABEL",
     "FaceTable",
+    "OBSTACLE_ALLOCATIONS",
+    "TARGET_POINTS",
+    "REFERENCE_EXTRA_POINTS",
     "PointCloudSampler",
     "robot_link_pool",
     "gripper_pool",
@@ -45,6 +53,14 @@ NUM_TARGET_POINTS = 128
 ROBOT_LABEL, OBSTACLE_LABEL, TARGET_LABEL = 0.0, 1.0, 2.0
 
 _RECT, _DISC, _SIDE = 0, 1, 2
+
+#: How the obstacle points are shared among primitives (see the module docstring).
+OBSTACLE_ALLOCATIONS = ("reference", "area")
+#: Where the stream puts the 128 target (gripper) points: "final" = FK of the trajectory's final
+#: configuration (the reference's choice, the default), "target" = the stored target pose.
+TARGET_POINTS = ("final", "target")
+#: Points every primitive gets on top of its area share under the "reference" allocation.
+REFERENCE_EXTRA_POINTS = 500
 
 
 @lru_cache(maxsize=2)
@@ -76,11 +92,38 @@ class FaceTable:
         params: (S, F, 12) float32: c, a, b, n (3 each) of each face, base frame [m].
         kind: (S, F) int8: 0 rectangle, 1 disc, 2 cylinder side.
         area: (S, F) float64 [m²]; 0 for padding.
+        primitive: (F,) int64: the primitive (cuboids first, then cylinders) each face belongs to;
+            None: every face is its own primitive.
     """
 
     params: np.ndarray
     kind: np.ndarray
     area: np.ndarray
+    primitive: np.ndarray | None = None
+
+    def weights(self, scene: np.ndarray, n: int, allocation: str = "reference") -> np.ndarray:
+        """Face probabilities (B, F) of the `n` points of each sample under an allocation.
+
+        "area": area / Σ area. "reference": primitive p (area A_p of S_p = Σ A) gets
+        c_p = ⌊A_p / S_p · n⌋ + REFERENCE_EXTRA_POINTS points (0 for padding), spread over its faces
+        by area; the probabilities are those of one point drawn from the union, c_f / Σ c.
+        """
+        if allocation not in OBSTACLE_ALLOCATIONS:
+            raise ValueError(f"allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {allocation!r}")
+        area = self.area[np.asarray(scene, dtype=np.int64)]  # (B, F)
+        total = area.sum(1, keepdims=True)
+        if np.any(total <= 0):
+            raise ValueError(f"scene rows {np.asarray(scene)[total[:, 0] <= 0].tolist()} have no obstacle surface")
+        if allocation == "area":
+            return area / total
+        prim = self.primitive if self.primitive is not None else np.arange(self.num_faces)
+        onehot = np.zeros((self.num_faces, int(prim.max()) + 1 if prim.size else 0))
+        onehot[np.arange(self.num_faces), prim] = 1.0
+        prim_area = area @ onehot  # (B, P)
+        count = np.where(prim_area > 0, np.floor(prim_area / total * n) + REFERENCE_EXTRA_POINTS, 0.0)
+        face_prim_area = prim_area @ onehot.T  # (B, F)
+        w = (count @ onehot.T) * np.divide(area, face_prim_area, out=np.zeros_like(area), where=face_prim_area > 0)
+        return w / w.sum(1, keepdims=True)
 
     @property
     def planes(self) -> np.ndarray:
@@ -152,7 +195,9 @@ class FaceTable:
             [np.full((s, 6 * c), _RECT, np.int8), np.broadcast_to(np.array(kinds_y, np.int8), (s, y, 3)).reshape(s, 3 * y)],
             1,
         )
-        return cls(params=params.astype(np.float32), kind=kind, area=np.concatenate([area_c, area_y], 1))
+        primitive = np.concatenate([np.repeat(np.arange(c), 6), c + np.repeat(np.arange(y), 3)]).astype(np.int64)
+        return cls(params=params.astype(np.float32), kind=kind, area=np.concatenate([area_c, area_y], 1),
+                   primitive=primitive)
 
     def sample(
         self,
@@ -161,8 +206,9 @@ class FaceTable:
         rng: np.random.Generator,
         out: np.ndarray | None = None,
         fast: bool | None = None,
+        allocation: str = "area",
     ) -> np.ndarray:
-        """``n`` area-weighted surface points per sample.
+        """``n`` surface points per sample, shared among faces by `allocation` (:meth:`weights`).
 
         Args:
             scene: (B,) scene rows of this table.
@@ -171,6 +217,8 @@ class FaceTable:
             out: optional (B, n, 3) float32 array (may be a strided view) to write into.
             fast: use the compiled kernel (default: when numba is importable); both paths draw
                 the same random numbers and give the same points.
+            allocation: "area" (exactly area-weighted) or "reference" (per primitive
+                int(area share × n) + 500, then n from their union).
 
         Returns:
             (B, n, 3) float32 points [m], laid out face by face.
@@ -180,11 +228,7 @@ class FaceTable:
         """
         scene = np.asarray(scene, dtype=np.int64)
         b, f = scene.shape[0], self.num_faces
-        area = self.area[scene]  # (B, F)
-        total = area.sum(1, keepdims=True)
-        if np.any(total <= 0):
-            raise ValueError(f"scene rows {scene[total[:, 0] <= 0].tolist()} have no obstacle surface")
-        counts = rng.multinomial(n, area / total).ravel()  # (B·F,)
+        counts = rng.multinomial(n, self.weights(scene, n, allocation)).ravel()  # (B·F,)
         rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
         uv = rng.random((2, b * n), dtype=np.float32)
         if out is None:
@@ -236,6 +280,7 @@ class PointCloudSampler:
         robot_pool: optional (local (P, 3), link (P,)) link-local points; default
             :func:`robot_link_pool`.
         target_pool: optional (Q, 3) points in the right_gripper frame; default :func:`gripper_pool`.
+        obstacle_allocation: one of :data:`OBSTACLE_ALLOCATIONS` ("reference", the default, or "area").
         fast: use the compiled (numba) kernels; default: when numba is importable. Both paths draw
             the same random numbers and give the same clouds (to float32 rounding).
     """
@@ -248,7 +293,13 @@ class PointCloudSampler:
         robot_pool: tuple[np.ndarray, np.ndarray] | None = None,
         target_pool: np.ndarray | None = None,
         fast: bool | None = None,
+        obstacle_allocation: str = "reference",
     ):
+        if obstacle_allocation not in OBSTACLE_ALLOCATIONS:
+            raise ValueError(
+                f"obstacle_allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {obstacle_allocation!r}"
+            )
+        self.obstacle_allocation = obstacle_allocation
         if min(num_robot, num_obstacle, num_target) < 0:
             raise ValueError(f"point counts must be >= 0, got {num_robot}, {num_obstacle}, {num_target}")
         self.num_robot, self.num_obstacle, self.num_target = num_robot, num_obstacle, num_target
@@ -353,7 +404,7 @@ class PointCloudSampler:
             out = np.empty((b, self.num_points, 4), np.float32)
         out[..., 3] = self.labels()
         self.robot(q, rng, out=out[:, :nr, :3])
-        faces.sample(scene, no, rng, out=out[:, nr : nr + no, :3], fast=self.fast)
+        faces.sample(scene, no, rng, out=out[:, nr : nr + no, :3], fast=self.fast, allocation=self.obstacle_allocation)
         self.target(target_frames, rng, out=out[:, nr + no :, :3])
         return out
 

@@ -118,7 +118,7 @@ def rollout(
     nr, no = sampler.num_robot, sampler.num_obstacle
     cloud = np.empty((b, sampler.num_points, 4), np.float32)
     cloud[..., 3] = sampler.labels()
-    cloud[:, nr : nr + no, :3] = faces.sample(scene, no, rng)
+    cloud[:, nr : nr + no, :3] = faces.sample(scene, no, rng, allocation=sampler.obstacle_allocation)
     sampler.target(targets, rng, out=cloud[:, nr + no :, :3])
     q = start.copy()
     paths = [[q[i].copy()] for i in range(b)]

@@ -196,6 +196,12 @@ class TrajectoryStream(IterableDataset):
         drop_last: keep only whole rounds of ``world_size`` full batches per epoch (DDP lockstep).
         chunk: samples generated together inside a worker (vectorisation width).
         num_robot_points, num_obstacle_points, num_target_points: cloud layout (2048/4096/128).
+        obstacle_allocation: how the obstacle points are shared among primitives, one of
+            training.pointcloud.OBSTACLE_ALLOCATIONS: "reference" (default: int(area share × 4096)
+            + 500 per primitive, then 4096 from their union) or "area" (area-weighted).
+        target_points: where the target points sit, one of training.pointcloud.TARGET_POINTS:
+            "final" (default, as the reference: the gripper at FK of the trajectory's final
+            configuration) or "target" (the stored target pose).
         storage_options: fsspec options.
         max_cached_shards: shards kept in memory per worker.
         batched: yield whole batches (one per block of ``batch_size``, dict of (b, …) tensors) instead
@@ -223,6 +229,8 @@ class TrajectoryStream(IterableDataset):
         num_robot_points: int = 2048,
         num_obstacle_points: int = 4096,
         num_target_points: int = 128,
+        obstacle_allocation: str = "reference",
+        target_points: str = "final",
         storage_options: dict | None = None,
         max_cached_shards: int = 4,
         batched: bool = False,
@@ -240,6 +248,11 @@ class TrajectoryStream(IterableDataset):
             )
         if noise_std < 0:
             raise ValueError(f"noise_std must be >= 0 [rad], got {noise_std}")
+        from training.pointcloud import TARGET_POINTS
+
+        if target_points not in TARGET_POINTS:
+            raise ValueError(f"target_points must be one of {', '.join(TARGET_POINTS)}, got {target_points!r}")
+        self.target_points = target_points
         if (rank is None) != (world_size is None):
             raise ValueError("give both rank and world_size, or neither")
         if world_size is not None:
@@ -269,6 +282,7 @@ class TrajectoryStream(IterableDataset):
             num_target_points,
             robot_pool=robot_link_pool(),
             target_pool=gripper_pool(),
+            obstacle_allocation=obstacle_allocation,
         )
         self.epoch = 0
         self.offset = 0
@@ -357,6 +371,17 @@ class TrajectoryStream(IterableDataset):
         self._yielded = 0
 
     # ------------------------------------------------------------------ data
+    def _target_frames(self, traj: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
+        """T_right_gripper_in_base (n, 4, 4) of the target points: FK of each trajectory's final
+        configuration ("final") or the stored target pose ("target")."""
+        if not len(target_pose):
+            return np.zeros((0, 4, 4))
+        if self.target_points == "final":
+            from training.pointcloud import right_gripper_frames
+
+            return right_gripper_frames(np.asarray(traj[:, -1], dtype=np.float64))
+        return pose7_to_matrix(target_pose.astype(np.float64))
+
     def _shard(self, index: int) -> ShardSamples:
         got = self._cache.get(index)
         if got is not None:
@@ -380,7 +405,7 @@ class TrajectoryStream(IterableDataset):
             problem_id=shard.read("problem_id").astype(np.int64),
             scene_row=shard.read("scene_row").astype(np.int64),
             target_pose=target_pose,
-            target_frames=pose7_to_matrix(target_pose.astype(np.float64)) if len(target_pose) else np.zeros((0, 4, 4)),
+            target_frames=self._target_frames(traj, target_pose),
             primitives={k: v.astype(np.float32) for k, v in prims.items()},
             faces=FaceTable.from_arrays(*(prims[k] for k in PRIMITIVE_KEYS)),
         )

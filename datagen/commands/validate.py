@@ -13,6 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sample", type=int, default=8, metavar="N",
                         help="trajectories to re-verify with the collision ensemble (default 8; 0: none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the re-verification sample")
+    parser.add_argument("--all", action="store_true", dest="all_trajectories",
+                        help="re-verify every accepted trajectory (overrides --sample)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
@@ -23,6 +25,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sample < 0:
         raise UsageError(f"--sample must be >= 0, got {args.sample}")
-    report = validate_dataset(args.path, sample=args.sample, seed=args.seed)
+    sample = None if args.all_trajectories else args.sample
+    report = validate_dataset(args.path, sample=sample, seed=args.seed)
     print(json.dumps(report.to_dict(), indent=1) if args.json else format_report(report))
     return 0 if report.ok else 1

@@ -65,6 +65,12 @@ class GlobalExpertConfig:
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
+        certify_edges: planner edges and the smoothing's checks are certified over their whole
+            motion by the sphere form of verification's rule (robot.collision.certify.SphereCertifier).
+        planning_margin_m: sphere clearance [m] the certified edges and smoothing keep (the sphere
+            model inflated by it); None: verify.clearance_margin_m.
+            Each sphere's requirement is capped at half its clearance at the start and goals (as
+            verification caps each link's), which may sit closer than the margin.
     """
 
     planner_budget_s: float = 2.0
@@ -97,8 +103,13 @@ class GlobalExpertConfig:
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
+    certify_edges: bool = True
+    planning_margin_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.planning_margin_m is not None and not 0 <= self.planning_margin_m <= 0.1:
+            raise ExpertConfigError(f"GlobalExpertConfig.planning_margin_m must be in [0, 0.1] or None, got {self.planning_margin_m!r}")
+
         for name in ("planner_budget_s", "convergence_patience_s", "time_limit_s", "collision_resolution_rad",
                      "retreat_clearance_m", "retreat_distance_m"):
             v = getattr(self, name)

@@ -40,7 +40,7 @@ from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
+from experts.verify import goal_configs_of, target_pose_for, verify_report, within_limits
 from robot.constants import REAL_JOINT_LIMITS
 from robot.ik import ik_batch
 
@@ -53,6 +53,7 @@ class _Scene:
     checker: object
     ensemble: object | None = None
     screen: object | None = None
+    certifier: object | None = None
 
     def get_screen(self):
         """The verification screen (experts.verify.self_screen_checker), built once per scene."""
@@ -129,7 +130,25 @@ class GlobalExpert:
             bound_margin_rad=c.bound_margin_rad,
             batch_size=c.batch_size,
             rewire_factor=c.rewire_factor,
+            edge_certifier=self._certifier(scene),
         )
+
+    def _certifier(self, scene: _Scene):
+        """The scene's SphereCertifier at the planning margin (None with certify_edges off)."""
+        c = self.config
+        if not c.certify_edges:
+            return None
+        if scene.certifier is None:
+            from robot.collision.certify import SphereCertifier
+
+            margin = c.verify.clearance_margin_m if c.planning_margin_m is None else c.planning_margin_m
+            scene.certifier = SphereCertifier(scene.checker, margin)
+        return scene.certifier
+
+    def _smooth(self, path: np.ndarray, scene: _Scene):
+        cert = self._certifier(scene)
+        return smooth_path(path, is_valid=scene.is_valid, config=self.config.smoothing,
+                           certify=None if cert is None else cert.with_ends(path[[0, -1]]))
 
     def _near_ik(self, pose: np.ndarray, start: np.ndarray, scene: _Scene, count: int,
                  exclude: np.ndarray | None = None) -> np.ndarray:
@@ -224,9 +243,11 @@ class GlobalExpert:
         if smoothed is None:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
-        codes = verify(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
-                       self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble)
+        report = verify_report(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
+                               self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble)
+        codes = report.codes
         metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+        metrics["min_clearance_m"] = report.min_clearance_m
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
         if codes:
@@ -248,7 +269,7 @@ class GlobalExpert:
                                                      interpolate_to=c.shortcut_interpolate)
             if time.perf_counter() >= deadline:
                 return None
-            smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
+            smoothed = self._smooth(path, scene)
             jerk = max_jerk(smoothed.trajectory)
             if best is None or (smoothed.valid, -jerk) > (best[0].valid, -best[1]):
                 best = (smoothed, jerk)

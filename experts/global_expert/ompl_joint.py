@@ -60,8 +60,13 @@ def segment_configs(a: np.ndarray, b: np.ndarray, resolution_rad: float) -> np.n
     return a + t * (b - a)
 
 
-def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float):
-    """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL)."""
+def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certify=None):
+    """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL).
+
+    With `certify` (a polyline test, (N, 7) -> bool: robot.collision.certify.SphereCertifier) an edge
+    whose sampled configurations are valid must also be certified free over its whole motion, by the
+    rule verification uses (in its sphere form, with the planning margin).
+    """
     ob, _, _ = _ompl()
 
     class BatchMotionValidator(ob.MotionValidator):
@@ -78,8 +83,10 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float):
             ok = np.asarray(is_valid(q), dtype=bool)
             self.edges_checked += 1
             self.configs_checked += q.shape[0]
-            if ok.all():
+            if ok.all() and (certify is None or certify(np.stack([a, b]))):
                 return True
+            if ok.all():
+                ok[:] = False  # the edge is not certified: no prefix of it is known to be free
             if last_valid:  # (State*, double) pair: fraction of the last valid configuration
                 first_bad = int(np.argmin(ok))
                 try:
@@ -125,6 +132,8 @@ class JointPlanner:
             (widened where the start or a goal lies closer to a limit).
         batch_size: AIT* samples per batch.
         rewire_factor: AIT*'s rewire factor.
+        edge_certifier: a robot.collision.certify.SphereCertifier: edges must also be certified
+            (its margin capped near the start and goals of each plan); None: sampled edges only.
     """
 
     def __init__(
@@ -135,8 +144,10 @@ class JointPlanner:
         bound_margin_rad: float = 1e-3,
         batch_size: int = 100,
         rewire_factor: float = 1.1,
+        edge_certifier=None,
     ) -> None:
         self.is_valid = is_valid
+        self.edge_certifier = edge_certifier
         self.resolution_rad = float(resolution_rad)
         self.bound_margin_rad = float(bound_margin_rad)
         self.batch_size = int(batch_size)
@@ -161,7 +172,8 @@ class JointPlanner:
 
         checker = ob.StateValidityCheckerFn(valid_state)
         si.setStateValidityChecker(checker)
-        validator = make_motion_validator(si, is_valid, self.resolution_rad)
+        certify = None if self.edge_certifier is None else self.edge_certifier.with_ends(endpoints)
+        validator = make_motion_validator(si, is_valid, self.resolution_rad, certify)
         si.setMotionValidator(validator)
         si.setup()
         # keep the Python objects alive as long as the SpaceInformation

@@ -293,6 +293,13 @@ class HybridExpertConfig:
             fails verification, try the next fabric variant (waypoints without the posture leaf,
             then the target pose alone with and without posture); 0 keeps only the first rollout.
             Every variant is the fabric reaching the target itself, verified in full.
+        certify_smoothing: the smoothing's checks are certified over the whole motion by the sphere
+            form of verification's rule (robot.collision.certify.SphereCertifier).
+        smoothing_margin_m: sphere clearance [m] the certified smoothing keeps (default 0: the
+            motion is certified sphere-free; the fabric's rollouts pass closer to obstacles in the
+            sphere model, which is up to 27 mm fatter than the meshes, than a sphere margin allows,
+            and verification still demands the mesh margin); None: verify.clearance_margin_m.
+            Each sphere's requirement is capped at half its clearance at the two ends.
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -310,8 +317,13 @@ class HybridExpertConfig:
     fallback_rollouts: int = 3
     gripper_retreat_m: float = 0.15
     gripper_retreat_always: bool = True
+    certify_smoothing: bool = True
+    smoothing_margin_m: float | None = 0.0
 
     def __post_init__(self) -> None:
+        if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
+            raise ExpertConfigError(f"HybridExpertConfig.smoothing_margin_m must be in [0, 0.1] or None, got {self.smoothing_margin_m!r}")
+
         for name, cls in (
             ("planner", SE3PlannerConfig),
             ("fabric", FabricConfig),

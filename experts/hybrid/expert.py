@@ -42,7 +42,7 @@ from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.verify import target_pose_for, verify, within_limits
+from experts.verify import target_pose_for, verify_report, within_limits
 from robot.kinematics import eef_pose
 
 __all__ = ["FabricConfig", "HybridExpert", "HybridExpertConfig", "SE3PlannerConfig", "StageTimings"]
@@ -84,6 +84,19 @@ class _Scene:
         self.fabric = FabricController(obstacles, config.fabric)
         self._ensemble = None
         self._screen = None
+        self._certifier = None
+
+    def certify_fn(self, ends: np.ndarray):
+        """The smoothing's polyline certificate (sphere form, margin capped by the clearance of `ends` (E, 7)), or None."""
+        c = self.config
+        if not c.certify_smoothing:
+            return None
+        if self._certifier is None:
+            from robot.collision.certify import SphereCertifier
+
+            margin = c.verify.clearance_margin_m if c.smoothing_margin_m is None else c.smoothing_margin_m
+            self._certifier = SphereCertifier(self.screen, margin)
+        return self._certifier.with_ends(ends)
 
     @property
     def screen(self):
@@ -326,17 +339,21 @@ class HybridExpert:
         points = c.smoothing_points
         for attempt in range(1 + c.smoothing_refinements):
             t = time.perf_counter()
-            smoothed = smooth_path(_knots(roll.path, points), is_valid=scene.is_valid, config=c.smoothing)
+            knots = _knots(roll.path, points)
+            smoothed = smooth_path(knots, is_valid=scene.is_valid, config=c.smoothing,
+                                   certify=scene.certify_fn(knots[[0, -1]]))
             timings.smoothing.append(time.perf_counter() - t)
             traj = smoothed.trajectory
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
-            codes = list(verify(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                                ensemble_factory=lambda: scene.ensemble))
+            report = verify_report(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
+                                   ensemble_factory=lambda: scene.ensemble)
+            codes = list(report.codes)
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
             metrics = trajectory_metrics(traj, target_pose_for(problem, traj[-1]))
+            metrics["min_clearance_m"] = report.min_clearance_m
             timings.verify.append(time.perf_counter() - t)
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj, metrics)

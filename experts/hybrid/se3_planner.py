@@ -69,8 +69,16 @@ def _set_state(s, pose: np.ndarray) -> None:
 
 
 def _make_motion_validator(ob, si, collision_fn: CollisionFn, config: SE3PlannerConfig):
+    from experts.hybrid.gripper import gripper_spheres
+    from robot.collision.certify import gripper_reach
+
+    # every point of a gripper sphere centre moves at most |Δt| + θ · reach along a lerp + slerp edge
+    reach = gripper_reach(gripper_spheres()[0])
+
     class BatchedSE3MotionValidator(ob.MotionValidator):
-        """Checks a whole SE(3) edge with one batched collision call."""
+        """Checks a whole SE(3) edge with one batched collision call, at poses spaced so that no
+        gripper sphere centre moves more than `edge_resolution_m` between two of them (the spacing
+        form of robot.collision.certify's bound), and no more than `edge_resolution_rad` of rotation."""
 
         def __init__(self):
             super().__init__(si)
@@ -80,7 +88,7 @@ def _make_motion_validator(ob, si, collision_fn: CollisionFn, config: SE3Planner
             p1, q1 = _state_xyzq(s2)
             dist = float(np.linalg.norm(p1 - p0))
             ang = 2.0 * float(np.arccos(min(1.0, abs(float(np.dot(q0, q1))))))
-            n = int(max(np.ceil(dist / config.edge_resolution_m), np.ceil(ang / config.edge_resolution_rad), 1)) + 1
+            n = int(max(np.ceil((dist + ang * reach) / config.edge_resolution_m), np.ceil(ang / config.edge_resolution_rad), 1)) + 1
             poses = slerp_poses(p0, q0, p1, q1, np.linspace(0.0, 1.0, n))
             return not bool(np.any(collision_fn(poses)))
 

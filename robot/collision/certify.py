@@ -180,6 +180,7 @@ def certify_segments(
     db: np.ndarray | None = None,
     max_depth: int = 16,
     stop_on_violation: bool = True,
+    weight: np.ndarray | None = None,
 ) -> Certificate:
     """Certify segments qa[i] → qb[i] (B, 7) by conservative advancement with bisection.
 
@@ -192,6 +193,8 @@ def certify_segments(
         max_depth: halvings per segment before giving up (then the segment stays open).
         stop_on_violation: a checked configuration below `required` ends the search (violated);
             with False, the segments touching it are left open instead (for a finer stage to decide).
+        weight: (B,) factors in [0, 1] of `required` per segment (a margin that tapers near the ends
+            of a plan); the halves of a segment inherit its factor.
 
     Returns:
         :class:`Certificate`.
@@ -205,7 +208,9 @@ def certify_segments(
     if db is None:
         db = distance_fn(qb)
         checked += qb.shape[0]
-    req = np.broadcast_to(np.asarray(required, dtype=np.float64), (reach.shape[0],))
+    w = np.ones(qa.shape[0]) if weight is None else np.asarray(weight, dtype=np.float64).reshape(-1)
+    base = np.broadcast_to(np.asarray(required, dtype=np.float64), (reach.shape[0],))
+    req = w[:, None] * base  # (B, K)
     low = float(min(da.min(initial=np.inf), db.min(initial=np.inf)))
     below = bool(np.any(da < req) or np.any(db < req))
     best_lb = np.inf
@@ -219,12 +224,12 @@ def certify_segments(
             if bad.any():
                 held_a.append(qa[bad])
                 held_b.append(qb[bad])
-                qa, qb, da, db = qa[~bad], qb[~bad], da[~bad], db[~bad]
+                qa, qb, da, db, req = qa[~bad], qb[~bad], da[~bad], db[~bad], req[~bad]
         lb = segment_lower_bound(da, db, motion_bound(qa, qb, reach))
         ok = np.all(lb >= req, axis=1)
         if ok.any():
             best_lb = min(best_lb, float(lb[ok].min()))
-        qa, qb, da, db = qa[~ok], qb[~ok], da[~ok], db[~ok]
+        qa, qb, da, db, req = qa[~ok], qb[~ok], da[~ok], db[~ok], req[~ok]
         if qa.shape[0] == 0 or depth == max_depth:
             break
         mid = 0.5 * (qa + qb)
@@ -236,6 +241,7 @@ def certify_segments(
             return Certificate(False, low, -np.inf, checked, empty, empty, True)
         qa, qb = np.concatenate([qa, mid]), np.concatenate([mid, qb])
         da, db = np.concatenate([da, dm]), np.concatenate([dm, db])
+        req = np.concatenate([req, req])
     open_a = np.concatenate(held_a + [qa]) if held_a else qa
     open_b = np.concatenate(held_b + [qb]) if held_b else qb
     if open_a.shape[0] == 0:
@@ -244,7 +250,8 @@ def certify_segments(
 
 
 def certify_polyline(path: np.ndarray, distance_fn: DistanceFn, reach: np.ndarray, required: float,
-                     *, max_depth: int = 16, stop_on_violation: bool = True) -> Certificate:
+                     *, max_depth: int = 16, stop_on_violation: bool = True,
+                     weight: np.ndarray | None = None) -> Certificate:
     """:func:`certify_segments` over the segments of a polyline (N, 7) (one distance call for the vertices)."""
     path = np.atleast_2d(np.asarray(path, dtype=np.float64))
     d = distance_fn(path)
@@ -253,7 +260,7 @@ def certify_polyline(path: np.ndarray, distance_fn: DistanceFn, reach: np.ndarra
         ok = bool(np.all(d >= np.asarray(required)))
         return Certificate(ok, low, low if ok else -np.inf, 1, np.zeros((0, 7)), np.zeros((0, 7)), not ok)
     cert = certify_segments(path[:-1], path[1:], distance_fn, reach, required, da=d[:-1], db=d[1:],
-                            max_depth=max_depth, stop_on_violation=stop_on_violation)
+                            max_depth=max_depth, stop_on_violation=stop_on_violation, weight=weight)
     return Certificate(cert.certified, cert.min_checked_m, cert.lower_bound_m, cert.num_checked + path.shape[0],
                        cert.open_a, cert.open_b, cert.violated)
 
@@ -284,15 +291,23 @@ def mesh_distance_fn(pybullet_checker, max_distance: float = 0.2) -> tuple[Dista
 
 class SphereCertifier:
     """The sphere form of the certificate, for planners and smoothing: a polyline is free when every
-    segment is certified with sphere clearance ≥ `margin_m` (and every checked configuration too).
+    segment is certified with sphere clearance ≥ the required margin (every checked configuration too).
+
+    The spheres contain the link hulls, so sphere clearance ≥ m implies mesh clearance ≥ m: the
+    sphere model inflated by the margin. As in verification (experts.verify.certified_env), each
+    sphere's requirement is capped at half its clearance at the plan's ends (`ends`: the start and
+    goal configurations, which may sit closer than the margin to an obstacle); a sphere that
+    penetrates at an end by p may penetrate by up to 2p (the spheres are fatter than the meshes,
+    which verification checks).
 
     Args:
         checker: a :class:`robot.collision.spheres.SphereChecker` for the scene.
-        margin_m: clearance [m] the spheres must keep (the sphere model inflated by it).
+        margin_m: clearance [m] the spheres must keep.
+        ends: (E, 7) configurations [rad] whose sphere clearance caps the requirement (None: no cap).
         max_depth: halvings per segment (3° steps need a handful near obstacles).
     """
 
-    def __init__(self, checker, margin_m: float = 0.0, max_depth: int = 10):
+    def __init__(self, checker, margin_m: float = 0.0, *, ends=None, max_depth: int = 10):
         if margin_m < 0:
             raise ValueError(f"margin_m must be >= 0, got {margin_m!r}")
         self.checker = checker
@@ -302,9 +317,24 @@ class SphereCertifier:
         self._reach = reach_table().sphere
         if self._reach.shape[0] != len(checker.radii):
             raise ValueError(f"the checker has {len(checker.radii)} spheres, the reach table {self._reach.shape[0]}")
+        self.required = np.full(self._reach.shape[0], self.margin_m)
+        if ends is not None:
+            ends = np.asarray(ends, dtype=np.float64).reshape(-1, 7)
+            if ends.shape[0]:
+                # a sphere already penetrating at an end (the fat base sphere on its mount, a finger
+                # sphere deep in a pocket) may not go deeper than twice that; the meshes decide
+                d = self._fn(ends).min(axis=0)
+                self.required = np.where(d >= 0, np.minimum(self.required, 0.5 * d), 2.0 * d)
+
+    def with_ends(self, ends) -> "SphereCertifier":
+        """The same certifier with its requirement capped by other end configurations (E, 7)."""
+        return SphereCertifier(self.checker, self.margin_m, ends=ends, max_depth=self.max_depth)
 
     def polyline_free(self, path: np.ndarray) -> bool:
-        """True when the polyline (N, 7) [rad] keeps sphere clearance ≥ margin_m everywhere."""
-        return certify_polyline(path, self._fn, self._reach, self.margin_m, max_depth=self.max_depth).certified
+        """True when the polyline (N, 7) [rad] keeps sphere clearance ≥ the requirement everywhere."""
+        path = np.atleast_2d(np.asarray(path, dtype=np.float64))
+        if path.shape[0] < 2:
+            return bool(np.all(self._fn(path) >= self.required))
+        return certify_polyline(path, self._fn, self._reach, self.required, max_depth=self.max_depth).certified
 
     __call__ = polyline_free

@@ -90,8 +90,9 @@ def test_supervision_and_noise_follow_the_trajectory(tiny_dataset):
         np.testing.assert_allclose(unnormalize_np(it["configuration"].numpy()), traj[int(it["timestep"])], atol=2e-5)
 
 
-def test_points_lie_on_robot_obstacles_and_gripper(tiny_dataset):
-    stream = TrajectoryStream(tiny_dataset, batch_size=4, seed=3)
+@pytest.mark.parametrize("target_points", ["final", "target"])
+def test_points_lie_on_robot_obstacles_and_gripper(tiny_dataset, target_points):
+    stream = TrajectoryStream(tiny_dataset, batch_size=4, seed=3, target_points=target_points)
     table = _lookup(tiny_dataset)
     sampler = stream.sampler
     trees = {k: cKDTree(pool) for k, pool, _ in sampler._links}
@@ -116,8 +117,10 @@ def test_points_lie_on_robot_obstacles_and_gripper(tiny_dataset):
                                  prims["cylinder_quats"][j]).sdf(obs))
                  for j in range(len(prims["cylinder_radii"])) if prims["cylinder_radii"][j] > 0 and prims["cylinder_heights"][j] > 0]
         assert np.min(dist, axis=0).max() < 1e-5
-        # target: the gripper pool at the target pose
-        t_inv = invert(pose7_to_matrix(tp.astype(np.float64)))
+        # target: the gripper pool at FK of the final configuration (default), or at the stored target
+        traj = table[int(it["problem_id"])][0]
+        pose = fk(traj[-1:].astype(np.float64))[0, -1] if target_points == "final" else pose7_to_matrix(tp.astype(np.float64))
+        t_inv = invert(pose)
         local = pc[6144:, :3] @ t_inv[:3, :3].T + t_inv[:3, 3]
         assert grip_tree.query(local)[0].max() < 1e-5
 
@@ -133,6 +136,23 @@ def test_obstacle_points_are_area_weighted():
     pts = ft.sample(np.zeros(50, dtype=np.int64), 4096, np.random.default_rng(0)).reshape(-1, 3)
     share = np.mean(pts[:, 0] > 1.5)
     assert abs(share - 0.06 / 2.1) < 0.003
+    # the reference's allocation: int(area share × 4096) + 500 per primitive, 4096 from the union
+    pts = ft.sample(np.zeros(50, dtype=np.int64), 4096, np.random.default_rng(0), allocation="reference")
+    small, large = np.floor(0.06 / 2.1 * 4096) + 500, np.floor(2.04 / 2.1 * 4096) + 500
+    share = np.mean(pts.reshape(-1, 3)[:, 0] > 1.5)
+    assert abs(share - small / (small + large)) < 0.005
+    per_sample = (pts[..., 0] > 1.5).sum(axis=1)
+    assert per_sample.min() > 350  # ≈ 423 expected, against ≈ 117 area-weighted
+    with pytest.raises(ValueError, match="reference, area"):
+        ft.sample(np.zeros(1, dtype=np.int64), 16, np.random.default_rng(0), allocation="volume")
+
+
+def test_stream_options_are_validated(tiny_dataset):
+    with pytest.raises(ValueError, match="final, target"):
+        TrajectoryStream(tiny_dataset, target_points="goal")
+    with pytest.raises(ValueError, match="reference, area"):
+        TrajectoryStream(tiny_dataset, obstacle_allocation="uniform")
+    assert TrajectoryStream(tiny_dataset, obstacle_allocation="area").sampler.obstacle_allocation == "area"
 
 
 def test_fresh_points_same_supervision_and_reproducible(tiny_dataset):

@@ -160,9 +160,6 @@ def plot_clearance(table: pa.Table, out_png: str) -> bool:
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
-    # the clearance histogram goes next to it: FILE_clearance.png
-    stem, dot, ext = str(out_png).rpartition(".")
-    plot_clearance(table, f"{stem}_clearance.{ext}" if dot else f"{out_png}_clearance.png")
     return True
 
 
@@ -218,7 +215,8 @@ def format_report(stats: dict) -> str:
 
 def plot_stats(path: str, out_png: str) -> None:
     """Histograms: EE path length and time per accepted trajectory by scene type, failure modes
-    and acceptance by scene type (2 x 2 PNG)."""
+    and acceptance by scene type (2 x 2 PNG); the minimum-clearance histogram goes to
+    FILE_clearance.png next to it (:func:`plot_clearance`; not written for datasets without it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -278,3 +276,6 @@ def plot_stats(path: str, out_png: str) -> None:
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
+    # the clearance histogram goes next to it: FILE_clearance.png
+    stem, dot, ext = str(out_png).rpartition(".")
+    plot_clearance(table, f"{stem}_clearance.{ext}" if dot else f"{out_png}_clearance.png")

@@ -83,7 +83,9 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certi
             ok = np.asarray(is_valid(q), dtype=bool)
             self.edges_checked += 1
             self.configs_checked += q.shape[0]
-            if ok.all() and (certify is None or certify(np.stack([a, b]))):
+            # certify the polyline through the sampled configurations: short pieces, so one batched
+            # distance call usually decides, and bisection runs only near obstacles
+            if ok.all() and (certify is None or certify(np.vstack([a[None], q]))):
                 return True
             if ok.all():
                 ok[:] = False  # the edge is not certified: no prefix of it is known to be free
@@ -154,7 +156,9 @@ class JointPlanner:
         self.rewire_factor = float(rewire_factor)
 
     # -- setup -----------------------------------------------------------------------------------
-    def _space_information(self, endpoints: np.ndarray):
+    def _space_information(self, endpoints: np.ndarray, ends: np.ndarray | None = None):
+        """SpaceInformation with bounds covering `endpoints`; the edge certifier's margin is capped
+        by the clearance of `ends` (default: the endpoints: the start and the goals)."""
         ob, _, _ = _ompl()
         lo = np.minimum(REAL_JOINT_LIMITS[:, 0] + self.bound_margin_rad, endpoints.min(axis=0))
         hi = np.maximum(REAL_JOINT_LIMITS[:, 1] - self.bound_margin_rad, endpoints.max(axis=0))
@@ -172,7 +176,8 @@ class JointPlanner:
 
         checker = ob.StateValidityCheckerFn(valid_state)
         si.setStateValidityChecker(checker)
-        certify = None if self.edge_certifier is None else self.edge_certifier.with_ends(endpoints)
+        certify = None if self.edge_certifier is None else self.edge_certifier.with_ends(
+            endpoints if ends is None else ends)
         validator = make_motion_validator(si, is_valid, self.resolution_rad, certify)
         si.setMotionValidator(validator)
         si.setup()
@@ -334,7 +339,7 @@ class JointPlanner:
         ou.setLogLevel(ou.LogLevel.LOG_NONE)
         try:
             ou.RNG.setSeed(int(seed))
-            si, space, keep = self._space_information(path)
+            si, space, keep = self._space_information(path, ends=path[[0, -1]])
             geo = og.PathGeometric(si)
             states = [self._state(space, q) for q in path]
             for s in states:

@@ -306,3 +306,47 @@ def pairs_overlap(centres, radii, group_start, group_bound, gpair_a, gpair_b, pa
                 break
         out[b] = hit
     return out
+
+
+@njit(cache=True, fastmath=False)
+def sphere_distance_capped(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb, cap):
+    """Per sphere min(cap, min over primitives of sdf(centre) − radius), (B, S) [m].
+
+    A lower bound where the true value exceeds `cap` is all the motion certificate needs, so whole
+    link groups whose bounding sphere lies further than `cap` from a primitive's bounding sphere skip
+    it (for a sphere s of group g: sdf(c_s) − r_s ≥ |m_g − c_p| − bound_p − bound_g), and so do single
+    spheres whose centre is further than the best value so far.
+    """
+    b_n = centres.shape[0]
+    s_n = centres.shape[1]
+    g_n = group_bound.shape[0]
+    p_n = pk.shape[0]
+    out = np.empty((b_n, s_n))
+    dummy = np.zeros(3)
+    for b in range(b_n):
+        for g in range(g_n):
+            s0 = group_start[g]
+            s1 = group_start[g + 1]
+            for s in range(s0, s1):
+                out[b, s] = cap
+            mx, my, mz = _group_centre(centres, b, s0, s1)
+            for p in range(p_n):
+                ddx = mx - pc[p, 0]
+                ddy = my - pc[p, 1]
+                ddz = mz - pc[p, 2]
+                if np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) - group_bound[g] - pb[p] >= cap:
+                    continue
+                for s in range(s0, s1):
+                    x = centres[b, s, 0]
+                    y = centres[b, s, 1]
+                    z = centres[b, s, 2]
+                    best = out[b, s] + radii[s]
+                    ex = x - pc[p, 0]
+                    ey = y - pc[p, 1]
+                    ez = z - pc[p, 2]
+                    if np.sqrt(ex * ex + ey * ey + ez * ez) - pb[p] >= best:
+                        continue
+                    d = _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], dummy, False)
+                    if d < best:
+                        out[b, s] = d - radii[s]
+    return out

@@ -265,12 +265,13 @@ def certify_polyline(path: np.ndarray, distance_fn: DistanceFn, reach: np.ndarra
                        cert.open_a, cert.open_b, cert.violated)
 
 
-def sphere_distance_fn(checker) -> DistanceFn:
-    """Per-sphere clearance (B, S) [m] of a :class:`robot.collision.spheres.SphereChecker`."""
+def sphere_distance_fn(checker, cap: float = 0.1) -> DistanceFn:
+    """Per-sphere clearance (B, S) [m] of a :class:`robot.collision.spheres.SphereChecker`, capped
+    at `cap` (a lower bound where larger; far spheres are culled)."""
     def fn(q: np.ndarray) -> np.ndarray:
         if q.shape[0] == 0:
             return np.zeros((0, len(checker.radii)))
-        return np.asarray(checker.sphere_distances(q), dtype=np.float64)
+        return np.asarray(checker.sphere_distances(q, cap=cap), dtype=np.float64)
 
     return fn
 
@@ -304,10 +305,11 @@ class SphereCertifier:
         checker: a :class:`robot.collision.spheres.SphereChecker` for the scene.
         margin_m: clearance [m] the spheres must keep.
         ends: (E, 7) configurations [rad] whose sphere clearance caps the requirement (None: no cap).
-        max_depth: halvings per segment (3° steps need a handful near obstacles).
+        max_depth: halvings per segment of the polyline it is given (planners and smoothing hand it
+            3° pieces; a piece not certified after 4 halvings, 0.19°, is rejected).
     """
 
-    def __init__(self, checker, margin_m: float = 0.0, *, ends=None, max_depth: int = 10):
+    def __init__(self, checker, margin_m: float = 0.0, *, ends=None, max_depth: int = 4):
         if margin_m < 0:
             raise ValueError(f"margin_m must be >= 0, got {margin_m!r}")
         self.checker = checker

@@ -240,10 +240,14 @@ class SphereChecker:
         out = K.min_distance(c, self.model.radii, *self._groups, *self._prims[:4], self._prims[4])
         return out[0] if single else out
 
-    def sphere_distances(self, q: np.ndarray) -> np.ndarray:
-        """Per-sphere sdf(centre) − radius [m], (B, S)."""
+    def sphere_distances(self, q: np.ndarray, cap: float | None = None) -> np.ndarray:
+        """Per-sphere sdf(centre) − radius [m], (B, S); with `cap`, min(that, cap) (faster: far link
+        groups and primitives are culled; what the motion certificate needs)."""
         qb, _ = as_batch(q)
-        d, _ = K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, False)
+        c = self.model.sphere_centers(qb)
+        if cap is not None:
+            return K.sphere_distance_capped(c, self.model.radii, *self._groups, *self._prims, float(cap))
+        d, _ = K.sphere_distance(c, self.model.radii, *self._prims, False)
         return d
 
     def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

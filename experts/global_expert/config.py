@@ -65,8 +65,12 @@ class GlobalExpertConfig:
         checker: planning collision checker: "spheres" (robot.collision.spheres.SphereChecker).
         smoothing: spline smoothing and retiming settings.
         verify: verification thresholds.
-        certify_edges: planner edges and the smoothing's checks are certified over their whole
-            motion by the sphere form of verification's rule (robot.collision.certify.SphereCertifier).
+        certify_edges: AIT* and shortcut edges are certified over their whole motion by the sphere
+            form of verification's rule (robot.collision.certify.SphereCertifier). Off by default:
+            it costs 2-3x the CPU per accepted trajectory in cubbies and dressers (docs/benchmarks.md,
+            bench/clearance.py), while verification's certificate alone keeps the stored data free.
+        certify_smoothing: the smoothing's checks (spline grid and 50-step output) are certified
+            the same way (off by default for the same reason; alone it raised high_jerk).
         planning_margin_m: sphere clearance [m] the certified edges and smoothing keep (the sphere
             model inflated by it); None: verify.clearance_margin_m.
             Each sphere's requirement is capped at half its clearance at the start and goals (as
@@ -103,7 +107,8 @@ class GlobalExpertConfig:
     checker: str = "spheres"
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
-    certify_edges: bool = True
+    certify_edges: bool = False
+    certify_smoothing: bool = False
     planning_margin_m: float | None = None
 
     def __post_init__(self) -> None:

@@ -130,13 +130,14 @@ class GlobalExpert:
             bound_margin_rad=c.bound_margin_rad,
             batch_size=c.batch_size,
             rewire_factor=c.rewire_factor,
-            edge_certifier=self._certifier(scene),
+            edge_certifier=self._certifier(scene) if c.certify_edges else None,
         )
 
     def _certifier(self, scene: _Scene):
-        """The scene's SphereCertifier at the planning margin (None with certify_edges off)."""
+        """The scene's SphereCertifier at the planning margin (None with certify_edges and
+        certify_smoothing off)."""
         c = self.config
-        if not c.certify_edges:
+        if not (c.certify_edges or c.certify_smoothing):
             return None
         if scene.certifier is None:
             from robot.collision.certify import SphereCertifier
@@ -146,7 +147,7 @@ class GlobalExpert:
         return scene.certifier
 
     def _smooth(self, path: np.ndarray, scene: _Scene):
-        cert = self._certifier(scene)
+        cert = self._certifier(scene) if self.config.certify_smoothing else None
         return smooth_path(path, is_valid=scene.is_valid, config=self.config.smoothing,
                            certify=None if cert is None else cert.with_ends(path[[0, -1]]))
 

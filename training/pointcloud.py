@@ -117,12 +117,13 @@ class FaceTable:
         if allocation == "area":
             return area / total
         prim = self.primitive if self.primitive is not None else np.arange(self.num_faces)
-        onehot = np.zeros((self.num_faces, int(prim.max()) + 1 if prim.size else 0))
-        onehot[np.arange(self.num_faces), prim] = 1.0
-        prim_area = area @ onehot  # (B, P)
+        # faces of a primitive are contiguous: sums by reduceat, back to faces by a gather (no BLAS)
+        starts = np.flatnonzero(np.concatenate([[True], prim[1:] != prim[:-1]]))
+        prim_area = np.add.reduceat(area, starts, axis=1)  # (B, P)
         count = np.where(prim_area > 0, np.floor(prim_area / total * n) + REFERENCE_EXTRA_POINTS, 0.0)
-        face_prim_area = prim_area @ onehot.T  # (B, F)
-        w = (count @ onehot.T) * np.divide(area, face_prim_area, out=np.zeros_like(area), where=face_prim_area > 0)
+        of_face = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, self.num_faces)))
+        face_prim_area = prim_area[:, of_face]  # (B, F)
+        w = count[:, of_face] * np.divide(area, face_prim_area, out=np.zeros_like(area), where=face_prim_area > 0)
         return w / w.sum(1, keepdims=True)
 
     @property

@@ -4,9 +4,11 @@ The same fixed problem set as bench/experts.py (job seed, scene indices, pairs p
 solved by each expert under several verification settings:
 
 - ``sampled``: the old rule (collision checked at 3° joint samples, no certificate, no margin);
-- ``certified-<m>mm``: the motion certificate (robot.collision.certify) with clearance margin m,
-  the planners and smoothing using its sphere form (Global edges at the same margin, Hybrid
-  smoothing at its default sphere margin).
+- ``certified-<m>``: the motion certificate (robot.collision.certify) with clearance margin m mm,
+  the experts' defaults otherwise (Hybrid smoothing certified at its sphere margin; Global planner
+  and smoothing not certified);
+- ``planner-certified-<m>``: the same, with the Global AIT*/shortcut edges and smoothing certified
+  too (``certify_edges``, ``certify_smoothing``) at that margin.
 
 For every setting and scene type: success %, accepted per core-hour (wall and CPU of one process),
 EE path length of accepted trajectories, failure modes and the minimum clearance of the accepted
@@ -43,15 +45,19 @@ def _bench_experts():
 
 
 def setting(name: str, expert: str):
-    """The expert config of a setting: "sampled" or "certified-<mm>"."""
+    """The expert config of a setting: "sampled", "certified-<mm>" or "planner-certified-<mm>"."""
     from experts.registry import make_config
 
     cfg = make_config(expert)
     if name == "sampled":
         off = {"global": {"certify_edges": False}, "hybrid": {"certify_smoothing": False}}[expert]
         return dataclasses.replace(cfg, verify=dataclasses.replace(cfg.verify, certify=False), **off)
-    mm = float(name.removeprefix("certified-"))
-    return dataclasses.replace(cfg, verify=dataclasses.replace(cfg.verify, clearance_margin_m=mm / 1000.0))
+    planner = name.startswith("planner-")
+    mm = float(name.removeprefix("planner-").removeprefix("certified-"))
+    cfg = dataclasses.replace(cfg, verify=dataclasses.replace(cfg.verify, clearance_margin_m=mm / 1000.0))
+    if planner and expert == "global":
+        cfg = dataclasses.replace(cfg, certify_edges=True, certify_smoothing=True)
+    return cfg
 
 
 def clearances(expert_name: str, config, problems: dict, seed: int) -> dict:
@@ -83,6 +89,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pairs-per-scene", type=int, default=2)
     parser.add_argument("--margins", default="0,5,10", help="certified margins [mm]")
     parser.add_argument("--no-sampled", action="store_true", help="skip the old sampled setting")
+    parser.add_argument("--planner", action="store_true", help="also the planner-certified-<m> settings")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--job-seed", type=int, default=1000)
     parser.add_argument("--out", default=str(_HERE / "results" / "clearance.json"))
@@ -93,7 +100,9 @@ def main(argv=None) -> int:
     be = _bench_experts()
     problems = be.build_problem_set(args.per_type, args.job_seed, args.pairs_per_scene)
     names = ("global", "hybrid") if args.expert == "both" else (args.expert,)
-    settings = ([] if args.no_sampled else ["sampled"]) + [f"certified-{m.strip()}" for m in args.margins.split(",") if m.strip()]
+    margins = [m.strip() for m in args.margins.split(",") if m.strip()]
+    settings = (([] if args.no_sampled else ["sampled"]) + [f"certified-{m}" for m in margins]
+                + ([f"planner-certified-{m}" for m in margins] if args.planner else []))
     results = {"args": vars(args), "load_avg": os.getloadavg(), "cpu_count": os.cpu_count(),
                "git_commit": be._git_commit(), "rows": []}
     for expert in names:

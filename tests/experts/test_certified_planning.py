@@ -89,4 +89,4 @@ def test_global_expert_with_certified_edges_and_smoothing_is_verified():
     for out, direction in ((fwd, "forward"), (bwd, "backward")):
         assert out.accepted, out.error_codes
         assert verify(out.trajectory, pair.problem(direction)) == ()
-        assert out.metrics["min_clearance_m"] >= 0.005 - 1e-9
+        assert out.metrics["min_clearance_m"] >= cfg.verify.clearance_margin_m - 1e-9

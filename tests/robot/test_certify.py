@@ -91,7 +91,7 @@ def test_thin_wall_crossing_is_always_caught(link, thickness, step_deg):
     ens = CollisionEnsemble(problem.obstacles)
     assert not np.any(ens.env_collision(traj[[0, -1]]))
     assert rc.ENV_COLLISION in verify(traj, problem, config=ZERO_MARGIN, ensemble=ens)
-    assert rc.ENV_COLLISION in verify(traj, problem, ensemble=ens)  # the default 5 mm margin too
+    assert rc.ENV_COLLISION in verify(traj, problem, ensemble=ens)  # the default 2 mm margin too
 
 
 def test_wall_missed_by_sampling_is_caught_by_the_certificate():
@@ -146,7 +146,7 @@ def test_pass_one_millimetre_from_a_wall_is_accepted_with_margin_zero():
     report = verify_report(traj, problem, config=ZERO_MARGIN)
     assert report.codes == ()
     assert 0.0005 < report.min_clearance_m < 0.0015
-    # at the default 5 mm margin the same motion is rejected with its own code, not as a collision
+    # at the default 2 mm margin the same motion is rejected with its own code, not as a collision
     assert verify(traj, problem) == (rc.LOW_CLEARANCE,)
     # 2 mm into the wall: a collision
     traj2, wall2 = _near_wall(-0.002)

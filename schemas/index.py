@@ -47,11 +47,14 @@ class Column:
 QUALITY_COLUMNS = ("duration_s", "ee_rotation_excess_deg", "first_step_ratio", "last_step_ratio", "joint_step_cv")
 
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
-                  "final_position_error_m", "final_rotation_error_deg", "max_jerk") + QUALITY_COLUMNS
+                  "final_position_error_m", "final_rotation_error_deg", "max_jerk") + QUALITY_COLUMNS + ("min_clearance_m",)
 
 #: Columns added within schema v1 and the value that rows written before them read as (None: null).
 #: Readers fill them in (:func:`with_added_columns`), so old datasets stay readable and comparable.
-ADDED_COLUMN_DEFAULTS: Mapping[str, object] = MappingProxyType({name: None for name in QUALITY_COLUMNS})
+ADDED_COLUMN_DEFAULTS: Mapping[str, object] = MappingProxyType(
+    {name: None for name in QUALITY_COLUMNS + ("min_clearance_m",)})
+#: The names of the columns added within schema v1.
+ADDED_COLUMNS: tuple[str, ...] = tuple(ADDED_COLUMN_DEFAULTS)
 
 INDEX_COLUMNS: tuple[Column, ...] = (
     Column("problem_id", pa.int64(), "unique, stable problem id (schemas.ids.problem_id)"),
@@ -85,6 +88,8 @@ INDEX_COLUMNS: tuple[Column, ...] = (
     Column("first_step_ratio", pa.float32(), "first joint step ‖q1 − q0‖ / mean joint step"),
     Column("last_step_ratio", pa.float32(), "last joint step ‖q49 − q48‖ / mean joint step"),
     Column("joint_step_cv", pa.float32(), "coefficient of variation (std / mean) of the 49 joint step lengths"),
+    Column("min_clearance_m", pa.float32(),
+           "smallest mesh distance to the scene over the certified motion [m] (NaN: not certified; null: older dataset)"),
 )
 
 COLUMN_NAMES = tuple(c.name for c in INDEX_COLUMNS)
@@ -135,6 +140,11 @@ def with_added_columns(table: pa.Table, wanted: Sequence[str] | None = None) -> 
         if name not in table.column_names and (wanted is None or name in wanted):
             table = table.append_column(pa.field(name, types[name]), pa.array([default] * table.num_rows, types[name]))
     return table
+
+
+def fill_added_columns(table: pa.Table, columns: Iterable[str] | None = None) -> pa.Table:
+    """:func:`with_added_columns` (the name the clearance column's callers use)."""
+    return with_added_columns(table, None if columns is None else list(columns))
 
 
 def conform(table: pa.Table) -> pa.Table:

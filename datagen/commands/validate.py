@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sample", type=int, default=8, metavar="N",
                         help="trajectories to re-verify with the collision ensemble (default 8; 0: none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the re-verification sample")
+    parser.add_argument("--all", action="store_true", dest="all_trajectories",
+                        help="re-verify every accepted trajectory (overrides --sample)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--repair", action="store_true",
                         help="regenerate the shards that fail (and index.parquet) on Ray, then validate again")
@@ -38,14 +40,15 @@ def run(args: argparse.Namespace) -> int:
         from datagen.runtime import check_address
 
         check_address(args.address)
-    report = validate_dataset(args.path, sample=args.sample, seed=args.seed)
+    sample = None if args.all_trajectories else args.sample
+    report = validate_dataset(args.path, sample=sample, seed=args.seed)
     print(json.dumps(report.to_dict(), indent=1) if args.json else format_report(report))
     if not args.repair or (report.ok and not report.warnings):
         return 0 if report.ok else 1
-    return _repair(args, report)
+    return _repair(args, report, sample)
 
 
-def _repair(args: argparse.Namespace, report) -> int:
+def _repair(args: argparse.Namespace, report, sample) -> int:
     import sys
 
     from schemas.reader import open_dataset
@@ -63,6 +66,6 @@ def _repair(args: argparse.Namespace, report) -> int:
           f"index.parquet rewritten with its checksum"
           + (f"; {len(other)} finding(s) outside any shard were addressed by the rebuild" if other else ""),
           file=sys.stderr, flush=True)
-    again = validate_dataset(args.path, sample=args.sample, seed=args.seed)
+    again = validate_dataset(args.path, sample=sample, seed=args.seed)
     print(json.dumps(again.to_dict(), indent=1) if args.json else format_report(again))
     return 0 if again.ok else 1

@@ -48,7 +48,7 @@ from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
 from experts.grasp import twins
-from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
+from experts.verify import goal_configs_of, target_pose_for, verify_report, within_limits
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7, rotation_angle
@@ -62,6 +62,7 @@ class _Scene:
     checker: object
     ensemble: object | None = None
     screen: object | None = None
+    certifier: object | None = None
 
     def get_screen(self):
         """The verification screen (experts.verify.self_screen_checker), built once per scene."""
@@ -138,7 +139,26 @@ class GlobalExpert:
             bound_margin_rad=c.bound_margin_rad,
             batch_size=c.batch_size,
             rewire_factor=c.rewire_factor,
+            edge_certifier=self._certifier(scene) if c.certify_edges else None,
         )
+
+    def _certifier(self, scene: _Scene):
+        """The scene's SphereCertifier at the planning margin (None with certify_edges and
+        certify_smoothing off)."""
+        c = self.config
+        if not (c.certify_edges or c.certify_smoothing):
+            return None
+        if scene.certifier is None:
+            from robot.collision.certify import SphereCertifier
+
+            margin = c.verify.clearance_margin_m if c.planning_margin_m is None else c.planning_margin_m
+            scene.certifier = SphereCertifier(scene.checker, margin)
+        return scene.certifier
+
+    def _smooth(self, path: np.ndarray, scene: _Scene):
+        cert = self._certifier(scene) if self.config.certify_smoothing else None
+        return smooth_path(path, is_valid=scene.is_valid, config=self.config.smoothing,
+                           certify=None if cert is None else cert.with_ends(path[[0, -1]]))
 
     def _near_ik(self, pose: np.ndarray, start: np.ndarray, scene: _Scene, count: int,
                  exclude: np.ndarray | None = None) -> np.ndarray:
@@ -237,11 +257,13 @@ class GlobalExpert:
         if smoothed is None:
             return fail(rc.TIMEOUT)
         traj = smoothed.trajectory
-        codes = verify(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
+        report = verify_report(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
                        self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble,
                        symmetric_grasp=c.symmetric_grasp)
+        codes = report.codes
         reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
         metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
+        metrics["min_clearance_m"] = report.min_clearance_m
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT, traj, metrics)
         if codes:
@@ -264,7 +286,7 @@ class GlobalExpert:
                                                      interpolate_to=c.shortcut_interpolate)
             if time.perf_counter() >= deadline:
                 return None
-            smoothed = smooth_path(path, is_valid=scene.is_valid, config=c.smoothing)
+            smoothed = self._smooth(path, scene)
             jerk = max_jerk(smoothed.trajectory)
             if best is None or (smoothed.valid, -jerk) > (best[0].valid, -best[1]):
                 best = (smoothed, jerk)

@@ -60,8 +60,13 @@ def segment_configs(a: np.ndarray, b: np.ndarray, resolution_rad: float) -> np.n
     return a + t * (b - a)
 
 
-def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float):
-    """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL)."""
+def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certify=None):
+    """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL).
+
+    With `certify` (a polyline test, (N, 7) -> bool: robot.collision.certify.SphereCertifier) an edge
+    whose sampled configurations are valid must also be certified free over its whole motion, by the
+    rule verification uses (in its sphere form, with the planning margin).
+    """
     ob, _, _ = _ompl()
 
     class BatchMotionValidator(ob.MotionValidator):
@@ -78,8 +83,12 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float):
             ok = np.asarray(is_valid(q), dtype=bool)
             self.edges_checked += 1
             self.configs_checked += q.shape[0]
-            if ok.all():
+            # certify the polyline through the sampled configurations: short pieces, so one batched
+            # distance call usually decides, and bisection runs only near obstacles
+            if ok.all() and (certify is None or certify(np.vstack([a[None], q]))):
                 return True
+            if ok.all():
+                ok[:] = False  # the edge is not certified: no prefix of it is known to be free
             if last_valid:  # (State*, double) pair: fraction of the last valid configuration
                 first_bad = int(np.argmin(ok))
                 try:
@@ -125,6 +134,8 @@ class JointPlanner:
             (widened where the start or a goal lies closer to a limit).
         batch_size: AIT* samples per batch.
         rewire_factor: AIT*'s rewire factor.
+        edge_certifier: a robot.collision.certify.SphereCertifier: edges must also be certified
+            (its margin capped near the start and goals of each plan); None: sampled edges only.
     """
 
     def __init__(
@@ -135,15 +146,19 @@ class JointPlanner:
         bound_margin_rad: float = 1e-3,
         batch_size: int = 100,
         rewire_factor: float = 1.1,
+        edge_certifier=None,
     ) -> None:
         self.is_valid = is_valid
+        self.edge_certifier = edge_certifier
         self.resolution_rad = float(resolution_rad)
         self.bound_margin_rad = float(bound_margin_rad)
         self.batch_size = int(batch_size)
         self.rewire_factor = float(rewire_factor)
 
     # -- setup -----------------------------------------------------------------------------------
-    def _space_information(self, endpoints: np.ndarray):
+    def _space_information(self, endpoints: np.ndarray, ends: np.ndarray | None = None):
+        """SpaceInformation with bounds covering `endpoints`; the edge certifier's margin is capped
+        by the clearance of `ends` (default: the endpoints: the start and the goals)."""
         ob, _, _ = _ompl()
         lo = np.minimum(REAL_JOINT_LIMITS[:, 0] + self.bound_margin_rad, endpoints.min(axis=0))
         hi = np.maximum(REAL_JOINT_LIMITS[:, 1] - self.bound_margin_rad, endpoints.max(axis=0))
@@ -161,7 +176,9 @@ class JointPlanner:
 
         checker = ob.StateValidityCheckerFn(valid_state)
         si.setStateValidityChecker(checker)
-        validator = make_motion_validator(si, is_valid, self.resolution_rad)
+        certify = None if self.edge_certifier is None else self.edge_certifier.with_ends(
+            endpoints if ends is None else ends)
+        validator = make_motion_validator(si, is_valid, self.resolution_rad, certify)
         si.setMotionValidator(validator)
         si.setup()
         # keep the Python objects alive as long as the SpaceInformation
@@ -293,7 +310,7 @@ class JointPlanner:
         ou.setLogLevel(ou.LogLevel.LOG_NONE)
         try:
             ou.RNG.setSeed(int(seed))
-            si, space, keep = self._space_information(path)
+            si, space, keep = self._space_information(path, ends=path[[0, -1]])
             geo = og.PathGeometric(si)
             states = [self._state(space, q) for q in path]
             for s in states:

@@ -5,7 +5,9 @@ panda_link1..panda_link7 the frame's z axis is the axis of the joint that drives
 origin lies on that axis, so the geometric Jacobian of a point p on link k is
 ``J[:, j] = z_j × (p − o_j)`` for j ≤ k (see :func:`point_jacobian`).
 
-The fingers are held at :data:`robot.constants.FINGER_WIDTH` each.
+The fingers are held at a fixed opening, `finger_width` [m] per finger (the prismatic joint
+position, in :data:`FINGER_WIDTH_RANGE`; default :data:`robot.constants.FINGER_WIDTH`, 0.025, the
+paper's). Only the two finger frames depend on it.
 """
 
 from __future__ import annotations
@@ -41,6 +43,21 @@ LINK_NAMES: tuple[str, ...] = (
 )
 EEF_INDEX = LINK_NAMES.index("right_gripper")
 
+#: Allowed finger opening per finger [m]: the URDF limits of panda_finger_joint1/2.
+FINGER_WIDTH_RANGE: tuple[float, float] = (0.0, 0.04)
+
+
+def check_finger_width(finger_width, name: str = "finger_width") -> float:
+    """`finger_width` as a float [m] per finger; ValueError unless finite and within FINGER_WIDTH_RANGE."""
+    lo, hi = FINGER_WIDTH_RANGE
+    try:
+        w = float(finger_width)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number [m per finger] in [{lo}, {hi}], got {finger_width!r}") from None
+    if not (np.isfinite(w) and lo <= w <= hi):
+        raise ValueError(f"{name} must be in [{lo}, {hi}] m per finger, got {finger_width!r}")
+    return w
+
 
 def link_index(name: str) -> int:
     """Index of `name` in :data:`LINK_NAMES`; raises ValueError listing the valid names."""
@@ -52,7 +69,11 @@ def link_index(name: str) -> int:
 
 @lru_cache(maxsize=1)
 def _chain() -> tuple[tuple[int, int, str, np.ndarray, np.ndarray, float | None], ...]:
-    """(parent index, child index, type, origin 4×4, axis, fixed position or None) per frame."""
+    """(parent index, child index, type, origin 4×4, axis, fixed position or None) per frame.
+
+    The fixed position of the prismatic finger joints is FINGER_WIDTH; :func:`fk` replaces it by
+    its `finger_width` argument.
+    """
     by_child = {j.child: j for j in urdf_joints()}
     steps = []
     for child in LINK_NAMES[1:-1]:
@@ -79,16 +100,18 @@ def as_batch(q: np.ndarray, name: str = "q") -> tuple[np.ndarray, bool]:
     return arr, single
 
 
-def fk(q: np.ndarray) -> np.ndarray:
+def fk(q: np.ndarray, finger_width: float = FINGER_WIDTH) -> np.ndarray:
     """Every frame of :data:`LINK_NAMES` for a batch of configurations.
 
     Args:
         q: joint positions [rad], shape (B, 7) or (7,).
+        finger_width: opening of each finger [m] (see :func:`check_finger_width`).
 
     Returns:
         T_link_in_base, shape (B, len(LINK_NAMES), 4, 4) (or (len(LINK_NAMES), 4, 4) for one q).
     """
     qb, single = as_batch(q)
+    width = check_finger_width(finger_width)
     b = qb.shape[0]
     out = np.empty((b, len(LINK_NAMES), 4, 4))
     out[:, 0] = np.eye(4)
@@ -108,7 +131,7 @@ def fk(q: np.ndarray) -> np.ndarray:
             t = t @ rz
         elif typ == "prismatic":
             t = t.copy()
-            t[:, :3, 3] += t[:, :3, :3] @ (axis * fixed_pos)
+            t[:, :3, 3] += t[:, :3, :3] @ (axis * width)
         out[:, child] = t
     return out[0] if single else out
 
@@ -149,13 +172,15 @@ def eef_jacobian(q: np.ndarray) -> np.ndarray:
     return np.concatenate([jv, jw], axis=1)
 
 
-def fk_torch(q):
+def fk_torch(q, finger_width: float = FINGER_WIDTH):
     """Differentiable torch FK: q (B, 7) tensor -> T_link_in_base (B, len(LINK_NAMES), 4, 4).
 
-    Same frames and order as :func:`fk`; dtype and device follow `q`.
+    Same frames and order as :func:`fk` (fingers at `finger_width` [m] each); dtype and device
+    follow `q`.
     """
     import torch
 
+    width = check_finger_width(finger_width)
     if q.ndim != 2 or q.shape[1] != DOF:
         raise ValueError(f"q must have shape (B, 7), got {tuple(q.shape)}")
     b = q.shape[0]
@@ -182,7 +207,7 @@ def fk_torch(q):
             t = t @ rz
         elif typ == "prismatic":
             shift = torch.eye(4, dtype=q.dtype, device=q.device).clone()
-            shift[:3, 3] = torch.as_tensor(axis * fixed_pos, dtype=q.dtype, device=q.device)
+            shift[:3, 3] = torch.as_tensor(axis * width, dtype=q.dtype, device=q.device)
             t = t @ shift
         index_of[child] = len(frames)
         frames.append(t)

@@ -18,7 +18,8 @@ import numpy as np
 
 from robot.collision.fcl_checker import FclChecker
 from robot.collision.pybullet_checker import PybulletChecker
-from robot.kinematics import as_batch
+from robot.constants import FINGER_WIDTH
+from robot.kinematics import as_batch, check_finger_width
 from robot.primitives import Obstacles
 
 __all__ = ["CollisionEnsemble", "MODES"]
@@ -38,14 +39,16 @@ class CollisionEnsemble:
     Args:
         obstacles: the scene (base frame).
         screen: run the sphere model first and skip the mesh checkers for sphere-free configurations.
+        finger_width: opening of each finger [m] for every checker, in robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
-    def __init__(self, obstacles: Obstacles, screen: bool = False):
+    def __init__(self, obstacles: Obstacles, screen: bool = False, *, finger_width: float = FINGER_WIDTH):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
-        self.pybullet = PybulletChecker(obstacles)
-        self.fcl = FclChecker(obstacles)
+        self.finger_width = check_finger_width(finger_width)
+        self.pybullet = PybulletChecker(obstacles, finger_width=self.finger_width)
+        self.fcl = FclChecker(obstacles, finger_width=self.finger_width)
         self.screen = bool(screen)
         self._spheres = None
 
@@ -55,7 +58,7 @@ class CollisionEnsemble:
         if self._spheres is None:
             from robot.collision.spheres import SphereChecker
 
-            self._spheres = SphereChecker(self.obstacles)
+            self._spheres = SphereChecker(self.obstacles, finger_width=self.finger_width)
         return self._spheres
 
     def set_obstacles(self, obstacles: Obstacles) -> None:

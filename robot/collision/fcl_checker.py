@@ -21,7 +21,8 @@ from functools import lru_cache
 import numpy as np
 
 from robot.collision.pybullet_checker import SELF_COLLISION_IGNORE
-from robot.kinematics import LINK_NAMES, as_batch, fk
+from robot.constants import FINGER_WIDTH
+from robot.kinematics import LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
 
 __all__ = ["FclChecker", "SELF_COLLISION_IGNORE", "link_meshes"]
@@ -69,12 +70,16 @@ class FclChecker:
     Args:
         obstacles: the scene (base frame).
         self_collision_ignore: link pairs never checked for self collision.
+        finger_width: opening of each finger [m] (the finger links' FK), in
+            robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
     def __init__(self, obstacles: Obstacles | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH):
         import fcl
 
+        self.finger_width = check_finger_width(finger_width)
         self._fcl = fcl
         self._links = []  # (LINK_NAMES index, CollisionObject)
         for link, v, f in link_meshes():
@@ -141,7 +146,7 @@ class FclChecker:
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
         if self._env is not None:
-            frames = fk(qb)
+            frames = fk(qb, self.finger_width)
             for i in range(len(qb)):
                 self._place(frames[i])
                 out[i] = self._env_one()
@@ -151,7 +156,7 @@ class FclChecker:
         """Link-link intersection (pairs not ignored): q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
-        frames = fk(qb)
+        frames = fk(qb, self.finger_width)
         for i in range(len(qb)):
             self._place(frames[i])
             out[i] = self._self_one()
@@ -161,7 +166,7 @@ class FclChecker:
         """env or self collision, bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
-        frames = fk(qb)
+        frames = fk(qb, self.finger_width)
         for i in range(len(qb)):
             self._place(frames[i])
             out[i] = (self._env is not None and self._env_one()) or self._self_one()

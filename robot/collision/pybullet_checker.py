@@ -2,7 +2,8 @@
 
 One DIRECT client per process, created on first use by :func:`shared_client` and reused; the Panda
 is loaded into it once (fixed base at the origin, fingers at FINGER_WIDTH). A checker owns its
-obstacle bodies (compounds of up to 16 boxes and cylinders each) that `set_obstacles` replaces
+finger opening (``finger_width``, m per finger): before each query it moves the shared robot's
+finger joints there if another checker left them elsewhere. A checker owns its obstacle bodies (compounds of up to 16 boxes and cylinders each) that `set_obstacles` replaces
 without touching the client, so many checkers can live in one process.
 
 In collision if: the collision geometry penetrates, i.e. pybullet's closest points between the
@@ -25,7 +26,7 @@ import numpy as np
 
 from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, urdf_path
-from robot.kinematics import as_batch
+from robot.kinematics import as_batch, check_finger_width
 from robot.primitives import Obstacles
 
 __all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES"]
@@ -51,6 +52,8 @@ class _Client:
     arm_joints: tuple[int, ...]  # pybullet joint indices of panda_joint1..7
     link_index: dict  # link name -> pybullet link index (-1 = base, panda_link0)
     collision_links: tuple[int, ...]  # pybullet link indices that have collision geometry
+    finger_joints: tuple[int, ...]  # pybullet joint indices of the two prismatic finger joints
+    finger_at: list  # [current finger joint position [m]] of the shared robot (mutable, one entry)
 
 
 @lru_cache(maxsize=None)
@@ -78,7 +81,7 @@ def _client_for(pid: int) -> _Client:
         idx for idx in sorted(link_index.values())
         if p.getCollisionShapeData(robot, idx, physicsClientId=cid)
     )
-    return _Client(pid, cid, robot, arm_joints, link_index, with_geometry)
+    return _Client(pid, cid, robot, arm_joints, link_index, with_geometry, tuple(fingers), [FINGER_WIDTH])
 
 
 def shared_client() -> _Client:
@@ -92,10 +95,13 @@ class PybulletChecker:
     Args:
         obstacles: the scene (base frame); None = no obstacles until :meth:`set_obstacles`.
         self_collision_ignore: link pairs never checked for self collision.
+        finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
     def __init__(self, obstacles: Obstacles | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH):
+        self.finger_width = check_finger_width(finger_width)
         self._c = shared_client()
         self._bodies: list[int] = []
         self.obstacles = Obstacles()
@@ -182,6 +188,10 @@ class PybulletChecker:
     def _set(self, q: np.ndarray) -> None:
         import pybullet as p
 
+        if self._c.finger_at[0] != self.finger_width:
+            for j in self._c.finger_joints:
+                p.resetJointState(self.robot, j, self.finger_width, physicsClientId=self.client)
+            self._c.finger_at[0] = self.finger_width
         for j, v in zip(self._c.arm_joints, q):
             p.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
 

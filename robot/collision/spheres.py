@@ -5,6 +5,10 @@ link's spheres contain the convex hull of that link's URDF collision mesh: a con
 spheres are free of every obstacle is free for the mesh checkers too (the env check is
 conservative). Frames: sphere centres are stored in link frames and returned in the base frame.
 
+Finger opening: each finger's spheres are fitted in that finger's link frame, so they move with the
+prismatic joints; a checker built with ``finger_width=w`` (0–0.04 m per finger, default
+FINGER_WIDTH = 0.025) places the finger frames at w and stays conservative at every opening.
+
 Self collision: sphere pairs on links in :data:`SELF_COLLISION_IGNORE` are never tested (pairs on
 the same link, adjacent links, the rigid gripper, link6 with the gripper as in the reference, and
 link5-link7, whose spheres overlap at the neutral configuration; see docs/collision.md). So the
@@ -22,7 +26,7 @@ import numpy as np
 from robot.collision import _kernels as K
 from robot.collision.pairs import SPHERE_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, data_path
-from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
+from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
 
 __all__ = ["SphereModel", "SphereChecker", "SELF_COLLISION_IGNORE", "GRIPPER_LINKS", "MODEL_FILE"]
@@ -36,9 +40,10 @@ GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 SELF_COLLISION_IGNORE = SPHERE_SELF_COLLISION_IGNORE
 
 
-@lru_cache(maxsize=1)
-def _chain_arrays():
-    """The kinematic chain of robot.kinematics as arrays for the numba FK (frames up to the fingers)."""
+@lru_cache(maxsize=8)
+def _chain_arrays(finger_width: float = FINGER_WIDTH):
+    """The kinematic chain of robot.kinematics as arrays for the numba FK (frames up to the fingers),
+    the finger joints shifted by `finger_width` [m]."""
     from robot.urdf import joints
 
     by_child = {j.child: j for j in joints()}
@@ -49,7 +54,7 @@ def _chain_arrays():
         children.append(LINK_NAMES.index(child))
         kinds.append({"fixed": K.KIND_FIXED, "revolute": K.KIND_REVOLUTE, "prismatic": K.KIND_PRISMATIC}[j.type])
         origins.append(j.origin)
-        shifts.append(j.axis * FINGER_WIDTH if j.type == "prismatic" else np.zeros(3))
+        shifts.append(j.axis * finger_width if j.type == "prismatic" else np.zeros(3))
     return (
         np.array(parents, dtype=np.int64),
         np.array(children, dtype=np.int64),
@@ -110,10 +115,12 @@ class SphereModel:
         wanted = {LINK_NAMES.index(n) for n in links}
         return np.array([i for i, l in enumerate(self.link) if l in wanted], dtype=np.int64)
 
-    def sphere_centers(self, q: np.ndarray) -> np.ndarray:
-        """Sphere centres in the base frame, (B, S, 3), for configurations q (B, 7) [rad]."""
+    def sphere_centers(self, q: np.ndarray, finger_width: float = FINGER_WIDTH) -> np.ndarray:
+        """Sphere centres in the base frame, (B, S, 3), for configurations q (B, 7) [rad] with the
+        fingers open by `finger_width` [m] each."""
         qb, single = as_batch(q)
-        out = K.sphere_centres(qb, len(LINK_NAMES), *_chain_arrays(), self.link, self.centers_local)
+        chain = _chain_arrays(check_finger_width(finger_width))
+        out = K.sphere_centres(qb, len(LINK_NAMES), *chain, self.link, self.centers_local)
         return out[0] if single else out
 
     def sphere_centers_from_frames(self, frames: np.ndarray) -> np.ndarray:
@@ -157,13 +164,16 @@ class SphereChecker:
         obstacles: the scene (base frame).
         model: a SphereModel (default: the committed one).
         self_collision_ignore: link pairs never tested for self collision.
+        finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
+        self.finger_width = check_finger_width(finger_width)
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -190,7 +200,7 @@ class SphereChecker:
         )
         # the gripper's spheres, rigidly expressed in the right_gripper frame
         self._grip = self.model.indices(GRIPPER_LINKS)
-        frames = fk(np.zeros(7))
+        frames = fk(np.zeros(7), self.finger_width)
         t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
         t = t_base_in_grip @ frames[self.model.link[self._grip]]
         self._grip_local = np.einsum("sij,sj->si", t[:, :3, :3], self.model.centers_local[self._grip]) + t[:, :3, 3]
@@ -205,28 +215,31 @@ class SphereChecker:
     def num_self_pairs(self) -> int:
         return len(self._pairs[3])
 
+    def _centres(self, qb: np.ndarray) -> np.ndarray:
+        return self.model.sphere_centers(qb, self.finger_width)
+
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""
-        return self.model.sphere_centers(as_batch(q)[0])
+        return self._centres(as_batch(q)[0])
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.env_any(c, self.model.radii, *self._groups, *self._prims)
         return out[0] if single else out
 
     def self_collision(self, q: np.ndarray) -> np.ndarray:
         """True where two spheres on non-ignored link pairs overlap. q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         return out[0] if single else out
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """env_collision or self_collision, bool (B,)."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         free = ~out
         if free.any():
@@ -236,14 +249,14 @@ class SphereChecker:
     def min_distance(self, q: np.ndarray) -> np.ndarray:
         """Smallest sdf(centre) − radius over all spheres [m], (B,); negative = penetration; +inf if no obstacles."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.min_distance(c, self.model.radii, *self._groups, *self._prims[:4], self._prims[4])
         return out[0] if single else out
 
     def sphere_distances(self, q: np.ndarray) -> np.ndarray:
         """Per-sphere sdf(centre) − radius [m], (B, S)."""
         qb, _ = as_batch(q)
-        d, _ = K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, False)
+        d, _ = K.sphere_distance(self._centres(qb), self.model.radii, *self._prims, False)
         return d
 
     def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,7 +266,7 @@ class SphereChecker:
         (pointing away from the obstacle). Chain it with robot.kinematics.point_jacobian for d/dq.
         """
         qb, _ = as_batch(q)
-        return K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, True)
+        return K.sphere_distance(self._centres(qb), self.model.radii, *self._prims, True)
 
     # ---- floating gripper ---------------------------------------------------------------------
     def gripper_sphere_centers(self, poses: np.ndarray) -> np.ndarray:
@@ -273,7 +286,7 @@ class SphereChecker:
         return self.model.radii[self._grip]
 
     def gripper_collision(self, poses: np.ndarray) -> np.ndarray:
-        """True where a floating gripper (fingers at FINGER_WIDTH) at T_right_gripper_in_base
+        """True where a floating gripper (fingers at this checker's finger_width) at T_right_gripper_in_base
         (B, 4, 4) penetrates an obstacle, bool (B,)."""
         single = np.ndim(poses) == 2
         c = self.gripper_sphere_centers(poses)

@@ -1,0 +1,170 @@
+"""The finger opening as a parameter: FK of the finger links, every checker, sphere conservativeness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot.collision.ensemble import CollisionEnsemble
+from robot.collision.fcl_checker import FclChecker
+from robot.collision.pybullet_checker import PybulletChecker
+from robot.collision.spheres import SphereChecker, SphereModel
+from robot.constants import FINGER_WIDTH, JOINT_LIMITS, NEUTRAL_CONFIG
+from robot.kinematics import FINGER_WIDTH_RANGE, check_finger_width, fk, fk_torch, link_index
+from robot.primitives import Cuboid, Cylinder, Obstacles
+from robot.transforms import matrix_to_quat
+
+WIDTHS = (0.0, 0.025, 0.04)
+HAND = link_index("panda_hand")
+LEFT, RIGHT = link_index("panda_leftfinger"), link_index("panda_rightfinger")
+
+
+def test_fk_moves_only_the_finger_frames():
+    q = np.random.default_rng(0).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (20, 7))
+    base = fk(q)
+    assert np.array_equal(base, fk(q, FINGER_WIDTH))  # the default is 0.025, bit for bit
+    for w in WIDTHS:
+        frames = fk(q, w)
+        others = [i for i in range(frames.shape[1]) if i not in (LEFT, RIGHT)]
+        assert np.array_equal(frames[:, others], base[:, others])
+        hand_y = frames[:, HAND, :3, 1]
+        # each finger sits w along ±y of the hand (its joint axes are +y and −y), same rotation
+        np.testing.assert_allclose(frames[:, LEFT, :3, 3] - frames[:, RIGHT, :3, 3], 2 * w * hand_y, atol=1e-12)
+        np.testing.assert_allclose(frames[:, LEFT, :3, :3], base[:, LEFT, :3, :3], atol=0)
+
+
+def test_fk_torch_matches_numpy_at_every_width():
+    torch = pytest.importorskip("torch")
+    q = np.random.default_rng(1).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (5, 7))
+    for w in WIDTHS:
+        np.testing.assert_allclose(fk_torch(torch.as_tensor(q), w).numpy(), fk(q, w), atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-0.001, 0.0401, float("nan"), "wide", None])
+def test_finger_width_out_of_range_is_rejected(bad):
+    with pytest.raises(ValueError, match=r"finger_width must be"):
+        check_finger_width(bad)
+    with pytest.raises(ValueError, match=r"finger_width must be"):
+        SphereChecker(Obstacles(), finger_width=bad)
+    with pytest.raises(ValueError, match=r"finger_width must be"):
+        FclChecker(Obstacles(), finger_width=bad)
+    with pytest.raises(ValueError, match=r"finger_width must be"):
+        PybulletChecker(Obstacles(), finger_width=bad)
+    assert FINGER_WIDTH_RANGE == (0.0, 0.04)
+
+
+def thin_plate_between_fingers(q: np.ndarray) -> Obstacles:
+    """A 5.5 cm plate (2 × 5.5 × 2 cm, in the hand frame) centred between the finger pads."""
+    t_hand = fk(q)[HAND]
+    centre = t_hand[:3, :3] @ np.array([0.0, 0.0, 0.09]) + t_hand[:3, 3]
+    return Obstacles.from_primitives(
+        [Cuboid(center=centre, dims=np.array([0.02, 0.055, 0.02]), quat=matrix_to_quat(t_hand[:3, :3]))]
+    )
+
+
+def test_grasp_between_open_fingers_every_checker():
+    """Free at 0.04 (open), in collision at 0.025 (the paper's) and 0, in every checker."""
+    q = np.asarray(NEUTRAL_CONFIG)
+    obs = thin_plate_between_fingers(q)
+    expected = {0.0: True, 0.025: True, 0.04: False}
+    for w, hit in expected.items():
+        got = {
+            "spheres": bool(SphereChecker(obs, finger_width=w).env_collision(q)),
+            "spheres (gripper)": bool(SphereChecker(obs, finger_width=w).gripper_collision(fk(q)[-1])),
+            "pybullet": bool(PybulletChecker(obs, finger_width=w).env_collision(q)),
+            "fcl": bool(FclChecker(obs, finger_width=w).env_collision(q)),
+            "ensemble any": bool(CollisionEnsemble(obs, finger_width=w).env_collision(q, mode="any")),
+            "ensemble all": bool(CollisionEnsemble(obs, finger_width=w).env_collision(q, mode="all")),
+            "ensemble screened": bool(CollisionEnsemble(obs, screen=True, finger_width=w).env_collision(q)),
+        }
+        assert all(v == hit for v in got.values()), (w, got)
+    # the default checker is the 0.025 one
+    assert SphereChecker(obs).env_collision(q) and FclChecker(obs).env_collision(q)
+
+
+def test_pybullet_checkers_of_different_widths_share_the_client():
+    """Two checkers on the one pybullet client, interleaved, each answer at its own width."""
+    q = np.asarray(NEUTRAL_CONFIG)
+    obs = thin_plate_between_fingers(q)
+    open_, paper = PybulletChecker(obs, finger_width=0.04), PybulletChecker(obs)
+    for _ in range(3):
+        assert not open_.env_collision(q)
+        assert paper.env_collision(q)
+        assert open_.min_distance(q) > 0 > paper.min_distance(q)
+
+
+def cluttered_scene(rng: np.random.Generator) -> Obstacles:
+    """A table plus 8-20 random boxes and cylinders around the robot (as tests/robot/test_collision.py)."""
+    prims = [Cuboid([rng.uniform(0.6, 0.9), 0, rng.uniform(-0.3, 0.2)], [0.8, 1.6, 0.04])]
+    for _ in range(rng.integers(8, 21)):
+        r, th = rng.uniform(0.25, 0.85), rng.uniform(-np.pi, np.pi)
+        c = [r * np.cos(th), r * np.sin(th), rng.uniform(0.0, 0.9)]
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        if rng.random() < 0.7:
+            prims.append(Cuboid(c, rng.uniform(0.03, 0.3, 3), quat))
+        else:
+            prims.append(Cylinder(c, rng.uniform(0.02, 0.15), rng.uniform(0.05, 0.4), quat))
+    return Obstacles.from_primitives(prims)
+
+
+def near_finger_trials(rng: np.random.Generator, n: int, width: float):
+    """n (configuration, one small obstacle within a few cm of a finger) pairs."""
+    q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (n, 7))
+    frames = fk(q, width)
+    out = []
+    for i in range(n):
+        link = LEFT if rng.random() < 0.5 else RIGHT
+        local = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.03, 0.03), rng.uniform(-0.01, 0.065)])
+        centre = frames[i, link, :3, :3] @ local + frames[i, link, :3, 3]
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        if rng.random() < 0.6:
+            prim = Cuboid(centre, rng.uniform(0.003, 0.04, 3), quat)
+        else:
+            prim = Cylinder(centre, rng.uniform(0.002, 0.02), rng.uniform(0.005, 0.06), quat)
+        out.append((q[i], Obstacles.from_primitives([prim])))
+    return out
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_sphere_model_conservative_near_the_fingers(width):
+    """Obstacles placed at the fingers: wherever either mesh checker finds a collision, the spheres do."""
+    rng = np.random.default_rng(int(width * 1e4) + 5)
+    pb, fc = PybulletChecker(finger_width=width), FclChecker(finger_width=width)
+    mesh_hits = missed = 0
+    for q, obs in near_finger_trials(rng, 400, width):
+        pb.set_obstacles(obs)
+        fc.set_obstacles(obs)
+        mesh = bool(pb.env_collision(q)) or bool(fc.env_collision(q))
+        if mesh:
+            mesh_hits += 1
+            missed += not bool(SphereChecker(obs, finger_width=width).env_collision(q))
+    pb.close()
+    print(f"\nwidth {width}: {mesh_hits} mesh collisions at the fingers, {missed} missed by the spheres")
+    assert mesh_hits > 100  # the sample must hold many finger contacts, or the check means nothing
+    assert missed == 0
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_sphere_model_conservative_in_clutter(width):
+    """Random configurations in cluttered scenes at each opening: no mesh collision missed."""
+    rng = np.random.default_rng(31 + int(width * 1e3))
+    pb, hits = PybulletChecker(finger_width=width), 0
+    for _ in range(6):
+        obs = cluttered_scene(rng)
+        q = rng.uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (250, 7))
+        pb.set_obstacles(obs)
+        mesh = pb.env_collision(q) | FclChecker(obs, finger_width=width).env_collision(q)
+        hits += int(mesh.sum())
+        assert SphereChecker(obs, finger_width=width).env_collision(q[mesh]).all()
+    pb.close()
+    assert hits > 100
+
+
+def test_sphere_centres_follow_the_fingers():
+    model = SphereModel.load()
+    q = np.random.default_rng(4).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (30, 7))
+    for w in WIDTHS:
+        np.testing.assert_allclose(model.sphere_centers(q, w), model.sphere_centers_from_frames(fk(q, w)), atol=1e-12)
+    assert np.array_equal(model.sphere_centers(q), model.sphere_centers(q, FINGER_WIDTH))

@@ -4,6 +4,12 @@ A file holds ``{"problems": [...]}``; each problem has a name, cuboids, cylinder
 configuration and a goal given as one configuration, several configurations (any of them) or a
 `right_gripper` pose, optionally with a support volume and negative volumes. See schemas/SCHEMA.md.
 
+Conventions users bring are accepted under explicit names (:data:`SPELLINGS`): orientations as
+``quat`` / ``quat_wxyz`` (w, x, y, z) or ``quat_xyzw`` (x, y, z, w); boxes as ``dims`` (full side
+lengths) or ``half_extents``; cylinders (axis = local z) with ``height`` or ``length``. Two spellings
+of one quantity in one object are rejected. ``finger_width`` (m per finger, 0–0.04, default 0.025)
+may be given for the whole file and per problem (the problem's wins).
+
 A malformed file raises :class:`experts.exceptions.ProblemFileError` (a UsageError: the CLI prints
 it on one line and exits 2) whose message names the problem and the field, e.g.
 ``problem 'shelf-3' (problems[2]): goal.pose.quat: [1, 0, 0] is too short``.
@@ -19,12 +25,24 @@ from typing import Any
 import numpy as np
 
 from experts.exceptions import ProblemFileError
+from robot.constants import FINGER_WIDTH
 from robot.kinematics import eef_pose
 from robot.primitives import Cuboid, Cylinder, Obstacles
 from robot.transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 SCHEMA_NAME = "problem_file.schema.json"
 GOAL_KINDS = ("config", "configs", "pose")
+
+#: Accepted spellings of one quantity (at most one per object): orientation, box size, cylinder extent.
+QUAT_KEYS = ("quat", "quat_wxyz", "quat_xyzw")
+BOX_SIZE_KEYS = ("dims", "half_extents")
+CYLINDER_LENGTH_KEYS = ("height", "length")
+SPELLINGS: tuple[tuple[str, ...], ...] = (QUAT_KEYS, BOX_SIZE_KEYS, CYLINDER_LENGTH_KEYS)
+_MEANING = {
+    "quat": "(w, x, y, z)", "quat_wxyz": "(w, x, y, z)", "quat_xyzw": "(x, y, z, w)",
+    "dims": "full side lengths", "half_extents": "half side lengths",
+    "height": "extent along the local z axis", "length": "extent along the local z axis",
+}
 
 
 def load_schema() -> dict[str, Any]:
@@ -65,6 +83,7 @@ class UserProblem:
         goal_configs: (K, 7) [rad]; K = 0 for a pose goal (the expert solves IK).
         target_from_configs: True for a "configs" goal: the target pose is the FK of the goal
             configuration the trajectory ends nearest to (see experts.verify.target_pose_for).
+        finger_width: opening of each finger [m] the problem is planned and checked with.
     """
 
     name: str
@@ -74,6 +93,7 @@ class UserProblem:
     goal_configs: np.ndarray
     scene_type: str = "tabletop"
     problem_type: str = "task"
+    finger_width: float = FINGER_WIDTH
 
     @property
     def target_from_configs(self) -> bool:
@@ -102,23 +122,61 @@ def _field_path(path) -> str:
 
 
 def _schema_message(error) -> str:
-    """A short message for a jsonschema error (oneOf of the goal spelled out)."""
+    """A short message for a jsonschema error (oneOf of the goal and of the spellings spelled out)."""
     if error.validator == "oneOf" and isinstance(error.instance, dict):
-        present = [k for k in GOAL_KINDS if k in error.instance]
-        if not present:
-            return f"needs one of {', '.join(GOAL_KINDS)}"
-        if len(present) > 1:
-            return f"has {', '.join(present)}: give exactly one of {', '.join(GOAL_KINDS)}"
+        options = {k for alt in error.validator_value if isinstance(alt, dict) for k in alt.get("required", ())}
+        for keys in (GOAL_KINDS, *SPELLINGS):
+            if options != set(keys):
+                continue
+            present = [k for k in keys if k in error.instance]
+            if not present:
+                return f"needs one of {', '.join(keys)}"
+            if len(present) > 1:
+                return f"has {', '.join(present)}: give exactly one of {', '.join(keys)}"
     if error.validator == "additionalProperties":
         return error.message.replace("Additional properties are not allowed", "unknown field(s)")
     msg = error.message
     return msg if len(msg) <= 160 else msg[:157] + "..."
 
 
+def _object_paths(raw: dict):
+    """(field path, object) of every cuboid, cylinder, goal pose and goal volume of a raw problem."""
+    for group in ("cuboids", "cylinders"):
+        items = raw.get(group)
+        if isinstance(items, list):
+            yield from ((f"{group}[{i}]", o) for i, o in enumerate(items) if isinstance(o, dict))
+    goal = raw.get("goal")
+    if isinstance(goal, dict):
+        for key in ("pose", "volume"):
+            if isinstance(goal.get(key), dict):
+                yield f"goal.{key}", goal[key]
+        if isinstance(goal.get("negative_volumes"), list):
+            yield from ((f"goal.negative_volumes[{i}]", o) for i, o in enumerate(goal["negative_volumes"]) if isinstance(o, dict))
+
+
+def check_spellings(doc: Any) -> None:
+    """Raise ProblemFileError on one line when an object gives two spellings of one quantity
+    (e.g. both ``dims`` and ``half_extents``), naming the problem, the object and what each means."""
+    problems = doc.get("problems") if isinstance(doc, dict) else None
+    if not isinstance(problems, list):
+        return
+    for index, raw in enumerate(problems):
+        if not isinstance(raw, dict):
+            continue
+        for path, obj in _object_paths(raw):
+            for keys in SPELLINGS:
+                present = [k for k in keys if k in obj]
+                if len(present) > 1:
+                    both = " and ".join(f"{k} {_MEANING[k]}" for k in present)
+                    raise ProblemFileError(f"{_where(index, raw)}: {path}: ambiguous, has {both}: give only one")
+
+
 def validate_document(doc: Any) -> None:
-    """Raise ProblemFileError naming the problem and field of the first schema violation."""
+    """Raise ProblemFileError naming the problem and field of the first schema violation (two
+    spellings of one quantity first, see :func:`check_spellings`)."""
     import jsonschema
 
+    check_spellings(doc)
     validator = jsonschema.Draft202012Validator(load_schema())
     errors = list(validator.iter_errors(doc))
     if not errors:
@@ -145,6 +203,15 @@ def _quat(values, where: str, field_name: str) -> np.ndarray:
     return q / n
 
 
+def _orientation(d: dict, where: str, name: str) -> np.ndarray:
+    """The unit quaternion (w, x, y, z) of an object from whichever of QUAT_KEYS it gives (identity if none)."""
+    if "quat_xyzw" in d:
+        x, y, z, w = _quat(d["quat_xyzw"], where, f"{name}.quat_xyzw")
+        return np.array([w, x, y, z])
+    key = "quat_wxyz" if "quat_wxyz" in d else "quat"
+    return _quat(d.get(key), where, f"{name}.{key}")
+
+
 def _finite(values, where: str, field_name: str) -> np.ndarray:
     a = np.asarray(values, dtype=np.float64)
     if not np.all(np.isfinite(a)):
@@ -153,14 +220,14 @@ def _finite(values, where: str, field_name: str) -> np.ndarray:
 
 
 def _cuboid(d: dict, where: str, name: str) -> Cuboid:
-    return Cuboid(
-        center=_finite(d["center"], where, f"{name}.center"),
-        dims=_finite(d["dims"], where, f"{name}.dims"),
-        quat=_quat(d.get("quat"), where, f"{name}.quat"),
-    )
+    if "half_extents" in d:
+        dims = 2.0 * _finite(d["half_extents"], where, f"{name}.half_extents")
+    else:
+        dims = _finite(d["dims"], where, f"{name}.dims")
+    return Cuboid(center=_finite(d["center"], where, f"{name}.center"), dims=dims, quat=_orientation(d, where, name))
 
 
-def _problem(index: int, raw: dict) -> UserProblem:
+def _problem(index: int, raw: dict, finger_width: float = FINGER_WIDTH) -> UserProblem:
     where = _where(index, raw)
     prims: list = [_cuboid(c, where, f"cuboids[{i}]") for i, c in enumerate(raw.get("cuboids", []))]
     for i, c in enumerate(raw.get("cylinders", [])):
@@ -168,8 +235,8 @@ def _problem(index: int, raw: dict) -> UserProblem:
             Cylinder(
                 center=_finite(c["center"], where, f"cylinders[{i}].center"),
                 radius=float(c["radius"]),
-                height=float(c["height"]),
-                quat=_quat(c.get("quat"), where, f"cylinders[{i}].quat"),
+                height=float(c["length"] if "length" in c else c["height"]),
+                quat=_orientation(c, where, f"cylinders[{i}]"),
             )
         )
     start = _finite(raw["start"], where, "start")
@@ -178,7 +245,7 @@ def _problem(index: int, raw: dict) -> UserProblem:
     negatives = tuple(_cuboid(v, where, f"goal.negative_volumes[{i}]") for i, v in enumerate(g.get("negative_volumes", [])))
     if "pose" in g:
         position = _finite(g["pose"]["position"], where, "goal.pose.position")
-        pose = make_pose(quat_to_matrix(_quat(g["pose"]["quat"], where, "goal.pose.quat")), position)
+        pose = make_pose(quat_to_matrix(_orientation(g["pose"], where, "goal.pose")), position)
         goal = UserGoal("pose", None, pose, volume, negatives)
         configs = np.zeros((0, 7))
     else:
@@ -191,13 +258,15 @@ def _problem(index: int, raw: dict) -> UserProblem:
         goal=goal,
         obstacles=Obstacles.from_primitives(prims),
         goal_configs=configs,
+        finger_width=float(raw.get("finger_width", finger_width)),
     )
 
 
 def parse_problems(doc: Any) -> list[UserProblem]:
     """Validate a decoded problem file and build its problems (names must be unique)."""
     validate_document(doc)
-    problems = [_problem(i, raw) for i, raw in enumerate(doc["problems"])]
+    width = float(doc.get("finger_width", FINGER_WIDTH))
+    problems = [_problem(i, raw, width) for i, raw in enumerate(doc["problems"])]
     seen: dict[str, int] = {}
     for i, p in enumerate(problems):
         if p.name in seen:
@@ -224,11 +293,29 @@ def load_problems(path: str | Path) -> list[UserProblem]:
 
 
 # ---- export -------------------------------------------------------------------------------------
-def _cuboid_dict(c: Cuboid) -> dict[str, list[float]]:
-    return {"center": np.asarray(c.center).tolist(), "dims": np.asarray(c.dims).tolist(), "quat": np.asarray(c.quat).tolist()}
+#: Export spellings: name -> (quaternion key, box size key, cylinder extent key).
+CONVENTIONS = {
+    "mpigen": ("quat", "dims", "height"),
+    "wxyz_half_extents": ("quat_wxyz", "half_extents", "length"),
+    "xyzw": ("quat_xyzw", "dims", "length"),
+    "xyzw_half_extents": ("quat_xyzw", "half_extents", "height"),
+}
 
 
-def problem_to_dict(problem, name: str | None = None, goal_as: str = "config") -> dict[str, Any]:
+def _quat_entry(quat, key: str) -> dict[str, list[float]]:
+    w, x, y, z = np.asarray(quat, dtype=np.float64).tolist()
+    return {key: [x, y, z, w] if key == "quat_xyzw" else [w, x, y, z]}
+
+
+def _cuboid_dict(c: Cuboid, convention: str = "mpigen") -> dict[str, list[float]]:
+    quat_key, size_key, _ = CONVENTIONS[convention]
+    dims = np.asarray(c.dims, dtype=np.float64)
+    size = (dims / 2 if size_key == "half_extents" else dims).tolist()
+    return {"center": np.asarray(c.center).tolist(), size_key: size, **_quat_entry(c.quat, quat_key)}
+
+
+def problem_to_dict(problem, name: str | None = None, goal_as: str = "config", *, convention: str = "mpigen",
+                    finger_width: float | None = None) -> dict[str, Any]:
     """A problem file entry for a PlanningProblem (or UserProblem).
 
     Args:
@@ -236,16 +323,24 @@ def problem_to_dict(problem, name: str | None = None, goal_as: str = "config") -
         name: entry name (default: problem.name).
         goal_as: "config" (the goal configuration), "configs" (every goal configuration) or
             "pose" (the goal's right_gripper pose: the expert then solves IK).
+        convention: key spellings, one of :data:`CONVENTIONS` (quaternion order, box size as full
+            or half extents, cylinder height or length); all read back the same.
+        finger_width: opening of each finger [m] written as the entry's ``finger_width`` (default:
+            the problem's own `finger_width` if it has one, else none is written: 0.025 is read).
     """
     if goal_as not in GOAL_KINDS:
         raise ValueError(f"goal_as must be one of {', '.join(GOAL_KINDS)}, got {goal_as!r}")
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
+    quat_key, _, length_key = CONVENTIONS[convention]
     obs = problem.obstacles
     prims = obs.primitives()
     entry: dict[str, Any] = {
         "name": name if name is not None else str(getattr(problem, "name", "") or "problem"),
-        "cuboids": [_cuboid_dict(p) for p in prims if isinstance(p, Cuboid)],
+        "cuboids": [_cuboid_dict(p, convention) for p in prims if isinstance(p, Cuboid)],
         "cylinders": [
-            {"center": np.asarray(p.center).tolist(), "radius": float(p.radius), "height": float(p.height), "quat": np.asarray(p.quat).tolist()}
+            {"center": np.asarray(p.center).tolist(), "radius": float(p.radius), length_key: float(p.height),
+             **_quat_entry(p.quat, quat_key)}
             for p in prims
             if isinstance(p, Cylinder)
         ],
@@ -254,16 +349,19 @@ def problem_to_dict(problem, name: str | None = None, goal_as: str = "config") -
     goal = problem.goal
     if goal_as == "pose":
         pose = np.asarray(goal.pose, dtype=np.float64)
-        g: dict[str, Any] = {"pose": {"position": pose[:3, 3].tolist(), "quat": matrix_to_quat(pose[:3, :3]).tolist()}}
+        g: dict[str, Any] = {"pose": {"position": pose[:3, 3].tolist(), **_quat_entry(matrix_to_quat(pose[:3, :3]), quat_key)}}
     elif goal_as == "configs":
         g = {"configs": np.asarray(problem.goal_configs, dtype=np.float64).reshape(-1, 7).tolist()}
     else:
         g = {"config": np.asarray(goal.config, dtype=np.float64).tolist()}
     if getattr(goal, "volume", None) is not None:
-        g["volume"] = _cuboid_dict(goal.volume)
+        g["volume"] = _cuboid_dict(goal.volume, convention)
     if getattr(goal, "negative_volumes", ()):
-        g["negative_volumes"] = [_cuboid_dict(v) for v in goal.negative_volumes]
+        g["negative_volumes"] = [_cuboid_dict(v, convention) for v in goal.negative_volumes]
     entry["goal"] = g
+    width = finger_width if finger_width is not None else getattr(problem, "finger_width", None)
+    if width is not None:
+        entry["finger_width"] = float(width)
     return entry
 
 

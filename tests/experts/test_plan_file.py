@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from experts.exceptions import ProblemFileError
-from experts.problem_file import load_problems, parse_problems, problem_to_dict, write_problems
+from experts.problem_file import CONVENTIONS, load_problems, parse_problems, problem_to_dict, write_problems
 from mpigen.errors import UsageError
-from robot.constants import NEUTRAL_CONFIG
+from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
 
 Q0 = list(NEUTRAL_CONFIG)
@@ -90,3 +90,110 @@ def test_export_round_trip(tmp_path):
         np.testing.assert_allclose(p.goal.pose, q.goal.pose, atol=1e-12)
         np.testing.assert_array_equal(p.start_config, q.start_config)
         assert p.obstacles == q.obstacles
+
+
+# ---- key spellings and the finger opening ---------------------------------------------------------
+def _rich_doc():
+    """Rotated boxes and cylinders, a pose goal with a support volume and a negative volume."""
+    rng = np.random.default_rng(3)
+
+    def quat():
+        q = rng.normal(size=4)
+        return list(q / np.linalg.norm(q))
+
+    box = lambda c, d: {"center": c, "dims": d, "quat": quat()}  # noqa: E731
+    return {
+        "problems": [
+            {
+                "name": "rich",
+                "cuboids": [box([0.5, 0.0, 0.1], [0.1, 0.2, 0.3]), box([0.4, -0.3, 0.5], [0.02, 0.5, 0.05])],
+                "cylinders": [{"center": [0.5, 0.3, 0.1], "radius": 0.05, "height": 0.2, "quat": quat()}],
+                "start": Q0,
+                "goal": {
+                    "pose": {"position": [0.5, 0.0, 0.4], "quat": quat()},
+                    "volume": box([0.5, 0.0, 0.4], [0.2, 0.2, 0.2]),
+                    "negative_volumes": [box([0.5, 0.0, 0.2], [0.1, 0.1, 0.1])],
+                },
+            }
+        ]
+    }
+
+
+@pytest.mark.parametrize("convention", list(CONVENTIONS))
+@pytest.mark.parametrize("goal_as", ["pose", "config"])
+def test_round_trip_of_every_spelling(tmp_path, convention, goal_as):
+    doc = _rich_doc()
+    if goal_as == "config":
+        doc["problems"][0]["goal"] = {"config": list(NEUTRAL_CONFIG + 0.05), "volume": doc["problems"][0]["goal"]["volume"]}
+    (p,) = parse_problems(doc)
+    entry = problem_to_dict(p, goal_as=goal_as, convention=convention)
+    quat_key, size_key, length_key = CONVENTIONS[convention]
+    assert quat_key in entry["cuboids"][0] and size_key in entry["cuboids"][0] and length_key in entry["cylinders"][0]
+    path = tmp_path / "p.json"
+    write_problems(path, [entry])
+    (q,) = load_problems(path)
+    for name in ("cuboid_centers", "cuboid_dims", "cuboid_quats", "cylinder_centers", "cylinder_radii",
+                 "cylinder_heights", "cylinder_quats"):
+        np.testing.assert_allclose(getattr(q.obstacles, name), getattr(p.obstacles, name), atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(q.goal.pose, p.goal.pose, atol=1e-12)
+    for a, b in [(p.goal.volume, q.goal.volume)] + list(zip(p.goal.negative_volumes, q.goal.negative_volumes)):
+        np.testing.assert_allclose(np.r_[a.center, a.dims, a.quat], np.r_[b.center, b.dims, b.quat], atol=1e-12)
+
+
+def test_spellings_mean_what_they_say():
+    """quat_xyzw is (x, y, z, w), half_extents are half the dims, length is the cylinder's height."""
+    s = np.sqrt(0.5)
+    base = {"name": "a", "start": Q0, "goal": {"pose": {"position": [0.5, 0, 0.4], "quat": [0, 1, 0, 0]}}}
+    canonical = dict(base, cuboids=[{"center": [0.5, 0, 0.1], "dims": [0.1, 0.2, 0.3], "quat": [s, 0, 0, s]}],
+                     cylinders=[{"center": [0.5, 0.3, 0.1], "radius": 0.05, "height": 0.2, "quat": [s, s, 0, 0]}])
+    other = dict(base, goal={"pose": {"position": [0.5, 0, 0.4], "quat_xyzw": [1, 0, 0, 0]}},
+                 cuboids=[{"center": [0.5, 0, 0.1], "half_extents": [0.05, 0.1, 0.15], "quat_xyzw": [0, 0, s, s]}],
+                 cylinders=[{"center": [0.5, 0.3, 0.1], "radius": 0.05, "length": 0.2, "quat_wxyz": [s, s, 0, 0]}])
+    (a,), (b,) = parse_problems({"problems": [canonical]}), parse_problems({"problems": [other]})
+    assert a.obstacles == b.obstacles
+    np.testing.assert_allclose(a.goal.pose, b.goal.pose, atol=1e-15)
+    np.testing.assert_allclose(b.obstacles.cuboid_dims[0], [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(b.obstacles.cylinder_heights, [0.2])
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (lambda d: d["problems"][0]["cuboids"][0].update(half_extents=[0.05] * 3),
+         r"^problem 'a' \(problems\[0\]\): cuboids\[0\]: ambiguous, has dims full side lengths and half_extents half side lengths: give only one$"),
+        (lambda d: d["problems"][0]["cylinders"][0].update(length=0.2),
+         r"^problem 'a' \(problems\[0\]\): cylinders\[0\]: ambiguous, has height .* and length .*: give only one$"),
+        (lambda d: d["problems"][0]["cuboids"][0].update(quat_xyzw=[0, 0, 0, 1]),
+         r"cuboids\[0\]: ambiguous, has quat \(w, x, y, z\) and quat_xyzw \(x, y, z, w\): give only one$"),
+        (lambda d: d["problems"][1]["goal"]["pose"].update(quat_wxyz=[0, 1, 0, 0]),
+         r"^problem 'b' \(problems\[1\]\): goal.pose: ambiguous, has quat .* and quat_wxyz .*: give only one$"),
+        (lambda d: d["problems"][1]["goal"]["pose"].pop("quat"),
+         r"problem 'b' .*goal.pose: needs one of quat, quat_wxyz, quat_xyzw$"),
+        (lambda d: d["problems"][0]["cuboids"][0].pop("dims"), r"cuboids\[0\]: needs one of dims, half_extents$"),
+        (lambda d: d["problems"][0]["cylinders"][0].pop("height"), r"cylinders\[0\]: needs one of height, length$"),
+        (lambda d: d["problems"][0].update(finger_width=0.05), r"problem 'a' \(problems\[0\]\): finger_width: .*maximum"),
+        (lambda d: d.update(finger_width=-0.01), r"problem file: finger_width: .*minimum"),
+    ],
+)
+def test_ambiguous_or_missing_spellings_one_line(edit, expected):
+    doc = copy.deepcopy(_doc())
+    edit(doc)
+    with pytest.raises(ProblemFileError, match=expected) as info:
+        parse_problems(doc)
+    assert "\n" not in str(info.value)
+
+
+def test_finger_width_file_and_problem_level(tmp_path):
+    doc = _doc()
+    a, b, c = parse_problems(doc)
+    assert a.finger_width == b.finger_width == FINGER_WIDTH == 0.025
+    doc = dict(_doc(), finger_width=0.04)
+    doc["problems"][1]["finger_width"] = 0.0
+    a, b, c = parse_problems(doc)
+    assert (a.finger_width, b.finger_width, c.finger_width) == (0.04, 0.0, 0.04)
+    path = tmp_path / "w.json"
+    write_problems(path, [problem_to_dict(p, goal_as=p.goal.kind) for p in (a, b, c)])
+    assert [p.finger_width for p in load_problems(path)] == [0.04, 0.0, 0.04]
+    # an exported PlanningProblem (no width of its own) reads back at the default unless one is given
+    entry = problem_to_dict(a, finger_width=0.03)
+    assert entry["finger_width"] == 0.03

@@ -33,7 +33,7 @@ import numpy as np
 from experts import result as rc
 from experts.metrics import max_jerk, pose_errors
 from experts.smoothing import interpolate_path
-from robot.constants import LIMIT_TOLERANCE, REAL_JOINT_LIMITS
+from robot.constants import FINGER_WIDTH, LIMIT_TOLERANCE, REAL_JOINT_LIMITS
 from robot.kinematics import eef_pose
 from robot.transforms import quat_to_matrix
 
@@ -104,7 +104,12 @@ def goal_configs_of(problem) -> np.ndarray:
     return np.zeros((0, 7))
 
 
-def self_screen_checker(obstacles):
+def finger_width_of(problem) -> float:
+    """The finger opening [m per finger] a problem is planned and checked with (default FINGER_WIDTH)."""
+    return float(getattr(problem, "finger_width", FINGER_WIDTH))
+
+
+def self_screen_checker(obstacles, *, finger_width: float = FINGER_WIDTH):
     """A SphereChecker that may *screen* the mesh self-collision check (and the env check).
 
     It tests every link pair the mesh checkers test (their ignore list,
@@ -115,7 +120,7 @@ def self_screen_checker(obstacles):
     from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE as MESH_IGNORE
     from robot.collision.spheres import SphereChecker
 
-    return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE)
+    return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE, finger_width=finger_width)
 
 
 def collision_codes(
@@ -127,8 +132,11 @@ def collision_codes(
     screen_margin_m: float | None = 0.0,
     self_screen=None,
     ensemble_factory=None,
+    finger_width: float = FINGER_WIDTH,
 ) -> tuple[str, ...]:
     """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble.
+
+    Checkers built here use `finger_width` [m per finger]; prebuilt ones must have been built with it.
 
     The ensemble is `ensemble`, else `ensemble_factory()`, else a new CollisionEnsemble, obtained
     only when some configuration needs the meshes (with screening, often none does).
@@ -145,14 +153,14 @@ def collision_codes(
             else:
                 from robot.collision.ensemble import CollisionEnsemble
 
-                ensemble = CollisionEnsemble(obstacles)
+                ensemble = CollisionEnsemble(obstacles, finger_width=finger_width)
         return ensemble
 
     codes = []
     to_check = self_check = configs
     if screen_margin_m is not None:
         if self_screen is None:
-            self_screen = self_screen_checker(obstacles)
+            self_screen = self_screen_checker(obstacles, finger_width=finger_width)
         if spheres is None:
             spheres = self_screen
         if screen_margin_m == 0.0:
@@ -204,7 +212,7 @@ def verify(
     codes.extend(
         collision_codes(
             dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
-            self_screen=self_screen, ensemble_factory=ensemble_factory,
+            self_screen=self_screen, ensemble_factory=ensemble_factory, finger_width=finger_width_of(problem),
         )
     )
     final_pose = eef_pose(traj[-1:])[0]

@@ -5,8 +5,12 @@ configuration out of limits or in collision is reported as ``start_invalid`` / `
 not planned), solved by the expert under its hard time limit, verified and measured. In-process
 for ``--workers 1``; with ``--workers N > 1`` the problems are Ray tasks on a local Ray started on
 127.0.0.1 with N CPUs. One failing problem never stops the others. The result file holds, per
-problem: status ("solved" or "failed"), error codes, the 50-step trajectory, plan and total time
-and the metrics; a summary table (solved %, median and p95 time, failure modes) ends the run.
+problem: status ("solved" or "failed"), error codes, why in words (``reasons``: per code a message;
+for ``start_invalid`` / ``goal_invalid`` the joint out of limits, or which checkers report a
+collision, of which link with which obstacle, spelled as in the file: ``cuboids[2]``), the 50-step
+trajectory, plan and total time and the metrics; a summary table (solved %, median and p95 time,
+failure modes) and one ``why`` line per failed problem end the run. Every check uses the problem's
+``finger_width``.
 """
 
 from __future__ import annotations
@@ -39,19 +43,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the problems' random streams")
 
 
-def configs_invalid(configs: np.ndarray, obstacles, ensemble=None, screen=None) -> np.ndarray:
+#: Words for each failure code (start_invalid / goal_invalid get a detailed message instead).
+CODE_WORDS = {
+    rc.ENV_COLLISION: "the smoothed trajectory touches an obstacle (mesh checkers)",
+    rc.SELF_COLLISION: "the smoothed trajectory has the arm touch itself (mesh checkers)",
+    rc.JOINT_LIMIT: "the trajectory leaves the joint limits",
+    rc.MISS_POSITION: "the final hand position is more than 1 cm from the goal",
+    rc.MISS_ORIENTATION: "the final hand orientation is more than 15° from the goal",
+    rc.WRONG_VOLUME: "the hand ends outside the goal's volume or inside a negative volume",
+    rc.HIGH_JERK: "the trajectory is too jerky (third difference above 0.15 rad)",
+    rc.TIMEOUT: "the expert ran out of its time limit",
+    rc.NO_IK: "no collision-free inverse kinematics solution of the goal pose was found",
+    rc.NO_PLAN: "the planner found no collision-free path within its budget",
+    rc.START_INVALID: "the start configuration is out of limits or in collision",
+    rc.GOAL_INVALID: "every goal configuration is out of limits or in collision",
+}
+
+FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
+
+
+def configs_invalid(configs: np.ndarray, obstacles, ensemble=None, screen=None, *, finger_width: float | None = None) -> np.ndarray:
     """bool (K,): configurations (K, 7) out of REAL_JOINT_LIMITS or in collision (ensemble, "any").
 
     The spheres screen first (exact: sphere-free implies mesh-free, see experts.verify); only the
-    configurations they flag go to the mesh ensemble, which is built only then.
+    configurations they flag go to the mesh ensemble, which is built only then. Checkers built here
+    use `finger_width` [m per finger] (default 0.025); given ones must have been built with it.
     """
     from experts.verify import self_screen_checker, within_limits
+    from robot.constants import FINGER_WIDTH
 
+    width = FINGER_WIDTH if finger_width is None else finger_width
     configs = np.atleast_2d(np.asarray(configs, dtype=np.float64))
     bad = ~within_limits(configs)
     ok = np.flatnonzero(~bad)
     if ok.size:
-        screen = screen if screen is not None else self_screen_checker(obstacles)
+        screen = screen if screen is not None else self_screen_checker(obstacles, finger_width=width)
         sub = configs[ok]
         env_flag = np.asarray(screen.env_collision(sub), dtype=bool)
         self_flag = np.asarray(screen.self_collision(sub), dtype=bool)
@@ -59,7 +85,7 @@ def configs_invalid(configs: np.ndarray, obstacles, ensemble=None, screen=None) 
             if ensemble is None:
                 from robot.collision.ensemble import CollisionEnsemble
 
-                ensemble = CollisionEnsemble(obstacles)
+                ensemble = CollisionEnsemble(obstacles, finger_width=width)
             hit = np.zeros(sub.shape[0], dtype=bool)
             if env_flag.any():
                 hit[env_flag] |= np.asarray(ensemble.env_collision(sub[env_flag], mode="any"), dtype=bool)
@@ -69,18 +95,95 @@ def configs_invalid(configs: np.ndarray, obstacles, ensemble=None, screen=None) 
     return bad
 
 
+def why_invalid(q: np.ndarray, obstacles, finger_width: float, ensemble) -> dict[str, Any]:
+    """Why one configuration (7,) [rad] is invalid: its joints out of limits, else the collisions.
+
+    Returns:
+        {"message": words, "joints": [...] (1-based joints out of REAL_JOINT_LIMITS, may be empty),
+        "checkers": names of the mesh checkers that report a collision, "contacts": [{"kind": "env",
+        "link", "obstacle" (as the problem file spells it), "depth_m" (pybullet's, or None)} or
+        {"kind": "self", "link", "other_link"}]}.
+    """
+    from robot.collision.pybullet_checker import obstacle_label
+    from robot.constants import LIMIT_TOLERANCE, REAL_JOINT_LIMITS
+
+    q = np.asarray(q, dtype=np.float64).reshape(7)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    out_of = np.flatnonzero((q < lo - LIMIT_TOLERANCE) | (q > hi + LIMIT_TOLERANCE))
+    if out_of.size:
+        words = [
+            f"joint {j + 1} = {q[j]:.4f} rad is {'below' if q[j] < lo[j] else 'above'} its "
+            f"{'lower' if q[j] < lo[j] else 'upper'} limit {(lo[j] if q[j] < lo[j] else hi[j]):.4f} rad"
+            for j in out_of
+        ]
+        return {"message": "; ".join(words), "joints": [int(j) + 1 for j in out_of], "checkers": [], "contacts": []}
+    env = {"pybullet": ensemble.pybullet.env_contacts(q), "FCL": ensemble.fcl.env_contacts(q)}
+    self_ = {"pybullet": ensemble.pybullet.self_contacts(q), "FCL": ensemble.fcl.self_contacts(q)}
+    checkers = [name for name in ("pybullet", "FCL") if env[name] or self_[name]]
+    contacts: list[dict[str, Any]] = []
+    depth = {(link, k): d for link, k, d in env["pybullet"]}
+    for link, k in dict.fromkeys([(c[0], c[1]) for c in env["pybullet"]] + env["FCL"]):
+        by = [n for n in ("pybullet", "FCL") if (link, k) in {(c[0], c[1]) for c in env[n]}]
+        contacts.append({"kind": "env", "link": link, "obstacle": obstacle_label(obstacles, k),
+                         "depth_m": depth.get((link, k)), "checkers": by})
+    for a, b in dict.fromkeys(self_["pybullet"] + self_["FCL"]):
+        by = [n for n in ("pybullet", "FCL") if (a, b) in self_[n]]
+        contacts.append({"kind": "self", "link": a, "other_link": b, "checkers": by})
+    if not contacts:  # pragma: no cover - the screen and the ensemble flagged it, the per-pair queries must too
+        return {"message": "in collision", "joints": [], "checkers": checkers, "contacts": []}
+    words = []
+    for c in contacts:
+        deep = f", {1000 * c['depth_m']:.1f} mm deep" if c.get("depth_m") else ""
+        if c["kind"] == "env":
+            words.append(f"{c['link']} collides with {c['obstacle']} ({' and '.join(c['checkers'])}{deep})")
+        else:
+            words.append(f"{c['link']} collides with {c['other_link']} ({' and '.join(c['checkers'])})")
+    message = "; ".join(words)
+    if all(c["kind"] == "env" and c["link"] in FINGER_LINKS for c in contacts) and finger_width < 0.04:
+        message += f"; only the fingers touch, at finger_width {finger_width:g} m: open them if the grasp needs it"
+    return {"message": message, "joints": [], "checkers": checkers, "contacts": contacts}
+
+
+def precheck_reasons(problem) -> tuple[tuple[str, ...], list[dict[str, Any]]]:
+    """start_invalid / goal_invalid of a problem (a goal given as configurations: all invalid), each
+    with why (see :func:`why_invalid`): ``{"code", "message", "role", ...}``."""
+    from experts.verify import finger_width_of, self_screen_checker
+
+    width = finger_width_of(problem)
+    screen = self_screen_checker(problem.obstacles, finger_width=width)
+    built: dict[str, Any] = {}
+
+    def ensemble():
+        if "e" not in built:
+            from robot.collision.ensemble import CollisionEnsemble
+
+            built["e"] = CollisionEnsemble(problem.obstacles, finger_width=width)
+        return built["e"]
+
+    codes, reasons = [], []
+    start = np.asarray(problem.start_config, dtype=np.float64)
+    if configs_invalid(start, problem.obstacles, screen=screen, finger_width=width)[0]:
+        codes.append(rc.START_INVALID)
+        why = why_invalid(start, problem.obstacles, width, ensemble())
+        reasons.append({"code": rc.START_INVALID, "role": "start", **why, "message": f"start: {why['message']}"})
+    configs = np.asarray(problem.goal_configs).reshape(-1, 7)
+    if configs.shape[0] and configs_invalid(configs, problem.obstacles, screen=screen, finger_width=width).all():
+        codes.append(rc.GOAL_INVALID)
+        why = why_invalid(configs[0], problem.obstacles, width, ensemble())
+        head = "goal" if configs.shape[0] == 1 else f"goal: all {configs.shape[0]} configurations invalid; configs[0]"
+        reasons.append({"code": rc.GOAL_INVALID, "role": "goal", **why, "message": f"{head}: {why['message']}"})
+    return tuple(codes), reasons
+
+
 def precheck(problem) -> tuple[str, ...]:
     """start_invalid / goal_invalid of a problem (a goal given as configurations: all invalid)."""
-    from experts.verify import self_screen_checker
+    return precheck_reasons(problem)[0]
 
-    screen = self_screen_checker(problem.obstacles)
-    codes = []
-    if configs_invalid(problem.start_config, problem.obstacles, screen=screen)[0]:
-        codes.append(rc.START_INVALID)
-    configs = np.asarray(problem.goal_configs).reshape(-1, 7)
-    if configs.shape[0] and configs_invalid(configs, problem.obstacles, screen=screen).all():
-        codes.append(rc.GOAL_INVALID)
-    return tuple(codes)
+
+def reasons_for(codes, detailed: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One reason per code: the detailed ones of the precheck, else the words of :data:`CODE_WORDS`."""
+    have = {r["code"] for r in detailed}
+    return list(detailed) + [{"code": c, "message": CODE_WORDS.get(c, c)} for c in codes if c not in have]
 
 
 def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dict[str, Any]:
@@ -89,8 +192,9 @@ def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dic
 
     t0 = time.perf_counter()
     entry: dict[str, Any] = {"name": problem.name, "expert": expert_name}
+    detailed: list[dict[str, Any]] = []
     try:
-        codes = precheck(problem)
+        codes, detailed = precheck_reasons(problem)
         if codes:
             outcome = rc.ExpertOutcome.failure("forward", codes, total_time_s=time.perf_counter() - t0)
         else:
@@ -100,12 +204,14 @@ def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dic
             outcome = get_expert(expert_name, config).solve(problem, np.random.default_rng(seed))
     except Exception as exc:  # noqa: BLE001 - a failure of one problem never stops the others
         entry.update(status="error", error_codes=[], error=f"{type(exc).__name__}: {exc}",
+                     reasons=[{"code": "error", "message": f"crashed: {type(exc).__name__}: {exc}"}],
                      trajectory=None, plan_time_s=0.0, total_time_s=time.perf_counter() - t0, metrics={})
         return entry
     d = outcome.to_dict()
     entry.update(
         status="solved" if outcome.accepted else "failed",
         error_codes=d["error_codes"],
+        reasons=reasons_for(d["error_codes"], detailed),
         trajectory=d["trajectory"],
         plan_time_s=d["plan_time_s"],
         total_time_s=d["total_time_s"],
@@ -157,6 +263,7 @@ def summarize(entries: list[dict]) -> dict[str, Any]:
         "p95_time_s": float(np.percentile(times, 95)) if n else float("nan"),
         "failure_modes": dict(sorted(modes.items())),
         "errors": errors,
+        "why": {e["name"]: [r["message"] for r in e.get("reasons", ())] for e in entries if e["status"] != "solved"},
     }
 
 
@@ -176,6 +283,8 @@ def format_table(summary: dict[str, Any], entries: list[dict]) -> str:
         f"time median {summary['median_time_s']:.2f} s, p95 {summary['p95_time_s']:.2f} s; failure modes: {modes}"
         + (f"; {summary['errors']} crashed" if summary["errors"] else ""),
     ]
+    for name, why in summary.get("why", {}).items():
+        lines += [f"why {name}: {w}" for w in why]
     return "\n".join(lines)
 
 
@@ -221,4 +330,5 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_arguments", "run", "solve_one", "summarize", "precheck", "ProblemFileError"]
+__all__ = ["add_arguments", "run", "solve_one", "summarize", "precheck", "precheck_reasons", "why_invalid",
+           "CODE_WORDS", "ProblemFileError"]

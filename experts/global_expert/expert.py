@@ -40,8 +40,8 @@ from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.verify import goal_configs_of, target_pose_for, verify, within_limits
-from robot.constants import REAL_JOINT_LIMITS
+from experts.verify import finger_width_of, goal_configs_of, target_pose_for, verify, within_limits
+from robot.constants import FINGER_WIDTH, REAL_JOINT_LIMITS
 from robot.ik import ik_batch
 
 
@@ -53,13 +53,14 @@ class _Scene:
     checker: object
     ensemble: object | None = None
     screen: object | None = None
+    finger_width: float = FINGER_WIDTH
 
     def get_screen(self):
         """The verification screen (experts.verify.self_screen_checker), built once per scene."""
         if self.screen is None:
             from experts.verify import self_screen_checker
 
-            self.screen = self_screen_checker(self.obstacles)
+            self.screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
         return self.screen
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
@@ -73,7 +74,7 @@ class _Scene:
         if self.ensemble is None:
             from robot.collision.ensemble import CollisionEnsemble
 
-            self.ensemble = CollisionEnsemble(self.obstacles)
+            self.ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
         return self.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
@@ -110,15 +111,15 @@ class GlobalExpert:
         self._last_scene: _Scene | None = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _scene(self, obstacles) -> _Scene:
+    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH) -> _Scene:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
         share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles:
+        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
             return last
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
-        checker = getattr(importlib.import_module(module), cls)(obstacles)
-        self._last_scene = _Scene(obstacles, checker)
+        checker = getattr(importlib.import_module(module), cls)(obstacles, finger_width=finger_width)
+        self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
         return self._last_scene
 
     def _planner(self, scene: _Scene) -> JointPlanner:
@@ -275,7 +276,7 @@ class GlobalExpert:
         """
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
-        scene = self._scene(problem.obstacles)
+        scene = self._scene(problem.obstacles, finger_width_of(problem))
         code = self._start_code(problem, scene)
         goals = None
         if code is None:
@@ -361,7 +362,7 @@ class GlobalExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         forward, backward = pair.problem("forward"), pair.problem("backward")
-        scene = self._scene(forward.obstacles)
+        scene = self._scene(forward.obstacles, finger_width_of(forward))
         code = self._start_code(forward, scene)
         goals = None
         if code is None:

@@ -42,7 +42,8 @@ from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
-from experts.verify import target_pose_for, verify, within_limits
+from experts.verify import finger_width_of, target_pose_for, verify, within_limits
+from robot.constants import FINGER_WIDTH
 from robot.kinematics import eef_pose
 
 __all__ = ["FabricConfig", "HybridExpert", "HybridExpertConfig", "SE3PlannerConfig", "StageTimings"]
@@ -77,10 +78,11 @@ class StageTimings:
 class _Scene:
     """Everything built once per obstacle set: gripper checker, fabric, mesh ensemble (lazily)."""
 
-    def __init__(self, obstacles, config: HybridExpertConfig):
+    def __init__(self, obstacles, config: HybridExpertConfig, finger_width: float = FINGER_WIDTH):
         self.obstacles = obstacles
         self.config = config
-        self.gripper_exact = GripperChecker(obstacles, margin=0.0)
+        self.finger_width = finger_width
+        self.gripper_exact = GripperChecker(obstacles, margin=0.0, finger_width=finger_width)
         self.fabric = FabricController(obstacles, config.fabric)
         self._ensemble = None
         self._screen = None
@@ -91,7 +93,7 @@ class _Scene:
         if self._screen is None:
             from experts.verify import self_screen_checker
 
-            self._screen = self_screen_checker(self.obstacles)
+            self._screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
         return self._screen
 
     @property
@@ -99,7 +101,7 @@ class _Scene:
         if self._ensemble is None:
             from robot.collision.ensemble import CollisionEnsemble
 
-            self._ensemble = CollisionEnsemble(self.obstacles)
+            self._ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
         return self._ensemble
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
@@ -155,13 +157,13 @@ class HybridExpert:
         self._warm = False
         self._last_scene: _Scene | None = None
 
-    def _scene(self, obstacles) -> _Scene:
+    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH) -> _Scene:
         """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
         one scene share it): checkers, fabric and mesh ensemble are built once per scene."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles:
+        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
             return last
-        self._last_scene = _Scene(obstacles, self.config)
+        self._last_scene = _Scene(obstacles, self.config, finger_width)
         return self._last_scene
 
     def warmup(self) -> None:
@@ -217,7 +219,8 @@ class HybridExpert:
             limits = {"deadline": deadline, "max_iterations": (first_iters if i + 1 < len(margins) else
                                                                pc.max_iterations - first_iters * i)}
             checker = GripperChecker(
-                scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m
+                scene.obstacles, margin=margin, taper_points=ends[:, :3, 3], taper_radius=self.config.planner_margin_taper_m,
+                finger_width=scene.finger_width,
             )
             if (i + 1 == len(margins) or self.config.gripper_retreat_always) and self.config.gripper_retreat_m > 0:
                 # last attempt: plan between the poses backed out along the approach axis
@@ -372,7 +375,7 @@ class HybridExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
-        scene = self._scene(problem.obstacles)
+        scene = self._scene(problem.obstacles, finger_width_of(problem))
         timings.setup = time.perf_counter() - t0
         code = self._start_code(problem, scene)
         if code is not None:
@@ -397,7 +400,7 @@ class HybridExpert:
         deadline = t0 + self.config.time_limit_s
         timings = StageTimings()
         fwd, bwd = pair.problem("forward"), pair.problem("backward")
-        scene = self._scene(fwd.obstacles)
+        scene = self._scene(fwd.obstacles, finger_width_of(fwd))
         timings.setup = time.perf_counter() - t0
         codes = (self._start_code(fwd, scene), self._start_code(bwd, scene))
         if codes[0] is not None or codes[1] is not None:

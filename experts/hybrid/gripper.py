@@ -1,7 +1,8 @@
 """Batched collision check of the floating gripper (hand + fingers) for the SE(3) planner.
 
 The gripper's collision spheres (the committed sphere model's `panda_hand`, `panda_leftfinger`,
-`panda_rightfinger` spheres, fingers at FINGER_WIDTH) are expressed once in the `right_gripper`
+`panda_rightfinger` spheres, fingers at the checker's `finger_width`, default FINGER_WIDTH) are
+expressed once in the `right_gripper`
 frame; a batch of poses `T_gripper_in_base` (B, 4, 4) is checked against every packed obstacle in
 one compiled call.
 """
@@ -15,21 +16,22 @@ from numba import njit
 
 from experts.hybrid.leaves import box_distance, cylinder_distance, transform_point
 from experts.hybrid.obstacles import pack_obstacles
-from robot.constants import NEUTRAL_CONFIG, data_path
+from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG, data_path
 from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
 from robot.transforms import invert
 
 GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
 
-@lru_cache(maxsize=4)
-def gripper_spheres(name: str = "panda_spheres.json") -> tuple[np.ndarray, np.ndarray]:
-    """Centres (G, 3) in the `right_gripper` frame [m] and radii (G,) [m] of the gripper spheres."""
+@lru_cache(maxsize=8)
+def gripper_spheres(name: str = "panda_spheres.json", finger_width: float = FINGER_WIDTH) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (G, 3) in the `right_gripper` frame [m] and radii (G,) [m] of the gripper spheres
+    (fingers open by `finger_width` [m] each)."""
     import json
 
     with open(data_path(name)) as fh:
         spheres = [s for s in json.load(fh)["spheres"] if s["link"] in GRIPPER_LINKS]
-    frames = fk(np.asarray(NEUTRAL_CONFIG))
+    frames = fk(np.asarray(NEUTRAL_CONFIG), finger_width)
     t_base_in_gripper = invert(frames[EEF_INDEX])
     centers = np.empty((len(spheres), 3))
     for i, s in enumerate(spheres):
@@ -51,11 +53,13 @@ class GripperChecker:
             margin tapers linearly to 0 within `taper_radius`, so end poses that sit closer than
             `margin` to an obstacle (a target deep in a pocket) stay reachable.
         taper_radius: [m].
+        finger_width: opening of each finger [m].
     """
 
-    def __init__(self, obstacles, margin: float = 0.0, taper_points=None, taper_radius: float = 0.1):
+    def __init__(self, obstacles, margin: float = 0.0, taper_points=None, taper_radius: float = 0.1, *,
+                 finger_width: float = FINGER_WIDTH):
         self.obstacles = pack_obstacles(obstacles)
-        self.centers, self.radii = gripper_spheres()
+        self.centers, self.radii = gripper_spheres(finger_width=float(finger_width))
         self.margin = float(margin)
         self.taper_points = None if taper_points is None else np.asarray(taper_points, dtype=np.float64).reshape(-1, 3)
         self.taper_radius = float(taper_radius)

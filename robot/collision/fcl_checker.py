@@ -91,12 +91,12 @@ class FclChecker:
         # (the manager's self-collide callback hands back fresh wrappers that cannot be told apart,
         # so self collision walks the listed pairs directly)
         names = [LINK_NAMES[i] for i, _ in self._links]
-        self._self_pairs = tuple(
-            (self._links[i][1], self._links[j][1])
-            for i in range(len(names))
-            for j in range(i + 1, len(names))
+        pairs = [
+            (i, j) for i in range(len(names)) for j in range(i + 1, len(names))
             if frozenset((names[i], names[j])) not in self_collision_ignore
-        )
+        ]
+        self._self_pairs = tuple((self._links[i][1], self._links[j][1]) for i, j in pairs)
+        self._self_pair_names = tuple((names[i], names[j]) for i, j in pairs)
         self._env = None
         self.obstacles = Obstacles()
         self.set_obstacles(obstacles if obstacles is not None else Obstacles())
@@ -140,6 +140,29 @@ class FclChecker:
             if fcl.collide(a, b, req, fcl.CollisionResult()) > 0:
                 return True
         return False
+
+    def env_contacts(self, q: np.ndarray) -> list[tuple[str, int]]:
+        """(link name, obstacle index: cuboids first, then cylinders) of every intersecting pair at one
+        configuration q (7,) [rad]; empty when free."""
+        fcl = self._fcl
+        qb, _ = as_batch(q)
+        self._place(fk(qb[:1], self.finger_width)[0])
+        req = fcl.CollisionRequest()
+        return [
+            (LINK_NAMES[idx], k)
+            for idx, link in self._links
+            for k, obj in enumerate(self._obstacle_objects)
+            if fcl.collide(link, obj, req, fcl.CollisionResult()) > 0
+        ]
+
+    def self_contacts(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Intersecting link pairs (not ignored) at one configuration q (7,) [rad]."""
+        fcl = self._fcl
+        qb, _ = as_batch(q)
+        self._place(fk(qb[:1], self.finger_width)[0])
+        req = fcl.CollisionRequest()
+        return [n for (a, b), n in zip(self._self_pairs, self._self_pair_names)
+                if fcl.collide(a, b, req, fcl.CollisionResult()) > 0]
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """Robot-obstacle intersection per configuration: q (B, 7) [rad] -> bool (B,)."""

@@ -29,7 +29,8 @@ from robot.constants import FINGER_WIDTH, urdf_path
 from robot.kinematics import as_batch, check_finger_width
 from robot.primitives import Obstacles
 
-__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES"]
+__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES",
+           "obstacle_label"]
 
 #: pybullet keeps at most 16 children in a compound shape (createCollisionShapeArray silently drops
 #: the rest), so the obstacles are split into bodies of at most this many shapes.
@@ -40,6 +41,13 @@ MESH_MARGIN = 0.001
 
 #: Link pairs not checked for self collision (see robot.collision.pairs).
 SELF_COLLISION_IGNORE = MESH_SELF_COLLISION_IGNORE
+
+
+def obstacle_label(obstacles: Obstacles, index: int) -> str:
+    """Name of obstacle `index` (cuboids first, then cylinders) as a problem file spells it: ``cuboids[i]``
+    or ``cylinders[j]``."""
+    c = obstacles.num_cuboids
+    return f"cuboids[{index}]" if index < c else f"cylinders[{index - c}]"
 
 
 @dataclass(frozen=True)
@@ -212,6 +220,43 @@ class PybulletChecker:
             if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
                 return True
         return False
+
+    def env_contacts(self, q: np.ndarray) -> list[tuple[str, int, float]]:
+        """Who penetrates whom at one configuration q (7,) [rad]: (link name, obstacle index (cuboids
+        first, then cylinders; see :func:`obstacle_label`), penetration depth [m] > 0), deepest first,
+        one entry per (link, obstacle). Empty when free. pybullet reports the compound body, so the
+        obstacle is the one whose surface is nearest the contact point on the obstacle side."""
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        self._set(qb[0])
+        prims = self.obstacles.primitives()
+        names = {v: k for k, v in self._c.link_index.items()}
+        deepest: dict[tuple[str, int], float] = {}
+        for b, body in enumerate(self._bodies):
+            part = range(b * MAX_COMPOUND_SHAPES, min((b + 1) * MAX_COMPOUND_SHAPES, len(prims)))
+            for pt in p.getClosestPoints(self.robot, body, 0.0, physicsClientId=self.client):
+                if pt[8] >= -MESH_MARGIN:
+                    continue
+                on_obstacle = np.asarray(pt[6], dtype=np.float64)[None]
+                nearest = min(part, key=lambda i: abs(float(prims[i].sdf(on_obstacle)[0])))
+                key = (names[pt[3]], nearest)
+                deepest[key] = max(deepest.get(key, 0.0), -(pt[8] + MESH_MARGIN))
+        return sorted(((k[0], k[1], d) for k, d in deepest.items()), key=lambda t: -t[2])
+
+    def self_contacts(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Link pairs (not ignored) that penetrate each other at one configuration q (7,) [rad]."""
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        self._set(qb[0])
+        names = {v: k for k, v in self._c.link_index.items()}
+        out = []
+        for a, b in self._self_pairs:
+            pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
+            if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
+                out.append((names[a], names[b]))
+        return out
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """Robot-obstacle penetration per configuration: q (B, 7) [rad] -> bool (B,)."""

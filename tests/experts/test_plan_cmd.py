@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from experts.commands.plan import CODE_WORDS
 from experts.problem_file import load_problems, problem_to_dict, write_problems
 from experts.verify import verify
 from mpigen.cli import _run
@@ -110,3 +111,68 @@ def test_workers_through_ray(tmp_path, scene_file):
     assert result["summary"]["solved"] == 2
     # the same problems are loaded back unchanged
     assert [p.name for p in load_problems(file)] == ["cfg", "pose"]
+
+
+def _plate_between_fingers(q: np.ndarray) -> dict:
+    """A 2 × 5.5 × 2 cm plate between the finger pads at q: free with the fingers at 0.04, not at 0.025."""
+    from robot.kinematics import fk, link_index
+    from robot.transforms import matrix_to_quat
+
+    t_hand = fk(q)[link_index("panda_hand")]
+    centre = t_hand[:3, :3] @ np.array([0.0, 0.0, 0.09]) + t_hand[:3, 3]
+    return {"center": centre.tolist(), "dims": [0.02, 0.055, 0.02], "quat_wxyz": matrix_to_quat(t_hand[:3, :3]).tolist()}
+
+
+def test_open_grasp_goal_and_why(tmp_path, capsys):
+    """The issue's case: a grasp goal with the fingers around an object is goal_invalid at 0.025 (and
+    says which link touches which obstacle, by which checker), and solved with finger_width 0.04."""
+    table = {"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}
+    start = Q0.copy()
+    start[0] = 0.8
+    plate = _plate_between_fingers(Q0)
+    problem = {"cuboids": [table, plate], "start": start.tolist(), "goal": {"config": Q0.tolist()}}
+    doc = {"problems": [dict(problem, name="closed"), dict(problem, name="open", finger_width=0.04)]}
+    file = tmp_path / "grasp.json"
+    file.write_text(json.dumps(doc))
+    code, result = _plan(tmp_path, file)
+    assert code == 0
+    closed, open_ = result["problems"]
+    assert closed["error_codes"] == ["goal_invalid"] and open_["status"] == "solved", open_["reasons"]
+    (reason,) = closed["reasons"]
+    assert reason["code"] == "goal_invalid" and reason["checkers"] == ["pybullet", "FCL"]
+    assert {(c["link"], c["obstacle"]) for c in reason["contacts"]} == {
+        ("panda_leftfinger", "cuboids[1]"), ("panda_rightfinger", "cuboids[1]")}
+    assert "goal: panda_" in reason["message"] and "collides with cuboids[1] (pybullet and FCL" in reason["message"]
+    assert "only the fingers touch, at finger_width 0.025 m" in reason["message"]
+    assert open_["reasons"] == []
+    # verified at the problem's width: the solved trajectory ends around the plate with open fingers
+    (p_open,) = [p for p in load_problems(file) if p.name == "open"]
+    assert verify(np.asarray(open_["trajectory"]), p_open) == ()
+    assert result["summary"]["why"] == {"closed": [reason["message"]]}
+    assert f"why closed: {reason['message']}" in capsys.readouterr().out
+
+
+def test_why_start_in_box_and_joint_limits(tmp_path):
+    hand = eef_pose(Q0[None])[0, :3, 3]
+    table = {"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}
+    box_on_hand = {"center": hand.tolist(), "half_extents": [0.05, 0.05, 0.05]}
+    q_goal = Q0.copy()
+    q_goal[0] = 0.8
+    out_of_limits = Q0.copy()
+    out_of_limits[3] = 0.5
+    doc = {"problems": [
+        {"name": "start-in-box", "cuboids": [table, box_on_hand], "start": Q0.tolist(), "goal": {"config": q_goal.tolist()}},
+        {"name": "limits", "cuboids": [table], "start": Q0.tolist(), "goal": {"configs": [out_of_limits.tolist()] * 2}},
+        {"name": "unreachable", "start": Q0.tolist(), "goal": {"pose": {"position": [2.0, 0.0, 0.5], "quat_xyzw": [1, 0, 0, 0]}}},
+    ]}
+    file = tmp_path / "p.json"
+    file.write_text(json.dumps(doc))
+    _, result = _plan(tmp_path, file)
+    box, limits, unreachable = result["problems"]
+    (r,) = box["reasons"]
+    assert r["code"] == "start_invalid" and r["message"].startswith("start: ")
+    assert {c["obstacle"] for c in r["contacts"]} == {"cuboids[1]"} and "panda_hand" in {c["link"] for c in r["contacts"]}
+    (r,) = limits["reasons"]
+    assert r["joints"] == [4]
+    assert r["message"].startswith("goal: all 2 configurations invalid; configs[0]: joint 4 = 0.5000 rad is above its upper limit -0.0698 rad")
+    assert unreachable["reasons"] == [{"code": "no_ik", "message": CODE_WORDS["no_ik"]}]

@@ -6,6 +6,12 @@ in-process (one core).
 
     .venv/bin/python bench/plan.py --per-type 100 --expert both
     .venv/bin/python bench/plan.py --quick
+    .venv/bin/python bench/plan.py --per-type 10 --expert global --finger-width 0.04 --out bench/results/plan_open.json
+
+``--finger-width W`` writes W (m per finger) into every exported problem, so the problems are
+planned and verified with the fingers there. Each row also reports the subset whose start and goal
+are free under the meshes at that width (``free_*``: the problems the precheck lets through; our
+scenes' candidates are collision-free at 0.025, and opening the fingers makes some touch).
 
 Writes bench/results/plan.json (and the problem files under bench/results/plan_problems/) and
 prints a markdown table.
@@ -26,7 +32,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
 
 
-def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str) -> dict[str, Path]:
+def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str, finger_width: float | None = None) -> dict[str, Path]:
     from experts.problem_file import problem_to_dict, write_problems
     from scenes.exceptions import ScenesError
     from scenes.generate import generate_scene, make_pairs, scene_rng
@@ -40,7 +46,8 @@ def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str) -> dict[st
             try:
                 scene = generate_scene(st, None, rng)
                 for pair in make_pairs(scene, ("neutral", "task")[index % 2], rng, max_pairs=2, job_seed=job_seed + t_i, scene_index=index):
-                    entries.append(problem_to_dict(pair.problem("forward"), f"{st}-{index}-{pair.pair_index}", goal_as))
+                    entries.append(problem_to_dict(pair.problem("forward"), f"{st}-{index}-{pair.pair_index}", goal_as,
+                                                   finger_width=finger_width))
             except ScenesError:
                 pass
             index += 1
@@ -59,6 +66,8 @@ def main(argv=None) -> int:
     parser.add_argument("--budget", type=float, default=None)
     parser.add_argument("--goal-as", choices=("config", "pose"), default="config")
     parser.add_argument("--job-seed", type=int, default=2000)
+    parser.add_argument("--finger-width", type=float, default=None, metavar="M",
+                        help="finger opening written into every problem [m per finger, 0-0.04] (default: none, 0.025)")
     parser.add_argument("--out", default=str(_HERE / "results" / "plan.json"))
     args = parser.parse_args(argv)
     if args.quick:
@@ -66,9 +75,15 @@ def main(argv=None) -> int:
     from experts.commands.plan import _problem_seeds, solve_one, summarize
     from experts.problem_file import load_problems
 
-    files = export(args.per_type, args.job_seed, Path(args.out).parent / "plan_problems", args.goal_as)
+    if args.finger_width is not None:
+        from robot.kinematics import check_finger_width
+
+        check_finger_width(args.finger_width, "--finger-width")
+    problem_dir = Path(args.out).parent / ("plan_problems" if args.finger_width is None else f"plan_problems_fw{args.finger_width:g}")
+    files = export(args.per_type, args.job_seed, problem_dir, args.goal_as, args.finger_width)
     experts = ("global", "hybrid") if args.expert == "both" else (args.expert,)
     results = {"args": vars(args), "load_avg": os.getloadavg(), "rows": []}
+    free_entries: dict[str, list] = {name: [] for name in experts}
     for name in experts:
         for st, f in files.items():
             problems = load_problems(f)
@@ -77,15 +92,26 @@ def main(argv=None) -> int:
             entries = [solve_one(p, name, args.budget, s) for p, s in zip(problems, seeds)]
             s = summarize(entries)
             s.update(expert=name, scene_type=st, wall_s=time.perf_counter() - t0)
+            free = [e for e in entries if not {"start_invalid", "goal_invalid"} & set(e["error_codes"])]
+            free_entries[name] += free
+            sf = summarize(free)
+            s.update(free_problems=sf["problems"], free_solved=sf["solved"], free_solved_pct=sf["solved_pct"],
+                     free_median_time_s=sf["median_time_s"], free_p95_time_s=sf["p95_time_s"])
             results["rows"].append(s)
             print(f"{name} {st}: {s}", file=sys.stderr)
     results["load_avg_end"] = os.getloadavg()
+    results["free_total"] = {name: summarize(free_entries[name]) for name in experts}
     Path(args.out).write_text(json.dumps(results, indent=1))
-    print("| expert | scene type | problems | solved % | median s | p95 s | failure modes |")
-    print("|---|---|---|---|---|---|---|")
+    print("| expert | scene type | problems | solved % | median s | p95 s | failure modes | free start+goal | free solved % | free median s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results["rows"]:
         modes = ", ".join(f"{k} {v}" for k, v in r["failure_modes"].items()) or "-"
-        print(f"| {r['expert']} | {r['scene_type']} | {r['problems']} | {r['solved_pct']:.1f} | {r['median_time_s']:.3f} | {r['p95_time_s']:.3f} | {modes} |")
+        print(f"| {r['expert']} | {r['scene_type']} | {r['problems']} | {r['solved_pct']:.1f} | {r['median_time_s']:.3f} | "
+              f"{r['p95_time_s']:.3f} | {modes} | {r['free_problems']} | {r['free_solved_pct']:.1f} | {r['free_median_time_s']:.3f} |")
+    for name, t in results["free_total"].items():
+        print(f"{name}, start and goal free under the meshes: solved {t['solved']}/{t['problems']} ({t['solved_pct']:.1f} %), "
+              f"median {t['median_time_s']:.3f} s, p95 {t['p95_time_s']:.3f} s")
+    print(f"load average {results['load_avg']} -> {results['load_avg_end']}")
     return 0
 
 

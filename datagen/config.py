@@ -184,6 +184,9 @@ class JobConfig:
         expert_configs: per expert name, overrides of its config dataclass (nested mappings for
             nested dataclasses), e.g. {"global": {"planner_budget_s": 2.0}}.
         scenes: SceneJobConfig. split: SplitConfig. ray: RayConfig.
+        finger_width: opening of each finger [m] (0 to 0.04; default 0.025, the paper's) the experts
+            plan and verify with; recorded per row (index column finger_width_m) and, when not the
+            default, in the manifest's job config (a job without it reads as 0.025).
         debug_hang_problem_ids: TEST ONLY. Problems with these ids run a planner that never
             returns (a blocking C call), to test the hard timeout. Must stay empty in real jobs.
     """
@@ -201,6 +204,7 @@ class JobConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     ray: RayConfig = field(default_factory=RayConfig)
     debug_hang_problem_ids: tuple[int, ...] = ()
+    finger_width: float = 0.025
 
     def __post_init__(self):
         _int("num_problems", self.num_problems, 1, allow_none=True)
@@ -215,6 +219,7 @@ class JobConfig:
         _int("scenes_per_shard", self.scenes_per_shard, 1)
         _float("problem_timeout_s", self.problem_timeout_s, 0.0, strict_lo=True)
         _float("scene_timeout_s", self.scene_timeout_s, 0.0, strict_lo=True)
+        object.__setattr__(self, "finger_width", _float("finger_width", self.finger_width, 0.0, 0.04))
         for name, typ in (("scenes", SceneJobConfig), ("split", SplitConfig), ("ray", RayConfig)):
             if not isinstance(getattr(self, name), typ):
                 raise _fail(name, f"must be a mapping, got {getattr(self, name)!r}")
@@ -269,6 +274,8 @@ class JobConfig:
             "split": dataclasses.asdict(self.split), "ray": dataclasses.asdict(self.ray),
             "debug_hang_problem_ids": list(self.debug_hang_problem_ids),
         }
+        if self.finger_width != 0.025:  # default jobs keep the manifests (and --resume) of older versions
+            d["finger_width"] = self.finger_width
         if content_only:
             for k in ("ray", "output"):
                 d.pop(k)

@@ -21,6 +21,7 @@ Requests (header "op"):
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import os
 import signal
 import sys
@@ -119,6 +120,8 @@ class _State:
         if hang:
             hang_forever()
         rng = expert_rng(self.config.seed, scene_index, pair_index, expert)
+        if self.config.finger_width != pair.finger_width:
+            pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
         outcomes = self.expert(expert).solve_pair(pair, rng)
         header = {"ok": True, "outcomes": []}
         arrays = {}

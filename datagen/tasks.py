@@ -128,6 +128,7 @@ def _row(config: dict, scene_index: int, pair_index: int, expert: str, direction
         "direction": direction, "accepted": bool(outcome["accepted"]),
         "error_codes": list(outcome["error_codes"]), "seed": config["seed"],
         "plan_time_s": outcome["plan_time_s"], "total_time_s": outcome["total_time_s"],
+        "finger_width_m": float(config.get("finger_width", 0.025)),
     }
     for k, v in outcome.get("metrics", {}).items():
         if k in ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee", "final_position_error_m",

@@ -1,9 +1,10 @@
 """Points on the Panda's surface: sampled once from the visual meshes, moved by batched FK.
 
-The cache holds `num_points` (4096) points on the visual meshes of every link (fingers at
-FINGER_WIDTH), allocated to links by mesh area and uniform by area within each mesh, drawn with
+The cache holds `num_points` (4096) points on the visual meshes of every link (in their link
+frames, so the finger points move with the fingers' opening `finger_width`), allocated to links by mesh area and uniform by area within each mesh, drawn with
 `numpy.random.default_rng(seed)`; and `num_gripper_points` (1024) on the hand and fingers alone,
-expressed in the right_gripper frame (the target cloud of a training sample). Each call draws a
+expressed in the right_gripper frame with the fingers at the sampler's `finger_width` (the target
+cloud of a training sample). Each call draws a
 random subset per sample with the caller's rng, so results are deterministic under that rng.
 """
 
@@ -13,7 +14,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
+from robot.constants import FINGER_WIDTH
+from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, check_finger_width, fk
 
 __all__ = ["RobotPointSampler", "GRIPPER_LINKS", "sample_mesh_points"]
 
@@ -56,8 +58,8 @@ def sample_mesh_points(triangles: list[np.ndarray], n: int, rng: np.random.Gener
     return pts, owner[face]
 
 
-@lru_cache(maxsize=4)
-def _cache(num_points: int, num_gripper_points: int, seed: int):
+@lru_cache(maxsize=8)
+def _cache(num_points: int, num_gripper_points: int, seed: int, finger_width: float = FINGER_WIDTH):
     meshes = _visual_meshes()
     rng = np.random.default_rng(seed)
     pts, which = sample_mesh_points([t for _, t in meshes], num_points, rng)
@@ -67,7 +69,7 @@ def _cache(num_points: int, num_gripper_points: int, seed: int):
     # gripper cloud in the right_gripper frame (the hand and fingers are rigid relative to it)
     grip = [(li, t) for li, t in meshes if LINK_NAMES[li] in GRIPPER_LINKS]
     gpts, gwhich = sample_mesh_points([t for _, t in grip], num_gripper_points, rng)
-    frames = fk(np.zeros(7))
+    frames = fk(np.zeros(7), finger_width)
     t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
     glink = np.array([grip[i][0] for i in gwhich])
     tr = t_base_in_grip @ frames[glink]  # (G, 4, 4) T_link_in_gripper
@@ -84,15 +86,19 @@ class RobotPointSampler:
         num_points: size of the cached whole-robot cloud (link frames).
         num_gripper_points: size of the cached gripper cloud (right_gripper frame).
         seed: seed of the one-time sampling of the caches.
+        finger_width: opening of each finger [m] at which points are placed (the same surface
+            samples at every opening: only the finger points move).
     """
 
-    def __init__(self, num_points: int = 4096, num_gripper_points: int = 1024, seed: int = 0):
+    def __init__(self, num_points: int = 4096, num_gripper_points: int = 1024, seed: int = 0, *,
+                 finger_width: float = FINGER_WIDTH):
         if num_points < 1 or num_gripper_points < 1:
             raise ValueError(f"num_points and num_gripper_points must be >= 1, got {num_points}, {num_gripper_points}")
         self.num_points = int(num_points)
         self.num_gripper_points = int(num_gripper_points)
         self.seed = int(seed)
-        self._pts, self._link, self._gpts = _cache(self.num_points, self.num_gripper_points, self.seed)
+        self.finger_width = check_finger_width(finger_width)
+        self._pts, self._link, self._gpts = _cache(self.num_points, self.num_gripper_points, self.seed, self.finger_width)
         self._segments = [(int(l), np.nonzero(self._link == l)[0]) for l in np.unique(self._link)]
 
     def link_points(self) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +124,7 @@ class RobotPointSampler:
     def all_points(self, q: np.ndarray) -> np.ndarray:
         """Every cached point at configurations q (B, 7) [rad], base frame, (B, N, 3)."""
         qb, single = as_batch(q)
-        frames = fk(qb)
+        frames = fk(qb, self.finger_width)
         out = np.empty((len(qb), self.num_points, 3))
         for link, idx in self._segments:
             t = frames[:, link]

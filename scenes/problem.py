@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.constants import DOF
+from robot.constants import DOF, FINGER_WIDTH
 from schemas.ids import DIRECTIONS, problem_id, scene_id
 from scenes.config import SceneConfig, check_problem_type, check_scene_type, config_from_dict
 from scenes.primitives import ARRAY_NAMES, Cuboid, Obstacles
@@ -233,6 +233,7 @@ class PlanningProblem:
         scene_type, problem_type: tags of the dataset index.
         name: a readable name, e.g. "cubby/task/s12/p3/forward".
         start: the start candidate (pose, volume), when known.
+        finger_width: opening of each finger [m] the experts plan and verify with.
     """
 
     start_config: np.ndarray
@@ -243,6 +244,7 @@ class PlanningProblem:
     problem_type: str = "task"
     name: str = ""
     start: Candidate | None = None
+    finger_width: float = FINGER_WIDTH
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "start_config", _config(self.start_config, "PlanningProblem.start_config"))
@@ -307,6 +309,7 @@ class ProblemPair:
     obstacles: Obstacles
     start: Candidate
     goal: Candidate
+    finger_width: float = FINGER_WIDTH  # [m] per finger, passed on to both directions' problems
 
     def __post_init__(self) -> None:
         check_scene_type(self.scene_type)
@@ -337,6 +340,7 @@ class ProblemPair:
             problem_type=self.problem_type,
             name=f"{self.scene_type}/{self.problem_type}/j{self.job_seed}/s{self.scene_index}/p{self.pair_index}/{direction}",
             start=a,
+            finger_width=self.finger_width,
         )
 
     def direction(self, direction: str) -> PlanningProblem:

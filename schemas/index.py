@@ -42,6 +42,20 @@ class Column:
     doc: str
 
 
+#: Finger opening [m per finger] of rows and datasets that do not record one (the paper's).
+DEFAULT_FINGER_WIDTH_M = 0.025
+
+#: Columns added after the first datasets, with the value their rows read as when absent.
+DEFAULTED_COLUMNS = {"finger_width_m": DEFAULT_FINGER_WIDTH_M}
+
+
+def job_finger_width(job) -> float:
+    """The finger opening [m per finger] of a dataset from its manifest's job config (``finger_width``;
+    DEFAULT_FINGER_WIDTH_M when the job does not record one: older datasets and default jobs)."""
+    value = job.get("finger_width") if isinstance(job, Mapping) else None
+    return DEFAULT_FINGER_WIDTH_M if value is None else float(value)
+
+
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
                   "final_position_error_m", "final_rotation_error_deg", "max_jerk")
 
@@ -70,6 +84,8 @@ INDEX_COLUMNS: tuple[Column, ...] = (
     Column("final_position_error_m", pa.float32(), "final right_gripper position error [m]"),
     Column("final_rotation_error_deg", pa.float32(), "final right_gripper rotation error [deg]"),
     Column("max_jerk", pa.float32(), "max |third difference| of the 50 steps [rad]"),
+    Column("finger_width_m", pa.float32(), "opening of each finger [m] the problem was planned and verified with "
+                                           "(absent in older datasets: read as 0.025)"),
 )
 
 COLUMN_NAMES = tuple(c.name for c in INDEX_COLUMNS)
@@ -103,6 +119,8 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
                 v = r[n]
             elif n in METRIC_COLUMNS or n in ("plan_time_s", "total_time_s"):
                 v = float("nan")
+            elif n in DEFAULTED_COLUMNS:
+                v = DEFAULTED_COLUMNS[n]
             else:
                 raise ValueError(f"index row {i} lacks column {n!r}")
             data[n].append(v)
@@ -110,11 +128,15 @@ def rows_to_table(rows: Iterable[Mapping]) -> pa.Table:
 
 
 def conform(table: pa.Table) -> pa.Table:
-    """Cast `table` to the index schema (column order and types), dropping schema metadata.
+    """Cast `table` to the index schema (column order and types), dropping schema metadata. Columns of
+    :data:`DEFAULTED_COLUMNS` that an older table lacks are added with their default.
 
     Raises:
         ValueError: a column is missing.
     """
+    for name, value in DEFAULTED_COLUMNS.items():
+        if name not in table.column_names:
+            table = table.append_column(name, pa.array([value] * table.num_rows, type=pa.float32()))
     missing = [n for n in COLUMN_NAMES if n not in table.column_names]
     if missing:
         raise ValueError(f"index table lacks columns {missing}")

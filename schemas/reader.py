@@ -23,7 +23,7 @@ import pyarrow.compute as pc
 
 from schemas.arrays import ARRAYS, OBSTACLE_ARRAYS, VOLUME_ARRAYS, no_volumes
 from schemas.exceptions import DatasetNotFoundError, SchemaError
-from schemas.index import INDEX_SHARDS_KEY, index_schema
+from schemas.index import DEFAULTED_COLUMNS, INDEX_SHARDS_KEY, index_schema
 from schemas.layout import INDEX_PATH, MANIFEST_PATH
 from schemas.manifest import Manifest, ShardEntry
 from schemas.storage import Location
@@ -166,8 +166,9 @@ class Shard:
         return out
 
     def read_index(self, columns: Sequence[str] | None = None) -> pa.Table:
-        """The shard's index rows (all attempted problems)."""
-        return self._location.read_parquet(self.entry.index_path, columns=list(columns) if columns else None)
+        """The shard's index rows (all attempted problems); columns added since (DEFAULTED_COLUMNS)
+        read as their default in older shards."""
+        return _read_rows(self._location, self.entry.index_path, list(columns) if columns else None)
 
 
 class Dataset:
@@ -221,9 +222,9 @@ class Dataset:
         read_cols = None if cols is None else sorted(set(cols) | ({"split"} if split else set()), key=cols_order)
         entries = self.shards(split)
         if self._index_is_current():
-            table = self.location.read_parquet(INDEX_PATH, columns=read_cols)
+            table = _read_rows(self.location, INDEX_PATH, read_cols)
         elif entries:
-            table = pa.concat_tables([self.location.read_parquet(e.index_path, columns=read_cols)
+            table = pa.concat_tables([_read_rows(self.location, e.index_path, read_cols)
                                       .replace_schema_metadata(None) for e in entries])
         else:
             schema = index_schema()
@@ -248,6 +249,21 @@ class Dataset:
     def trajectory(self, shard_id: str, row: int) -> np.ndarray:
         """One trajectory (50, 7) float32 by (shard, row) as given in the index."""
         return self.open_shard(shard_id).trajectory(row)
+
+
+def _read_rows(location: Location, rel: str, columns: list[str] | None) -> pa.Table:
+    """Index rows of one Parquet file; a column of DEFAULTED_COLUMNS the file lacks (an older
+    dataset) is filled with its default (finger_width_m: 0.025), so old datasets read as before."""
+    wanted = [c for c in DEFAULTED_COLUMNS if columns is None or c in columns]
+    if columns is not None and wanted:
+        present = set(location.parquet_metadata(rel).names)
+        table = location.read_parquet(rel, columns=[c for c in columns if c in present or c not in DEFAULTED_COLUMNS])
+    else:
+        table = location.read_parquet(rel, columns=columns)
+    for name in wanted:
+        if name not in table.column_names:
+            table = table.append_column(name, pa.array([DEFAULTED_COLUMNS[name]] * table.num_rows, type=pa.float32()))
+    return table if columns is None else table.select(columns)
 
 
 def cols_order(name: str) -> int:

@@ -23,7 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
+from robot.constants import FINGER_WIDTH
+from robot.kinematics import EEF_INDEX, LINK_NAMES, check_finger_width, fk
 from robot.transforms import quat_to_matrix
 
 __all__ = [
@@ -60,12 +61,13 @@ def robot_link_pool(n: int = 16384, seed: int = 0) -> tuple[np.ndarray, np.ndarr
     return RobotPointSampler(num_points=n, seed=seed).link_points()
 
 
-@lru_cache(maxsize=2)
-def gripper_pool(n: int = 4096, seed: int = 0) -> np.ndarray:
-    """(n, 3) hand + finger surface points in the ``right_gripper`` frame [m] (read-only)."""
+@lru_cache(maxsize=4)
+def gripper_pool(n: int = 4096, seed: int = 0, finger_width: float = FINGER_WIDTH) -> np.ndarray:
+    """(n, 3) hand + finger surface points in the ``right_gripper`` frame [m] (read-only), the fingers
+    open by `finger_width` [m] each."""
     from robot.surface import RobotPointSampler
 
-    return RobotPointSampler(num_gripper_points=n, seed=seed).gripper_local_points()
+    return RobotPointSampler(num_gripper_points=n, seed=seed, finger_width=finger_width).gripper_local_points()
 
 
 @dataclass(frozen=True)
@@ -235,7 +237,11 @@ class PointCloudSampler:
         num_robot, num_obstacle, num_target: points per part (paper: 2048, 4096, 128).
         robot_pool: optional (local (P, 3), link (P,)) link-local points; default
             :func:`robot_link_pool`.
-        target_pool: optional (Q, 3) points in the right_gripper frame; default :func:`gripper_pool`.
+        target_pool: optional (Q, 3) points in the right_gripper frame; default :func:`gripper_pool`
+            at `finger_width`.
+        finger_width: opening of each finger [m] of the robot points (the finger links' FK) and of
+            the default target pool; a dataset's value is ``schemas.reader``'s finger width (0.025
+            for datasets that do not record one).
         fast: use the compiled (numba) kernels; default: when numba is importable. Both paths draw
             the same random numbers and give the same clouds (to float32 rounding).
     """
@@ -248,10 +254,13 @@ class PointCloudSampler:
         robot_pool: tuple[np.ndarray, np.ndarray] | None = None,
         target_pool: np.ndarray | None = None,
         fast: bool | None = None,
+        *,
+        finger_width: float = FINGER_WIDTH,
     ):
         if min(num_robot, num_obstacle, num_target) < 0:
             raise ValueError(f"point counts must be >= 0, got {num_robot}, {num_obstacle}, {num_target}")
         self.num_robot, self.num_obstacle, self.num_target = num_robot, num_obstacle, num_target
+        self.finger_width = check_finger_width(finger_width)
         local, link = robot_pool if robot_pool is not None else robot_link_pool()
         local = np.asarray(local, np.float64)
         link = np.asarray(link, np.int64)
@@ -261,7 +270,9 @@ class PointCloudSampler:
         self._links = [
             (int(k), local[link == k].astype(np.float32), int(m)) for k, m in zip(links, counts) if m > 0
         ]
-        self._target = np.asarray(target_pool if target_pool is not None else gripper_pool(), np.float32)
+        self._target = np.asarray(
+            target_pool if target_pool is not None else gripper_pool(finger_width=self.finger_width), np.float32
+        )
         self.fast = fast
         # flat layout of the link pools for the compiled path
         self._pool = np.ascontiguousarray(np.concatenate([p for _, p, _ in self._links]), dtype=np.float32)
@@ -293,7 +304,7 @@ class PointCloudSampler:
         point picks the pool row.
         """
         if frames is None:
-            frames = fk(q)
+            frames = fk(q, self.finger_width)
         frames = np.ascontiguousarray(frames, dtype=np.float32)
         b = frames.shape[0]
         if out is None:

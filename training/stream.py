@@ -32,6 +32,7 @@ from robot.constants import REAL_JOINT_LIMITS
 from robot.primitives import ARRAY_NAMES
 from robot.kinematics import fk
 from robot.transforms import pose7_to_matrix
+from schemas.index import job_finger_width
 from training import sampling
 from training.pointcloud import FaceTable, PointCloudSampler, gripper_pool, robot_link_pool
 
@@ -263,12 +264,15 @@ class TrajectoryStream(IterableDataset):
         self.num_samples = int(self.shard_trajectories.sum()) * self.timesteps
         self.num_cuboids = max([e.arrays["cuboid_centers"].shape[1] for e in self._entries] or [1])
         self.num_cylinders = max([e.arrays["cylinder_centers"].shape[1] for e in self._entries] or [1])
+        # the robot and target points with the dataset's finger opening (0.025 when it records none)
+        self.finger_width = job_finger_width(self._dataset.job)
         self.sampler = PointCloudSampler(
             num_robot_points,
             num_obstacle_points,
             num_target_points,
             robot_pool=robot_link_pool(),
-            target_pool=gripper_pool(),
+            target_pool=gripper_pool(finger_width=self.finger_width),
+            finger_width=self.finger_width,
         )
         self.epoch = 0
         self.offset = 0

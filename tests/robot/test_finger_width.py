@@ -168,3 +168,36 @@ def test_sphere_centres_follow_the_fingers():
     for w in WIDTHS:
         np.testing.assert_allclose(model.sphere_centers(q, w), model.sphere_centers_from_frames(fk(q, w)), atol=1e-12)
     assert np.array_equal(model.sphere_centers(q), model.sphere_centers(q, FINGER_WIDTH))
+
+
+def test_surface_points_follow_the_fingers():
+    from robot.surface import RobotPointSampler
+    from training.pointcloud import PointCloudSampler, gripper_pool
+
+    q = np.random.default_rng(6).uniform(JOINT_LIMITS[:, 0], JOINT_LIMITS[:, 1], (4, 7))
+    paper, open_ = RobotPointSampler(), RobotPointSampler(finger_width=0.04)
+    assert np.array_equal(paper.all_points(q), RobotPointSampler(finger_width=FINGER_WIDTH).all_points(q))
+    _, link = paper.link_points()
+    moved = np.any(np.abs(open_.all_points(q) - paper.all_points(q)) > 1e-12, axis=(0, 2))
+    assert set(np.flatnonzero(moved)) == set(np.flatnonzero(np.isin(link, [LEFT, RIGHT])))
+    # the left finger's points move 15 mm along the hand's +y, the right finger's along −y
+    hand_y = fk(q)[:, HAND, :3, 1]
+    shift = open_.all_points(q) - paper.all_points(q)
+    np.testing.assert_allclose(shift[:, link == LEFT], np.broadcast_to(0.015 * hand_y[:, None], shift[:, link == LEFT].shape), atol=1e-12)
+    np.testing.assert_allclose(shift[:, link == RIGHT], np.broadcast_to(-0.015 * hand_y[:, None], shift[:, link == RIGHT].shape), atol=1e-12)
+    # gripper (target) cloud in the right_gripper frame: wider with the fingers open
+    frames0 = fk(np.zeros(7))
+    axis = frames0[-1, :3, :3].T @ frames0[HAND, :3, 1]  # the fingers' axis in the right_gripper frame
+    g_shift = open_.gripper_local_points() - paper.gripper_local_points()
+    along = g_shift @ axis
+    moved = np.abs(along) > 1e-9
+    assert 0.05 < moved.mean() < 0.6  # the finger points (the hand's stay)
+    np.testing.assert_allclose(np.abs(along[moved]), 0.015, atol=1e-12)  # each finger 15 mm outwards
+    np.testing.assert_allclose(g_shift[moved], along[moved, None] * axis, atol=1e-12)
+    assert {1.0, -1.0} == set(np.sign(along[moved]))
+    # the loader's robot part: the same random draws give points that differ only on the fingers
+    a = PointCloudSampler().robot(q, np.random.default_rng(0))
+    b = PointCloudSampler(finger_width=0.04).robot(q, np.random.default_rng(0))
+    assert a.shape == b.shape and not np.array_equal(a, b)
+    assert np.mean(np.all(a == b, axis=2)) > 0.8  # the fingers carry a small share of the robot's points
+    assert not np.array_equal(gripper_pool(finger_width=0.04), gripper_pool())

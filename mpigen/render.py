@@ -2,6 +2,7 @@
 
     mpigen render robot --config neutral --out robot.png
     mpigen render robot --config 0,-0.5,0,-2.3,0,1.8,0.8 --camera front --out robot.png
+    mpigen render robot --config neutral --finger-width 0.04 --out open.png
     mpigen render scene --type tabletop --seed 3 --out scene.png
 """
 
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from mpigen.errors import UsageError
 
-__all__ = ["add_arguments", "run", "parse_config"]
+__all__ = ["add_arguments", "run", "parse_config", "parse_finger_width"]
 
 SCENE_TYPES = ("tabletop", "cubby", "merged_cubby", "dresser")
 
@@ -41,6 +42,19 @@ def parse_config(text: str):
     return q
 
 
+def parse_finger_width(value):
+    """--finger-width [m per finger] (None: the default 0.025); UsageError outside 0 to 0.04."""
+    from robot.constants import FINGER_WIDTH
+    from robot.kinematics import check_finger_width
+
+    if value is None:
+        return FINGER_WIDTH
+    try:
+        return check_finger_width(value, "--finger-width")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from robot.render import CAMERA_PRESETS
 
@@ -49,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robot.add_argument("--config", default="neutral", help="'neutral' (default) or q1,...,q7 in radians")
     robot.add_argument("--camera", default="default", choices=CAMERA_PRESETS, help="view (default: default)")
     robot.add_argument("--out", default="robot.png", help="PNG path (default robot.png)")
+    robot.add_argument("--finger-width", type=float, default=None, metavar="M",
+                       help="opening of each finger [m], 0 to 0.04 (default 0.025)")
     scene = sub.add_parser("scene", help="a generated scene with its start and target",
                            description="a generated scene with its start and target")
     scene.add_argument("--type", required=True, choices=SCENE_TYPES, help="scene type")
@@ -61,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         from robot.render import render
 
         q = parse_config(args.config)
-        out = render(q, out=args.out, camera=args.camera)
+        out = render(q, out=args.out, camera=args.camera, finger_width=parse_finger_width(args.finger_width))
     else:
         try:
             from scenes.render import render_scene

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG, urdf_path
-from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
+from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
 from robot.transforms import matrix_to_quat
 
@@ -89,11 +89,11 @@ def _add_obstacles(p, cid: int, obstacles: Obstacles) -> None:
         p.createMultiBody(0, -1, vis, c.tolist(), [q[1], q[2], q[3], q[0]], physicsClientId=cid)
 
 
-def _add_ghost_gripper(p, cid: int, pose: np.ndarray, rgba) -> None:
-    """Visual hand + fingers at T_right_gripper_in_base `pose` (4, 4)."""
+def _add_ghost_gripper(p, cid: int, pose: np.ndarray, rgba, finger_width: float = FINGER_WIDTH) -> None:
+    """Visual hand + fingers (open by `finger_width` [m] each) at T_right_gripper_in_base `pose` (4, 4)."""
     from robot import urdf
 
-    frames = fk(NEUTRAL_CONFIG)
+    frames = fk(NEUTRAL_CONFIG, finger_width)
     t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
     for m in urdf.meshes("visual"):
         if m.link not in ("panda_hand", "panda_leftfinger", "panda_rightfinger"):
@@ -109,7 +109,7 @@ def _add_points(p, cid: int, points: np.ndarray, radius: float, rgba) -> None:
         p.createMultiBody(0, -1, vis, [float(v) for v in x], physicsClientId=cid)
 
 
-def _load_robot(p, cid: int, q: np.ndarray) -> int:
+def _load_robot(p, cid: int, q: np.ndarray, finger_width: float = FINGER_WIDTH) -> int:
     robot = p.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
     arm = []
     for j in range(p.getNumJoints(robot, physicsClientId=cid)):
@@ -117,7 +117,7 @@ def _load_robot(p, cid: int, q: np.ndarray) -> int:
         if info[2] == p.JOINT_REVOLUTE:
             arm.append(j)
         elif info[2] == p.JOINT_PRISMATIC:
-            p.resetJointState(robot, j, FINGER_WIDTH, physicsClientId=cid)
+            p.resetJointState(robot, j, finger_width, physicsClientId=cid)
     for j, v in zip(arm, q):
         p.resetJointState(robot, j, float(v), physicsClientId=cid)
     return robot
@@ -130,10 +130,13 @@ def render_image(
     trajectory: np.ndarray | None = None,
     camera: Camera | str | None = None,
     floor: bool = True,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> np.ndarray:
     """Render to an RGB image (H, W, 3) uint8. Arguments as in :func:`render`."""
     import pybullet as p
 
+    finger_width = check_finger_width(finger_width)
     if camera is None:
         camera = "fixture" if obstacles is not None and len(obstacles) else "default"
     if isinstance(camera, str):
@@ -157,9 +160,9 @@ def render_image(
                 q = trajectory[0]
             poses = np.concatenate([poses, ee[-1:]], axis=0)
         for pose in poses:
-            _add_ghost_gripper(p, cid, pose, GHOST_RGBA)
+            _add_ghost_gripper(p, cid, pose, GHOST_RGBA, finger_width)
         if q is not None:
-            _load_robot(p, cid, q)
+            _load_robot(p, cid, q, finger_width)
         view = p.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=list(camera.target), distance=camera.distance, yaw=camera.yaw,
             pitch=camera.pitch, roll=0, upAxisIndex=2, physicsClientId=cid,
@@ -183,6 +186,8 @@ def render(
     out: str | Path = "robot.png",
     camera: Camera | str | None = None,
     floor: bool = True,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> Path:
     """Render a PNG of the robot, obstacles, ghost grippers and a trajectory; returns the path.
 
@@ -197,6 +202,7 @@ def render(
         camera: a Camera or a preset name (:data:`CAMERA_PRESETS`); default "fixture" (frames
             the robot and all obstacles) when there are obstacles, else "default".
         floor: draw a floor plane at z = 0.
+        finger_width: opening of each finger [m] of the robot and the ghost grippers.
 
     A str or Path given in the place of `trajectory` (the 4th positional argument) is taken as
     `out`, for callers that write ``render(q, obstacles, poses, path)``.
@@ -208,7 +214,7 @@ def render(
     if isinstance(trajectory, (str, os.PathLike)):
         trajectory, out = None, trajectory
 
-    img = render_image(q, obstacles, ghost_gripper_poses, trajectory, camera, floor)
+    img = render_image(q, obstacles, ghost_gripper_poses, trajectory, camera, floor, finger_width=finger_width)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(img).save(out)

@@ -60,3 +60,22 @@ def test_cli_render_robot(tmp_path, capsys):
     assert main(["render", "robot", "--config", "0,0,0,0,0,0,0", "--out", str(tmp_path / "d.png")]) == 2
     assert "outside its limits" in capsys.readouterr().err
     assert not (tmp_path / "c.png").exists() and not (tmp_path / "d.png").exists()
+
+
+def test_finger_width_is_drawn(tmp_path, capsys):
+    """A close view of the hand: the fingers' opening shows, for the robot and the ghost gripper."""
+    hand = fk(NEUTRAL_CONFIG)[EEF_INDEX, :3, 3]
+    close = Camera(target=tuple(hand), distance=0.3, yaw=90.0, pitch=-10.0, width=160, height=120)
+    paper = render_image(NEUTRAL_CONFIG, camera=close, floor=False)
+    assert np.array_equal(paper, render_image(NEUTRAL_CONFIG, camera=close, floor=False, finger_width=0.025))
+    shut = render_image(NEUTRAL_CONFIG, camera=close, floor=False, finger_width=0.0)
+    wide = render_image(NEUTRAL_CONFIG, camera=close, floor=False, finger_width=0.04)
+    assert np.any(shut != paper, axis=-1).mean() > 0.002 and np.any(wide != paper, axis=-1).mean() > 0.002
+    ghost = lambda w: render_image(ghost_gripper_poses=[fk(NEUTRAL_CONFIG)[EEF_INDEX]], camera=close, floor=False,  # noqa: E731
+                                   finger_width=w)
+    assert np.any(ghost(0.04) != ghost(0.0))
+    out = tmp_path / "open.png"
+    assert main(["render", "robot", "--finger-width", "0.04", "--out", str(out)]) == 0 and out.exists()
+    assert main(["render", "robot", "--finger-width", "0.05", "--out", str(tmp_path / "x.png")]) == 2
+    assert "--finger-width must be in [0.0, 0.04]" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()

@@ -118,7 +118,10 @@ class GlobalExpert:
         if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
             return last
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
-        checker = getattr(importlib.import_module(module), cls)(obstacles, finger_width=finger_width)
+        # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
+        # grasps sit a few mm from the object; robot.collision.spheres); the default path is unchanged
+        checker = getattr(importlib.import_module(module), cls)(
+            obstacles, finger_width=finger_width, mesh_fingers=finger_width != FINGER_WIDTH)
         self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
         return self._last_scene
 

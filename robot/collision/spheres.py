@@ -9,6 +9,13 @@ Finger opening: each finger's spheres are fitted in that finger's link frame, so
 prismatic joints; a checker built with ``finger_width=w`` (0–0.04 m per finger, default
 FINGER_WIDTH = 0.025) places the finger frames at w and stays conservative at every opening.
 
+``mesh_fingers=True`` (off by default): a configuration whose only spheres in contact with an
+obstacle are finger spheres is decided by the mesh ensemble (``CollisionEnsemble``, mode "any",
+built on first need) instead. The finger spheres reach up to 11 mm beyond the finger hulls, too
+much for open-finger grasps whose pads sit a few mm from the object; with the refinement the env
+answer is still "free only if both mesh checkers say free" wherever a sphere touches, so
+sphere-free-or-refined implies mesh-free and the screening of experts.verify stays exact.
+
 Self collision: sphere pairs on links in :data:`SELF_COLLISION_IGNORE` are never tested (pairs on
 the same link, adjacent links, the rigid gripper, link6 with the gripper as in the reference, and
 link5-link7, whose spheres overlap at the neutral configuration; see docs/collision.md). So the
@@ -165,15 +172,19 @@ class SphereChecker:
         model: a SphereModel (default: the committed one).
         self_collision_ignore: link pairs never tested for self collision.
         finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
+        mesh_fingers: decide configurations where only finger spheres touch an obstacle by the mesh
+            ensemble (see the module docstring); env_collision and in_collision only.
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
                  self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
-                 finger_width: float = FINGER_WIDTH):
+                 finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
         self.finger_width = check_finger_width(finger_width)
+        self.mesh_fingers = bool(mesh_fingers)
+        self._mesh = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -222,11 +233,29 @@ class SphereChecker:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""
         return self._centres(as_batch(q)[0])
 
+    def _finger_refine(self, qb: np.ndarray, c: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """With mesh_fingers: rows of `hit` (env hits of configurations qb, centres c) where only
+        finger spheres penetrate are replaced by the mesh ensemble's answer (mode "any")."""
+        if not self.mesh_fingers or not hit.any():
+            return hit
+        idx = np.flatnonzero(hit)
+        d, _ = K.sphere_distance(np.ascontiguousarray(c[idx]), self.model.radii, *self._prims, False)
+        finger = np.isin(self.model.link, [LINK_NAMES.index(n) for n in GRIPPER_LINKS[1:]])
+        only = ~np.any((d < 0) & ~finger, axis=1)
+        if only.any():
+            if self._mesh is None:
+                from robot.collision.ensemble import CollisionEnsemble
+
+                self._mesh = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
+            hit[idx[only]] = self._mesh.env_collision(qb[idx[only]], mode="any")
+        return hit
+
     def env_collision(self, q: np.ndarray) -> np.ndarray:
-        """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,)."""
+        """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,).
+        (With mesh_fingers, finger-only contacts are decided by the meshes.)"""
         qb, single = as_batch(q)
         c = self._centres(qb)
-        out = K.env_any(c, self.model.radii, *self._groups, *self._prims)
+        out = self._finger_refine(qb, c, K.env_any(c, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
 
     def self_collision(self, q: np.ndarray) -> np.ndarray:
@@ -243,7 +272,8 @@ class SphereChecker:
         out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         free = ~out
         if free.any():
-            out[free] = K.env_any(np.ascontiguousarray(c[free]), self.model.radii, *self._groups, *self._prims)
+            cf = np.ascontiguousarray(c[free])
+            out[free] = self._finger_refine(qb[free], cf, K.env_any(cf, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
 
     def min_distance(self, q: np.ndarray) -> np.ndarray:

@@ -132,18 +132,42 @@ def test_sphere_model_conservative_near_the_fingers(width):
     """Obstacles placed at the fingers: wherever either mesh checker finds a collision, the spheres do."""
     rng = np.random.default_rng(int(width * 1e4) + 5)
     pb, fc = PybulletChecker(finger_width=width), FclChecker(finger_width=width)
-    mesh_hits = missed = 0
+    mesh_hits = missed = missed_refined = freed = 0
     for q, obs in near_finger_trials(rng, 400, width):
         pb.set_obstacles(obs)
         fc.set_obstacles(obs)
         mesh = bool(pb.env_collision(q)) or bool(fc.env_collision(q))
+        sphere = bool(SphereChecker(obs, finger_width=width).env_collision(q))
+        refined = bool(SphereChecker(obs, finger_width=width, mesh_fingers=True).env_collision(q))
         if mesh:
             mesh_hits += 1
-            missed += not bool(SphereChecker(obs, finger_width=width).env_collision(q))
+            missed += not sphere
+            missed_refined += not refined
+        freed += sphere and not refined
     pb.close()
-    print(f"\nwidth {width}: {mesh_hits} mesh collisions at the fingers, {missed} missed by the spheres")
+    print(f"\nwidth {width}: {mesh_hits} mesh collisions at the fingers, {missed} missed by the spheres, "
+          f"{missed_refined} with mesh_fingers, which frees {freed} sphere hits")
     assert mesh_hits > 100  # the sample must hold many finger contacts, or the check means nothing
-    assert missed == 0
+    assert missed == 0 and missed_refined == 0
+    assert freed > 10  # the refinement is tighter than the spheres near the fingers
+
+
+def test_mesh_fingers_decides_finger_only_contacts():
+    """A 7 cm plate between open fingers: the finger spheres touch it, the meshes do not; with
+    mesh_fingers the sphere checker answers as the meshes; a contact of another link stays a hit."""
+    q = np.asarray(NEUTRAL_CONFIG)
+    t_hand = fk(q)[HAND]
+    centre = t_hand[:3, :3] @ np.array([0.0, 0.0, 0.09]) + t_hand[:3, 3]
+    plate = Cuboid(center=centre, dims=np.array([0.02, 0.07, 0.02]), quat=matrix_to_quat(t_hand[:3, :3]))
+    obs = Obstacles.from_primitives([plate])
+    assert SphereChecker(obs, finger_width=0.04).env_collision(q)
+    assert not CollisionEnsemble(obs, finger_width=0.04).env_collision(q)
+    refined = SphereChecker(obs, finger_width=0.04, mesh_fingers=True)
+    assert not refined.env_collision(q) and not refined.in_collision(q)
+    assert refined.min_distance(q) < 0  # distances stay the spheres' (conservative)
+    wrist = Cuboid(center=fk(q)[link_index("panda_link7"), :3, 3], dims=[0.05, 0.05, 0.05])
+    both = Obstacles.from_primitives([plate, wrist])
+    assert SphereChecker(both, finger_width=0.04, mesh_fingers=True).env_collision(q)
 
 
 @pytest.mark.parametrize("width", WIDTHS)

@@ -10,8 +10,9 @@ in-process (one core).
 
 ``--finger-width W`` writes W (m per finger) into every exported problem, so the problems are
 planned and verified with the fingers there. Each row also reports the subset whose start and goal
-are free under the meshes at that width (``free_*``: the problems the precheck lets through; our
-scenes' candidates are collision-free at 0.025, and opening the fingers makes some touch).
+are free under the meshes at that width (``free_*``: the problems the plan command's precheck, limits
+and the mesh ensemble, lets through; our scenes' candidates are collision-free at 0.025, and opening
+the fingers makes some touch).
 
 Writes bench/results/plan.json (and the problem files under bench/results/plan_problems/) and
 prints a markdown table.
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.quick:
         args.per_type = 5
-    from experts.commands.plan import _problem_seeds, solve_one, summarize
+    from experts.commands.plan import _problem_seeds, precheck, solve_one, summarize
     from experts.problem_file import load_problems
 
     if args.finger_width is not None:
@@ -92,7 +93,9 @@ def main(argv=None) -> int:
             entries = [solve_one(p, name, args.budget, s) for p, s in zip(problems, seeds)]
             s = summarize(entries)
             s.update(expert=name, scene_type=st, wall_s=time.perf_counter() - t0)
-            free = [e for e in entries if not {"start_invalid", "goal_invalid"} & set(e["error_codes"])]
+            # free under the meshes: the plan command's precheck (limits + mesh ensemble "any") passes;
+            # an expert may still refuse such a start or goal (its planning checker is the spheres)
+            free = [e for e, p in zip(entries, problems) if not precheck(p)]
             free_entries[name] += free
             sf = summarize(free)
             s.update(free_problems=sf["problems"], free_solved=sf["solved"], free_solved_pct=sf["solved_pct"],

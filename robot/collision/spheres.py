@@ -11,7 +11,8 @@ FINGER_WIDTH = 0.025) places the finger frames at w and stays conservative at ev
 
 ``mesh_fingers=True`` (off by default): a configuration whose only spheres in contact with an
 obstacle are finger spheres is decided by the mesh ensemble (``CollisionEnsemble``, mode "any",
-built on first need) instead. The finger spheres reach up to 11 mm beyond the finger hulls, too
+built on first need) instead, free only with at least ``mesh_fingers_clearance_m`` (1 mm) of mesh
+clearance. The finger spheres reach up to 11 mm beyond the finger hulls, too
 much for open-finger grasps whose pads sit a few mm from the object; with the refinement the env
 answer is still "free only if both mesh checkers say free" wherever a sphere touches, so
 sphere-free-or-refined implies mesh-free and the screening of experts.verify stays exact.
@@ -174,16 +175,23 @@ class SphereChecker:
         finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
         mesh_fingers: decide configurations where only finger spheres touch an obstacle by the mesh
             ensemble (see the module docstring); env_collision and in_collision only.
+        mesh_fingers_clearance_m: with mesh_fingers, such a configuration is free only if the
+            meshes are free and pybullet's mesh distance is at least this [m] (default 1 mm: the
+            50-step output is checked along its chords, a curve checked at zero slack clips them).
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
                  self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
-                 finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False):
+                 finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False,
+                 mesh_fingers_clearance_m: float = 0.001):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
         self.finger_width = check_finger_width(finger_width)
         self.mesh_fingers = bool(mesh_fingers)
+        if not 0.0 <= mesh_fingers_clearance_m <= 0.01:
+            raise ValueError(f"mesh_fingers_clearance_m must be in [0, 0.01] m, got {mesh_fingers_clearance_m!r}")
+        self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
         self._mesh = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
@@ -235,7 +243,8 @@ class SphereChecker:
 
     def _finger_refine(self, qb: np.ndarray, c: np.ndarray, hit: np.ndarray) -> np.ndarray:
         """With mesh_fingers: rows of `hit` (env hits of configurations qb, centres c) where only
-        finger spheres penetrate are replaced by the mesh ensemble's answer (mode "any")."""
+        finger spheres penetrate are replaced by the mesh ensemble's answer (mode "any", and
+        pybullet's distance below mesh_fingers_clearance_m counts as a hit)."""
         if not self.mesh_fingers or not hit.any():
             return hit
         idx = np.flatnonzero(hit)
@@ -247,7 +256,10 @@ class SphereChecker:
                 from robot.collision.ensemble import CollisionEnsemble
 
                 self._mesh = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
-            hit[idx[only]] = self._mesh.env_collision(qb[idx[only]], mode="any")
+            sub = qb[idx[only]]
+            gap = self.mesh_fingers_clearance_m
+            near = self._mesh.pybullet.min_distance(sub, max_distance=gap) < gap if gap > 0 else False
+            hit[idx[only]] = near | self._mesh.env_collision(sub, mode="any")
         return hit
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:

@@ -180,10 +180,45 @@ def precheck(problem) -> tuple[str, ...]:
     return precheck_reasons(problem)[0]
 
 
-def reasons_for(codes, detailed: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One reason per code: the detailed ones of the precheck, else the words of :data:`CODE_WORDS`."""
+def why_expert_refused(q: np.ndarray, problem) -> dict[str, Any]:
+    """Why an expert calls a configuration invalid that the precheck (limits + meshes) let through:
+    its planning checker is the sphere model, which is conservative. Names the links whose spheres
+    penetrate, by how much, and the mesh clearance (pybullet) there."""
+    from experts.verify import finger_width_of
+    from robot.collision.ensemble import CollisionEnsemble
+    from robot.collision.spheres import SphereChecker
+
+    width = finger_width_of(problem)
+    spheres = SphereChecker(problem.obstacles, finger_width=width)
+    q = np.asarray(q, dtype=np.float64).reshape(1, 7)
+    d = spheres.sphere_distances(q)[0]
+    links = sorted({spheres.model.link_names[i] for i in np.flatnonzero(d < 0)})
+    clearance = float(CollisionEnsemble(problem.obstacles, finger_width=width).pybullet.min_distance(q)[0])
+    words = (f"the meshes find it free ({1000 * clearance:.1f} mm clearance) but the expert's sphere model does not"
+             + (f" ({', '.join(links)} spheres {-1000 * d.min():.1f} mm deep)" if links else " (self collision or margin)")
+             + "; move it a few mm away from the obstacle")
+    return {"message": words, "sphere_links": links, "mesh_clearance_m": clearance, "checkers": ["spheres"]}
+
+
+def reasons_for(codes, detailed: list[dict[str, Any]], problem=None) -> list[dict[str, Any]]:
+    """One reason per code: the detailed ones of the precheck, else the words of :data:`CODE_WORDS`
+    (for a start_invalid / goal_invalid that only the expert found, :func:`why_expert_refused` of
+    the start or first goal configuration when `problem` is given)."""
     have = {r["code"] for r in detailed}
-    return list(detailed) + [{"code": c, "message": CODE_WORDS.get(c, c)} for c in codes if c not in have]
+    out = list(detailed)
+    for c in codes:
+        if c in have:
+            continue
+        configs = None if problem is None else np.asarray(getattr(problem, "goal_configs", np.zeros((0, 7)))).reshape(-1, 7)
+        if problem is not None and c == rc.START_INVALID:
+            why = why_expert_refused(problem.start_config, problem)
+            out.append({"code": c, "role": "start", **why, "message": f"start: {why['message']}"})
+        elif problem is not None and c == rc.GOAL_INVALID and configs.shape[0]:
+            why = why_expert_refused(configs[0], problem)
+            out.append({"code": c, "role": "goal", **why, "message": f"goal: {why['message']}"})
+        else:
+            out.append({"code": c, "message": CODE_WORDS.get(c, c)})
+    return out
 
 
 def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dict[str, Any]:
@@ -211,7 +246,7 @@ def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dic
     entry.update(
         status="solved" if outcome.accepted else "failed",
         error_codes=d["error_codes"],
-        reasons=reasons_for(d["error_codes"], detailed),
+        reasons=reasons_for(d["error_codes"], detailed, problem),
         trajectory=d["trajectory"],
         plan_time_s=d["plan_time_s"],
         total_time_s=d["total_time_s"],

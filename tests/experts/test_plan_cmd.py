@@ -176,3 +176,33 @@ def test_why_start_in_box_and_joint_limits(tmp_path):
     assert r["joints"] == [4]
     assert r["message"].startswith("goal: all 2 configurations invalid; configs[0]: joint 4 = 0.5000 rad is above its upper limit -0.0698 rad")
     assert unreachable["reasons"] == [{"code": "no_ik", "message": CODE_WORDS["no_ik"]}]
+
+
+def test_open_grasp_with_little_clearance(tmp_path):
+    """Plates 7 and 7.9 cm thick between fingers open at 0.04 (mesh clearance ~3 and 0.4 mm): the
+    finger spheres touch both. The first is solved (the expert's planning checker hands finger-only
+    sphere contacts to the meshes); the second is refused by the expert, which says why."""
+    from robot.kinematics import fk, link_index
+    from robot.transforms import matrix_to_quat
+
+    t_hand = fk(Q0)[link_index("panda_hand")]
+    centre = (t_hand[:3, :3] @ np.array([0.0, 0.0, 0.09]) + t_hand[:3, 3]).tolist()
+    quat = matrix_to_quat(t_hand[:3, :3]).tolist()
+    table = {"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}
+    start = Q0.copy()
+    start[0] = 0.8
+
+    def problem(name, thickness):
+        plate = {"center": centre, "dims": [0.02, thickness, 0.02], "quat": quat}
+        return {"name": name, "cuboids": [table, plate], "start": start.tolist(), "goal": {"config": Q0.tolist()}}
+
+    file = tmp_path / "tight.json"
+    file.write_text(json.dumps({"finger_width": 0.04, "problems": [problem("7cm", 0.07), problem("7.9cm", 0.079)]}))
+    _, result = _plan(tmp_path, file)
+    ok, tight = result["problems"]
+    assert ok["status"] == "solved", ok["reasons"]
+    assert tight["error_codes"] == ["goal_invalid"]
+    (reason,) = tight["reasons"]
+    assert reason["checkers"] == ["spheres"] and reason["sphere_links"] == ["panda_leftfinger", "panda_rightfinger"]
+    assert 0 < reason["mesh_clearance_m"] < 0.001
+    assert reason["message"].startswith("goal: the meshes find it free (0.4 mm clearance) but the expert's sphere model does not")

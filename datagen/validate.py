@@ -129,6 +129,7 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
 
     from datagen.config import JobConfig
     from experts.verify import verify
+    from schemas.index import job_finger_width
 
     candidates = []
     for sid, t in sorted(tables.items()):
@@ -166,7 +167,7 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
                                            f"problem {pid}: stored target or volumes unusable: {exc}"))
             continue
         problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=obstacles, scene_type=stype,
-                                  problem_type=ptype, name=f"{sid}/row{row}")
+                                  problem_type=ptype, name=f"{sid}/row{row}", finger_width=job_finger_width(ds.job))
         vcfg = None
         if job is not None:
             try:

@@ -90,30 +90,45 @@ def main(argv=None) -> int:
             problems = load_problems(f)
             seeds = _problem_seeds(0, len(problems))
             t0 = time.perf_counter()
-            entries = [solve_one(p, name, args.budget, s) for p, s in zip(problems, seeds)]
+            entries = []
+            for p, seed in zip(problems, seeds):
+                c0 = time.process_time()
+                entries.append(solve_one(p, name, args.budget, seed))
+                entries[-1]["cpu_s"] = time.process_time() - c0  # this process's CPU time: robust to load
+            cpu = np.array([e["cpu_s"] for e in entries])
             s = summarize(entries)
-            s.update(expert=name, scene_type=st, wall_s=time.perf_counter() - t0)
+            s.update(expert=name, scene_type=st, wall_s=time.perf_counter() - t0,
+                     median_cpu_s=float(np.median(cpu)), p95_cpu_s=float(np.percentile(cpu, 95)))
             # free under the meshes: the plan command's precheck (limits + mesh ensemble "any") passes;
             # an expert may still refuse such a start or goal (its planning checker is the spheres)
             free = [e for e, p in zip(entries, problems) if not precheck(p)]
             free_entries[name] += free
             sf = summarize(free)
+            sf_cpu = [e["cpu_s"] for e in free]
             s.update(free_problems=sf["problems"], free_solved=sf["solved"], free_solved_pct=sf["solved_pct"],
-                     free_median_time_s=sf["median_time_s"], free_p95_time_s=sf["p95_time_s"])
+                     free_median_time_s=sf["median_time_s"], free_p95_time_s=sf["p95_time_s"],
+                     free_median_cpu_s=float(np.median(sf_cpu)) if sf_cpu else float("nan"))
             results["rows"].append(s)
             print(f"{name} {st}: {s}", file=sys.stderr)
     results["load_avg_end"] = os.getloadavg()
-    results["free_total"] = {name: summarize(free_entries[name]) for name in experts}
+    results["free_total"] = {}
+    for name in experts:
+        t = summarize(free_entries[name])
+        cpu = [e["cpu_s"] for e in free_entries[name]]
+        t.update(median_cpu_s=float(np.median(cpu)) if cpu else float("nan"),
+                 p95_cpu_s=float(np.percentile(cpu, 95)) if cpu else float("nan"))
+        results["free_total"][name] = t
     Path(args.out).write_text(json.dumps(results, indent=1))
-    print("| expert | scene type | problems | solved % | median s | p95 s | failure modes | free start+goal | free solved % | free median s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| expert | scene type | problems | solved % | median s | p95 s | median CPU s | failure modes | free start+goal | free solved % | free median s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results["rows"]:
         modes = ", ".join(f"{k} {v}" for k, v in r["failure_modes"].items()) or "-"
         print(f"| {r['expert']} | {r['scene_type']} | {r['problems']} | {r['solved_pct']:.1f} | {r['median_time_s']:.3f} | "
-              f"{r['p95_time_s']:.3f} | {modes} | {r['free_problems']} | {r['free_solved_pct']:.1f} | {r['free_median_time_s']:.3f} |")
+              f"{r['p95_time_s']:.3f} | {r['median_cpu_s']:.3f} | {modes} | {r['free_problems']} | {r['free_solved_pct']:.1f} | {r['free_median_time_s']:.3f} |")
     for name, t in results["free_total"].items():
         print(f"{name}, start and goal free under the meshes: solved {t['solved']}/{t['problems']} ({t['solved_pct']:.1f} %), "
-              f"median {t['median_time_s']:.3f} s, p95 {t['p95_time_s']:.3f} s")
+              f"median {t['median_time_s']:.3f} s, p95 {t['p95_time_s']:.3f} s (CPU median {t['median_cpu_s']:.3f} s, "
+              f"p95 {t['p95_cpu_s']:.3f} s)")
     print(f"load average {results['load_avg']} -> {results['load_avg_end']}")
     return 0
 

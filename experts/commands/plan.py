@@ -270,11 +270,16 @@ def _solve_ray(file_doc: dict, expert: str, budget, seeds: list[int], workers: i
         started = True
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
-        refs = [task.remote({"problems": [p]}, expert, budget, s) for p, s in zip(file_doc["problems"], seeds)]
+        refs = [task.remote(single_problem_doc(file_doc, i), expert, budget, s) for i, s in enumerate(seeds)]
         return list(ray.get(refs))
     finally:
         if started:
             ray.shutdown()
+
+
+def single_problem_doc(file_doc: dict, index: int) -> dict:
+    """A problem file of problem `index` alone, keeping the file-level keys (finger_width)."""
+    return {**{k: v for k, v in file_doc.items() if k != "problems"}, "problems": [file_doc["problems"][index]]}
 
 
 def _ray_task(doc: dict, expert: str, budget, seed: int) -> dict:

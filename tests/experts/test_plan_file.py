@@ -197,3 +197,13 @@ def test_finger_width_file_and_problem_level(tmp_path):
     # an exported PlanningProblem (no width of its own) reads back at the default unless one is given
     entry = problem_to_dict(a, finger_width=0.03)
     assert entry["finger_width"] == 0.03
+
+
+def test_single_problem_doc_keeps_the_file_width():
+    """`mpigen plan --workers N` ships each problem alone to a Ray task: the file's width goes too."""
+    from experts.commands.plan import single_problem_doc
+
+    doc = dict(_doc(), finger_width=0.04)
+    doc["problems"][2]["finger_width"] = 0.01
+    widths = [parse_problems(single_problem_doc(doc, i))[0].finger_width for i in range(3)]
+    assert widths == [0.04, 0.04, 0.01]

@@ -67,6 +67,9 @@ def main(argv=None) -> int:
     parser.add_argument("--budget", type=float, default=None)
     parser.add_argument("--goal-as", choices=("config", "pose"), default="config")
     parser.add_argument("--job-seed", type=int, default=2000)
+    parser.add_argument("--time-limit", type=float, default=None, metavar="S",
+                        help="the experts' wall-clock safety cap time_limit_s [s] (default theirs: 10 s); raise it "
+                             "on a loaded machine to tell load-induced timeouts from real ones")
     parser.add_argument("--finger-width", type=float, default=None, metavar="M",
                         help="finger opening written into every problem [m per finger, 0-0.04] (default: none, 0.025)")
     parser.add_argument("--out", default=str(_HERE / "results" / "plan.json"))
@@ -93,7 +96,8 @@ def main(argv=None) -> int:
             entries = []
             for p, seed in zip(problems, seeds):
                 c0 = time.process_time()
-                entries.append(solve_one(p, name, args.budget, seed))
+                override = None if args.time_limit is None else {"time_limit_s": args.time_limit}
+                entries.append(solve_one(p, name, args.budget, seed, config=override))
                 entries[-1]["cpu_s"] = time.process_time() - c0  # this process's CPU time: robust to load
             cpu = np.array([e["cpu_s"] for e in entries])
             s = summarize(entries)

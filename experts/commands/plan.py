@@ -221,8 +221,10 @@ def reasons_for(codes, detailed: list[dict[str, Any]], problem=None) -> list[dic
     return out
 
 
-def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dict[str, Any]:
-    """Check, solve and verify one problem; the result entry (JSON-ready)."""
+def solve_one(problem, expert_name: str, budget: float | None, seed: int, *, config=None) -> dict[str, Any]:
+    """Check, solve and verify one problem; the result entry (JSON-ready).
+
+    `config`: the expert's config (an instance or a mapping of field overrides; default: its defaults)."""
     from experts.registry import get_expert, make_config, with_budget
 
     t0 = time.perf_counter()
@@ -233,7 +235,7 @@ def solve_one(problem, expert_name: str, budget: float | None, seed: int) -> dic
         if codes:
             outcome = rc.ExpertOutcome.failure("forward", codes, total_time_s=time.perf_counter() - t0)
         else:
-            config = make_config(expert_name)
+            config = make_config(expert_name, config)
             if budget is not None:
                 config = with_budget(config, budget)
             outcome = get_expert(expert_name, config).solve(problem, np.random.default_rng(seed))

@@ -192,6 +192,7 @@ class SphereChecker:
         if not 0.0 <= mesh_fingers_clearance_m <= 0.01:
             raise ValueError(f"mesh_fingers_clearance_m must be in [0, 0.01] m, got {mesh_fingers_clearance_m!r}")
         self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
+        self._taper = None
         self._mesh = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
@@ -257,10 +258,28 @@ class SphereChecker:
 
                 self._mesh = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
             sub = qb[idx[only]]
-            gap = self.mesh_fingers_clearance_m
-            near = self._mesh.pybullet.min_distance(sub, max_distance=gap) < gap if gap > 0 else False
+            gap = np.full(len(sub), self.mesh_fingers_clearance_m)
+            if self._taper is not None:
+                ends, radius = self._taper
+                near_end = np.abs(sub[:, None, :] - ends[None]).max(axis=2).min(axis=1)
+                gap *= np.clip(near_end / radius, 0.0, 1.0)
+            near = np.zeros(len(sub), dtype=bool)
+            if gap.max() > 0:
+                near = self._mesh.pybullet.min_distance(sub, max_distance=float(gap.max())) < gap
             hit[idx[only]] = near | self._mesh.env_collision(sub, mode="any")
         return hit
+
+    def taper_clearance_near(self, configs: np.ndarray | None, radius_rad: float = 0.1) -> None:
+        """With mesh_fingers: the required mesh clearance tapers linearly to 0 within `radius_rad`
+        (max joint difference) of `configs` (K, 7) [rad] (a plan's start and goals, which may sit
+        closer than the clearance to the object they grasp); None removes the taper."""
+        if configs is None:
+            self._taper = None
+            return
+        ends = np.atleast_2d(np.asarray(configs, dtype=np.float64))
+        if ends.ndim != 2 or ends.shape[1] != 7 or not np.all(np.isfinite(ends)) or not radius_rad > 0:
+            raise ValueError(f"taper configs must be finite (K, 7) and radius_rad > 0, got {np.shape(configs)}, {radius_rad!r}")
+        self._taper = (ends, float(radius_rad))
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,).

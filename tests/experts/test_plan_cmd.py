@@ -179,30 +179,37 @@ def test_why_start_in_box_and_joint_limits(tmp_path):
 
 
 def test_open_grasp_with_little_clearance(tmp_path):
-    """Plates 7 and 7.9 cm thick between fingers open at 0.04 (mesh clearance ~3 and 0.4 mm): the
-    finger spheres touch both. The first is solved (the expert's planning checker hands finger-only
-    sphere contacts to the meshes); the second is refused by the expert, which says why."""
+    """Plates 7 and 7.8 cm thick between fingers open at 0.04 (mesh clearance ~3 and 0.9 mm): the
+    finger spheres touch both; the expert's planning checker hands finger-only sphere contacts to
+    the meshes (1 mm clearance, tapering off at the start and goal), so both goals are accepted and
+    the first is solved. A box 4 mm
+    beside the hand touches the hand's spheres: the expert refuses that goal and says why."""
     from robot.kinematics import fk, link_index
     from robot.transforms import matrix_to_quat
 
     t_hand = fk(Q0)[link_index("panda_hand")]
-    centre = (t_hand[:3, :3] @ np.array([0.0, 0.0, 0.09]) + t_hand[:3, 3]).tolist()
+    at = lambda local: (t_hand[:3, :3] @ np.asarray(local) + t_hand[:3, 3]).tolist()  # noqa: E731
     quat = matrix_to_quat(t_hand[:3, :3]).tolist()
     table = {"center": [0.6, 0, -0.03], "dims": [1.0, 1.6, 0.04]}
     start = Q0.copy()
     start[0] = 0.8
 
-    def problem(name, thickness):
-        plate = {"center": centre, "dims": [0.02, thickness, 0.02], "quat": quat}
-        return {"name": name, "cuboids": [table, plate], "start": start.tolist(), "goal": {"config": Q0.tolist()}}
+    def problem(name, box):
+        return {"name": name, "cuboids": [table, box], "start": start.tolist(), "goal": {"config": Q0.tolist()}}
 
+    plate = lambda t: {"center": at([0, 0, 0.09]), "dims": [0.02, t, 0.02], "quat": quat}  # noqa: E731
+    beside = {"center": at([0.055, 0, 0.03]), "dims": [0.04, 0.04, 0.04], "quat": quat}
     file = tmp_path / "tight.json"
-    file.write_text(json.dumps({"finger_width": 0.04, "problems": [problem("7cm", 0.07), problem("7.9cm", 0.079)]}))
+    file.write_text(json.dumps({"finger_width": 0.04, "problems": [
+        problem("7cm", plate(0.07)), problem("7.8cm", plate(0.078)), problem("beside", beside)]}))
     _, result = _plan(tmp_path, file)
-    ok, tight = result["problems"]
-    assert ok["status"] == "solved", ok["reasons"]
-    assert tight["error_codes"] == ["goal_invalid"]
-    (reason,) = tight["reasons"]
-    assert reason["checkers"] == ["spheres"] and reason["sphere_links"] == ["panda_leftfinger", "panda_rightfinger"]
-    assert 0 < reason["mesh_clearance_m"] < 0.001
-    assert reason["message"].startswith("goal: the meshes find it free (0.4 mm clearance) but the expert's sphere model does not")
+    wide, tight, beside_ = result["problems"]
+    assert wide["status"] == "solved", wide["reasons"]
+    # the snug goal is accepted now (it was goal_invalid); its approach, with the clearance tapered
+    # off, may clip a pad by a fraction of a mm between checked points, which verification catches
+    assert tight["status"] == "solved" or tight["error_codes"] == ["env_collision"], tight["reasons"]
+    assert beside_["error_codes"] == ["goal_invalid"]
+    (reason,) = beside_["reasons"]
+    assert reason["checkers"] == ["spheres"] and reason["sphere_links"] == ["panda_hand"]
+    assert 0.003 < reason["mesh_clearance_m"] < 0.006
+    assert reason["message"].startswith("goal: the meshes find it free (4.4 mm clearance) but the expert's sphere model does not")

@@ -165,6 +165,19 @@ def test_mesh_fingers_decides_finger_only_contacts():
     refined = SphereChecker(obs, finger_width=0.04, mesh_fingers=True)
     assert not refined.env_collision(q) and not refined.in_collision(q)
     assert refined.min_distance(q) < 0  # distances stay the spheres' (conservative)
+    # 0.4 mm from the pads: free for the meshes, but short of the 1 mm clearance, except near the
+    # configurations the clearance tapers off at
+    snug = Obstacles.from_primitives([Cuboid(center=centre, dims=np.array([0.02, 0.079, 0.02]),
+                                             quat=matrix_to_quat(t_hand[:3, :3]))])
+    assert not CollisionEnsemble(snug, finger_width=0.04).env_collision(q)
+    tight = SphereChecker(snug, finger_width=0.04, mesh_fingers=True)
+    assert tight.env_collision(q)
+    tight.taper_clearance_near(q[None], radius_rad=0.1)
+    assert not tight.env_collision(q) and not tight.in_collision(q)
+    tight.taper_clearance_near(None)
+    assert tight.env_collision(q)
+    with pytest.raises(ValueError, match="taper configs"):
+        tight.taper_clearance_near(np.zeros((1, 6)))
     wrist = Cuboid(center=fk(q)[link_index("panda_link7"), :3, 3], dims=[0.05, 0.05, 0.05])
     both = Obstacles.from_primitives([plate, wrist])
     assert SphereChecker(both, finger_width=0.04, mesh_fingers=True).env_collision(q)

@@ -280,7 +280,7 @@ class GlobalExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         scene = self._scene(problem.obstacles, finger_width_of(problem))
-        if scene.checker.mesh_fingers:  # open grasps may sit < 1 mm from their object (robot.collision.spheres)
+        if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
             scene.checker.taper_clearance_near(np.vstack([np.reshape(problem.start_config, (1, 7)), goal_configs_of(problem)]))
         code = self._start_code(problem, scene)
         goals = None
@@ -368,7 +368,7 @@ class GlobalExpert:
         deadline = t0 + self.config.time_limit_s
         forward, backward = pair.problem("forward"), pair.problem("backward")
         scene = self._scene(forward.obstacles, finger_width_of(forward))
-        if scene.checker.mesh_fingers:  # open grasps may sit < 1 mm from their object (robot.collision.spheres)
+        if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
             scene.checker.taper_clearance_near(np.vstack([np.reshape(forward.start_config, (1, 7)), goal_configs_of(forward)]))
         code = self._start_code(forward, scene)
         goals = None

@@ -11,7 +11,7 @@ FINGER_WIDTH = 0.025) places the finger frames at w and stays conservative at ev
 
 ``mesh_fingers=True`` (off by default): a configuration whose only spheres in contact with an
 obstacle are finger spheres is decided by the mesh ensemble (``CollisionEnsemble``, mode "any",
-built on first need) instead, free only with at least ``mesh_fingers_clearance_m`` (1 mm) of mesh
+built on first need) instead, free only with at least ``mesh_fingers_clearance_m`` (2 mm) of mesh
 clearance. The finger spheres reach up to 11 mm beyond the finger hulls, too
 much for open-finger grasps whose pads sit a few mm from the object; with the refinement the env
 answer is still "free only if both mesh checkers say free" wherever a sphere touches, so
@@ -176,14 +176,14 @@ class SphereChecker:
         mesh_fingers: decide configurations where only finger spheres touch an obstacle by the mesh
             ensemble (see the module docstring); env_collision and in_collision only.
         mesh_fingers_clearance_m: with mesh_fingers, such a configuration is free only if the
-            meshes are free and pybullet's mesh distance is at least this [m] (default 1 mm: the
+            meshes are free and pybullet's mesh distance is at least this [m] (default 2 mm: the
             50-step output is checked along its chords, a curve checked at zero slack clips them).
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
                  self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
                  finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False,
-                 mesh_fingers_clearance_m: float = 0.001):
+                 mesh_fingers_clearance_m: float = 0.002):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles

@@ -181,7 +181,7 @@ def test_why_start_in_box_and_joint_limits(tmp_path):
 def test_open_grasp_with_little_clearance(tmp_path):
     """Plates 7 and 7.8 cm thick between fingers open at 0.04 (mesh clearance ~3 and 0.9 mm): the
     finger spheres touch both; the expert's planning checker hands finger-only sphere contacts to
-    the meshes (1 mm clearance, tapering off at the start and goal), so both goals are accepted and
+    the meshes (2 mm clearance, tapering off at the start and goal), so both goals are accepted and
     the first is solved. A box 4 mm
     beside the hand touches the hand's spheres: the expert refuses that goal and says why."""
     from robot.kinematics import fk, link_index

@@ -165,7 +165,7 @@ def test_mesh_fingers_decides_finger_only_contacts():
     refined = SphereChecker(obs, finger_width=0.04, mesh_fingers=True)
     assert not refined.env_collision(q) and not refined.in_collision(q)
     assert refined.min_distance(q) < 0  # distances stay the spheres' (conservative)
-    # 0.4 mm from the pads: free for the meshes, but short of the 1 mm clearance, except near the
+    # 0.4 mm from the pads: free for the meshes, but short of the 2 mm clearance, except near the
     # configurations the clearance tapers off at
     snug = Obstacles.from_primitives([Cuboid(center=centre, dims=np.array([0.02, 0.079, 0.02]),
                                              quat=matrix_to_quat(t_hand[:3, :3]))])

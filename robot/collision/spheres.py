@@ -263,10 +263,13 @@ class SphereChecker:
                 ends, radius = self._taper
                 near_end = np.abs(sub[:, None, :] - ends[None]).max(axis=2).min(axis=1)
                 gap *= np.clip(near_end / radius, 0.0, 1.0)
-            near = np.zeros(len(sub), dtype=bool)
-            if gap.max() > 0:
-                near = self._mesh.pybullet.min_distance(sub, max_distance=float(gap.max())) < gap
-            hit[idx[only]] = near | self._mesh.env_collision(sub, mode="any")
+            # pybullet's true-surface distance below the gap (negative: penetration) is a hit; the
+            # rest is a hit if FCL reports an intersection: the ensemble's "any", plus the clearance
+            out = self._mesh.pybullet.min_distance(sub, max_distance=float(gap.max())) < gap
+            rest = ~out
+            if rest.any():
+                out[rest] = self._mesh.fcl.env_collision(sub[rest])
+            hit[idx[only]] = out
         return hit
 
     def taper_clearance_near(self, configs: np.ndarray | None, radius_rad: float = 0.1) -> None:

@@ -41,7 +41,7 @@ import numpy as np
 from experts import result as rc
 from experts.metrics import max_jerk, pose_errors
 from experts.smoothing import interpolate_path
-from robot.constants import LIMIT_TOLERANCE, REAL_JOINT_LIMITS
+from robot.constants import FINGER_WIDTH, LIMIT_TOLERANCE, REAL_JOINT_LIMITS
 from robot.kinematics import eef_pose
 from robot.transforms import quat_to_matrix
 
@@ -132,7 +132,12 @@ def goal_configs_of(problem) -> np.ndarray:
     return np.zeros((0, 7))
 
 
-def self_screen_checker(obstacles):
+def finger_width_of(problem) -> float:
+    """The finger opening [m per finger] a problem is planned and checked with (default FINGER_WIDTH)."""
+    return float(getattr(problem, "finger_width", FINGER_WIDTH))
+
+
+def self_screen_checker(obstacles, *, finger_width: float = FINGER_WIDTH):
     """A SphereChecker that may *screen* the mesh self-collision check (and the env check).
 
     It tests every link pair the mesh checkers test (their ignore list,
@@ -143,7 +148,7 @@ def self_screen_checker(obstacles):
     from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE as MESH_IGNORE
     from robot.collision.spheres import SphereChecker
 
-    return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE)
+    return SphereChecker(obstacles, self_collision_ignore=MESH_IGNORE, finger_width=finger_width)
 
 
 def collision_codes(
@@ -156,10 +161,12 @@ def collision_codes(
     self_screen=None,
     ensemble_factory=None,
     env: bool = True,
+    finger_width: float = FINGER_WIDTH,
 ) -> tuple[str, ...]:
     """env_collision / self_collision for configurations (B, 7) [rad], with the full ensemble.
 
-    ``env=False`` skips the environment test (verify certifies it instead).
+    ``env=False`` skips the environment test (verify certifies it instead). Checkers built here use
+    `finger_width` [m per finger]; prebuilt ones must have been built with it.
 
     The ensemble is `ensemble`, else `ensemble_factory()`, else a new CollisionEnsemble, obtained
     only when some configuration needs the meshes (with screening, often none does).
@@ -176,14 +183,14 @@ def collision_codes(
             else:
                 from robot.collision.ensemble import CollisionEnsemble
 
-                ensemble = CollisionEnsemble(obstacles)
+                ensemble = CollisionEnsemble(obstacles, finger_width=finger_width)
         return ensemble
 
     codes = []
     to_check = self_check = configs
     if screen_margin_m is not None:
         if self_screen is None:
-            self_screen = self_screen_checker(obstacles)
+            self_screen = self_screen_checker(obstacles, finger_width=finger_width)
         if spheres is None:
             spheres = self_screen
         if not env:
@@ -359,6 +366,7 @@ def verify_report(
     if not np.all(within_limits(traj, config.limit_tolerance_rad)):
         codes.append(rc.JOINT_LIMIT)
     dense = interpolate_path(traj, config.collision_resolution_rad)
+    fw = finger_width_of(problem)
     min_clearance = float("nan")
     if config.certify:
         holder = [ensemble]
@@ -370,11 +378,11 @@ def verify_report(
                 else:
                     from robot.collision.ensemble import CollisionEnsemble
 
-                    holder[0] = CollisionEnsemble(problem.obstacles)
+                    holder[0] = CollisionEnsemble(problem.obstacles, finger_width=fw)
             return holder[0]
 
         if self_screen is None and config.screen_margin_m is not None:
-            self_screen = self_screen_checker(problem.obstacles)
+            self_screen = self_screen_checker(problem.obstacles, finger_width=fw)
         cert = certified_env(traj, problem.obstacles, margin_m=config.clearance_margin_m,
                              spheres=spheres if spheres is not None else self_screen, get_ensemble=get_ensemble,
                              max_depth=config.certify_max_depth)
@@ -384,14 +392,14 @@ def verify_report(
         codes.extend(
             collision_codes(
                 dense, problem.obstacles, ensemble=holder[0], spheres=spheres, screen_margin_m=config.screen_margin_m,
-                self_screen=self_screen, ensemble_factory=get_ensemble, env=False,
+                self_screen=self_screen, ensemble_factory=get_ensemble, env=False, finger_width=fw,
             )
         )
     else:
         codes.extend(
             collision_codes(
                 dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
-                self_screen=self_screen, ensemble_factory=ensemble_factory,
+                self_screen=self_screen, ensemble_factory=ensemble_factory, finger_width=fw,
             )
         )
     final_pose = eef_pose(traj[-1:])[0]

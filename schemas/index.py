@@ -46,13 +46,27 @@ class Column:
 # --- trajectory quality (issue 14): added within schema v1; datasets written before read them as null
 QUALITY_COLUMNS = ("duration_s", "ee_rotation_excess_deg", "first_step_ratio", "last_step_ratio", "joint_step_cv")
 
+#: Finger opening [m per finger] of rows and datasets that do not record one (the paper's).
+DEFAULT_FINGER_WIDTH_M = 0.025
+
+#: Added columns whose rows read as a value (not null) when absent (part of ADDED_COLUMN_DEFAULTS).
+DEFAULTED_COLUMNS: Mapping[str, object] = MappingProxyType({"finger_width_m": DEFAULT_FINGER_WIDTH_M})
+
+
+def job_finger_width(job) -> float:
+    """The finger opening [m per finger] of a dataset from its manifest's job config (``finger_width``;
+    DEFAULT_FINGER_WIDTH_M when the job does not record one: older datasets and default jobs)."""
+    value = job.get("finger_width") if isinstance(job, Mapping) else None
+    return DEFAULT_FINGER_WIDTH_M if value is None else float(value)
+
+
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
                   "final_position_error_m", "final_rotation_error_deg", "max_jerk") + QUALITY_COLUMNS + ("min_clearance_m",)
 
 #: Columns added within schema v1 and the value that rows written before them read as (None: null).
 #: Readers fill them in (:func:`with_added_columns`), so old datasets stay readable and comparable.
 ADDED_COLUMN_DEFAULTS: Mapping[str, object] = MappingProxyType(
-    {name: None for name in QUALITY_COLUMNS + ("min_clearance_m",)})
+    {**{name: None for name in QUALITY_COLUMNS + ("min_clearance_m",)}, **DEFAULTED_COLUMNS})
 #: The names of the columns added within schema v1.
 ADDED_COLUMNS: tuple[str, ...] = tuple(ADDED_COLUMN_DEFAULTS)
 
@@ -90,6 +104,8 @@ INDEX_COLUMNS: tuple[Column, ...] = (
     Column("joint_step_cv", pa.float32(), "coefficient of variation (std / mean) of the 49 joint step lengths"),
     Column("min_clearance_m", pa.float32(),
            "smallest mesh distance to the scene over the certified motion [m] (NaN: not certified; null: older dataset)"),
+    Column("finger_width_m", pa.float32(), "opening of each finger [m] the problem was planned and verified with "
+                                           "(absent in older datasets: read as 0.025)"),
 )
 
 COLUMN_NAMES = tuple(c.name for c in INDEX_COLUMNS)

@@ -48,10 +48,11 @@ from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
 from experts.grasp import twins
-from experts.verify import goal_configs_of, target_pose_for, verify_report, within_limits
+from experts.verify import finger_width_of, goal_configs_of, target_pose_for, verify_report, within_limits
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7, rotation_angle
+from robot.constants import FINGER_WIDTH
 
 
 @dataclass
@@ -63,13 +64,14 @@ class _Scene:
     ensemble: object | None = None
     screen: object | None = None
     certifier: object | None = None
+    finger_width: float = FINGER_WIDTH
 
     def get_screen(self):
         """The verification screen (experts.verify.self_screen_checker), built once per scene."""
         if self.screen is None:
             from experts.verify import self_screen_checker
 
-            self.screen = self_screen_checker(self.obstacles)
+            self.screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
         return self.screen
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
@@ -83,7 +85,7 @@ class _Scene:
         if self.ensemble is None:
             from robot.collision.ensemble import CollisionEnsemble
 
-            self.ensemble = CollisionEnsemble(self.obstacles)
+            self.ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
         return self.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
@@ -120,15 +122,18 @@ class GlobalExpert:
         self._last_scene: _Scene | None = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _scene(self, obstacles) -> _Scene:
+    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH) -> _Scene:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
         share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles:
+        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
             return last
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
-        checker = getattr(importlib.import_module(module), cls)(obstacles)
-        self._last_scene = _Scene(obstacles, checker)
+        # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
+        # grasps sit a few mm from the object; robot.collision.spheres); the default path is unchanged
+        checker = getattr(importlib.import_module(module), cls)(
+            obstacles, finger_width=finger_width, mesh_fingers=finger_width != FINGER_WIDTH)
+        self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
         return self._last_scene
 
     def _planner(self, scene: _Scene) -> JointPlanner:
@@ -313,7 +318,9 @@ class GlobalExpert:
         """
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
-        scene = self._scene(problem.obstacles)
+        scene = self._scene(problem.obstacles, finger_width_of(problem))
+        if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
+            scene.checker.taper_clearance_near(np.vstack([np.reshape(problem.start_config, (1, 7)), goal_configs_of(problem)]))
         code = self._start_code(problem, scene)
         goals = None
         if code is None:
@@ -399,7 +406,9 @@ class GlobalExpert:
         t0 = time.perf_counter()
         deadline = t0 + self.config.time_limit_s
         forward, backward = pair.problem("forward"), pair.problem("backward")
-        scene = self._scene(forward.obstacles)
+        scene = self._scene(forward.obstacles, finger_width_of(forward))
+        if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
+            scene.checker.taper_clearance_near(np.vstack([np.reshape(forward.start_config, (1, 7)), goal_configs_of(forward)]))
         code = self._start_code(forward, scene)
         goals = None
         if code is None:

@@ -21,7 +21,8 @@ from functools import lru_cache
 import numpy as np
 
 from robot.collision.pybullet_checker import SELF_COLLISION_IGNORE
-from robot.kinematics import LINK_NAMES, as_batch, fk
+from robot.constants import FINGER_WIDTH
+from robot.kinematics import LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
 
 __all__ = ["FclChecker", "SELF_COLLISION_IGNORE", "link_meshes"]
@@ -69,12 +70,16 @@ class FclChecker:
     Args:
         obstacles: the scene (base frame).
         self_collision_ignore: link pairs never checked for self collision.
+        finger_width: opening of each finger [m] (the finger links' FK), in
+            robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
     def __init__(self, obstacles: Obstacles | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH):
         import fcl
 
+        self.finger_width = check_finger_width(finger_width)
         self._fcl = fcl
         self._links = []  # (LINK_NAMES index, CollisionObject)
         for link, v, f in link_meshes():
@@ -86,12 +91,12 @@ class FclChecker:
         # (the manager's self-collide callback hands back fresh wrappers that cannot be told apart,
         # so self collision walks the listed pairs directly)
         names = [LINK_NAMES[i] for i, _ in self._links]
-        self._self_pairs = tuple(
-            (self._links[i][1], self._links[j][1])
-            for i in range(len(names))
-            for j in range(i + 1, len(names))
+        pairs = [
+            (i, j) for i in range(len(names)) for j in range(i + 1, len(names))
             if frozenset((names[i], names[j])) not in self_collision_ignore
-        )
+        ]
+        self._self_pairs = tuple((self._links[i][1], self._links[j][1]) for i, j in pairs)
+        self._self_pair_names = tuple((names[i], names[j]) for i, j in pairs)
         self._env = None
         self.obstacles = Obstacles()
         self.set_obstacles(obstacles if obstacles is not None else Obstacles())
@@ -136,12 +141,35 @@ class FclChecker:
                 return True
         return False
 
+    def env_contacts(self, q: np.ndarray) -> list[tuple[str, int]]:
+        """(link name, obstacle index: cuboids first, then cylinders) of every intersecting pair at one
+        configuration q (7,) [rad]; empty when free."""
+        fcl = self._fcl
+        qb, _ = as_batch(q)
+        self._place(fk(qb[:1], self.finger_width)[0])
+        req = fcl.CollisionRequest()
+        return [
+            (LINK_NAMES[idx], k)
+            for idx, link in self._links
+            for k, obj in enumerate(self._obstacle_objects)
+            if fcl.collide(link, obj, req, fcl.CollisionResult()) > 0
+        ]
+
+    def self_contacts(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Intersecting link pairs (not ignored) at one configuration q (7,) [rad]."""
+        fcl = self._fcl
+        qb, _ = as_batch(q)
+        self._place(fk(qb[:1], self.finger_width)[0])
+        req = fcl.CollisionRequest()
+        return [n for (a, b), n in zip(self._self_pairs, self._self_pair_names)
+                if fcl.collide(a, b, req, fcl.CollisionResult()) > 0]
+
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """Robot-obstacle intersection per configuration: q (B, 7) [rad] -> bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
         if self._env is not None:
-            frames = fk(qb)
+            frames = fk(qb, self.finger_width)
             for i in range(len(qb)):
                 self._place(frames[i])
                 out[i] = self._env_one()
@@ -151,7 +179,7 @@ class FclChecker:
         """Link-link intersection (pairs not ignored): q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
-        frames = fk(qb)
+        frames = fk(qb, self.finger_width)
         for i in range(len(qb)):
             self._place(frames[i])
             out[i] = self._self_one()
@@ -161,7 +189,7 @@ class FclChecker:
         """env or self collision, bool (B,)."""
         qb, single = as_batch(q)
         out = np.zeros(len(qb), dtype=bool)
-        frames = fk(qb)
+        frames = fk(qb, self.finger_width)
         for i in range(len(qb)):
             self._place(frames[i])
             out[i] = (self._env is not None and self._env_one()) or self._self_one()

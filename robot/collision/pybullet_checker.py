@@ -2,7 +2,8 @@
 
 One DIRECT client per process, created on first use by :func:`shared_client` and reused; the Panda
 is loaded into it once (fixed base at the origin, fingers at FINGER_WIDTH). A checker owns its
-obstacle bodies (compounds of up to 16 boxes and cylinders each) that `set_obstacles` replaces
+finger opening (``finger_width``, m per finger): before each query it moves the shared robot's
+finger joints there if another checker left them elsewhere. A checker owns its obstacle bodies (compounds of up to 16 boxes and cylinders each) that `set_obstacles` replaces
 without touching the client, so many checkers can live in one process.
 
 In collision if: the collision geometry penetrates, i.e. pybullet's closest points between the
@@ -25,10 +26,11 @@ import numpy as np
 
 from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, urdf_path
-from robot.kinematics import as_batch
+from robot.kinematics import as_batch, check_finger_width
 from robot.primitives import Obstacles
 
-__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES"]
+__all__ = ["PybulletChecker", "shared_client", "SELF_COLLISION_IGNORE", "MESH_MARGIN", "MAX_COMPOUND_SHAPES",
+           "obstacle_label"]
 
 #: pybullet keeps at most 16 children in a compound shape (createCollisionShapeArray silently drops
 #: the rest), so the obstacles are split into bodies of at most this many shapes.
@@ -41,6 +43,13 @@ MESH_MARGIN = 0.001
 SELF_COLLISION_IGNORE = MESH_SELF_COLLISION_IGNORE
 
 
+def obstacle_label(obstacles: Obstacles, index: int) -> str:
+    """Name of obstacle `index` (cuboids first, then cylinders) as a problem file spells it: ``cuboids[i]``
+    or ``cylinders[j]``."""
+    c = obstacles.num_cuboids
+    return f"cuboids[{index}]" if index < c else f"cylinders[{index - c}]"
+
+
 @dataclass(frozen=True)
 class _Client:
     """The process's pybullet DIRECT client with the Panda loaded."""
@@ -51,6 +60,8 @@ class _Client:
     arm_joints: tuple[int, ...]  # pybullet joint indices of panda_joint1..7
     link_index: dict  # link name -> pybullet link index (-1 = base, panda_link0)
     collision_links: tuple[int, ...]  # pybullet link indices that have collision geometry
+    finger_joints: tuple[int, ...]  # pybullet joint indices of the two prismatic finger joints
+    finger_at: list  # [current finger joint position [m]] of the shared robot (mutable, one entry)
 
 
 @lru_cache(maxsize=None)
@@ -78,7 +89,7 @@ def _client_for(pid: int) -> _Client:
         idx for idx in sorted(link_index.values())
         if p.getCollisionShapeData(robot, idx, physicsClientId=cid)
     )
-    return _Client(pid, cid, robot, arm_joints, link_index, with_geometry)
+    return _Client(pid, cid, robot, arm_joints, link_index, with_geometry, tuple(fingers), [FINGER_WIDTH])
 
 
 def shared_client() -> _Client:
@@ -92,10 +103,13 @@ class PybulletChecker:
     Args:
         obstacles: the scene (base frame); None = no obstacles until :meth:`set_obstacles`.
         self_collision_ignore: link pairs never checked for self collision.
+        finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
     """
 
     def __init__(self, obstacles: Obstacles | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH):
+        self.finger_width = check_finger_width(finger_width)
         self._c = shared_client()
         self._bodies: list[int] = []
         self.obstacles = Obstacles()
@@ -187,6 +201,10 @@ class PybulletChecker:
     def _set(self, q: np.ndarray) -> None:
         import pybullet as p
 
+        if self._c.finger_at[0] != self.finger_width:
+            for j in self._c.finger_joints:
+                p.resetJointState(self.robot, j, self.finger_width, physicsClientId=self.client)
+            self._c.finger_at[0] = self.finger_width
         for j, v in zip(self._c.arm_joints, q):
             p.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
 
@@ -207,6 +225,43 @@ class PybulletChecker:
             if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
                 return True
         return False
+
+    def env_contacts(self, q: np.ndarray) -> list[tuple[str, int, float]]:
+        """Who penetrates whom at one configuration q (7,) [rad]: (link name, obstacle index (cuboids
+        first, then cylinders; see :func:`obstacle_label`), penetration depth [m] > 0), deepest first,
+        one entry per (link, obstacle). Empty when free. pybullet reports the compound body, so the
+        obstacle is the one whose surface is nearest the contact point on the obstacle side."""
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        self._set(qb[0])
+        prims = self.obstacles.primitives()
+        names = {v: k for k, v in self._c.link_index.items()}
+        deepest: dict[tuple[str, int], float] = {}
+        for b, body in enumerate(self._bodies):
+            part = range(b * MAX_COMPOUND_SHAPES, min((b + 1) * MAX_COMPOUND_SHAPES, len(prims)))
+            for pt in p.getClosestPoints(self.robot, body, 0.0, physicsClientId=self.client):
+                if pt[8] >= -MESH_MARGIN:
+                    continue
+                on_obstacle = np.asarray(pt[6], dtype=np.float64)[None]
+                nearest = min(part, key=lambda i: abs(float(prims[i].sdf(on_obstacle)[0])))
+                key = (names[pt[3]], nearest)
+                deepest[key] = max(deepest.get(key, 0.0), -(pt[8] + MESH_MARGIN))
+        return sorted(((k[0], k[1], d) for k, d in deepest.items()), key=lambda t: -t[2])
+
+    def self_contacts(self, q: np.ndarray) -> list[tuple[str, str]]:
+        """Link pairs (not ignored) that penetrate each other at one configuration q (7,) [rad]."""
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        self._set(qb[0])
+        names = {v: k for k, v in self._c.link_index.items()}
+        out = []
+        for a, b in self._self_pairs:
+            pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
+            if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
+                out.append((names[a], names[b]))
+        return out
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
         """Robot-obstacle penetration per configuration: q (B, 7) [rad] -> bool (B,)."""

@@ -5,6 +5,18 @@ link's spheres contain the convex hull of that link's URDF collision mesh: a con
 spheres are free of every obstacle is free for the mesh checkers too (the env check is
 conservative). Frames: sphere centres are stored in link frames and returned in the base frame.
 
+Finger opening: each finger's spheres are fitted in that finger's link frame, so they move with the
+prismatic joints; a checker built with ``finger_width=w`` (0–0.04 m per finger, default
+FINGER_WIDTH = 0.025) places the finger frames at w and stays conservative at every opening.
+
+``mesh_fingers=True`` (off by default): a configuration whose only spheres in contact with an
+obstacle are finger spheres is decided by the mesh ensemble (``CollisionEnsemble``, mode "any",
+built on first need) instead, free only with at least ``mesh_fingers_clearance_m`` (2 mm) of mesh
+clearance. The finger spheres reach up to 11 mm beyond the finger hulls, too
+much for open-finger grasps whose pads sit a few mm from the object; with the refinement the env
+answer is still "free only if both mesh checkers say free" wherever a sphere touches, so
+sphere-free-or-refined implies mesh-free and the screening of experts.verify stays exact.
+
 Self collision: sphere pairs on links in :data:`SELF_COLLISION_IGNORE` are never tested (pairs on
 the same link, adjacent links, the rigid gripper, link6 with the gripper as in the reference, and
 link5-link7, whose spheres overlap at the neutral configuration; see docs/collision.md). So the
@@ -22,7 +34,7 @@ import numpy as np
 from robot.collision import _kernels as K
 from robot.collision.pairs import SPHERE_SELF_COLLISION_IGNORE
 from robot.constants import FINGER_WIDTH, data_path
-from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, fk
+from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
 
 __all__ = ["SphereModel", "SphereChecker", "SELF_COLLISION_IGNORE", "GRIPPER_LINKS", "MODEL_FILE"]
@@ -36,9 +48,10 @@ GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 SELF_COLLISION_IGNORE = SPHERE_SELF_COLLISION_IGNORE
 
 
-@lru_cache(maxsize=1)
-def _chain_arrays():
-    """The kinematic chain of robot.kinematics as arrays for the numba FK (frames up to the fingers)."""
+@lru_cache(maxsize=8)
+def _chain_arrays(finger_width: float = FINGER_WIDTH):
+    """The kinematic chain of robot.kinematics as arrays for the numba FK (frames up to the fingers),
+    the finger joints shifted by `finger_width` [m]."""
     from robot.urdf import joints
 
     by_child = {j.child: j for j in joints()}
@@ -49,7 +62,7 @@ def _chain_arrays():
         children.append(LINK_NAMES.index(child))
         kinds.append({"fixed": K.KIND_FIXED, "revolute": K.KIND_REVOLUTE, "prismatic": K.KIND_PRISMATIC}[j.type])
         origins.append(j.origin)
-        shifts.append(j.axis * FINGER_WIDTH if j.type == "prismatic" else np.zeros(3))
+        shifts.append(j.axis * finger_width if j.type == "prismatic" else np.zeros(3))
     return (
         np.array(parents, dtype=np.int64),
         np.array(children, dtype=np.int64),
@@ -110,10 +123,12 @@ class SphereModel:
         wanted = {LINK_NAMES.index(n) for n in links}
         return np.array([i for i, l in enumerate(self.link) if l in wanted], dtype=np.int64)
 
-    def sphere_centers(self, q: np.ndarray) -> np.ndarray:
-        """Sphere centres in the base frame, (B, S, 3), for configurations q (B, 7) [rad]."""
+    def sphere_centers(self, q: np.ndarray, finger_width: float = FINGER_WIDTH) -> np.ndarray:
+        """Sphere centres in the base frame, (B, S, 3), for configurations q (B, 7) [rad] with the
+        fingers open by `finger_width` [m] each."""
         qb, single = as_batch(q)
-        out = K.sphere_centres(qb, len(LINK_NAMES), *_chain_arrays(), self.link, self.centers_local)
+        chain = _chain_arrays(check_finger_width(finger_width))
+        out = K.sphere_centres(qb, len(LINK_NAMES), *chain, self.link, self.centers_local)
         return out[0] if single else out
 
     def sphere_centers_from_frames(self, frames: np.ndarray) -> np.ndarray:
@@ -157,13 +172,28 @@ class SphereChecker:
         obstacles: the scene (base frame).
         model: a SphereModel (default: the committed one).
         self_collision_ignore: link pairs never tested for self collision.
+        finger_width: opening of each finger [m], in robot.kinematics.FINGER_WIDTH_RANGE.
+        mesh_fingers: decide configurations where only finger spheres touch an obstacle by the mesh
+            ensemble (see the module docstring); env_collision and in_collision only.
+        mesh_fingers_clearance_m: with mesh_fingers, such a configuration is free only if the
+            meshes are free and pybullet's mesh distance is at least this [m] (default 2 mm: the
+            50-step output is checked along its chords, a curve checked at zero slack clips them).
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
-                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE):
+                 self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
+                 finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False,
+                 mesh_fingers_clearance_m: float = 0.002):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
+        self.finger_width = check_finger_width(finger_width)
+        self.mesh_fingers = bool(mesh_fingers)
+        if not 0.0 <= mesh_fingers_clearance_m <= 0.01:
+            raise ValueError(f"mesh_fingers_clearance_m must be in [0, 0.01] m, got {mesh_fingers_clearance_m!r}")
+        self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
+        self._taper = None
+        self._mesh = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -190,7 +220,7 @@ class SphereChecker:
         )
         # the gripper's spheres, rigidly expressed in the right_gripper frame
         self._grip = self.model.indices(GRIPPER_LINKS)
-        frames = fk(np.zeros(7))
+        frames = fk(np.zeros(7), self.finger_width)
         t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
         t = t_base_in_grip @ frames[self.model.link[self._grip]]
         self._grip_local = np.einsum("sij,sj->si", t[:, :3, :3], self.model.centers_local[self._grip]) + t[:, :3, 3]
@@ -205,38 +235,85 @@ class SphereChecker:
     def num_self_pairs(self) -> int:
         return len(self._pairs[3])
 
+    def _centres(self, qb: np.ndarray) -> np.ndarray:
+        return self.model.sphere_centers(qb, self.finger_width)
+
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""
-        return self.model.sphere_centers(as_batch(q)[0])
+        return self._centres(as_batch(q)[0])
+
+    def _finger_refine(self, qb: np.ndarray, c: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """With mesh_fingers: rows of `hit` (env hits of configurations qb, centres c) where only
+        finger spheres penetrate are replaced by the mesh ensemble's answer (mode "any", and
+        pybullet's distance below mesh_fingers_clearance_m counts as a hit)."""
+        if not self.mesh_fingers or not hit.any():
+            return hit
+        idx = np.flatnonzero(hit)
+        d, _ = K.sphere_distance(np.ascontiguousarray(c[idx]), self.model.radii, *self._prims, False)
+        finger = np.isin(self.model.link, [LINK_NAMES.index(n) for n in GRIPPER_LINKS[1:]])
+        only = ~np.any((d < 0) & ~finger, axis=1)
+        if only.any():
+            if self._mesh is None:
+                from robot.collision.ensemble import CollisionEnsemble
+
+                self._mesh = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
+            sub = qb[idx[only]]
+            gap = np.full(len(sub), self.mesh_fingers_clearance_m)
+            if self._taper is not None:
+                ends, radius = self._taper
+                near_end = np.abs(sub[:, None, :] - ends[None]).max(axis=2).min(axis=1)
+                gap *= np.clip(near_end / radius, 0.0, 1.0)
+            # pybullet's true-surface distance below the gap (negative: penetration) is a hit; the
+            # rest is a hit if FCL reports an intersection: the ensemble's "any", plus the clearance
+            out = self._mesh.pybullet.min_distance(sub, max_distance=float(gap.max())) < gap
+            rest = ~out
+            if rest.any():
+                out[rest] = self._mesh.fcl.env_collision(sub[rest])
+            hit[idx[only]] = out
+        return hit
+
+    def taper_clearance_near(self, configs: np.ndarray | None, radius_rad: float = 0.1) -> None:
+        """With mesh_fingers: the required mesh clearance tapers linearly to 0 within `radius_rad`
+        (max joint difference) of `configs` (K, 7) [rad] (a plan's start and goals, which may sit
+        closer than the clearance to the object they grasp); None removes the taper."""
+        if configs is None:
+            self._taper = None
+            return
+        ends = np.atleast_2d(np.asarray(configs, dtype=np.float64))
+        if ends.ndim != 2 or ends.shape[1] != 7 or not np.all(np.isfinite(ends)) or not radius_rad > 0:
+            raise ValueError(f"taper configs must be finite (K, 7) and radius_rad > 0, got {np.shape(configs)}, {radius_rad!r}")
+        self._taper = (ends, float(radius_rad))
 
     def env_collision(self, q: np.ndarray) -> np.ndarray:
-        """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,)."""
+        """True where a sphere penetrates an obstacle: sdf(centre) < radius. q (B, 7) -> bool (B,).
+        (With mesh_fingers, finger-only contacts are decided by the meshes.)"""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
-        out = K.env_any(c, self.model.radii, *self._groups, *self._prims)
+        c = self._centres(qb)
+        out = self._finger_refine(qb, c, K.env_any(c, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
 
     def self_collision(self, q: np.ndarray) -> np.ndarray:
         """True where two spheres on non-ignored link pairs overlap. q (B, 7) -> bool (B,)."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         return out[0] if single else out
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """env_collision or self_collision, bool (B,)."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.pairs_overlap(c, self.model.radii, *self._groups, *self._pairs)
         free = ~out
         if free.any():
-            out[free] = K.env_any(np.ascontiguousarray(c[free]), self.model.radii, *self._groups, *self._prims)
+            cf = np.ascontiguousarray(c[free])
+            out[free] = self._finger_refine(qb[free], cf, K.env_any(cf, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
 
     def min_distance(self, q: np.ndarray) -> np.ndarray:
         """Smallest sdf(centre) − radius over all spheres [m], (B,); negative = penetration; +inf if no obstacles."""
         qb, single = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         out = K.min_distance(c, self.model.radii, *self._groups, *self._prims[:4], self._prims[4])
         return out[0] if single else out
 
@@ -244,7 +321,7 @@ class SphereChecker:
         """Per-sphere sdf(centre) − radius [m], (B, S); with `cap`, min(that, cap) (faster: far link
         groups and primitives are culled; what the motion certificate needs)."""
         qb, _ = as_batch(q)
-        c = self.model.sphere_centers(qb)
+        c = self._centres(qb)
         if cap is not None:
             return K.sphere_distance_capped(c, self.model.radii, *self._groups, *self._prims, float(cap))
         d, _ = K.sphere_distance(c, self.model.radii, *self._prims, False)
@@ -257,7 +334,7 @@ class SphereChecker:
         (pointing away from the obstacle). Chain it with robot.kinematics.point_jacobian for d/dq.
         """
         qb, _ = as_batch(q)
-        return K.sphere_distance(self.model.sphere_centers(qb), self.model.radii, *self._prims, True)
+        return K.sphere_distance(self._centres(qb), self.model.radii, *self._prims, True)
 
     # ---- floating gripper ---------------------------------------------------------------------
     def gripper_sphere_centers(self, poses: np.ndarray) -> np.ndarray:
@@ -277,7 +354,7 @@ class SphereChecker:
         return self.model.radii[self._grip]
 
     def gripper_collision(self, poses: np.ndarray) -> np.ndarray:
-        """True where a floating gripper (fingers at FINGER_WIDTH) at T_right_gripper_in_base
+        """True where a floating gripper (fingers at this checker's finger_width) at T_right_gripper_in_base
         (B, 4, 4) penetrates an obstacle, bool (B,)."""
         single = np.ndim(poses) == 2
         c = self.gripper_sphere_centers(poses)

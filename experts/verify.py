@@ -320,7 +320,8 @@ def verify(
     The codes of :func:`verify_report` (same arguments).
     """
     return verify_report(trajectory, problem, config=config, ensemble=ensemble, spheres=spheres,
-                         self_screen=self_screen, ensemble_factory=ensemble_factory).codes
+                         self_screen=self_screen, ensemble_factory=ensemble_factory,
+                         symmetric_grasp=symmetric_grasp).codes
 
 
 def verify_report(
@@ -332,6 +333,7 @@ def verify_report(
     spheres=None,
     self_screen=None,
     ensemble_factory=None,
+    symmetric_grasp: bool = False,
 ) -> VerifyReport:
     """Every error code that applies to a trajectory for a problem (empty: accepted), and its clearance.
 

@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from schemas.arrays import ARRAYS, chunking_for, codecs_for
 from schemas.exceptions import DatasetExistsError
-from schemas.index import index_schema
+from schemas.index import conform, index_schema
 from schemas.layout import (INDEX_PATH, MANIFEST_PATH, SHARDS_DIR, TEMP_PREFIX, shard_group_path,
                             shard_index_path)
 from schemas.manifest import ArrayEntry, IndexEntry, Manifest, ShardEntry
@@ -200,7 +200,8 @@ class DatasetWriter:
         shards = sorted(self.manifest.shards, key=lambda s: s.id)  # deterministic row order
         tables = [self.location.read_parquet(s.index_path) for s in shards]
         schema = index_schema(self.committed())
-        table = pa.concat_tables([t.cast(index_schema()) for t in tables]) if tables else schema.empty_table()
+        # conform: rows of shards written before a column was added read as its default
+        table = pa.concat_tables([conform(t) for t in tables]) if tables else schema.empty_table()
         data = parquet_bytes(table.replace_schema_metadata(schema.metadata))
         self.location.write_atomic(INDEX_PATH, data)
         # then its checksum into the manifest (a crash in between leaves an index the manifest does

@@ -82,4 +82,4 @@ def test_solver_plans_with_the_job_width():
         if o["accepted"]:
             problem = dataclasses.replace(pair, finger_width=0.04).problem(o["direction"])
             assert problem.finger_width == 0.04
-            assert verify(arrays[o["direction"]], problem) == ()
+            assert verify(arrays[o["direction"]], problem, symmetric_grasp=True) == ()  # as the expert judged it

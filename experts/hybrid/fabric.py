@@ -52,54 +52,80 @@ COLLISION = 2
 DIVERGED = 3
 STATUS_NAMES = ("converged", "not_converged", "collision", "diverged")
 
-_P_NAMES = (
-    "dt",
-    "attractor_gain",
-    "attractor_sharpness",
-    "orientation_gain",
-    "attractor_metric_far",
-    "attractor_metric_near",
-    "attractor_metric_radius",
-    "damping_near",
-    "damping_far",
-    "damping_radius",
-    "speed_target",
-    "speed_gain",
-    "barrier_gain",
-    "barrier_power",
-    "barrier_metric",
-    "barrier_cutoff",
-    "barrier_margin",
-    "proximity_damping",
-    "proximity_radius",
-    "limit_gain",
-    "limit_metric",
-    "limit_cutoff",
-    "limit_margin",
-    "base_inertia",
-    "speed_limit",
-    "curvature_clip",
-    "lookahead",
-    "waypoint_timeout_s",
-    "settle_timeout_s",
-    "settle_position_tol",
-    "settle_rotation_tol",
-    "settle_speed_tol",
-    "collision_abort",
-    "initial_speed",
-    "posture_gain",
-    "posture_metric",
-    "posture_sharpness",
-    "posture_nullspace",
-    "settle_stall_s",
-    "self_barrier_gain",
-    "self_barrier_metric",
-    "self_barrier_cutoff",
-    "self_barrier_margin",
-    "posture_damping",
-    "energy_metric",
-)
-_P = {name: i for i, name in enumerate(_P_NAMES)}
+class FabricGains(NamedTuple):
+    """The scalars of a :class:`FabricConfig` the compiled kernel reads, by name (numba NamedTuple).
+
+    Built once per controller by :func:`fabric_gains`; every field is the config field of the same
+    name (:data:`GAIN_FIELDS` maps them one to one), except `energy_pulled_back`, which is
+    `energy_metric == "pulled_back"`. Units as in :class:`FabricConfig`.
+    """
+
+    dt: float
+    attractor_gain: float
+    attractor_sharpness: float
+    orientation_gain: float
+    attractor_metric_far: float
+    attractor_metric_near: float
+    attractor_metric_radius: float
+    damping_near: float
+    damping_far: float
+    damping_radius: float
+    speed_target: float
+    speed_gain: float
+    barrier_gain: float
+    barrier_power: float
+    barrier_metric: float
+    barrier_cutoff: float
+    barrier_margin: float
+    proximity_damping: float
+    proximity_radius: float
+    limit_gain: float
+    limit_metric: float
+    limit_cutoff: float
+    limit_margin: float
+    base_inertia: float
+    speed_limit: float
+    curvature_clip: float
+    lookahead: float
+    waypoint_timeout_s: float
+    settle_timeout_s: float
+    settle_position_tol: float
+    settle_rotation_tol: float
+    settle_speed_tol: float
+    collision_abort: float
+    initial_speed: float
+    posture_gain: float
+    posture_metric: float
+    posture_sharpness: float
+    posture_nullspace: bool
+    settle_stall_s: float
+    self_barrier_gain: float
+    self_barrier_metric: float
+    self_barrier_cutoff: float
+    self_barrier_margin: float
+    posture_damping: float
+    energy_pulled_back: bool
+
+
+#: FabricConfig field -> FabricGains field (one to one; tests/experts/test_fabric.py checks both ways).
+GAIN_FIELDS = {name: name for name in FabricGains._fields if name != "energy_pulled_back"}
+GAIN_FIELDS["energy_metric"] = "energy_pulled_back"
+#: FabricConfig fields read only on the Python side of a rollout (hand points, step budget).
+PYTHON_ONLY_FIELDS = ("hand_point_offset", "max_duration_s")
+
+
+def fabric_gains(config: FabricConfig) -> FabricGains:
+    """The kernel's :class:`FabricGains` of a config (float fields as float, the two switches as bool)."""
+    values = {}
+    for cfg_name, gain_name in GAIN_FIELDS.items():
+        value = getattr(config, cfg_name)
+        if gain_name == "energy_pulled_back":
+            values[gain_name] = value == "pulled_back"
+        elif gain_name == "posture_nullspace":
+            values[gain_name] = bool(value)
+        else:
+            values[gain_name] = float(value)
+    return FabricGains(**values)
 
 
 class RobotSpheres(NamedTuple):
@@ -185,13 +211,6 @@ def self_barrier_pairs(spheres: RobotSpheres) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64)
 
 
-def _param(config: FabricConfig, name: str) -> float:
-    """The compiled kernel's parameter `name` (energy_metric: 1.0 for "pulled_back", 0.0 for "euclidean")."""
-    if name == "energy_metric":
-        return 1.0 if config.energy_metric == "pulled_back" else 0.0
-    return float(getattr(config, name))
-
-
 class FabricController:
     """The fabric of one scene: robot spheres, packed obstacles and the gains of a FabricConfig.
 
@@ -209,7 +228,7 @@ class FabricController:
         self.self_pairs = self_barrier_pairs(self.spheres) if self.config.self_barrier_gain > 0 else (
             np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         c = self.config
-        self._params = np.array([_param(c, n) for n in _P_NAMES])
+        self.gains: FabricGains = fabric_gains(c)
         off = c.hand_point_offset
         #: hand points in the right_gripper frame: origin, +x, +y.
         self.hand_offsets = np.array([[0.0, 0.0, 0.0], [off, 0.0, 0.0], [0.0, off, 0.0]])
@@ -252,26 +271,20 @@ class FabricController:
         n_wp = waypoints.shape[0]
         max_steps = int(np.ceil(min(n_wp * c.waypoint_timeout_s + c.settle_timeout_s, c.max_duration_s) / c.dt)) + 1
         out = np.empty((max_steps + 1, 7))
-        ch = chain_arrays()
-        sp = self.spheres
-        ob = self.obstacles
         lo = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0])
         hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
         stats = np.zeros(4)
         has_posture = posture_config is not None and c.posture_gain > 0
         posture = np.array(posture_config if has_posture else q0, dtype=np.float64, copy=True).reshape(7)
-        params = self._params
+        gains = self.gains
         if posture_nullspace is not None:
-            params = params.copy()
-            params[_P["posture_nullspace"]] = 1.0 if posture_nullspace else 0.0
+            gains = gains._replace(posture_nullspace=bool(posture_nullspace))
         has_qd0 = qd0 is not None
         qd_init = np.array(qd0 if has_qd0 else np.zeros(7), dtype=np.float64, copy=True).reshape(7)
         steps, status = _rollout(
             q0, qd_init, has_qd0, points, goal_rot, self.hand_offsets, posture, has_posture,
-            sp.frame, sp.joints, sp.center, sp.radius,
-            ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
-            lo, hi, ch.parents, ch.origins, ch.joint_of, ch.eef,
-            params, max_steps, out, stats, self.self_pairs[0], self.self_pairs[1],
+            self.spheres, self.obstacles, chain_arrays(), lo, hi, self.self_pairs[0], self.self_pairs[1],
+            gains, max_steps, out, stats,
         )
         return FabricResult(
             path=out[: steps + 1].copy(),
@@ -284,418 +297,507 @@ class FabricController:
         )
 
 
+# ---- the compiled kernel -----------------------------------------------------------------------
+# Every leaf below adds its pulled-back terms to the metric M (7, 7) `mm` and the right-hand side
+# `rhs` (7, 2): column 0 the geometry force Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇), column 1 the forcing (potential
+# gradients and proximity damping). :func:`_rollout` calls them in a fixed order (attractors,
+# posture, obstacles, self, limits): floating-point sums depend on it.
+
+
+@njit(cache=True)
+def _accumulate(mm, rhs, jrow, m, scale, geometry, forcing):  # pragma: no cover - compiled
+    """Pull back one scalar leaf with Jacobian row jrow (7,) and metric m.
+
+    M += m Jᵀ J; rhs₀ += (Jᵀ scale) geometry; rhs₁ += Jᵀ forcing. The geometry term
+    fᵢ + mᵢ J̇ᵢ q̇ is passed as `scale · geometry`: (1, fᵢ + mᵢ J̇ᵢ q̇) for the barriers and
+    (mᵢ, J̇ᵢ q̇) for the attractors (fᵢ = 0), each in the evaluation order of that leaf.
+    """
+    for i in range(7):
+        ji = jrow[i]
+        rhs[i, 0] += ji * scale * geometry
+        rhs[i, 1] += ji * forcing
+        for j in range(7):
+            mm[i, j] += m * ji * jrow[j]
+
+
+@njit(cache=True)
+def _accumulate_diagonal(mm, rhs, col, j, m, f):  # pragma: no cover - compiled
+    """Pull back a leaf on joint j alone (J = ±e_j): M_jj += m, rhs[j, col] += f (f already signed)."""
+    mm[j, j] += m
+    rhs[j, col] += f
+
+
+@njit(cache=True)
+def _reset(mm, rhs, base):  # pragma: no cover - compiled
+    """M = base·I, rhs = 0."""
+    for a in range(7):
+        for b in range(7):
+            mm[a, b] = base if a == b else 0.0
+        rhs[a, 0] = 0.0
+        rhs[a, 1] = 0.0
+
+
+@njit(cache=True)
+def _clipped_rate(jrow, jrow_prev, qd, dt, clip):  # pragma: no cover - compiled
+    """J̇ q̇ ≈ (J − J_prev) q̇ / dt of one Jacobian row (7,), clipped to ±clip."""
+    curv = 0.0
+    for j in range(7):
+        curv += (jrow[j] - jrow_prev[j]) * qd[j]
+    curv /= dt
+    return min(clip, max(-clip, curv))
+
+
+@njit(cache=True)
+def _hand_points(frames, eef, hand_offsets, hp, jh):  # pragma: no cover - compiled
+    """The three hand points hp (3, 3) [m] of frame `eef` and their Jacobians jh (3, 3, 7)."""
+    for k in range(3):
+        transform_point(frames[eef], hand_offsets[k], hp[k])
+        point_jacobian_into(frames, 7, hp[k], jh[k])
+
+
+@njit(cache=True)
+def _point_distance(p, target):  # pragma: no cover - compiled
+    """‖p − target‖ of two 3-vectors [m]."""
+    d = 0.0
+    for a in range(3):
+        e = p[a] - target[a]
+        d += e * e
+    return np.sqrt(d)
+
+
+@njit(cache=True)
+def _waypoint_progress(hp, points, wp, wp_time, lookahead, timeout):  # pragma: no cover - compiled
+    """Waypoint bookkeeping: the index (and its time [s]) after passing every reached waypoint.
+
+    Waypoint wp counts as reached when every hand point hp (3, 3) is within `lookahead` [m] of its
+    points[wp] (N, 3, 3), or after `timeout` [s] on it; the last waypoint is never passed.
+    """
+    n_wp = points.shape[0]
+    while wp < n_wp - 1:
+        far = 0.0
+        for k in range(3):
+            far = max(far, _point_distance(hp[k], points[wp, k]))
+        if far < lookahead or wp_time >= timeout:
+            wp += 1
+            wp_time = 0.0
+        else:
+            break
+    return wp, wp_time
+
+
+@njit(cache=True)
+def _goal_errors(hp, frame_eef, goal_point, goal_rot):  # pragma: no cover - compiled
+    """(position error [m] of the hand origin to goal_point (3,), rotation angle [rad] to goal_rot (3, 3))."""
+    pos_err = _point_distance(hp[0], goal_point)
+    tr = 0.0
+    for a in range(3):
+        for b in range(3):
+            tr += frame_eef[a, b] * goal_rot[a, b]
+    return pos_err, np.arccos(min(1.0, max(-1.0, (tr - 1.0) / 2.0)))
+
+
+@njit(cache=True)
+def _settle(pos_err, rot_err, speed, settle_time, best_err, stall, g):  # pragma: no cover - compiled
+    """Settling on the last waypoint: (status or −1 to go on, best error, stall time [s])."""
+    if pos_err < g.settle_position_tol and rot_err < g.settle_rotation_tol and speed < g.settle_speed_tol:
+        return CONVERGED, best_err, stall
+    if settle_time >= g.settle_timeout_s:
+        return NOT_CONVERGED, best_err, stall
+    err = pos_err + 0.1 * rot_err
+    if err < best_err - 1e-4:
+        return -1, err, 0.0
+    stall += g.dt
+    if stall >= g.settle_stall_s:
+        return NOT_CONVERGED, best_err, stall
+    return -1, best_err, stall
+
+
+@njit(cache=True)
+def _hand_attractors(mm, rhs, hp, jh, jh_prev, target, qd, step, g):  # pragma: no cover - compiled
+    """Attractor leaves of the three hand points hp (3, 3) toward target (3, 3) (docs/derivations.md §2).
+
+    Point 0 has `attractor_gain`, the two orientation points `orientation_gain`; each coordinate is a
+    row of jh (3, 3, 7); J̇q̇ from jh_prev (updated here; ignored at step 0).
+    """
+    for k in range(3):
+        gain = g.attractor_gain if k == 0 else g.orientation_gain
+        r = _point_distance(hp[k], target[k])
+        m, s = attractor_leaf(
+            r, gain, g.attractor_sharpness, g.attractor_metric_far, g.attractor_metric_near, g.attractor_metric_radius
+        )
+        for a in range(3):
+            curv = 0.0
+            if step > 0:
+                curv = _clipped_rate(jh[k, a], jh_prev[k, a], qd, g.dt, g.curvature_clip)
+            _accumulate(mm, rhs, jh[k, a], m, m, curv, s * (hp[k, a] - target[k, a]))
+        for a in range(3):
+            for j in range(7):
+                jh_prev[k, a, j] = jh[k, a, j]
+
+
+@njit(cache=True)
+def _posture_nullspace(post_acc, q, posture, s, jh, lam):  # pragma: no cover - compiled
+    """post_acc (7,) = N g, g = s (q − posture), N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J = jh as (9, 7)."""
+    jj = np.empty((9, 9))
+    jg = np.empty(9)
+    for u in range(9):
+        ku = u // 3
+        au = u % 3
+        acc = 0.0
+        for j in range(7):
+            acc += jh[ku, au, j] * s * (q[j] - posture[j])
+        jg[u] = acc
+        for v in range(9):
+            kv = v // 3
+            av = v % 3
+            acc = 0.0
+            for j in range(7):
+                acc += jh[ku, au, j] * jh[kv, av, j]
+            jj[u, v] = acc + (lam * lam if u == v else 0.0)
+    y = np.linalg.solve(jj, jg)
+    for j in range(7):
+        acc = s * (q[j] - posture[j])
+        for u in range(9):
+            acc -= jh[u // 3, u % 3, j] * y[u]
+        post_acc[j] = acc
+
+
+@njit(cache=True)
+def _posture(mm, rhs, post_acc, q, posture, jh, g):  # pragma: no cover - compiled
+    """Posture leaf x = q − posture, constant metric (docs/derivations.md §4).
+
+    With `posture_nullspace` the gradient is projected into the hand Jacobian's null space and
+    written to post_acc (7,) as an acceleration; otherwise a plain attractor pulled back (J = I).
+    """
+    r2 = 0.0
+    for j in range(7):
+        e = q[j] - posture[j]
+        r2 += e * e
+    r = np.sqrt(r2)
+    m, s = attractor_leaf(r, g.posture_gain, g.posture_sharpness, g.posture_metric, g.posture_metric, 1.0)
+    if g.posture_nullspace:
+        _posture_nullspace(post_acc, q, posture, s, jh, g.posture_damping)
+    else:
+        for j in range(7):
+            _accumulate_diagonal(mm, rhs, 1, j, m, s * (q[j] - posture[j]))
+
+
+@njit(cache=True)
+def _proximity_damping(m, x, xd, g):  # pragma: no cover - compiled
+    """Forcing of the proximity damping of a barrier leaf (metric m, distance x [m], rate xd)."""
+    if x < g.proximity_radius:
+        return m * g.proximity_damping * (1.0 - max(x, 0.0) / g.proximity_radius) * xd
+    return 0.0
+
+
+@njit(cache=True)
+def _obstacle_bound(ps, obs, oi, n_box):  # pragma: no cover - compiled
+    """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m])."""
+    if oi < n_box:
+        c = obs.box_centers[oi]
+        h = obs.box_half[oi]
+        bound = np.sqrt(h[0] ** 2 + h[1] ** 2 + h[2] ** 2)
+    else:
+        ci = oi - n_box
+        c = obs.cyl_centers[ci]
+        bound = np.sqrt(obs.cyl_radius[ci] ** 2 + obs.cyl_half_height[ci] ** 2)
+    bc0 = ps[0] - c[0]
+    bc1 = ps[1] - c[1]
+    bc2 = ps[2] - c[2]
+    return np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2), bound
+
+
+@njit(cache=True)
+def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
+    """Signed distance [m] of ps (3,) to obstacle oi (boxes first, then cylinders); gradient into grad."""
+    if oi < n_box:
+        return box_distance(ps, obs.box_centers[oi], obs.box_rot[oi], obs.box_half[oi], grad)
+    ci = oi - n_box
+    return cylinder_distance(ps, obs.cyl_centers[ci], obs.cyl_rot[ci], obs.cyl_radius[ci], obs.cyl_half_height[ci], grad)
+
+
+@njit(cache=True)
+def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, had_prev, g):  # pragma: no cover - compiled
+    """One sphere-obstacle barrier (docs/derivations.md §3): x [m], J = gradᵀ js (1, 7) into jx.
+
+    J̇q̇ from jx_prev (7,) when had_prev (jx_prev is then overwritten with J).
+    """
+    xd = 0.0
+    for j in range(7):
+        jx[j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
+        xd += jx[j] * qd[j]
+    curv = 0.0
+    if had_prev:
+        curv = _clipped_rate(jx, jx_prev, qd, g.dt, g.curvature_clip)
+    for j in range(7):
+        jx_prev[j] = jx[j]
+    m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
+    if m == 0.0:
+        return
+    _accumulate(mm, rhs, jx, m, 1.0, fl + m * curv, _proximity_damping(m, x, xd, g))
+
+
+@njit(cache=True)
+def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_clear, g):  # pragma: no cover
+    """Barriers of every robot sphere against every obstacle: (smallest clearance [m], collided).
+
+    Pairs whose bounding-sphere distance or clearance minus the margin reaches `barrier_cutoff` are
+    off (and forget their previous Jacobian, jx_prev (S, O, 7) / have_prev (S, O)). Collided: a
+    sphere penetrates deeper than `collision_abort`.
+    """
+    n_box = obs.box_centers.shape[0]
+    n_obs = n_box + obs.cyl_centers.shape[0]
+    ps = np.empty(3)
+    js = np.empty((3, 7))
+    grad = np.empty(3)
+    jx = np.empty(7)
+    collided = False
+    for si in range(sph.frame.shape[0]):
+        transform_point(frames[sph.frame[si]], sph.center[si], ps)
+        jac_done = False
+        for oi in range(n_obs):
+            dc, bound = _obstacle_bound(ps, obs, oi, n_box)
+            lower = dc - bound - sph.radius[si]
+            if lower - g.barrier_margin >= g.barrier_cutoff:
+                have_prev[si, oi] = False
+                continue
+            clear = _obstacle_distance(ps, obs, oi, n_box, grad) - sph.radius[si]
+            if clear < min_clear:
+                min_clear = clear
+            if clear < -g.collision_abort:
+                collided = True
+            x = clear - g.barrier_margin
+            if x >= g.barrier_cutoff:
+                have_prev[si, oi] = False
+                continue
+            if not jac_done:
+                point_jacobian_into(frames, sph.joints[si], ps, js)
+                jac_done = True
+            _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev[si, oi], have_prev[si, oi], g)
+            have_prev[si, oi] = True
+    return min_clear, collided
+
+
+@njit(cache=True)
+def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g):  # pragma: no cover
+    """Self-collision barriers on sphere pairs (self_a, self_b) (P,) (docs/derivations.md §3).
+
+    x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0. cs (S, 3) and js_all (S, 3, 7)
+    are scratch; js_step (S,) marks the step each sphere's Jacobian was computed at.
+    """
+    for si in range(sph.frame.shape[0]):
+        transform_point(frames[sph.frame[si]], sph.center[si], cs[si])
+    jx = np.empty(7)
+    for pi in range(self_a.shape[0]):
+        sa = self_a[pi]
+        sb = self_b[pi]
+        d0 = cs[sa, 0] - cs[sb, 0]
+        d1 = cs[sa, 1] - cs[sb, 1]
+        d2 = cs[sa, 2] - cs[sb, 2]
+        dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        x = dist - sph.radius[sa] - sph.radius[sb] - g.self_barrier_margin
+        if x >= g.self_barrier_cutoff or dist < 1e-9:
+            continue
+        for s2 in (sa, sb):
+            if js_step[s2] != step:
+                point_jacobian_into(frames, sph.joints[s2], cs[s2], js_all[s2])
+                js_step[s2] = step
+        xd = 0.0
+        for j in range(7):
+            jx[j] = (
+                d0 * (js_all[sa, 0, j] - js_all[sb, 0, j])
+                + d1 * (js_all[sa, 1, j] - js_all[sb, 1, j])
+                + d2 * (js_all[sa, 2, j] - js_all[sb, 2, j])
+            ) / dist
+            xd += jx[j] * qd[j]
+        m, fl = barrier_leaf(
+            x, xd, g.self_barrier_gain, g.barrier_power, g.self_barrier_metric, g.self_barrier_cutoff
+        )
+        if m == 0.0:
+            continue
+        _accumulate(mm, rhs, jx, m, 1.0, fl, _proximity_damping(m, x, xd, g))
+
+
+@njit(cache=True)
+def _limit_barriers(mm, rhs, q, qd, lo, hi, g):  # pragma: no cover - compiled
+    """Joint-limit barriers on q − lo − margin (J = e_j) and hi − margin − q (J = −e_j) [rad]."""
+    for j in range(7):
+        m, fl = barrier_leaf(q[j] - lo[j] - g.limit_margin, qd[j], g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff)
+        _accumulate_diagonal(mm, rhs, 0, j, m, fl)
+        m, fl = barrier_leaf(hi[j] - g.limit_margin - q[j], -qd[j], g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff)
+        _accumulate_diagonal(mm, rhs, 0, j, m, -fl)
+
+
+@njit(cache=True)
+def _energy_rate(mm, mm_prev, sol, qd, step, g):  # pragma: no cover - compiled
+    """α of the energisation q̈ = q̈_g + α q̇ with q̈_g = −sol[:, 0] (docs/derivations.md §6).
+
+    pulled_back: α = (q̇ᵀ M sol₀ − ½ q̇ᵀ Ṁ q̇) / (q̇ᵀ M q̇), Ṁ ≈ (M − mm_prev) / dt (mm_prev updated),
+    |α| dt ≤ 0.5; euclidean: α = q̇ᵀ sol₀ / ‖q̇‖².
+    """
+    dt = g.dt
+    vv = 0.0
+    vg = 0.0
+    if not g.energy_pulled_back:
+        for j in range(7):
+            vv += qd[j] * qd[j]
+            vg += qd[j] * sol[j, 0]
+        return vg / vv if vv > 1e-12 else 0.0
+    vdm = 0.0
+    for a in range(7):
+        mq = 0.0
+        dq = 0.0
+        for b in range(7):
+            mq += mm[a, b] * qd[b]
+            dq += (mm[a, b] - mm_prev[a, b]) * qd[b]
+        vv += qd[a] * mq
+        vg += mq * sol[a, 0]
+        if step > 0:
+            vdm += qd[a] * dq
+    proj = (vg - 0.5 * vdm / dt) / vv if vv > 1e-12 else 0.0
+    proj = min(0.5 / dt, max(-0.5 / dt, proj))
+    for a in range(7):
+        for b in range(7):
+            mm_prev[a, b] = mm[a, b]
+    return proj
+
+
+@njit(cache=True)
+def _damping(jh, qd, pos_err, g):  # pragma: no cover - compiled
+    """Damping β [1/s]: `damping_near` within `damping_radius` of the goal, plus speed control on the hand speed."""
+    beta = g.damping_near if pos_err < g.damping_radius else g.damping_far
+    vee2 = 0.0
+    for a in range(3):
+        v = 0.0
+        for j in range(7):
+            v += jh[0, a, j] * qd[j]
+        vee2 += v * v
+    vee = np.sqrt(vee2)
+    if vee > g.speed_target:
+        beta += g.speed_gain * (vee / g.speed_target - 1.0)
+    return beta
+
+
+@njit(cache=True)
+def _integrate(q, qd, sol, proj, beta, post_acc, dt):  # pragma: no cover - compiled
+    """Explicit Euler step: q̈ = −sol₀ + α q̇ − sol₁ − β q̇ − post_acc; q += dt q̇; q̇ += dt q̈. False if q̈ not finite."""
+    ok = True
+    for j in range(7):
+        qdd = -sol[j, 0] + proj * qd[j] - sol[j, 1] - beta * qd[j] - post_acc[j]
+        if not np.isfinite(qdd):
+            ok = False
+        q[j] += dt * qd[j]
+        qd[j] += dt * qdd
+    return ok
+
+
+@njit(cache=True)
+def _max_abs(v):  # pragma: no cover - compiled
+    """max |v_j| of a (7,) vector."""
+    speed = 0.0
+    for j in range(7):
+        speed = max(speed, abs(v[j]))
+    return speed
+
+
+@njit(cache=True)
+def _initial_speed(qd, v0):  # pragma: no cover - compiled
+    """Rescale qd (7,) to at least speed v0 [rad/s] along its direction (after the first step)."""
+    nrm = 0.0
+    for j in range(7):
+        nrm += qd[j] * qd[j]
+    nrm = np.sqrt(nrm)
+    if nrm > 0.0:
+        for j in range(7):
+            qd[j] = qd[j] / nrm * max(v0, nrm)
+
+
+@njit(cache=True)
+def _clamp_state(q, qd, lo, hi, v_max):  # pragma: no cover - compiled
+    """Joint-speed limit (uniform rescale to max |q̇_j| ≤ v_max) and joint limits; returns the speed."""
+    speed = _max_abs(qd)
+    if speed > v_max:
+        for j in range(7):
+            qd[j] *= v_max / speed
+        speed = v_max
+    for j in range(7):
+        if q[j] < lo[j]:
+            q[j] = lo[j]
+            qd[j] = max(qd[j], 0.0)
+        elif q[j] > hi[j]:
+            q[j] = hi[j]
+            qd[j] = min(qd[j], 0.0)
+    return speed
+
+
 @njit(cache=True)
 def _rollout(  # pragma: no cover - compiled
     q0, qd0, has_qd0, points, goal_rot, hand_offsets, posture, has_posture,
-    sph_frame, sph_joints, sph_center, sph_radius,
-    box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
-    lim_lo, lim_hi, parents, origins, joint_of, eef,
-    prm, max_steps, out, stats, self_a, self_b,
+    sph, obs, chain, lo, hi, self_a, self_b, g, max_steps, out, stats,
 ):
-    dt = prm[0]
-    k_pos = prm[1]
-    alpha = prm[2]
-    k_ori = prm[3]
-    m_far = prm[4]
-    m_near = prm[5]
-    m_sigma = prm[6]
-    b_near = prm[7]
-    b_far = prm[8]
-    b_radius = prm[9]
-    v_target = prm[10]
-    k_speed = prm[11]
-    kb = prm[12]
-    pb = prm[13]
-    lam_b = prm[14]
-    cut_b = prm[15]
-    margin_b = prm[16]
-    b_prox = prm[17]
-    r_prox = prm[18]
-    kl = prm[19]
-    lam_l = prm[20]
-    cut_l = prm[21]
-    margin_l = prm[22]
-    base = prm[23]
-    v_max = prm[24]
-    c_clip = prm[25]
-    lookahead = prm[26]
-    wp_timeout = prm[27]
-    settle_timeout = prm[28]
-    tol_p = prm[29]
-    tol_r = prm[30]
-    tol_v = prm[31]
-    abort_depth = prm[32]
-    v0 = prm[33]
-    k_post = prm[34]
-    m_post = prm[35]
-    a_post = prm[36]
-    post_null = prm[37] > 0.5
-    stall_s = prm[38]
-    k_self = prm[39]
-    lam_self = prm[40]
-    cut_self = prm[41]
-    margin_self = prm[42]
-    post_lam = prm[43]
-    energy_pb = prm[44] > 0.5
-    n_self = self_a.shape[0]
+    """The rollout of :meth:`FabricController.rollout`: writes out (max_steps + 1, 7) and stats (4,).
 
-    n_frames = parents.shape[0]
-    n_wp = points.shape[0]
-    n_sph = sph_frame.shape[0]
-    n_box = box_c.shape[0]
-    n_cyl = cyl_c.shape[0]
-    n_obs = n_box + n_cyl
-
-    frames = np.empty((n_frames, 4, 4))
+    Returns (steps, status). Per step: FK, waypoint progress, settle check, the leaves pulled back
+    in a fixed order, one solve, energisation, damping, Euler integration, speed and joint limits.
+    """
+    n_sph = sph.frame.shape[0]
+    n_obs = obs.box_centers.shape[0] + obs.cyl_centers.shape[0]
+    frames = np.empty((chain.parents.shape[0], 4, 4))
     hp = np.empty((3, 3))
     jh = np.empty((3, 3, 7))
     jh_prev = np.zeros((3, 3, 7))
     jx_prev = np.zeros((n_sph, n_obs, 7))
     have_prev = np.zeros((n_sph, n_obs), dtype=np.bool_)
-    ps = np.empty(3)
-    js = np.empty((3, 7))
-    grad = np.empty(3)
-    jx = np.empty(7)
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))
     mm_prev = np.zeros((7, 7))
     post_acc = np.zeros(7)
-    jj = np.empty((9, 9))
-    jg = np.empty(9)
     cs = np.empty((n_sph, 3))
     js_all = np.empty((n_sph, 3, 7))
     js_step = np.full(n_sph, -1, dtype=np.int64)
     q = q0.copy()
     qd = qd0.copy()
     out[0] = q
-
-    min_clear = 1e9
-    max_speed = 0.0
-    wp = 0
-    wp_time = 0.0
-    settle_time = 0.0
-    best_err = 1e9
-    stall = 0.0
-    status = 1
-    pos_err = 0.0
-    rot_err = 0.0
-    step = 0
-    first = not has_qd0
+    n_wp = points.shape[0]
+    min_clear, max_speed, wp, wp_time, settle_time, best_err, stall = 1e9, 0.0, 0, 0.0, 0.0, 1e9, 0.0
+    status, pos_err, rot_err, step, first = NOT_CONVERGED, 0.0, 0.0, 0, not has_qd0
     while step < max_steps:
-        fk_into(q, parents, origins, joint_of, frames)
-        # hand points and their Jacobians
-        for k in range(3):
-            transform_point(frames[eef], hand_offsets[k], hp[k])
-            point_jacobian_into(frames, 7, hp[k], jh[k])
-        # waypoint bookkeeping
-        while wp < n_wp - 1:
-            far = 0.0
-            for k in range(3):
-                d = 0.0
-                for a in range(3):
-                    e = hp[k, a] - points[wp, k, a]
-                    d += e * e
-                far = max(far, np.sqrt(d))
-            if far < lookahead or wp_time >= wp_timeout:
-                wp += 1
-                wp_time = 0.0
-            else:
-                break
-        # convergence on the final pose
-        d = 0.0
-        for a in range(3):
-            e = hp[0, a] - points[n_wp - 1, 0, a]
-            d += e * e
-        pos_err = np.sqrt(d)
-        tr = 0.0
-        for a in range(3):
-            for b in range(3):
-                tr += frames[eef, a, b] * goal_rot[a, b]
-        rot_err = np.arccos(min(1.0, max(-1.0, (tr - 1.0) / 2.0)))
-        speed = 0.0
-        for j in range(7):
-            speed = max(speed, abs(qd[j]))
+        fk_into(q, chain.parents, chain.origins, chain.joint_of, frames)
+        _hand_points(frames, chain.eef, hand_offsets, hp, jh)
+        wp, wp_time = _waypoint_progress(hp, points, wp, wp_time, g.lookahead, g.waypoint_timeout_s)
+        pos_err, rot_err = _goal_errors(hp, frames[chain.eef], points[n_wp - 1, 0], goal_rot)
         if wp == n_wp - 1:
-            if pos_err < tol_p and rot_err < tol_r and speed < tol_v:
-                status = 0
+            done, best_err, stall = _settle(pos_err, rot_err, _max_abs(qd), settle_time, best_err, stall, g)
+            if done >= 0:
+                status = done
                 break
-            if settle_time >= settle_timeout:
-                status = 1
-                break
-            err = pos_err + 0.1 * rot_err
-            if err < best_err - 1e-4:
-                best_err = err
-                stall = 0.0
-            else:
-                stall += dt
-                if stall >= stall_s:
-                    status = 1
-                    break
-
-        # ---- pull back the leaves: M, geometry force f (col 0), forcing (col 1)
-        for a in range(7):
-            for b in range(7):
-                mm[a, b] = base if a == b else 0.0
-            rhs[a, 0] = 0.0
-            rhs[a, 1] = 0.0
-        # attractor leaves (three hand points)
-        for k in range(3):
-            gain = k_pos if k == 0 else k_ori
-            r2 = 0.0
-            for a in range(3):
-                e = hp[k, a] - points[wp, k, a]
-                r2 += e * e
-            r = np.sqrt(r2)
-            m, s = attractor_leaf(r, gain, alpha, m_far, m_near, m_sigma)
-            for a in range(3):
-                curv = 0.0
-                if step > 0:
-                    for j in range(7):
-                        curv += (jh[k, a, j] - jh_prev[k, a, j]) * qd[j]
-                    curv /= dt
-                    curv = min(c_clip, max(-c_clip, curv))
-                grad_a = s * (hp[k, a] - points[wp, k, a])
-                for i in range(7):
-                    jia = jh[k, a, i]
-                    rhs[i, 0] += jia * m * curv
-                    rhs[i, 1] += jia * grad_a
-                    for j in range(7):
-                        mm[i, j] += m * jia * jh[k, a, j]
-            for a in range(3):
-                for j in range(7):
-                    jh_prev[k, a, j] = jh[k, a, j]
-        # posture leaf: x = q − q_posture, constant weight; in the hand Jacobian's null space
-        # (N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J the 9×7 hand-point Jacobian, added as an
-        # acceleration) or a plain attractor leaf pulled back through M
+        _reset(mm, rhs, g.base_inertia)
+        _hand_attractors(mm, rhs, hp, jh, jh_prev, points[wp], qd, step, g)
         if has_posture:
-            r2 = 0.0
-            for j in range(7):
-                e = q[j] - posture[j]
-                r2 += e * e
-            r = np.sqrt(r2)
-            m, s = attractor_leaf(r, k_post, a_post, m_post, m_post, 1.0)
-            if post_null:
-                for u in range(9):
-                    ku = u // 3
-                    au = u % 3
-                    acc = 0.0
-                    for j in range(7):
-                        acc += jh[ku, au, j] * s * (q[j] - posture[j])
-                    jg[u] = acc
-                    for v in range(9):
-                        kv = v // 3
-                        av = v % 3
-                        acc = 0.0
-                        for j in range(7):
-                            acc += jh[ku, au, j] * jh[kv, av, j]
-                        jj[u, v] = acc + (post_lam * post_lam if u == v else 0.0)
-                y = np.linalg.solve(jj, jg)
-                for j in range(7):
-                    acc = s * (q[j] - posture[j])
-                    for u in range(9):
-                        acc -= jh[u // 3, u % 3, j] * y[u]
-                    post_acc[j] = acc
-            else:
-                for j in range(7):
-                    mm[j, j] += m
-                    rhs[j, 1] += s * (q[j] - posture[j])
-        # obstacle barriers: every sphere x every obstacle
-        collided = False
-        for si in range(n_sph):
-            f = sph_frame[si]
-            transform_point(frames[f], sph_center[si], ps)
-            jac_done = False
-            for oi in range(n_obs):
-                # cheap cull: the obstacle's bounding sphere is beyond the cut-off
-                if oi < n_box:
-                    bc0 = ps[0] - box_c[oi, 0]
-                    bc1 = ps[1] - box_c[oi, 1]
-                    bc2 = ps[2] - box_c[oi, 2]
-                    bound = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
-                else:
-                    ci = oi - n_box
-                    bc0 = ps[0] - cyl_c[ci, 0]
-                    bc1 = ps[1] - cyl_c[ci, 1]
-                    bc2 = ps[2] - cyl_c[ci, 2]
-                    bound = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
-                lower = np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2) - bound - sph_radius[si]
-                if lower - margin_b >= cut_b:
-                    have_prev[si, oi] = False
-                    continue
-                if oi < n_box:
-                    dist = box_distance(ps, box_c[oi], box_r[oi], box_h[oi], grad)
-                else:
-                    ci = oi - n_box
-                    dist = cylinder_distance(ps, cyl_c[ci], cyl_r[ci], cyl_rad[ci], cyl_hh[ci], grad)
-                clear = dist - sph_radius[si]
-                if clear < min_clear:
-                    min_clear = clear
-                if clear < -abort_depth:
-                    collided = True
-                x = clear - margin_b
-                if x >= cut_b:
-                    have_prev[si, oi] = False
-                    continue
-                if not jac_done:
-                    point_jacobian_into(frames, sph_joints[si], ps, js)
-                    jac_done = True
-                xd = 0.0
-                for j in range(7):
-                    jx[j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
-                    xd += jx[j] * qd[j]
-                curv = 0.0
-                if have_prev[si, oi]:
-                    for j in range(7):
-                        curv += (jx[j] - jx_prev[si, oi, j]) * qd[j]
-                    curv /= dt
-                    curv = min(c_clip, max(-c_clip, curv))
-                for j in range(7):
-                    jx_prev[si, oi, j] = jx[j]
-                have_prev[si, oi] = True
-                m, fl = barrier_leaf(x, xd, kb, pb, lam_b, cut_b)
-                if m == 0.0:
-                    continue
-                damp = 0.0
-                if x < r_prox:
-                    damp = m * b_prox * (1.0 - max(x, 0.0) / r_prox) * xd
-                for i in range(7):
-                    rhs[i, 0] += jx[i] * (fl + m * curv)
-                    rhs[i, 1] += jx[i] * damp
-                    for j in range(7):
-                        mm[i, j] += m * jx[i] * jx[j]
+            _posture(mm, rhs, post_acc, q, posture, jh, g)
+        min_clear, collided = _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_clear, g)
         if collided:
-            status = 2
+            status = COLLISION
             break
-        # self-collision barriers: x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0
-        if n_self > 0:
-            for si in range(n_sph):
-                f = sph_frame[si]
-                transform_point(frames[f], sph_center[si], cs[si])
-            for pi in range(n_self):
-                sa = self_a[pi]
-                sb = self_b[pi]
-                d0 = cs[sa, 0] - cs[sb, 0]
-                d1 = cs[sa, 1] - cs[sb, 1]
-                d2 = cs[sa, 2] - cs[sb, 2]
-                dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                x = dist - sph_radius[sa] - sph_radius[sb] - margin_self
-                if x >= cut_self or dist < 1e-9:
-                    continue
-                for s2 in (sa, sb):
-                    if js_step[s2] != step:
-                        point_jacobian_into(frames, sph_joints[s2], cs[s2], js_all[s2])
-                        js_step[s2] = step
-                xd = 0.0
-                for j in range(7):
-                    jx[j] = (
-                        d0 * (js_all[sa, 0, j] - js_all[sb, 0, j])
-                        + d1 * (js_all[sa, 1, j] - js_all[sb, 1, j])
-                        + d2 * (js_all[sa, 2, j] - js_all[sb, 2, j])
-                    ) / dist
-                    xd += jx[j] * qd[j]
-                m, fl = barrier_leaf(x, xd, k_self, pb, lam_self, cut_self)
-                if m == 0.0:
-                    continue
-                damp = 0.0
-                if x < r_prox:
-                    damp = m * b_prox * (1.0 - max(x, 0.0) / r_prox) * xd
-                for i in range(7):
-                    rhs[i, 0] += jx[i] * fl
-                    rhs[i, 1] += jx[i] * damp
-                    for j in range(7):
-                        mm[i, j] += m * jx[i] * jx[j]
-        # joint-limit barriers (J = ±e_j, J̇ = 0)
-        for j in range(7):
-            m, fl = barrier_leaf(q[j] - lim_lo[j] - margin_l, qd[j], kl, pb, lam_l, cut_l)
-            mm[j, j] += m
-            rhs[j, 0] += fl
-            m, fl = barrier_leaf(lim_hi[j] - margin_l - q[j], -qd[j], kl, pb, lam_l, cut_l)
-            mm[j, j] += m
-            rhs[j, 0] -= fl
+        if self_a.shape[0] > 0:
+            _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g)
+        _limit_barriers(mm, rhs, q, qd, lo, hi, g)
         sol = np.linalg.solve(mm, rhs)
-        # energise the geometry q̈_g = −sol[:, 0]: q̈ = q̈_g + α q̇ keeps the energy constant
-        if energy_pb:
-            # ½ q̇ᵀ M q̇: α = (q̇ᵀ M sol₀ − ½ q̇ᵀ Ṁ q̇) / (q̇ᵀ M q̇), Ṁ ≈ (M_t − M_{t−1}) / dt
-            vv = 0.0
-            vg = 0.0
-            vdm = 0.0
-            for a in range(7):
-                mq = 0.0
-                dq = 0.0
-                for b in range(7):
-                    mq += mm[a, b] * qd[b]
-                    dq += (mm[a, b] - mm_prev[a, b]) * qd[b]
-                vv += qd[a] * mq
-                vg += mq * sol[a, 0]
-                if step > 0:
-                    vdm += qd[a] * dq
-            proj = (vg - 0.5 * vdm / dt) / vv if vv > 1e-12 else 0.0
-            # explicit Euler: a step never reverses the velocity (|α| dt ≤ 0.5)
-            proj = min(0.5 / dt, max(-0.5 / dt, proj))
-            for a in range(7):
-                for b in range(7):
-                    mm_prev[a, b] = mm[a, b]
-        else:
-            # ½‖q̇‖²: remove the geometry's component along q̇
-            vv = 0.0
-            vg = 0.0
-            for j in range(7):
-                vv += qd[j] * qd[j]
-                vg += qd[j] * sol[j, 0]
-            proj = vg / vv if vv > 1e-12 else 0.0
-        # damping: stronger near the goal, plus speed control on the hand speed
-        beta = b_near if pos_err < b_radius else b_far
-        vee2 = 0.0
-        for a in range(3):
-            v = 0.0
-            for j in range(7):
-                v += jh[0, a, j] * qd[j]
-            vee2 += v * v
-        vee = np.sqrt(vee2)
-        if vee > v_target:
-            beta += k_speed * (vee / v_target - 1.0)
-        ok = True
-        for j in range(7):
-            qdd = -sol[j, 0] + proj * qd[j] - sol[j, 1] - beta * qd[j] - post_acc[j]
-            if not np.isfinite(qdd):
-                ok = False
-            q[j] += dt * qd[j]
-            qd[j] += dt * qdd
-        if not ok:
-            status = 3
+        proj = _energy_rate(mm, mm_prev, sol, qd, step, g)
+        beta = _damping(jh, qd, pos_err, g)
+        if not _integrate(q, qd, sol, proj, beta, post_acc, g.dt):
+            status = DIVERGED
             break
         if first:
-            # initial velocity: `initial_speed` along the first attractor acceleration
-            nrm = 0.0
-            for j in range(7):
-                nrm += qd[j] * qd[j]
-            nrm = np.sqrt(nrm)
-            if nrm > 0.0:
-                for j in range(7):
-                    qd[j] = qd[j] / nrm * max(v0, nrm)
+            _initial_speed(qd, g.initial_speed)
             first = False
-        # joint-speed limit and joint limits
-        speed = 0.0
-        for j in range(7):
-            speed = max(speed, abs(qd[j]))
-        if speed > v_max:
-            for j in range(7):
-                qd[j] *= v_max / speed
-            speed = v_max
-        max_speed = max(max_speed, speed)
-        for j in range(7):
-            if q[j] < lim_lo[j]:
-                q[j] = lim_lo[j]
-                qd[j] = max(qd[j], 0.0)
-            elif q[j] > lim_hi[j]:
-                q[j] = lim_hi[j]
-                qd[j] = min(qd[j], 0.0)
+        max_speed = max(max_speed, _clamp_state(q, qd, lo, hi, g.speed_limit))
         step += 1
         out[step] = q
         if wp == n_wp - 1:
-            settle_time += dt
+            settle_time += g.dt
         else:
-            wp_time += dt
+            wp_time += g.dt
     stats[0] = min_clear
     stats[1] = max_speed
     stats[2] = pos_err

@@ -304,7 +304,7 @@ class FabricController:
 # posture, obstacles, self, limits): floating-point sums depend on it.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _accumulate(mm, rhs, jrow, m, scale, geometry, forcing):  # pragma: no cover - compiled
     """Pull back one scalar leaf with Jacobian row jrow (7,) and metric m.
 
@@ -320,7 +320,7 @@ def _accumulate(mm, rhs, jrow, m, scale, geometry, forcing):  # pragma: no cover
             mm[i, j] += m * ji * jrow[j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _accumulate_diagonal(mm, rhs, col, j, m, f):  # pragma: no cover - compiled
     """Pull back a leaf on joint j alone (J = ±e_j): M_jj += m, rhs[j, col] += f (f already signed)."""
     mm[j, j] += m
@@ -337,7 +337,7 @@ def _reset(mm, rhs, base):  # pragma: no cover - compiled
         rhs[a, 1] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clipped_rate(jrow, jrow_prev, qd, dt, clip):  # pragma: no cover - compiled
     """J̇ q̇ ≈ (J − J_prev) q̇ / dt of one Jacobian row (7,), clipped to ±clip."""
     curv = 0.0
@@ -355,7 +355,7 @@ def _hand_points(frames, eef, hand_offsets, hp, jh):  # pragma: no cover - compi
         point_jacobian_into(frames, 7, hp[k], jh[k])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _point_distance(p, target):  # pragma: no cover - compiled
     """‖p − target‖ of two 3-vectors [m]."""
     d = 0.0
@@ -482,7 +482,7 @@ def _posture(mm, rhs, post_acc, q, posture, jh, g):  # pragma: no cover - compil
             _accumulate_diagonal(mm, rhs, 1, j, m, s * (q[j] - posture[j]))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _proximity_damping(m, x, xd, g):  # pragma: no cover - compiled
     """Forcing of the proximity damping of a barrier leaf (metric m, distance x [m], rate xd)."""
     if x < g.proximity_radius:
@@ -490,24 +490,27 @@ def _proximity_damping(m, x, xd, g):  # pragma: no cover - compiled
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _obstacle_bound(ps, obs, oi, n_box):  # pragma: no cover - compiled
     """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m])."""
     if oi < n_box:
-        c = obs.box_centers[oi]
-        h = obs.box_half[oi]
-        bound = np.sqrt(h[0] ** 2 + h[1] ** 2 + h[2] ** 2)
+        c = obs.box_centers
+        h = obs.box_half
+        bc0 = ps[0] - c[oi, 0]
+        bc1 = ps[1] - c[oi, 1]
+        bc2 = ps[2] - c[oi, 2]
+        bound = np.sqrt(h[oi, 0] ** 2 + h[oi, 1] ** 2 + h[oi, 2] ** 2)
     else:
         ci = oi - n_box
-        c = obs.cyl_centers[ci]
+        c = obs.cyl_centers
+        bc0 = ps[0] - c[ci, 0]
+        bc1 = ps[1] - c[ci, 1]
+        bc2 = ps[2] - c[ci, 2]
         bound = np.sqrt(obs.cyl_radius[ci] ** 2 + obs.cyl_half_height[ci] ** 2)
-    bc0 = ps[0] - c[0]
-    bc1 = ps[1] - c[1]
-    bc2 = ps[2] - c[2]
     return np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2), bound
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
     """Signed distance [m] of ps (3,) to obstacle oi (boxes first, then cylinders); gradient into grad."""
     if oi < n_box:
@@ -516,7 +519,7 @@ def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
     return cylinder_distance(ps, obs.cyl_centers[ci], obs.cyl_rot[ci], obs.cyl_radius[ci], obs.cyl_half_height[ci], grad)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, had_prev, g):  # pragma: no cover - compiled
     """One sphere-obstacle barrier (docs/derivations.md §3): x [m], J = gradᵀ js (1, 7) into jx.
 
@@ -585,8 +588,11 @@ def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step
     x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0. cs (S, 3) and js_all (S, 3, 7)
     are scratch; js_step (S,) marks the step each sphere's Jacobian was computed at.
     """
+    center = sph.center
+    radius = sph.radius
+    joints = sph.joints
     for si in range(sph.frame.shape[0]):
-        transform_point(frames[sph.frame[si]], sph.center[si], cs[si])
+        transform_point(frames[sph.frame[si]], center[si], cs[si])
     jx = np.empty(7)
     for pi in range(self_a.shape[0]):
         sa = self_a[pi]
@@ -595,12 +601,12 @@ def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step
         d1 = cs[sa, 1] - cs[sb, 1]
         d2 = cs[sa, 2] - cs[sb, 2]
         dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        x = dist - sph.radius[sa] - sph.radius[sb] - g.self_barrier_margin
+        x = dist - radius[sa] - radius[sb] - g.self_barrier_margin
         if x >= g.self_barrier_cutoff or dist < 1e-9:
             continue
         for s2 in (sa, sb):
             if js_step[s2] != step:
-                point_jacobian_into(frames, sph.joints[s2], cs[s2], js_all[s2])
+                point_jacobian_into(frames, joints[s2], cs[s2], js_all[s2])
                 js_step[s2] = step
         xd = 0.0
         for j in range(7):

@@ -305,19 +305,19 @@ class FabricController:
 
 
 @njit(cache=True, inline="always")
-def _accumulate(mm, rhs, jrow, m, scale, geometry, forcing):  # pragma: no cover - compiled
-    """Pull back one scalar leaf with Jacobian row jrow (7,) and metric m.
+def _accumulate(mm, rhs, jac, r, m, scale, geometry, forcing):  # pragma: no cover - compiled
+    """Pull back one scalar leaf with Jacobian row J = jac[r] (jac (R, 7)) and metric m.
 
     M += m Jᵀ J; rhs₀ += (Jᵀ scale) geometry; rhs₁ += Jᵀ forcing. The geometry term
     fᵢ + mᵢ J̇ᵢ q̇ is passed as `scale · geometry`: (1, fᵢ + mᵢ J̇ᵢ q̇) for the barriers and
     (mᵢ, J̇ᵢ q̇) for the attractors (fᵢ = 0), each in the evaluation order of that leaf.
     """
     for i in range(7):
-        ji = jrow[i]
+        ji = jac[r, i]
         rhs[i, 0] += ji * scale * geometry
         rhs[i, 1] += ji * forcing
         for j in range(7):
-            mm[i, j] += m * ji * jrow[j]
+            mm[i, j] += m * ji * jac[r, j]
 
 
 @njit(cache=True, inline="always")
@@ -338,21 +338,21 @@ def _reset(mm, rhs, base):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _clipped_rate(jrow, jrow_prev, qd, dt, clip):  # pragma: no cover - compiled
-    """J̇ q̇ ≈ (J − J_prev) q̇ / dt of one Jacobian row (7,), clipped to ±clip."""
+def _clipped_rate(jac, r, jac_prev, r_prev, qd, dt, clip):  # pragma: no cover - compiled
+    """J̇ q̇ ≈ (jac[r] − jac_prev[r_prev]) q̇ / dt of one Jacobian row (rows (R, 7)), clipped to ±clip."""
     curv = 0.0
     for j in range(7):
-        curv += (jrow[j] - jrow_prev[j]) * qd[j]
+        curv += (jac[r, j] - jac_prev[r_prev, j]) * qd[j]
     curv /= dt
     return min(clip, max(-clip, curv))
 
 
 @njit(cache=True)
 def _hand_points(frames, eef, hand_offsets, hp, jh):  # pragma: no cover - compiled
-    """The three hand points hp (3, 3) [m] of frame `eef` and their Jacobians jh (3, 3, 7)."""
+    """The three hand points hp (3, 3) [m] of frame `eef` and their Jacobians jh (9, 7) (row 3k + axis)."""
     for k in range(3):
         transform_point(frames[eef], hand_offsets[k], hp[k])
-        point_jacobian_into(frames, 7, hp[k], jh[k])
+        point_jacobian_into(frames, 7, hp[k], jh[3 * k : 3 * k + 3])
 
 
 @njit(cache=True, inline="always")
@@ -416,8 +416,8 @@ def _settle(pos_err, rot_err, speed, settle_time, best_err, stall, g):  # pragma
 def _hand_attractors(mm, rhs, hp, jh, jh_prev, target, qd, step, g):  # pragma: no cover - compiled
     """Attractor leaves of the three hand points hp (3, 3) toward target (3, 3) (docs/derivations.md §2).
 
-    Point 0 has `attractor_gain`, the two orientation points `orientation_gain`; each coordinate is a
-    row of jh (3, 3, 7); J̇q̇ from jh_prev (updated here; ignored at step 0).
+    Point 0 has `attractor_gain`, the two orientation points `orientation_gain`; coordinate a of
+    point k is row 3k + a of jh (9, 7); J̇q̇ from jh_prev (9, 7) (updated here; ignored at step 0).
     """
     for k in range(3):
         gain = g.attractor_gain if k == 0 else g.orientation_gain
@@ -428,37 +428,33 @@ def _hand_attractors(mm, rhs, hp, jh, jh_prev, target, qd, step, g):  # pragma: 
         for a in range(3):
             curv = 0.0
             if step > 0:
-                curv = _clipped_rate(jh[k, a], jh_prev[k, a], qd, g.dt, g.curvature_clip)
-            _accumulate(mm, rhs, jh[k, a], m, m, curv, s * (hp[k, a] - target[k, a]))
+                curv = _clipped_rate(jh, 3 * k + a, jh_prev, 3 * k + a, qd, g.dt, g.curvature_clip)
+            _accumulate(mm, rhs, jh, 3 * k + a, m, m, curv, s * (hp[k, a] - target[k, a]))
         for a in range(3):
             for j in range(7):
-                jh_prev[k, a, j] = jh[k, a, j]
+                jh_prev[3 * k + a, j] = jh[3 * k + a, j]
 
 
 @njit(cache=True)
 def _posture_nullspace(post_acc, q, posture, s, jh, lam):  # pragma: no cover - compiled
-    """post_acc (7,) = N g, g = s (q − posture), N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J = jh as (9, 7)."""
+    """post_acc (7,) = N g, g = s (q − posture), N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J = jh (9, 7)."""
     jj = np.empty((9, 9))
     jg = np.empty(9)
     for u in range(9):
-        ku = u // 3
-        au = u % 3
         acc = 0.0
         for j in range(7):
-            acc += jh[ku, au, j] * s * (q[j] - posture[j])
+            acc += jh[u, j] * s * (q[j] - posture[j])
         jg[u] = acc
         for v in range(9):
-            kv = v // 3
-            av = v % 3
             acc = 0.0
             for j in range(7):
-                acc += jh[ku, au, j] * jh[kv, av, j]
+                acc += jh[u, j] * jh[v, j]
             jj[u, v] = acc + (lam * lam if u == v else 0.0)
     y = np.linalg.solve(jj, jg)
     for j in range(7):
         acc = s * (q[j] - posture[j])
         for u in range(9):
-            acc -= jh[u // 3, u % 3, j] * y[u]
+            acc -= jh[u, j] * y[u]
         post_acc[j] = acc
 
 
@@ -520,24 +516,24 @@ def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, had_prev, g):  # pragma: no cover - compiled
-    """One sphere-obstacle barrier (docs/derivations.md §3): x [m], J = gradᵀ js (1, 7) into jx.
+def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, pair, had_prev, g):  # pragma: no cover - compiled
+    """One sphere-obstacle barrier (docs/derivations.md §3): x [m], J = gradᵀ js written to jx (1, 7).
 
-    J̇q̇ from jx_prev (7,) when had_prev (jx_prev is then overwritten with J).
+    J̇q̇ from row `pair` of jx_prev (S·O, 7) when had_prev (the row is then overwritten with J).
     """
     xd = 0.0
     for j in range(7):
-        jx[j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
-        xd += jx[j] * qd[j]
+        jx[0, j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
+        xd += jx[0, j] * qd[j]
     curv = 0.0
     if had_prev:
-        curv = _clipped_rate(jx, jx_prev, qd, g.dt, g.curvature_clip)
+        curv = _clipped_rate(jx, 0, jx_prev, pair, qd, g.dt, g.curvature_clip)
     for j in range(7):
-        jx_prev[j] = jx[j]
+        jx_prev[pair, j] = jx[0, j]
     m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
     if m == 0.0:
         return
-    _accumulate(mm, rhs, jx, m, 1.0, fl + m * curv, _proximity_damping(m, x, xd, g))
+    _accumulate(mm, rhs, jx, 0, m, 1.0, fl + m * curv, _proximity_damping(m, x, xd, g))
 
 
 @njit(cache=True)
@@ -545,7 +541,7 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
     """Barriers of every robot sphere against every obstacle: (smallest clearance [m], collided).
 
     Pairs whose bounding-sphere distance or clearance minus the margin reaches `barrier_cutoff` are
-    off (and forget their previous Jacobian, jx_prev (S, O, 7) / have_prev (S, O)). Collided: a
+    off (and forget their previous Jacobian, row si·O + oi of jx_prev (S·O, 7) / have_prev (S, O)). Collided: a
     sphere penetrates deeper than `collision_abort`.
     """
     n_box = obs.box_centers.shape[0]
@@ -553,7 +549,7 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
     ps = np.empty(3)
     js = np.empty((3, 7))
     grad = np.empty(3)
-    jx = np.empty(7)
+    jx = np.empty((1, 7))
     collided = False
     for si in range(sph.frame.shape[0]):
         transform_point(frames[sph.frame[si]], sph.center[si], ps)
@@ -576,7 +572,7 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
             if not jac_done:
                 point_jacobian_into(frames, sph.joints[si], ps, js)
                 jac_done = True
-            _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev[si, oi], have_prev[si, oi], g)
+            _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, si * n_obs + oi, have_prev[si, oi], g)
             have_prev[si, oi] = True
     return min_clear, collided
 
@@ -593,7 +589,7 @@ def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step
     joints = sph.joints
     for si in range(sph.frame.shape[0]):
         transform_point(frames[sph.frame[si]], center[si], cs[si])
-    jx = np.empty(7)
+    jx = np.empty((1, 7))
     for pi in range(self_a.shape[0]):
         sa = self_a[pi]
         sb = self_b[pi]
@@ -610,18 +606,18 @@ def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step
                 js_step[s2] = step
         xd = 0.0
         for j in range(7):
-            jx[j] = (
+            jx[0, j] = (
                 d0 * (js_all[sa, 0, j] - js_all[sb, 0, j])
                 + d1 * (js_all[sa, 1, j] - js_all[sb, 1, j])
                 + d2 * (js_all[sa, 2, j] - js_all[sb, 2, j])
             ) / dist
-            xd += jx[j] * qd[j]
+            xd += jx[0, j] * qd[j]
         m, fl = barrier_leaf(
             x, xd, g.self_barrier_gain, g.barrier_power, g.self_barrier_metric, g.self_barrier_cutoff
         )
         if m == 0.0:
             continue
-        _accumulate(mm, rhs, jx, m, 1.0, fl, _proximity_damping(m, x, xd, g))
+        _accumulate(mm, rhs, jx, 0, m, 1.0, fl, _proximity_damping(m, x, xd, g))
 
 
 @njit(cache=True)
@@ -676,7 +672,7 @@ def _damping(jh, qd, pos_err, g):  # pragma: no cover - compiled
     for a in range(3):
         v = 0.0
         for j in range(7):
-            v += jh[0, a, j] * qd[j]
+            v += jh[a, j] * qd[j]
         vee2 += v * v
     vee = np.sqrt(vee2)
     if vee > g.speed_target:
@@ -750,9 +746,9 @@ def _rollout(  # pragma: no cover - compiled
     n_obs = obs.box_centers.shape[0] + obs.cyl_centers.shape[0]
     frames = np.empty((chain.parents.shape[0], 4, 4))
     hp = np.empty((3, 3))
-    jh = np.empty((3, 3, 7))
-    jh_prev = np.zeros((3, 3, 7))
-    jx_prev = np.zeros((n_sph, n_obs, 7))
+    jh = np.empty((9, 7))
+    jh_prev = np.zeros((9, 7))
+    jx_prev = np.zeros((n_sph * n_obs, 7))
     have_prev = np.zeros((n_sph, n_obs), dtype=np.bool_)
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))

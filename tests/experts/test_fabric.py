@@ -271,3 +271,232 @@ def test_pulled_back_energisation_keeps_the_energy_balance_and_euclidean_does_no
         rel[metric] = np.abs(residual).sum() / np.abs(work).sum()
     assert rel["pulled_back"] < 1e-4, rel
     assert rel["euclidean"] > 1e-2, rel
+
+
+# ---- the kernel's leaves, one at a time (experts/hybrid/fabric.py) -------------------------------
+
+from experts.hybrid import fabric as fk_mod  # noqa: E402
+from experts.hybrid.obstacles import pack_obstacles  # noqa: E402
+
+
+def _frames(q):
+    ch = chain_arrays()
+    frames = np.empty((len(ch.parents), 4, 4))
+    fk_into(np.asarray(q, dtype=np.float64), ch.parents, ch.origins, ch.joint_of, frames)
+    return frames
+
+
+def _hand(fc, q):
+    frames = _frames(q)
+    hp = np.empty((3, 3))
+    jh = np.empty((9, 7))
+    fk_mod._hand_points(frames, chain_arrays().eef, fc.hand_offsets, hp, jh)
+    return frames, hp, jh
+
+
+def _empty_lhs(g):
+    mm = np.empty((7, 7))
+    rhs = np.empty((7, 2))
+    fk_mod._reset(mm, rhs, g.base_inertia)
+    return mm, rhs
+
+
+def _num_grad(fn, q, h=1e-6):
+    return np.array([(fn(q + h * e) - fn(q - h * e)) / (2 * h) for e in np.eye(7)])
+
+
+def test_fabric_gains_map_one_to_one_onto_the_config_fields():
+    import dataclasses
+
+    cfg_fields = {f.name for f in dataclasses.fields(FabricConfig)}
+    assert set(fk_mod.GAIN_FIELDS).isdisjoint(fk_mod.PYTHON_ONLY_FIELDS)
+    assert set(fk_mod.GAIN_FIELDS) | set(fk_mod.PYTHON_ONLY_FIELDS) == cfg_fields
+    values = list(fk_mod.GAIN_FIELDS.values())
+    assert len(set(values)) == len(values) and set(values) == set(fk_mod.FabricGains._fields)
+    cfg = FabricConfig(barrier_gain=3.5, limit_margin=0.02, posture_nullspace=False, energy_metric="euclidean")
+    g = fk_mod.fabric_gains(cfg)
+    for cfg_name, gain_name in fk_mod.GAIN_FIELDS.items():
+        if cfg_name == "energy_metric":
+            assert g.energy_pulled_back is False
+        else:
+            assert getattr(g, gain_name) == getattr(cfg, cfg_name), cfg_name
+    assert fk_mod.fabric_gains(FabricConfig()).energy_pulled_back is True
+
+
+def test_accumulate_adds_the_pulled_back_leaf():
+    rng = np.random.default_rng(4)
+    g = fk_mod.fabric_gains(FabricConfig())
+    jac = rng.normal(size=(2, 7))
+    mm, rhs = _empty_lhs(g)
+    fk_mod._accumulate(mm, rhs, jac, 1, 0.7, 2.0, -0.3, 0.25)
+    fk_mod._accumulate_diagonal(mm, rhs, 1, 3, 0.5, 0.125)
+    ref_m = g.base_inertia * np.eye(7) + 0.7 * np.outer(jac[1], jac[1])
+    ref_m[3, 3] += 0.5
+    assert np.allclose(mm, ref_m, rtol=0, atol=1e-14)
+    assert np.allclose(rhs[:, 0], jac[1] * 2.0 * -0.3, rtol=0, atol=1e-14)
+    ref_f = jac[1] * 0.25
+    ref_f[3] += 0.125
+    assert np.allclose(rhs[:, 1], ref_f, rtol=0, atol=1e-14)
+
+
+def test_waypoint_progress_passes_reached_waypoints_and_stops_at_the_last():
+    pts = np.zeros((4, 3, 3))
+    pts[1:] += np.array([1.0, 0.0, 0.0])  # waypoints 1..3 all 1 m away from the hand
+    pts[3] += np.array([0.0, 1.0, 0.0])
+    hp = np.zeros((3, 3))
+    assert fk_mod._waypoint_progress(hp, pts, 0, 0.2, 0.08, 0.5) == (1, 0.0)  # reached 0, not 1
+    assert fk_mod._waypoint_progress(hp, pts, 1, 0.2, 0.08, 0.5) == (1, 0.2)  # not reached, no timeout
+    assert fk_mod._waypoint_progress(hp, pts, 1, 0.5, 0.08, 0.5) == (2, 0.0)  # timed out once
+    assert fk_mod._waypoint_progress(pts[2], pts, 2, 0.0, 0.08, 0.5) == (3, 0.0)  # reached 2; 3 is the last
+    assert fk_mod._waypoint_progress(pts[3], pts, 3, 9.0, 0.08, 0.5) == (3, 9.0)
+
+
+def test_hand_attractor_force_is_the_gradient_of_its_potential():
+    fc = FabricController(Obstacles())
+    g = fc.gains
+    q = Q0 + np.array([0.2, -0.1, 0.1, 0.2, -0.2, 0.1, 0.3])
+    _, target, _ = _hand(fc, Q0 + 0.15)
+    _, hp, jh = _hand(fc, q)
+    mm, rhs = _empty_lhs(g)
+    fk_mod._hand_attractors(mm, rhs, hp, jh, np.zeros((9, 7)), target, np.full(7, 0.1), 0, g)
+    gains = (g.attractor_gain, g.orientation_gain, g.orientation_gain)
+    a = g.attractor_sharpness
+
+    def psi(qq):
+        p = _hand(fc, qq)[1]
+        r = np.linalg.norm(p - target, axis=1)
+        return sum(k / a * np.log(np.cosh(a * rk)) for k, rk in zip(gains, r))
+
+    assert np.allclose(rhs[:, 1], _num_grad(psi, q), rtol=1e-5, atol=1e-6)
+    assert np.all(rhs[:, 0] == 0.0)  # no J̇q̇ at step 0
+    w = np.linalg.eigvalsh(mm)
+    assert w.min() >= g.base_inertia * (1 - 1e-9) and w.max() > 10 * g.base_inertia
+
+
+def test_posture_leaf_is_a_potential_gradient_or_acts_in_the_hand_null_space():
+    fc = FabricController(Obstacles())
+    q = Q0 + 0.2
+    posture = Q0.copy()
+    _, _, jh = _hand(fc, q)
+    g = fc.gains._replace(posture_nullspace=False)
+    mm, rhs = _empty_lhs(g)
+    acc = np.zeros(7)
+    fk_mod._posture(mm, rhs, acc, q, posture, jh, g)
+    k, a = g.posture_gain, g.posture_sharpness
+    grad = _num_grad(lambda qq: k / a * np.log(np.cosh(a * np.linalg.norm(qq - posture))), q)
+    assert np.allclose(rhs[:, 1], grad, rtol=1e-6, atol=1e-7) and np.all(acc == 0.0)
+    assert np.allclose(np.diag(mm), g.base_inertia + g.posture_metric)
+    g = fc.gains._replace(posture_nullspace=True)
+    mm, rhs = _empty_lhs(g)
+    fk_mod._posture(mm, rhs, acc, q, posture, jh, g)
+    assert np.all(rhs == 0.0) and np.linalg.norm(acc) > 0.1 * np.linalg.norm(grad)
+    assert np.linalg.norm(jh @ acc) < 1e-2 * np.linalg.norm(jh @ grad)  # the projection keeps the hand (λ > 0)
+
+
+def _box_ahead_of_hand(gap):
+    """A 10 cm box `gap` beyond the hand along its approach axis; the velocity toward it."""
+    frames = _frames(Q0)
+    t = frames[chain_arrays().eef]
+    center = t[:3, 3] + t[:3, 2] * (gap + 0.05)
+    obs = pack_obstacles(Obstacles(cuboid_centers=center[None], cuboid_dims=np.full((1, 3), 0.1),
+                                   cuboid_quats=np.array([[1.0, 0.0, 0.0, 0.0]])))
+    jac = np.empty((3, 7))
+    point_jacobian_into(frames, 7, t[:3, 3].copy(), jac)
+    return frames, obs, np.linalg.pinv(jac) @ (0.3 * t[:3, 2])
+
+
+def _obstacle_call(frames, obs, qd, g):
+    sph = fk_mod.load_robot_spheres()
+    mm, rhs = _empty_lhs(g)
+    n = sph.frame.shape[0] * obs.count
+    have = np.zeros((sph.frame.shape[0], obs.count), dtype=np.bool_)
+    clear, hit = fk_mod._obstacle_barriers(mm, rhs, frames, qd, sph, obs, np.zeros((n, 7)), have, 1e9, g)
+    return mm, rhs, clear, hit, have
+
+
+def test_obstacle_barrier_pushes_back_only_while_approaching():
+    g = fk_mod.fabric_gains(FabricConfig())
+    frames, obs, toward = _box_ahead_of_hand(0.03)
+    mm, rhs, clear, hit, have = _obstacle_call(frames, obs, toward, g)
+    assert 0.0 < clear < g.barrier_cutoff and not hit and have.any()
+    assert toward @ rhs[:, 0] > 0.0  # the geometry −M⁻¹f decelerates the approach
+    assert np.linalg.eigvalsh(mm).max() > 2 * g.base_inertia
+    mm, rhs, clear_away, _, _ = _obstacle_call(frames, obs, -toward, g)
+    assert clear_away == clear and np.all(rhs == 0.0) and np.array_equal(mm, g.base_inertia * np.eye(7))
+    _, _, _, hit, _ = _obstacle_call(frames, obs, toward, g._replace(collision_abort=-1.0))
+    assert hit  # a clearance below −collision_abort counts as a collision
+    frames, obs, toward = _box_ahead_of_hand(0.5)
+    mm, rhs, clear, _, have = _obstacle_call(frames, obs, toward, g)
+    assert clear == 1e9 and not have.any() and np.all(rhs == 0.0)  # beyond the cut-off: culled
+
+
+def test_self_barrier_pushes_two_spheres_apart_only_while_approaching():
+    g = fk_mod.fabric_gains(FabricConfig())
+    q = Q0 + 0.1
+    frames = _frames(q)
+    ch = chain_arrays()
+    pa, pb = frames[ch.eef, :3, 3], frames[2, :3, 3]
+    dist = np.linalg.norm(pa - pb)
+    r = (dist - 0.02) / 2  # x = 2 cm < self_barrier_cutoff
+    sph = fk_mod.RobotSpheres(np.array([ch.eef, 2]), np.array([7, 1]), np.zeros((2, 3)), np.array([r, r]))
+    ja, jb = np.empty((3, 7)), np.empty((3, 7))
+    point_jacobian_into(frames, 7, pa.copy(), ja)
+    point_jacobian_into(frames, 1, pb.copy(), jb)
+    jx = (pa - pb) @ (ja - jb) / dist
+
+    def call(qd):
+        mm, rhs = _empty_lhs(g)
+        fk_mod._self_barriers(mm, rhs, frames, qd, sph, np.array([0]), np.array([1]), np.empty((2, 3)),
+                              np.empty((2, 3, 7)), np.full(2, -1), 0, g)
+        return mm, rhs
+
+    mm, rhs = call(-jx)  # ẋ = −|J|² < 0
+    assert (-jx) @ rhs[:, 0] > 0.0 and np.allclose(rhs[:, 0] / np.linalg.norm(rhs[:, 0]), -jx / np.linalg.norm(jx))
+    assert np.linalg.eigvalsh(mm).max() > 2 * g.base_inertia
+    mm, rhs = call(jx)
+    assert np.all(rhs == 0.0) and np.array_equal(mm, g.base_inertia * np.eye(7))
+
+
+def test_limit_barrier_acts_on_the_approached_limit_only():
+    g = fk_mod.fabric_gains(FabricConfig())
+    lo = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0])
+    hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
+    q = (lo + hi) / 2
+    q[1] = lo[1] + g.limit_margin + 0.05
+    q[4] = hi[4] - g.limit_margin - 0.05
+    for sign in (1.0, -1.0):
+        qd = np.zeros(7)
+        qd[1], qd[4] = -0.5 * sign, 0.5 * sign  # sign 1: toward both limits
+        mm, rhs = _empty_lhs(g)
+        fk_mod._limit_barriers(mm, rhs, q, qd, lo, hi, g)
+        others = [0, 2, 3, 5, 6]
+        assert np.all(rhs[others] == 0.0) and np.all(rhs[:, 1] == 0.0)
+        if sign > 0:
+            assert rhs[1, 0] < 0.0 < rhs[4, 0] and mm[1, 1] > g.base_inertia and mm[4, 4] > g.base_inertia
+        else:
+            assert np.all(rhs == 0.0) and np.array_equal(mm, g.base_inertia * np.eye(7))
+
+
+def test_integrate_is_one_explicit_euler_step_and_flags_non_finite():
+    rng = np.random.default_rng(2)
+    q, qd, sol, post = rng.normal(size=7), rng.normal(size=7), rng.normal(size=(7, 2)), rng.normal(size=7)
+    q1, qd1 = q.copy(), qd.copy()
+    assert fk_mod._integrate(q1, qd1, sol, 0.3, 2.0, post, 0.005)
+    assert np.allclose(q1, q + 0.005 * qd)
+    assert np.allclose(qd1, qd + 0.005 * (-sol[:, 0] + 0.3 * qd - sol[:, 1] - 2.0 * qd - post))
+    sol[2, 0] = np.nan
+    assert not fk_mod._integrate(q1, qd1, sol, 0.3, 2.0, post, 0.005)
+
+
+def test_euclidean_energy_rate_removes_the_geometry_along_the_velocity():
+    rng = np.random.default_rng(6)
+    g = fk_mod.fabric_gains(FabricConfig(energy_metric="euclidean"))
+    qd, sol = rng.normal(size=7), rng.normal(size=(7, 2))
+    mm = np.eye(7)
+    alpha = fk_mod._energy_rate(mm, np.zeros((7, 7)), sol, qd, 3, g)
+    assert alpha == pytest.approx(qd @ sol[:, 0] / (qd @ qd))
+    g = fk_mod.fabric_gains(FabricConfig())
+    prev = np.zeros((7, 7))
+    alpha = fk_mod._energy_rate(mm, prev, sol, qd, 0, g)  # step 0: no Ṁ term
+    assert alpha == pytest.approx(np.clip(qd @ sol[:, 0] / (qd @ qd), -0.5 / g.dt, 0.5 / g.dt))
+    assert np.array_equal(prev, mm)

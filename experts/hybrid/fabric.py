@@ -253,8 +253,9 @@ class FabricController:
         `posture_nullspace` (then it only chooses the redundancy, e.g. keeps the start's elbow, and
         never pulls the hand off the waypoints; `posture_nullspace` overrides the config's choice:
         False makes it a plain attractor leaf, a conservative potential whose minimum agrees with
-        the hand attractor's when FK(posture_config) is the last waypoint). `qd0` (7,) [rad/s] sets the initial joint velocity (default: `initial_speed` along the first
-        acceleration, as the reference).
+        the hand attractor's when FK(posture_config) is the last waypoint). `qd0` (7,) [rad/s] sets
+        the initial joint velocity (default: `initial_speed` along the first acceleration, as the
+        reference).
 
         Per waypoint: step until every hand point is within `lookahead` of it (several waypoints may
         pass in one step) or `waypoint_timeout_s` passed; on the last one, step until the position
@@ -414,7 +415,7 @@ def _settle(pos_err, rot_err, speed, settle_time, best_err, stall, g):  # pragma
 
 @njit(cache=True)
 def _hand_attractors(mm, rhs, hp, jh, jh_prev, target, qd, step, g):  # pragma: no cover - compiled
-    """Attractor leaves of the three hand points hp (3, 3) toward target (3, 3) (docs/derivations.md §2).
+    """Attractor leaves of the three hand points hp (3, 3) toward target (3, 3) (docs/derivations.md (3), (4)).
 
     Point 0 has `attractor_gain`, the two orientation points `orientation_gain`; coordinate a of
     point k is row 3k + a of jh (9, 7); J̇q̇ from jh_prev (9, 7) (updated here; ignored at step 0).
@@ -460,7 +461,7 @@ def _posture_nullspace(post_acc, q, posture, s, jh, lam):  # pragma: no cover - 
 
 @njit(cache=True)
 def _posture(mm, rhs, post_acc, q, posture, jh, g):  # pragma: no cover - compiled
-    """Posture leaf x = q − posture, constant metric (docs/derivations.md §4).
+    """Posture leaf x = q − posture, constant metric (docs/derivations.md §2, (4a)).
 
     With `posture_nullspace` the gradient is projected into the hand Jacobian's null space and
     written to post_acc (7,) as an acceleration; otherwise a plain attractor pulled back (J = I).
@@ -512,12 +513,14 @@ def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
     if oi < n_box:
         return box_distance(ps, obs.box_centers[oi], obs.box_rot[oi], obs.box_half[oi], grad)
     ci = oi - n_box
-    return cylinder_distance(ps, obs.cyl_centers[ci], obs.cyl_rot[ci], obs.cyl_radius[ci], obs.cyl_half_height[ci], grad)
+    return cylinder_distance(
+        ps, obs.cyl_centers[ci], obs.cyl_rot[ci], obs.cyl_radius[ci], obs.cyl_half_height[ci], grad
+    )
 
 
 @njit(cache=True, inline="always")
 def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, pair, had_prev, g):  # pragma: no cover - compiled
-    """One sphere-obstacle barrier (docs/derivations.md §3): x [m], J = gradᵀ js written to jx (1, 7).
+    """One sphere-obstacle barrier (docs/derivations.md (5)): x [m], J = gradᵀ js written to jx (1, 7).
 
     J̇q̇ from row `pair` of jx_prev (S·O, 7) when had_prev (the row is then overwritten with J).
     """
@@ -579,7 +582,7 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
 
 @njit(cache=True)
 def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g):  # pragma: no cover
-    """Self-collision barriers on sphere pairs (self_a, self_b) (P,) (docs/derivations.md §3).
+    """Self-collision barriers on sphere pairs (self_a, self_b) (P,) (docs/derivations.md §7).
 
     x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0. cs (S, 3) and js_all (S, 3, 7)
     are scratch; js_step (S,) marks the step each sphere's Jacobian was computed at.
@@ -623,16 +626,17 @@ def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step
 @njit(cache=True)
 def _limit_barriers(mm, rhs, q, qd, lo, hi, g):  # pragma: no cover - compiled
     """Joint-limit barriers on q − lo − margin (J = e_j) and hi − margin − q (J = −e_j) [rad]."""
+    k, p, lam, cut = g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff
     for j in range(7):
-        m, fl = barrier_leaf(q[j] - lo[j] - g.limit_margin, qd[j], g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff)
+        m, fl = barrier_leaf(q[j] - lo[j] - g.limit_margin, qd[j], k, p, lam, cut)
         _accumulate_diagonal(mm, rhs, 0, j, m, fl)
-        m, fl = barrier_leaf(hi[j] - g.limit_margin - q[j], -qd[j], g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff)
+        m, fl = barrier_leaf(hi[j] - g.limit_margin - q[j], -qd[j], k, p, lam, cut)
         _accumulate_diagonal(mm, rhs, 0, j, m, -fl)
 
 
 @njit(cache=True)
 def _energy_rate(mm, mm_prev, sol, qd, step, g):  # pragma: no cover - compiled
-    """α of the energisation q̈ = q̈_g + α q̇ with q̈_g = −sol[:, 0] (docs/derivations.md §6).
+    """α of the energisation q̈ = q̈_g + α q̇ with q̈_g = −sol[:, 0] (docs/derivations.md (6)).
 
     pulled_back: α = (q̇ᵀ M sol₀ − ½ q̇ᵀ Ṁ q̇) / (q̇ᵀ M q̇), Ṁ ≈ (M − mm_prev) / dt (mm_prev updated),
     |α| dt ≤ 0.5; euclidean: α = q̇ᵀ sol₀ / ‖q̇‖².
@@ -666,7 +670,7 @@ def _energy_rate(mm, mm_prev, sol, qd, step, g):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _damping(jh, qd, pos_err, g):  # pragma: no cover - compiled
-    """Damping β [1/s]: `damping_near` within `damping_radius` of the goal, plus speed control on the hand speed."""
+    """Damping β [1/s]: `damping_near` within `damping_radius` of the goal, plus the hand's speed control."""
     beta = g.damping_near if pos_err < g.damping_radius else g.damping_far
     vee2 = 0.0
     for a in range(3):
@@ -682,7 +686,7 @@ def _damping(jh, qd, pos_err, g):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _integrate(q, qd, sol, proj, beta, post_acc, dt):  # pragma: no cover - compiled
-    """Explicit Euler step: q̈ = −sol₀ + α q̇ − sol₁ − β q̇ − post_acc; q += dt q̇; q̇ += dt q̈. False if q̈ not finite."""
+    """Explicit Euler: q̈ = −sol₀ + α q̇ − sol₁ − β q̇ − post_acc; q += dt q̇; q̇ += dt q̈ (False: q̈ not finite)."""
     ok = True
     for j in range(7):
         qdd = -sol[j, 0] + proj * qd[j] - sol[j, 1] - beta * qd[j] - post_acc[j]
@@ -745,18 +749,10 @@ def _rollout(  # pragma: no cover - compiled
     n_sph = sph.frame.shape[0]
     n_obs = obs.box_centers.shape[0] + obs.cyl_centers.shape[0]
     frames = np.empty((chain.parents.shape[0], 4, 4))
-    hp = np.empty((3, 3))
-    jh = np.empty((9, 7))
-    jh_prev = np.zeros((9, 7))
-    jx_prev = np.zeros((n_sph * n_obs, 7))
-    have_prev = np.zeros((n_sph, n_obs), dtype=np.bool_)
-    mm = np.empty((7, 7))
-    rhs = np.empty((7, 2))
-    mm_prev = np.zeros((7, 7))
-    post_acc = np.zeros(7)
-    cs = np.empty((n_sph, 3))
-    js_all = np.empty((n_sph, 3, 7))
-    js_step = np.full(n_sph, -1, dtype=np.int64)
+    hp, jh, jh_prev = np.empty((3, 3)), np.empty((9, 7)), np.zeros((9, 7))
+    jx_prev, have_prev = np.zeros((n_sph * n_obs, 7)), np.zeros((n_sph, n_obs), dtype=np.bool_)
+    mm, rhs, mm_prev, post_acc = np.empty((7, 7)), np.empty((7, 2)), np.zeros((7, 7)), np.zeros(7)
+    cs, js_all, js_step = np.empty((n_sph, 3)), np.empty((n_sph, 3, 7)), np.full(n_sph, -1, dtype=np.int64)
     q = q0.copy()
     qd = qd0.copy()
     out[0] = q
@@ -800,10 +796,7 @@ def _rollout(  # pragma: no cover - compiled
             settle_time += g.dt
         else:
             wp_time += g.dt
-    stats[0] = min_clear
-    stats[1] = max_speed
-    stats[2] = pos_err
-    stats[3] = rot_err
+    stats[0], stats[1], stats[2], stats[3] = min_clear, max_speed, pos_err, rot_err
     return step, status
 
 

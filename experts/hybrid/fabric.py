@@ -488,34 +488,24 @@ def _proximity_damping(m, x, xd, g):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _obstacle_bound(ps, obs, oi, n_box):  # pragma: no cover - compiled
-    """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m])."""
+def _obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi):  # pragma: no cover - compiled
+    """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m]).
+
+    The arrays are those of :class:`PackedObstacles`; obstacle oi is box oi, or cylinder oi − C.
+    """
+    n_box = box_c.shape[0]
     if oi < n_box:
-        c = obs.box_centers
-        h = obs.box_half
-        bc0 = ps[0] - c[oi, 0]
-        bc1 = ps[1] - c[oi, 1]
-        bc2 = ps[2] - c[oi, 2]
-        bound = np.sqrt(h[oi, 0] ** 2 + h[oi, 1] ** 2 + h[oi, 2] ** 2)
+        bc0 = ps[0] - box_c[oi, 0]
+        bc1 = ps[1] - box_c[oi, 1]
+        bc2 = ps[2] - box_c[oi, 2]
+        bound = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
     else:
         ci = oi - n_box
-        c = obs.cyl_centers
-        bc0 = ps[0] - c[ci, 0]
-        bc1 = ps[1] - c[ci, 1]
-        bc2 = ps[2] - c[ci, 2]
-        bound = np.sqrt(obs.cyl_radius[ci] ** 2 + obs.cyl_half_height[ci] ** 2)
+        bc0 = ps[0] - cyl_c[ci, 0]
+        bc1 = ps[1] - cyl_c[ci, 1]
+        bc2 = ps[2] - cyl_c[ci, 2]
+        bound = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
     return np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2), bound
-
-
-@njit(cache=True, inline="always")
-def _obstacle_distance(ps, obs, oi, n_box, grad):  # pragma: no cover - compiled
-    """Signed distance [m] of ps (3,) to obstacle oi (boxes first, then cylinders); gradient into grad."""
-    if oi < n_box:
-        return box_distance(ps, obs.box_centers[oi], obs.box_rot[oi], obs.box_half[oi], grad)
-    ci = oi - n_box
-    return cylinder_distance(
-        ps, obs.cyl_centers[ci], obs.cyl_rot[ci], obs.cyl_radius[ci], obs.cyl_half_height[ci], grad
-    )
 
 
 @njit(cache=True, inline="always")
@@ -544,26 +534,35 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
     """Barriers of every robot sphere against every obstacle: (smallest clearance [m], collided).
 
     Pairs whose bounding-sphere distance or clearance minus the margin reaches `barrier_cutoff` are
-    off (and forget their previous Jacobian, row si·O + oi of jx_prev (S·O, 7) / have_prev (S, O)). Collided: a
-    sphere penetrates deeper than `collision_abort`.
+    off (and forget their previous Jacobian, row si·O + oi of jx_prev (S·O, 7) / have_prev (S, O)).
+    Collided: a sphere penetrates deeper than `collision_abort`. The NamedTuples are unpacked once
+    here: reading a member inside the pair loop costs more than the pair's arithmetic in numba.
     """
-    n_box = obs.box_centers.shape[0]
-    n_obs = n_box + obs.cyl_centers.shape[0]
+    box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh = obs
+    frame, joints, center, radius = sph
+    n_box = box_c.shape[0]
+    n_obs = n_box + cyl_c.shape[0]
     ps = np.empty(3)
     js = np.empty((3, 7))
     grad = np.empty(3)
     jx = np.empty((1, 7))
     collided = False
-    for si in range(sph.frame.shape[0]):
-        transform_point(frames[sph.frame[si]], sph.center[si], ps)
+    for si in range(frame.shape[0]):
+        transform_point(frames[frame[si]], center[si], ps)
         jac_done = False
         for oi in range(n_obs):
-            dc, bound = _obstacle_bound(ps, obs, oi, n_box)
-            lower = dc - bound - sph.radius[si]
+            dc, bound = _obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi)
+            lower = dc - bound - radius[si]
             if lower - g.barrier_margin >= g.barrier_cutoff:
                 have_prev[si, oi] = False
                 continue
-            clear = _obstacle_distance(ps, obs, oi, n_box, grad) - sph.radius[si]
+            # signed distance and normal, written here: behind a helper function numba runs this 2x slower
+            if oi < n_box:
+                dist = box_distance(ps, box_c[oi], box_r[oi], box_h[oi], grad)
+            else:
+                ci = oi - n_box
+                dist = cylinder_distance(ps, cyl_c[ci], cyl_r[ci], cyl_rad[ci], cyl_hh[ci], grad)
+            clear = dist - radius[si]
             if clear < min_clear:
                 min_clear = clear
             if clear < -g.collision_abort:
@@ -573,7 +572,7 @@ def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cl
                 have_prev[si, oi] = False
                 continue
             if not jac_done:
-                point_jacobian_into(frames, sph.joints[si], ps, js)
+                point_jacobian_into(frames, joints[si], ps, js)
                 jac_done = True
             _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, si * n_obs + oi, have_prev[si, oi], g)
             have_prev[si, oi] = True

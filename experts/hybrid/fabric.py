@@ -38,9 +38,21 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from experts.hybrid.chain import chain_arrays, fk_into, joints_moving, point_jacobian_into
+from experts.hybrid.chain import chain_arrays, fk_into, joints_moving
 from experts.hybrid.config import FabricConfig
-from experts.hybrid.leaves import attractor_leaf, barrier_leaf, box_distance, cylinder_distance, transform_point
+from experts.hybrid.leaves import (
+    box_distance,
+    cylinder_distance,
+    hand_attractors,
+    hand_points_into,
+    limit_barriers,
+    obstacle_barriers,
+    point_distance,
+    posture_leaf,
+    reset_pullback,
+    self_barriers,
+    transform_point,
+)
 from experts.hybrid.obstacles import PackedObstacles, pack_obstacles
 from robot.constants import REAL_JOINT_LIMITS, data_path
 from robot.kinematics import LINK_NAMES
@@ -299,71 +311,11 @@ class FabricController:
 
 
 # ---- the compiled kernel -----------------------------------------------------------------------
-# Every leaf below adds its pulled-back terms to the metric M (7, 7) `mm` and the right-hand side
-# `rhs` (7, 2): column 0 the geometry force Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇), column 1 the forcing (potential
-# gradients and proximity damping). :func:`_rollout` calls them in a fixed order (attractors,
-# posture, obstacles, self, limits): floating-point sums depend on it.
-
-
-@njit(cache=True, inline="always")
-def _accumulate(mm, rhs, jac, r, m, scale, geometry, forcing):  # pragma: no cover - compiled
-    """Pull back one scalar leaf with Jacobian row J = jac[r] (jac (R, 7)) and metric m.
-
-    M += m Jᵀ J; rhs₀ += (Jᵀ scale) geometry; rhs₁ += Jᵀ forcing. The geometry term
-    fᵢ + mᵢ J̇ᵢ q̇ is passed as `scale · geometry`: (1, fᵢ + mᵢ J̇ᵢ q̇) for the barriers and
-    (mᵢ, J̇ᵢ q̇) for the attractors (fᵢ = 0), each in the evaluation order of that leaf.
-    """
-    for i in range(7):
-        ji = jac[r, i]
-        rhs[i, 0] += ji * scale * geometry
-        rhs[i, 1] += ji * forcing
-        for j in range(7):
-            mm[i, j] += m * ji * jac[r, j]
-
-
-@njit(cache=True, inline="always")
-def _accumulate_diagonal(mm, rhs, col, j, m, f):  # pragma: no cover - compiled
-    """Pull back a leaf on joint j alone (J = ±e_j): M_jj += m, rhs[j, col] += f (f already signed)."""
-    mm[j, j] += m
-    rhs[j, col] += f
-
-
-@njit(cache=True)
-def _reset(mm, rhs, base):  # pragma: no cover - compiled
-    """M = base·I, rhs = 0."""
-    for a in range(7):
-        for b in range(7):
-            mm[a, b] = base if a == b else 0.0
-        rhs[a, 0] = 0.0
-        rhs[a, 1] = 0.0
-
-
-@njit(cache=True, inline="always")
-def _clipped_rate(jac, r, jac_prev, r_prev, qd, dt, clip):  # pragma: no cover - compiled
-    """J̇ q̇ ≈ (jac[r] − jac_prev[r_prev]) q̇ / dt of one Jacobian row (rows (R, 7)), clipped to ±clip."""
-    curv = 0.0
-    for j in range(7):
-        curv += (jac[r, j] - jac_prev[r_prev, j]) * qd[j]
-    curv /= dt
-    return min(clip, max(-clip, curv))
-
-
-@njit(cache=True)
-def _hand_points(frames, eef, hand_offsets, hp, jh):  # pragma: no cover - compiled
-    """The three hand points hp (3, 3) [m] of frame `eef` and their Jacobians jh (9, 7) (row 3k + axis)."""
-    for k in range(3):
-        transform_point(frames[eef], hand_offsets[k], hp[k])
-        point_jacobian_into(frames, 7, hp[k], jh[3 * k : 3 * k + 3])
-
-
-@njit(cache=True, inline="always")
-def _point_distance(p, target):  # pragma: no cover - compiled
-    """‖p − target‖ of two 3-vectors [m]."""
-    d = 0.0
-    for a in range(3):
-        e = p[a] - target[a]
-        d += e * e
-    return np.sqrt(d)
+# The pulled-back leaves live in experts.hybrid.leaves; each adds its terms to the metric M (7, 7)
+# `mm` and the right-hand side `rhs` (7, 2): column 0 the geometry force Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇),
+# column 1 the forcing (potential gradients and proximity damping). :func:`_rollout` calls them in
+# a fixed order (attractors, posture, obstacles, self, limits): floating-point sums depend on it.
+# Below: the step's bookkeeping (waypoints, settle), energisation, damping and integration.
 
 
 @njit(cache=True)
@@ -377,7 +329,7 @@ def _waypoint_progress(hp, points, wp, wp_time, lookahead, timeout):  # pragma: 
     while wp < n_wp - 1:
         far = 0.0
         for k in range(3):
-            far = max(far, _point_distance(hp[k], points[wp, k]))
+            far = max(far, point_distance(hp[k], points[wp, k]))
         if far < lookahead or wp_time >= timeout:
             wp += 1
             wp_time = 0.0
@@ -389,7 +341,7 @@ def _waypoint_progress(hp, points, wp, wp_time, lookahead, timeout):  # pragma: 
 @njit(cache=True)
 def _goal_errors(hp, frame_eef, goal_point, goal_rot):  # pragma: no cover - compiled
     """(position error [m] of the hand origin to goal_point (3,), rotation angle [rad] to goal_rot (3, 3))."""
-    pos_err = _point_distance(hp[0], goal_point)
+    pos_err = point_distance(hp[0], goal_point)
     tr = 0.0
     for a in range(3):
         for b in range(3):
@@ -411,226 +363,6 @@ def _settle(pos_err, rot_err, speed, settle_time, best_err, stall, g):  # pragma
     if stall >= g.settle_stall_s:
         return NOT_CONVERGED, best_err, stall
     return -1, best_err, stall
-
-
-@njit(cache=True)
-def _hand_attractors(mm, rhs, hp, jh, jh_prev, target, qd, step, g):  # pragma: no cover - compiled
-    """Attractor leaves of the three hand points hp (3, 3) toward target (3, 3) (docs/derivations.md (3), (4)).
-
-    Point 0 has `attractor_gain`, the two orientation points `orientation_gain`; coordinate a of
-    point k is row 3k + a of jh (9, 7); J̇q̇ from jh_prev (9, 7) (updated here; ignored at step 0).
-    """
-    for k in range(3):
-        gain = g.attractor_gain if k == 0 else g.orientation_gain
-        r = _point_distance(hp[k], target[k])
-        m, s = attractor_leaf(
-            r, gain, g.attractor_sharpness, g.attractor_metric_far, g.attractor_metric_near, g.attractor_metric_radius
-        )
-        for a in range(3):
-            curv = 0.0
-            if step > 0:
-                curv = _clipped_rate(jh, 3 * k + a, jh_prev, 3 * k + a, qd, g.dt, g.curvature_clip)
-            _accumulate(mm, rhs, jh, 3 * k + a, m, m, curv, s * (hp[k, a] - target[k, a]))
-        for a in range(3):
-            for j in range(7):
-                jh_prev[3 * k + a, j] = jh[3 * k + a, j]
-
-
-@njit(cache=True)
-def _posture_nullspace(post_acc, q, posture, s, jh, lam):  # pragma: no cover - compiled
-    """post_acc (7,) = N g, g = s (q − posture), N g = g − Jᵀ (J Jᵀ + λ² I)⁻¹ J g, J = jh (9, 7)."""
-    jj = np.empty((9, 9))
-    jg = np.empty(9)
-    for u in range(9):
-        acc = 0.0
-        for j in range(7):
-            acc += jh[u, j] * s * (q[j] - posture[j])
-        jg[u] = acc
-        for v in range(9):
-            acc = 0.0
-            for j in range(7):
-                acc += jh[u, j] * jh[v, j]
-            jj[u, v] = acc + (lam * lam if u == v else 0.0)
-    y = np.linalg.solve(jj, jg)
-    for j in range(7):
-        acc = s * (q[j] - posture[j])
-        for u in range(9):
-            acc -= jh[u, j] * y[u]
-        post_acc[j] = acc
-
-
-@njit(cache=True)
-def _posture(mm, rhs, post_acc, q, posture, jh, g):  # pragma: no cover - compiled
-    """Posture leaf x = q − posture, constant metric (docs/derivations.md §2, (4a)).
-
-    With `posture_nullspace` the gradient is projected into the hand Jacobian's null space and
-    written to post_acc (7,) as an acceleration; otherwise a plain attractor pulled back (J = I).
-    """
-    r2 = 0.0
-    for j in range(7):
-        e = q[j] - posture[j]
-        r2 += e * e
-    r = np.sqrt(r2)
-    m, s = attractor_leaf(r, g.posture_gain, g.posture_sharpness, g.posture_metric, g.posture_metric, 1.0)
-    if g.posture_nullspace:
-        _posture_nullspace(post_acc, q, posture, s, jh, g.posture_damping)
-    else:
-        for j in range(7):
-            _accumulate_diagonal(mm, rhs, 1, j, m, s * (q[j] - posture[j]))
-
-
-@njit(cache=True, inline="always")
-def _proximity_damping(m, x, xd, g):  # pragma: no cover - compiled
-    """Forcing of the proximity damping of a barrier leaf (metric m, distance x [m], rate xd)."""
-    if x < g.proximity_radius:
-        return m * g.proximity_damping * (1.0 - max(x, 0.0) / g.proximity_radius) * xd
-    return 0.0
-
-
-@njit(cache=True, inline="always")
-def _obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi):  # pragma: no cover - compiled
-    """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m]).
-
-    The arrays are those of :class:`PackedObstacles`; obstacle oi is box oi, or cylinder oi − C.
-    """
-    n_box = box_c.shape[0]
-    if oi < n_box:
-        bc0 = ps[0] - box_c[oi, 0]
-        bc1 = ps[1] - box_c[oi, 1]
-        bc2 = ps[2] - box_c[oi, 2]
-        bound = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
-    else:
-        ci = oi - n_box
-        bc0 = ps[0] - cyl_c[ci, 0]
-        bc1 = ps[1] - cyl_c[ci, 1]
-        bc2 = ps[2] - cyl_c[ci, 2]
-        bound = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
-    return np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2), bound
-
-
-@njit(cache=True, inline="always")
-def _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, pair, had_prev, g):  # pragma: no cover - compiled
-    """One sphere-obstacle barrier (docs/derivations.md (5)): x [m], J = gradᵀ js written to jx (1, 7).
-
-    J̇q̇ from row `pair` of jx_prev (S·O, 7) when had_prev (the row is then overwritten with J).
-    """
-    xd = 0.0
-    for j in range(7):
-        jx[0, j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
-        xd += jx[0, j] * qd[j]
-    curv = 0.0
-    if had_prev:
-        curv = _clipped_rate(jx, 0, jx_prev, pair, qd, g.dt, g.curvature_clip)
-    for j in range(7):
-        jx_prev[pair, j] = jx[0, j]
-    m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
-    if m == 0.0:
-        return
-    _accumulate(mm, rhs, jx, 0, m, 1.0, fl + m * curv, _proximity_damping(m, x, xd, g))
-
-
-@njit(cache=True)
-def _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_clear, g):  # pragma: no cover
-    """Barriers of every robot sphere against every obstacle: (smallest clearance [m], collided).
-
-    Pairs whose bounding-sphere distance or clearance minus the margin reaches `barrier_cutoff` are
-    off (and forget their previous Jacobian, row si·O + oi of jx_prev (S·O, 7) / have_prev (S, O)).
-    Collided: a sphere penetrates deeper than `collision_abort`. The NamedTuples are unpacked once
-    here: reading a member inside the pair loop costs more than the pair's arithmetic in numba.
-    """
-    box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh = obs
-    frame, joints, center, radius = sph
-    n_box = box_c.shape[0]
-    n_obs = n_box + cyl_c.shape[0]
-    ps = np.empty(3)
-    js = np.empty((3, 7))
-    grad = np.empty(3)
-    jx = np.empty((1, 7))
-    collided = False
-    for si in range(frame.shape[0]):
-        transform_point(frames[frame[si]], center[si], ps)
-        jac_done = False
-        for oi in range(n_obs):
-            dc, bound = _obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi)
-            lower = dc - bound - radius[si]
-            if lower - g.barrier_margin >= g.barrier_cutoff:
-                have_prev[si, oi] = False
-                continue
-            # signed distance and normal, written here: behind a helper function numba runs this 2x slower
-            if oi < n_box:
-                dist = box_distance(ps, box_c[oi], box_r[oi], box_h[oi], grad)
-            else:
-                ci = oi - n_box
-                dist = cylinder_distance(ps, cyl_c[ci], cyl_r[ci], cyl_rad[ci], cyl_hh[ci], grad)
-            clear = dist - radius[si]
-            if clear < min_clear:
-                min_clear = clear
-            if clear < -g.collision_abort:
-                collided = True
-            x = clear - g.barrier_margin
-            if x >= g.barrier_cutoff:
-                have_prev[si, oi] = False
-                continue
-            if not jac_done:
-                point_jacobian_into(frames, joints[si], ps, js)
-                jac_done = True
-            _obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, si * n_obs + oi, have_prev[si, oi], g)
-            have_prev[si, oi] = True
-    return min_clear, collided
-
-
-@njit(cache=True)
-def _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g):  # pragma: no cover
-    """Self-collision barriers on sphere pairs (self_a, self_b) (P,) (docs/derivations.md §7).
-
-    x = |c_a − c_b| − r_a − r_b − margin, J = nᵀ (J_a − J_b), J̇ ≈ 0. cs (S, 3) and js_all (S, 3, 7)
-    are scratch; js_step (S,) marks the step each sphere's Jacobian was computed at.
-    """
-    center = sph.center
-    radius = sph.radius
-    joints = sph.joints
-    for si in range(sph.frame.shape[0]):
-        transform_point(frames[sph.frame[si]], center[si], cs[si])
-    jx = np.empty((1, 7))
-    for pi in range(self_a.shape[0]):
-        sa = self_a[pi]
-        sb = self_b[pi]
-        d0 = cs[sa, 0] - cs[sb, 0]
-        d1 = cs[sa, 1] - cs[sb, 1]
-        d2 = cs[sa, 2] - cs[sb, 2]
-        dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        x = dist - radius[sa] - radius[sb] - g.self_barrier_margin
-        if x >= g.self_barrier_cutoff or dist < 1e-9:
-            continue
-        for s2 in (sa, sb):
-            if js_step[s2] != step:
-                point_jacobian_into(frames, joints[s2], cs[s2], js_all[s2])
-                js_step[s2] = step
-        xd = 0.0
-        for j in range(7):
-            jx[0, j] = (
-                d0 * (js_all[sa, 0, j] - js_all[sb, 0, j])
-                + d1 * (js_all[sa, 1, j] - js_all[sb, 1, j])
-                + d2 * (js_all[sa, 2, j] - js_all[sb, 2, j])
-            ) / dist
-            xd += jx[0, j] * qd[j]
-        m, fl = barrier_leaf(
-            x, xd, g.self_barrier_gain, g.barrier_power, g.self_barrier_metric, g.self_barrier_cutoff
-        )
-        if m == 0.0:
-            continue
-        _accumulate(mm, rhs, jx, 0, m, 1.0, fl, _proximity_damping(m, x, xd, g))
-
-
-@njit(cache=True)
-def _limit_barriers(mm, rhs, q, qd, lo, hi, g):  # pragma: no cover - compiled
-    """Joint-limit barriers on q − lo − margin (J = e_j) and hi − margin − q (J = −e_j) [rad]."""
-    k, p, lam, cut = g.limit_gain, g.barrier_power, g.limit_metric, g.limit_cutoff
-    for j in range(7):
-        m, fl = barrier_leaf(q[j] - lo[j] - g.limit_margin, qd[j], k, p, lam, cut)
-        _accumulate_diagonal(mm, rhs, 0, j, m, fl)
-        m, fl = barrier_leaf(hi[j] - g.limit_margin - q[j], -qd[j], k, p, lam, cut)
-        _accumulate_diagonal(mm, rhs, 0, j, m, -fl)
 
 
 @njit(cache=True)
@@ -760,7 +492,7 @@ def _rollout(  # pragma: no cover - compiled
     status, pos_err, rot_err, step, first = NOT_CONVERGED, 0.0, 0.0, 0, not has_qd0
     while step < max_steps:
         fk_into(q, chain.parents, chain.origins, chain.joint_of, frames)
-        _hand_points(frames, chain.eef, hand_offsets, hp, jh)
+        hand_points_into(frames, chain.eef, hand_offsets, hp, jh)
         wp, wp_time = _waypoint_progress(hp, points, wp, wp_time, g.lookahead, g.waypoint_timeout_s)
         pos_err, rot_err = _goal_errors(hp, frames[chain.eef], points[n_wp - 1, 0], goal_rot)
         if wp == n_wp - 1:
@@ -768,17 +500,17 @@ def _rollout(  # pragma: no cover - compiled
             if done >= 0:
                 status = done
                 break
-        _reset(mm, rhs, g.base_inertia)
-        _hand_attractors(mm, rhs, hp, jh, jh_prev, points[wp], qd, step, g)
+        reset_pullback(mm, rhs, g.base_inertia)
+        hand_attractors(mm, rhs, hp, jh, jh_prev, points[wp], qd, step, g)
         if has_posture:
-            _posture(mm, rhs, post_acc, q, posture, jh, g)
-        min_clear, collided = _obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_clear, g)
+            posture_leaf(mm, rhs, post_acc, q, posture, jh, g)
+        min_clear, collided = obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_clear, g)
         if collided:
             status = COLLISION
             break
         if self_a.shape[0] > 0:
-            _self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g)
-        _limit_barriers(mm, rhs, q, qd, lo, hi, g)
+            self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step, step, g)
+        limit_barriers(mm, rhs, q, qd, lo, hi, g)
         sol = np.linalg.solve(mm, rhs)
         proj = _energy_rate(mm, mm_prev, sol, qd, step, g)
         beta = _damping(jh, qd, pos_err, g)

@@ -276,6 +276,7 @@ def test_pulled_back_energisation_keeps_the_energy_balance_and_euclidean_does_no
 # ---- the kernel's leaves, one at a time (experts/hybrid/fabric.py) -------------------------------
 
 from experts.hybrid import fabric as fk_mod  # noqa: E402
+from experts.hybrid import leaves as lv_mod  # noqa: E402
 from experts.hybrid.obstacles import pack_obstacles  # noqa: E402
 
 
@@ -290,14 +291,14 @@ def _hand(fc, q):
     frames = _frames(q)
     hp = np.empty((3, 3))
     jh = np.empty((9, 7))
-    fk_mod._hand_points(frames, chain_arrays().eef, fc.hand_offsets, hp, jh)
+    lv_mod.hand_points_into(frames, chain_arrays().eef, fc.hand_offsets, hp, jh)
     return frames, hp, jh
 
 
 def _empty_lhs(g):
     mm = np.empty((7, 7))
     rhs = np.empty((7, 2))
-    fk_mod._reset(mm, rhs, g.base_inertia)
+    lv_mod.reset_pullback(mm, rhs, g.base_inertia)
     return mm, rhs
 
 
@@ -328,8 +329,8 @@ def test_accumulate_adds_the_pulled_back_leaf():
     g = fk_mod.fabric_gains(FabricConfig())
     jac = rng.normal(size=(2, 7))
     mm, rhs = _empty_lhs(g)
-    fk_mod._accumulate(mm, rhs, jac, 1, 0.7, 2.0, -0.3, 0.25)
-    fk_mod._accumulate_diagonal(mm, rhs, 1, 3, 0.5, 0.125)
+    lv_mod.accumulate(mm, rhs, jac, 1, 0.7, 2.0, -0.3, 0.25)
+    lv_mod.accumulate_diagonal(mm, rhs, 1, 3, 0.5, 0.125)
     ref_m = g.base_inertia * np.eye(7) + 0.7 * np.outer(jac[1], jac[1])
     ref_m[3, 3] += 0.5
     assert np.allclose(mm, ref_m, rtol=0, atol=1e-14)
@@ -358,7 +359,7 @@ def test_hand_attractor_force_is_the_gradient_of_its_potential():
     _, target, _ = _hand(fc, Q0 + 0.15)
     _, hp, jh = _hand(fc, q)
     mm, rhs = _empty_lhs(g)
-    fk_mod._hand_attractors(mm, rhs, hp, jh, np.zeros((9, 7)), target, np.full(7, 0.1), 0, g)
+    lv_mod.hand_attractors(mm, rhs, hp, jh, np.zeros((9, 7)), target, np.full(7, 0.1), 0, g)
     gains = (g.attractor_gain, g.orientation_gain, g.orientation_gain)
     a = g.attractor_sharpness
 
@@ -381,14 +382,14 @@ def test_posture_leaf_is_a_potential_gradient_or_acts_in_the_hand_null_space():
     g = fc.gains._replace(posture_nullspace=False)
     mm, rhs = _empty_lhs(g)
     acc = np.zeros(7)
-    fk_mod._posture(mm, rhs, acc, q, posture, jh, g)
+    lv_mod.posture_leaf(mm, rhs, acc, q, posture, jh, g)
     k, a = g.posture_gain, g.posture_sharpness
     grad = _num_grad(lambda qq: k / a * np.log(np.cosh(a * np.linalg.norm(qq - posture))), q)
     assert np.allclose(rhs[:, 1], grad, rtol=1e-6, atol=1e-7) and np.all(acc == 0.0)
     assert np.allclose(np.diag(mm), g.base_inertia + g.posture_metric)
     g = fc.gains._replace(posture_nullspace=True)
     mm, rhs = _empty_lhs(g)
-    fk_mod._posture(mm, rhs, acc, q, posture, jh, g)
+    lv_mod.posture_leaf(mm, rhs, acc, q, posture, jh, g)
     assert np.all(rhs == 0.0) and np.linalg.norm(acc) > 0.1 * np.linalg.norm(grad)
     assert np.linalg.norm(jh @ acc) < 1e-2 * np.linalg.norm(jh @ grad)  # the projection keeps the hand (λ > 0)
 
@@ -410,7 +411,7 @@ def _obstacle_call(frames, obs, qd, g):
     mm, rhs = _empty_lhs(g)
     n = sph.frame.shape[0] * obs.count
     have = np.zeros((sph.frame.shape[0], obs.count), dtype=np.bool_)
-    clear, hit = fk_mod._obstacle_barriers(mm, rhs, frames, qd, sph, obs, np.zeros((n, 7)), have, 1e9, g)
+    clear, hit = lv_mod.obstacle_barriers(mm, rhs, frames, qd, sph, obs, np.zeros((n, 7)), have, 1e9, g)
     return mm, rhs, clear, hit, have
 
 
@@ -446,7 +447,7 @@ def test_self_barrier_pushes_two_spheres_apart_only_while_approaching():
 
     def call(qd):
         mm, rhs = _empty_lhs(g)
-        fk_mod._self_barriers(mm, rhs, frames, qd, sph, np.array([0]), np.array([1]), np.empty((2, 3)),
+        lv_mod.self_barriers(mm, rhs, frames, qd, sph, np.array([0]), np.array([1]), np.empty((2, 3)),
                               np.empty((2, 3, 7)), np.full(2, -1), 0, g)
         return mm, rhs
 
@@ -468,7 +469,7 @@ def test_limit_barrier_acts_on_the_approached_limit_only():
         qd = np.zeros(7)
         qd[1], qd[4] = -0.5 * sign, 0.5 * sign  # sign 1: toward both limits
         mm, rhs = _empty_lhs(g)
-        fk_mod._limit_barriers(mm, rhs, q, qd, lo, hi, g)
+        lv_mod.limit_barriers(mm, rhs, q, qd, lo, hi, g)
         others = [0, 2, 3, 5, 6]
         assert np.all(rhs[others] == 0.0) and np.all(rhs[:, 1] == 0.0)
         if sign > 0:

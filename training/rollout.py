@@ -1,20 +1,29 @@
-"""Closed-loop rollouts of the policy and the paper's metrics (appendix H) over a split.
+"""Closed-loop rollouts of the policy and the paper's metrics (appendix H) over a split, judged by
+the experts' own verification.
 
-Rollout (batched over problems): start at a problem's first configuration; at every step build
-the cloud (robot points at the current configuration, resampled each step; obstacle and target
-points sampled once per problem), predict the normalised displacement, take
-``q ← unnormalise(clamp(normalise(q) + δ, -1, 1))``; stop a problem once its ``right_gripper`` is
-within 1 cm and 15° of the target, or after 150 steps.
+Rollout (batched over problems, :func:`rollout`): start at a problem's first configuration; at
+every step build the clouds of all still-active problems (robot points at the current
+configuration, resampled each step; obstacle and target points sampled once per problem), run
+*one* batched forward pass, take ``q ← unnormalise(clamp(normalise(q) + δ, -1, 1))``; a problem
+stops once its ``right_gripper`` is within 1 cm and 15° of the target (``stop_at_target``), or after
+``max_steps`` (150) steps.
 
-Metrics per trajectory (:func:`evaluate_trajectory`): final position / orientation error, env and
-self collision at the waypoints with :class:`robot.collision.ensemble.CollisionEnsemble` in
-``mode="all"`` (a collision only when every checker agrees, as in the paper), joint-limit
-violations, target-volume check (final hand inside the goal's support volume and outside its
-negative volumes; :func:`evaluate_split` reads them from the shard, none for a tabletop / neutral
-goal or a shard written before volumes were stored), SPARC of
-the joint and EE speed (paper's "smooth": both below −1.6, dt 0.08 s), and success. The same
-evaluator scores the dataset's own (expert) trajectories (``policy=None``), so rollout and expert
-tables line up with the paper's Tables 1–3.
+Judging (:func:`evaluate_trajectory`): the rolled-out trajectory goes through
+:func:`experts.verify.verify`, the very gate every expert trajectory passed before it was stored,
+so **success means "verify returns no error code"**, exactly the experts' acceptance:
+env / self collision on the polyline sampled at ≤ 3° per joint (sphere screening, then the
+pybullet + FCL meshes in ``mode="any"``, a collision if any mesh checker reports one: stricter than
+the paper's "only when the checkers agree"), joint limits, final position < 1 cm and orientation
+< 15° from the stored ``target_pose``, the hand inside the goal's support volume and outside its
+negative volumes (read from the shard; none for a tabletop / neutral goal or a shard written before
+volumes were stored), and max jerk ≤ 0.15 rad. The per-trajectory metrics are
+:func:`experts.metrics.trajectory_metrics` (the index's columns) and the paper's "smooth"
+(:func:`experts.metrics.is_smooth_paper`). The collision checkers (:class:`SceneCheckers`) are built
+once and switched per scene; each trajectory's configurations are checked in one batched call.
+
+The same evaluator scores the dataset's own (expert) trajectories (``policy=None``), and
+:class:`ExpertReplay` is a "policy" that replays the stored trajectories through the closed loop,
+so a rollout of it must score exactly what the experts scored (tests/training/test_rollout.py).
 """
 
 from __future__ import annotations
@@ -25,18 +34,23 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from experts import result as rc
 from robot.kinematics import eef_pose
 from robot.primitives import Obstacles
 from robot.transforms import pose7_to_matrix
-from training.pointcloud import FaceTable, PointCloudSampler
+from training.pointcloud import FaceTable, PointCloudSampler, gripper_pool
 from training.stream import PRIMITIVE_KEYS, normalize_np, unnormalize_np
 
 __all__ = [
     "RolloutConfig",
+    "SceneCheckers",
+    "ExpertReplay",
     "rollout",
     "evaluate_trajectory",
     "summarize",
     "evaluate_split",
+    "load_split_problems",
+    "SplitProblems",
     "SUMMARY_KEYS",
 ]
 
@@ -48,11 +62,14 @@ SUMMARY_KEYS = (
     "self_collision_pct",
     "joint_limit_pct",
     "wrong_volume_pct",
+    "high_jerk_pct",
     "within_1cm_pct",
     "within_5cm_pct",
     "within_15deg_pct",
     "within_30deg_pct",
     "smooth_pct",
+    "position_error_cm_median",
+    "orientation_error_deg_median",
     "time_per_step_s",
     "mean_steps",
 )
@@ -60,17 +77,66 @@ SUMMARY_KEYS = (
 
 @dataclass(frozen=True)
 class RolloutConfig:
-    """Limits of a closed-loop rollout and the success thresholds (the paper's)."""
+    """Limits of a closed-loop rollout and the success thresholds (the paper's and the verifier's)."""
 
+    # policy steps at most per problem
     max_steps: int = 150
+    # success (and stop) tolerances: final right_gripper position [m] and orientation [deg]
     position_tolerance_m: float = 0.01
     rotation_tolerance_deg: float = 15.0
+    # stop a problem as soon as it is within both tolerances (False: always run max_steps)
+    stop_at_target: bool = True
+    # problems per batched forward pass (0: all active problems at once)
+    forward_batch: int = 0
 
     def __post_init__(self):
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if not (self.position_tolerance_m > 0 and self.rotation_tolerance_deg > 0):
             raise ValueError(f"tolerances must be > 0, got {self}")
+        if self.forward_batch < 0:
+            raise ValueError(f"forward_batch must be >= 0, got {self.forward_batch}")
+
+    def verify_config(self):
+        """The :class:`experts.verify.VerifyConfig` that judges a rollout (its defaults + these tolerances)."""
+        from experts.verify import VerifyConfig
+
+        return VerifyConfig(position_tolerance_m=self.position_tolerance_m,
+                            orientation_tolerance_deg=self.rotation_tolerance_deg)
+
+
+class SceneCheckers:
+    """The verifier's collision checkers for one scene at a time.
+
+    The sphere screen (:func:`experts.verify.self_screen_checker`) is rebuilt per scene (cheap); the
+    mesh ensemble (pybullet + FCL) is created once, on first need, and switched to the current scene
+    only when a configuration reaches the meshes.
+    """
+
+    def __init__(self, obstacles: Obstacles):
+        self._ensemble = None
+        self.set_obstacles(obstacles)
+
+    def set_obstacles(self, obstacles: Obstacles) -> None:
+        from experts.verify import self_screen_checker
+
+        self.obstacles = obstacles
+        self.screen = self_screen_checker(obstacles)
+
+    def ensemble(self):
+        """The CollisionEnsemble of the current scene (created or switched on demand)."""
+        from robot.collision.ensemble import CollisionEnsemble
+
+        if self._ensemble is None:
+            self._ensemble = CollisionEnsemble(self.obstacles)
+        elif self._ensemble.obstacles is not self.obstacles:
+            self._ensemble.set_obstacles(self.obstacles)
+        return self._ensemble
+
+    def close(self) -> None:
+        if self._ensemble is not None:
+            self._ensemble.close()
+            self._ensemble = None
 
 
 def _errors(q: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,7 +160,7 @@ def rollout(
     rng: np.random.Generator | None = None,
     device: str | torch.device = "cpu",
 ) -> tuple[list[np.ndarray], float]:
-    """Roll the policy out for B problems at once.
+    """Roll the policy out for B problems at once (one forward pass per step for all active ones).
 
     Args:
         policy: (point_cloud (B, N, 4), configuration (B, 7)) -> normalised displacement (B, 7).
@@ -102,12 +168,14 @@ def rollout(
         targets: (B, 4, 4) T_target_in_base (right_gripper).
         faces: face table holding the problems' scenes; ``scene`` (B,) rows of it.
         sampler: point-cloud layout (default: the paper's 2048 / 4096 / 128).
-        config: step limit and stop tolerances.
+        config: step limit, stop tolerances, forward batch.
         rng: generator of the points (default seeded 0).
+        device: where the policy runs.
 
     Returns:
         (trajectories, seconds per policy step): trajectory b is (T_b, 7) [rad] including the
-        start, T_b ≤ max_steps + 1.
+        start, T_b ≤ max_steps + 1; a step's time covers cloud building and the forward pass of
+        every active problem.
     """
     sampler = sampler or PointCloudSampler()
     rng = rng or np.random.default_rng(0)
@@ -121,118 +189,215 @@ def rollout(
     cloud[:, nr : nr + no, :3] = faces.sample(scene, no, rng)
     sampler.target(targets, rng, out=cloud[:, nr + no :, :3])
     q = start.copy()
-    paths = [[q[i].copy()] for i in range(b)]
-    pos, rot = _errors(q, targets)
-    active = ~((pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg))
+    paths = np.empty((b, config.max_steps + 1, 7))
+    paths[:, 0] = q
+    length = np.ones(b, np.int64)
+    active = np.ones(b, bool)
+    if config.stop_at_target:
+        pos, rot = _errors(q, targets)
+        active = ~((pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg))
+    chunk = config.forward_batch or b
     steps, elapsed = 0, 0.0
     for _ in range(config.max_steps):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
         t0 = time.perf_counter()
-        robot = sampler.robot(q[idx], rng)
-        cloud[idx, :nr, :3] = robot
-        pc = torch.from_numpy(cloud[idx]).to(device)
-        x = torch.from_numpy(normalize_np(q[idx]).astype(np.float32)).to(device)
-        delta = policy(pc, x).float()
-        nxt = torch.clamp(x + delta, -1.0, 1.0).cpu().numpy().astype(np.float64)
+        cloud[idx, :nr, :3] = sampler.robot(q[idx], rng)
+        x_all = normalize_np(q[idx]).astype(np.float32)
+        nxt = np.empty_like(x_all)
+        for lo in range(0, idx.size, chunk):
+            pc = torch.from_numpy(cloud[idx[lo : lo + chunk]]).to(device)
+            x = torch.from_numpy(x_all[lo : lo + chunk]).to(device)
+            delta = policy(pc, x).float()
+            nxt[lo : lo + chunk] = torch.clamp(x + delta, -1.0, 1.0).cpu().numpy()
         elapsed += time.perf_counter() - t0
         steps += 1
         q[idx] = unnormalize_np(nxt)
-        for j, i in enumerate(idx):
-            paths[i].append(q[i].copy())
-        pos, rot = _errors(q[idx], targets[idx])
-        done = (pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg)
-        active[idx[done]] = False
-    return [np.array(p) for p in paths], elapsed / max(steps, 1)
+        paths[idx, length[idx]] = q[idx]
+        length[idx] += 1
+        if config.stop_at_target:
+            pos, rot = _errors(q[idx], targets[idx])
+            done = (pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg)
+            active[idx[done]] = False
+    return [paths[i, : length[i]] for i in range(b)], elapsed / max(steps, 1)
+
+
+class ExpertReplay(torch.nn.Module):
+    """A stand-in policy that replays stored trajectories through the closed loop.
+
+    For each input it finds the stored trajectory the rollout is on — its target (the centroid of
+    the cloud's target points against each trajectory's target, within ``target_tolerance_m``) and
+    the nearest stored waypoint to the input configuration (ties: the latest timestep) — and
+    returns the normalised step to that trajectory's next waypoint (the last one repeats). Rolled out
+    with ``RolloutConfig(max_steps=T - 1, stop_at_target=False)`` it reproduces every stored
+    trajectory to float32 precision, so its scores must equal the stored trajectories' scores.
+
+    Args:
+        trajectories: (N, T, 7) [rad].
+        targets: (N, 4, 4) T_target_in_base of each.
+        num_robot, num_obstacle: the cloud layout (target points follow them).
+    """
+
+    def __init__(self, trajectories: np.ndarray, targets: np.ndarray, *, num_robot: int = 2048,
+                 num_obstacle: int = 4096, target_tolerance_m: float = 0.02):
+        super().__init__()
+        traj = np.asarray(trajectories, np.float64)
+        n, t = traj.shape[:2]
+        nxt = np.concatenate([traj[:, 1:], traj[:, -1:]], axis=1)
+        centre = gripper_pool().astype(np.float64).mean(axis=0)
+        tgt = np.asarray(targets, np.float64)
+        self.register_buffer("waypoints", torch.tensor(normalize_np(traj).reshape(n * t, 7), dtype=torch.float32))
+        self.register_buffer("following", torch.tensor(normalize_np(nxt).reshape(n * t, 7), dtype=torch.float32))
+        self.register_buffer("centres", torch.tensor(tgt[:, :3, :3] @ centre + tgt[:, :3, 3], dtype=torch.float32))
+        self.register_buffer("timestep", torch.arange(t).repeat(n).float())
+        self.steps, self.offset, self.tolerance = t, num_robot + num_obstacle, target_tolerance_m
+
+    def forward(self, point_cloud: torch.Tensor, configuration: torch.Tensor) -> torch.Tensor:
+        centre = point_cloud[:, self.offset :, :3].mean(dim=1)  # (B, 3)
+        same_target = torch.cdist(centre, self.centres) < self.tolerance  # (B, N)
+        allowed = same_target.repeat_interleave(self.steps, dim=1)  # (B, N T)
+        dist = torch.cdist(configuration, self.waypoints, compute_mode="donot_use_mm_for_euclid_dist")  # exact
+        dist = torch.where(allowed, dist, torch.full_like(dist, float("inf")))
+        near = dist <= dist.min(dim=1, keepdim=True).values + 1e-6
+        # among equal waypoints the latest: a repeated waypoint must not trap the replay
+        pick = torch.where(near, self.timestep, torch.full_like(dist, -1.0)).argmax(dim=1)
+        return self.following[pick] - configuration
 
 
 def evaluate_trajectory(
     trajectory: np.ndarray,
     target: np.ndarray,
-    ensemble,
+    checkers: SceneCheckers,
     *,
     volume=None,
     negative_volumes=(),
     config: RolloutConfig = RolloutConfig(),
 ) -> dict:
-    """The paper's per-trajectory metrics.
+    """Verify one trajectory as the experts' trajectories are verified, plus the paper's metrics.
 
     Args:
-        trajectory: (T, 7) [rad].
-        target: (4, 4) T_target_in_base.
-        ensemble: a collision checker with ``env_collision(q, mode)`` and ``self_collision(q, mode)``
-            (normally :class:`robot.collision.ensemble.CollisionEnsemble` of the scene).
-        volume, negative_volumes: optional target volume (a Cuboid-like with center, dims, quat)
-            the final EE must be inside, and volumes it must be outside.
+        trajectory: (T, 7) [rad], T ≥ 1.
+        target: (4, 4) T_target_in_base (the requested right_gripper pose).
+        checkers: :class:`SceneCheckers` of the trajectory's scene.
+        volume, negative_volumes: optional goal support volume (center, dims, quat) the final hand
+            must be inside, and volumes it must be outside.
+        config: tolerances (the verifier's position / orientation thresholds).
 
     Returns:
-        dict: success, env_collision, self_collision, joint_limit, position_error_m,
-        rotation_error_deg, right_volume, smooth, steps, and the index's metric keys.
+        dict: error_codes (tuple of :mod:`experts.result` codes), success (no code), env_collision,
+        self_collision, joint_limit, high_jerk, right_volume, position_error_m, rotation_error_deg,
+        smooth, steps, and the index's metric keys (:data:`experts.metrics.METRIC_KEYS`).
     """
-    from experts.metrics import is_smooth_paper, pose_errors, trajectory_metrics
-    from experts.verify import points_in_cuboid, within_limits
+    from experts.metrics import is_smooth_paper, trajectory_metrics
+    from experts.verify import verify
+    from scenes.problem import Candidate, PlanningProblem
 
     traj = np.asarray(trajectory, np.float64)
     if traj.ndim != 2 or traj.shape[1] != 7 or len(traj) < 1:
         raise ValueError(f"trajectory must be (T, 7), got {traj.shape}")
-    full = traj if len(traj) >= 2 else np.repeat(traj, 2, axis=0)
-    metrics = trajectory_metrics(full, target)
-    final_ee = eef_pose(traj[-1])
-    pos, rot = pose_errors(final_ee, np.asarray(target, np.float64))
-    env = bool(np.any(ensemble.env_collision(traj, mode="all")))
-    selfc = bool(np.any(ensemble.self_collision(traj, mode="all")))
-    limit = not bool(np.all(within_limits(traj)))
-    right_volume = True
-    p = final_ee[:3, 3][None]
-    if volume is not None:
-        right_volume &= bool(points_in_cuboid(p, volume)[0])
-    for neg in negative_volumes:
-        right_volume &= not bool(points_in_cuboid(p, neg)[0])
-    success = (
-        pos < config.position_tolerance_m
-        and rot < config.rotation_tolerance_deg
-        and right_volume
-        and not env
-        and not selfc
-        and not limit
-    )
+    target = np.asarray(target, np.float64)
+    goal = Candidate(config=traj[-1], pose=target, volume=volume, negative_volumes=tuple(negative_volumes))
+    problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=checkers.obstacles)
+    codes = verify(traj, problem, config=config.verify_config(), spheres=checkers.screen,
+                   self_screen=checkers.screen, ensemble_factory=checkers.ensemble)
+    metrics = trajectory_metrics(traj if len(traj) >= 2 else np.repeat(traj, 2, axis=0), target)
     return {
         **metrics,
-        "success": bool(success),
-        "env_collision": env,
-        "self_collision": selfc,
-        "joint_limit": limit,
-        "position_error_m": pos,
-        "rotation_error_deg": rot,
-        "right_volume": right_volume,
+        "error_codes": codes,
+        "success": not codes,
+        "env_collision": rc.ENV_COLLISION in codes,
+        "self_collision": rc.SELF_COLLISION in codes,
+        "joint_limit": rc.JOINT_LIMIT in codes,
+        "high_jerk": rc.HIGH_JERK in codes,
+        "right_volume": rc.WRONG_VOLUME not in codes,
+        "position_error_m": metrics["final_position_error_m"],
+        "rotation_error_deg": metrics["final_rotation_error_deg"],
         "smooth": is_smooth_paper(metrics["sparc_joint"], metrics["sparc_ee"]),
         "steps": int(len(traj) - 1),
     }
 
 
 def summarize(rows: list[dict], time_per_step_s: float = float("nan")) -> dict:
-    """Aggregate :func:`evaluate_trajectory` rows into the paper's table columns (percentages)."""
+    """Aggregate :func:`evaluate_trajectory` rows into the paper's table columns (percentages;
+    medians of the final position error [cm] and orientation error [deg])."""
     n = len(rows)
 
-    def pct(f) -> float:
-        return 100.0 * sum(bool(f(r)) for r in rows) / n if n else float("nan")
+    def pct(key, value=True) -> float:
+        return 100.0 * sum(bool(r[key]) == value for r in rows) / n if n else float("nan")
 
+    pos = np.array([r["position_error_m"] for r in rows], np.float64)
+    rot = np.array([r["rotation_error_deg"] for r in rows], np.float64)
     return {
         "problems": n,
-        "success_pct": pct(lambda r: r["success"]),
-        "env_collision_pct": pct(lambda r: r["env_collision"]),
-        "self_collision_pct": pct(lambda r: r["self_collision"]),
-        "joint_limit_pct": pct(lambda r: r["joint_limit"]),
-        "wrong_volume_pct": pct(lambda r: not r["right_volume"]),
-        "within_1cm_pct": pct(lambda r: r["position_error_m"] < 0.01),
-        "within_5cm_pct": pct(lambda r: r["position_error_m"] < 0.05),
-        "within_15deg_pct": pct(lambda r: r["rotation_error_deg"] < 15.0),
-        "within_30deg_pct": pct(lambda r: r["rotation_error_deg"] < 30.0),
-        "smooth_pct": pct(lambda r: r["smooth"]),
+        "success_pct": pct("success"),
+        "env_collision_pct": pct("env_collision"),
+        "self_collision_pct": pct("self_collision"),
+        "joint_limit_pct": pct("joint_limit"),
+        "wrong_volume_pct": pct("right_volume", False),
+        "high_jerk_pct": pct("high_jerk") if all("high_jerk" in r for r in rows) else float("nan"),
+        "within_1cm_pct": 100.0 * float(np.mean(pos < 0.01)) if n else float("nan"),
+        "within_5cm_pct": 100.0 * float(np.mean(pos < 0.05)) if n else float("nan"),
+        "within_15deg_pct": 100.0 * float(np.mean(rot < 15.0)) if n else float("nan"),
+        "within_30deg_pct": 100.0 * float(np.mean(rot < 30.0)) if n else float("nan"),
+        "smooth_pct": pct("smooth"),
+        "position_error_cm_median": 100.0 * float(np.median(pos)) if n else float("nan"),
+        "orientation_error_deg_median": float(np.median(rot)) if n else float("nan"),
         "time_per_step_s": float(time_per_step_s),
         "mean_steps": float(np.mean([r["steps"] for r in rows])) if n else float("nan"),
     }
+
+
+@dataclass(frozen=True)
+class SplitProblems:
+    """The stored problems of one shard of a split, in storage order (what a rollout needs).
+
+    Attributes:
+        shard: shard id.
+        trajectories: (n, 50, 7) [rad] the expert trajectories.
+        targets: (n, 4, 4) T_target_in_base.
+        problem_id: (n,); scene_row: (n,) rows of ``primitives``.
+        primitives: the shard's padded primitive arrays (training.stream.PRIMITIVE_KEYS).
+        volumes: the shard's volume arrays (``schemas.reader.Shard.volume_arrays``).
+    """
+
+    shard: str
+    trajectories: np.ndarray
+    targets: np.ndarray
+    problem_id: np.ndarray
+    scene_row: np.ndarray
+    primitives: dict
+    volumes: dict
+
+
+def load_split_problems(path_or_url: str, split: str = "test", *, limit: int | None = None,
+                        storage_options: dict | None = None) -> list[SplitProblems]:
+    """Read a split's stored problems shard by shard (at most ``limit`` trajectories in all)."""
+    from schemas.reader import open_dataset
+
+    ds = open_dataset(path_or_url, storage_options)
+    out: list[SplitProblems] = []
+    total = 0
+    for entry in ds.shards(split):
+        if limit is not None and total >= limit:
+            break
+        shard = ds.open_shard(entry)
+        traj = shard.read("trajectories")
+        take = len(traj) if limit is None else min(len(traj), limit - total)
+        if take == 0:
+            continue
+        pose7 = shard.read("target_pose")[:take].astype(np.float64)
+        out.append(SplitProblems(
+            shard=shard.id,
+            trajectories=traj[:take].astype(np.float64),
+            targets=pose7_to_matrix(pose7),
+            problem_id=shard.read("problem_id")[:take],
+            scene_row=shard.read("scene_row")[:take].astype(np.int64),
+            primitives={k: shard.read(k) for k in PRIMITIVE_KEYS},
+            volumes=shard.volume_arrays(),
+        ))
+        total += take
+    return out
 
 
 def evaluate_split(
@@ -241,68 +406,66 @@ def evaluate_split(
     policy: torch.nn.Module | None = None,
     *,
     limit: int | None = None,
-    batch_size: int = 16,
+    batch_size: int = 256,
     config: RolloutConfig = RolloutConfig(),
     device: str | torch.device = "cpu",
     seed: int = 0,
     storage_options: dict | None = None,
+    sampler: PointCloudSampler | None = None,
+    problems: list[SplitProblems] | None = None,
 ) -> tuple[list[dict], dict]:
-    """Score a split: roll out ``policy`` from each trajectory's start, or, with ``policy=None``,
-    score the stored (expert) trajectories themselves. Success includes the volume test with the
-    trajectory's stored goal support volume and negative volumes (schemas.reader.Shard.volumes).
+    """Score a split: roll out ``policy`` from each stored trajectory's start towards its target,
+    ``batch_size`` problems at once, or, with ``policy=None``, score the stored (expert) trajectories
+    themselves; both are judged by :func:`evaluate_trajectory` (the experts' verification).
+
+    Args:
+        problems: the split already read by :func:`load_split_problems` (saves re-reading it when
+            evaluating several policies); read from ``path_or_url`` when None.
+        sampler: the rollout's point-cloud layout (default the paper's 2048 / 4096 / 128).
+        seed: seed of the rollout's points.
 
     Returns:
-        (per-problem rows with ``problem_id``, summary from :func:`summarize`).
+        (per-problem rows with ``problem_id`` and ``shard``, summary from :func:`summarize`).
     """
-    from robot.collision.ensemble import CollisionEnsemble
-    from schemas.reader import open_dataset, trajectory_volumes
+    if problems is None:
+        problems = load_split_problems(path_or_url, split, limit=limit, storage_options=storage_options)
+    from schemas.reader import trajectory_volumes
 
-    ds = open_dataset(path_or_url, storage_options)
     rng = np.random.default_rng(seed)
-    sampler = PointCloudSampler() if policy is not None else None
+    sampler = sampler or (PointCloudSampler() if policy is not None else None)
     rows: list[dict] = []
     step_times: list[float] = []
-    ensemble = None
-    for entry in ds.shards(split):
-        if limit is not None and len(rows) >= limit:
-            break
-        shard = ds.open_shard(entry)
-        traj = shard.read("trajectories")
-        pids = shard.read("problem_id")
-        scene_row = shard.read("scene_row").astype(np.int64)
-        targets = pose7_to_matrix(shard.read("target_pose").astype(np.float64)) if len(traj) else np.zeros((0, 4, 4))
-        prims = {k: shard.read(k) for k in PRIMITIVE_KEYS}
-        volumes = shard.volume_arrays()  # "no volumes" for a shard written before they existed
-        take = len(traj) if limit is None else min(len(traj), limit - len(rows))
-        order = np.argsort(scene_row[:take], kind="stable")
+    checkers = None
+    for part in problems:
+        n = len(part.trajectories)
+        order = np.argsort(part.scene_row, kind="stable")
         if policy is not None:
-            faces = FaceTable.from_arrays(*(prims[k] for k in PRIMITIVE_KEYS))
-            paths = [None] * take
-            for lo in range(0, take, batch_size):
+            faces = FaceTable.from_arrays(*(part.primitives[k] for k in PRIMITIVE_KEYS))
+            paths: list = [None] * n
+            for lo in range(0, n, batch_size):
                 sel = order[lo : lo + batch_size]
-                got, dt = rollout(
-                    policy, traj[sel, 0], targets[sel], faces, scene_row[sel],
-                    sampler=sampler, config=config, rng=rng, device=device,
-                )
+                got, dt = rollout(policy, part.trajectories[sel, 0], part.targets[sel], faces, part.scene_row[sel],
+                                  sampler=sampler, config=config, rng=rng, device=device)
                 step_times.append(dt)
                 for i, p in zip(sel, got):
                     paths[i] = p
         else:
-            paths = [traj[i].astype(np.float64) for i in range(take)]
+            paths = list(part.trajectories)
         current = None
         for i in order:
-            if scene_row[i] != current:
-                current = scene_row[i]
-                obstacles = Obstacles.from_arrays(*(prims[k][current] for k in PRIMITIVE_KEYS))
-                if ensemble is None:
-                    ensemble = CollisionEnsemble(obstacles)
+            if part.scene_row[i] != current:
+                current = part.scene_row[i]
+                obstacles = Obstacles.from_arrays(*(part.primitives[k][current] for k in PRIMITIVE_KEYS))
+                if checkers is None:
+                    checkers = SceneCheckers(obstacles)
                 else:
-                    ensemble.set_obstacles(obstacles)
-            volume, negatives = trajectory_volumes(volumes, int(i))
-            row = evaluate_trajectory(paths[i], targets[i], ensemble, volume=volume,
+                    checkers.set_obstacles(obstacles)
+            volume, negatives = trajectory_volumes(part.volumes, int(i))
+            row = evaluate_trajectory(paths[i], part.targets[i], checkers, volume=volume,
                                       negative_volumes=negatives, config=config)
-            row["problem_id"] = int(pids[i])
+            row["problem_id"] = int(part.problem_id[i])
+            row["shard"] = part.shard
             rows.append(row)
-    if ensemble is not None:
-        ensemble.close()
+    if checkers is not None:
+        checkers.close()
     return rows, summarize(rows, float(np.mean(step_times)) if step_times else float("nan"))

@@ -1,4 +1,5 @@
-"""Rollouts and the paper's metrics on hand-made trajectories with known answers."""
+"""Rollouts and the paper's metrics on hand-made trajectories with known answers, and a replay of the
+stored expert trajectories through the closed loop that must score what the experts scored."""
 
 from __future__ import annotations
 
@@ -6,13 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from robot.collision.ensemble import CollisionEnsemble
 from robot.constants import NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
 from robot.primitives import Obstacles
 from robot.transforms import make_pose, rot_z
 from training.pointcloud import FaceTable, PointCloudSampler
-from training.rollout import RolloutConfig, evaluate_split, evaluate_trajectory, rollout, summarize
+from training.rollout import (
+    ExpertReplay, RolloutConfig, SceneCheckers, evaluate_split, evaluate_trajectory, load_split_problems, rollout,
+    summarize,
+)
 from training.stream import PRIMITIVE_KEYS, normalize_np
 
 Q0 = np.array(NEUTRAL_CONFIG)
@@ -33,7 +36,7 @@ def _far_scene():
 def test_metrics_on_hand_made_trajectories():
     traj = _line(Q0, Q1)
     goal = eef_pose(Q1)
-    far = CollisionEnsemble(_far_scene())
+    far = SceneCheckers(_far_scene())
     rows = {}
     rows["reach"] = evaluate_trajectory(traj, goal, far)
     shifted = goal.copy()
@@ -46,9 +49,11 @@ def test_metrics_on_hand_made_trajectories():
     rows["limit"] = evaluate_trajectory(beyond, goal, far)
     mid = eef_pose(traj[25])[:3, 3]
     box = Obstacles.from_arrays([mid], [[0.2, 0.2, 0.2]], [[1, 0, 0, 0]], np.zeros((0, 3)), [], [], np.zeros((0, 4)))
-    rows["collide"] = evaluate_trajectory(traj, goal, CollisionEnsemble(box))
+    rows["collide"] = evaluate_trajectory(traj, goal, SceneCheckers(box))
 
     r = rows["reach"]
+    assert all(row["success"] == (not row["error_codes"]) for row in rows.values())  # success = verify's gate
+    assert rows["limit"]["error_codes"][0] == "joint_limit" and "env_collision" in rows["collide"]["error_codes"]
     assert r["success"] and r["position_error_m"] < 1e-6 and r["rotation_error_deg"] < 1e-3
     assert not (r["env_collision"] or r["self_collision"] or r["joint_limit"]) and r["steps"] == 49
     assert rows["3cm"]["position_error_m"] == pytest.approx(0.03, abs=1e-6) and not rows["3cm"]["success"]
@@ -63,6 +68,8 @@ def test_metrics_on_hand_made_trajectories():
     assert s["within_1cm_pct"] == 80.0 and s["within_5cm_pct"] == 100.0
     assert s["within_15deg_pct"] == 80.0 and s["within_30deg_pct"] == 100.0
     assert s["time_per_step_s"] == 0.5 and s["mean_steps"] == 49.0
+    assert s["position_error_cm_median"] == pytest.approx(0.0, abs=1e-4)  # 4 of 5 reach the position
+    assert s["orientation_error_deg_median"] == pytest.approx(0.0, abs=1e-3)
 
 
 class _TowardGoal(torch.nn.Module):
@@ -89,7 +96,7 @@ def test_rollout_stops_at_the_target_and_after_the_step_limit():
     paths, dt = rollout(_TowardGoal(Q1, 0.2), start, goal, faces, np.zeros(3, dtype=np.int64))
     assert len(paths[2]) == 1  # already at the target: no step
     assert 2 < len(paths[0]) < 60 and np.array_equal(paths[0], paths[1])
-    ok = evaluate_trajectory(paths[0], goal[0], CollisionEnsemble(obstacles))
+    ok = evaluate_trajectory(paths[0], goal[0], SceneCheckers(obstacles))
     assert ok["position_error_m"] < 0.01 and ok["rotation_error_deg"] < 15
     assert dt > 0
     still, _ = rollout(_TowardGoal(Q1, 0.0), start[:1], goal[:1], faces, np.zeros(1, dtype=np.int64),
@@ -164,3 +171,30 @@ def test_evaluate_split_on_a_dataset_without_volumes():
     old = Path(__file__).resolve().parents[1] / "artifacts" / "golden_v1_pre_volumes"
     got, summary = evaluate_split(str(old), "train", limit=2)
     assert len(got) == 2 and all(r["right_volume"] for r in got) and summary["wrong_volume_pct"] == 0.0
+
+
+def _replay_matches_the_stored_scores(path: str, split: str) -> tuple[list[dict], list[dict]]:
+    problems = load_split_problems(path, split)
+    stored, _ = evaluate_split(path, split, problems=problems)
+    traj = np.concatenate([p.trajectories for p in problems])
+    targets = np.concatenate([p.targets for p in problems])
+    replay = ExpertReplay(traj, targets)
+    config = RolloutConfig(max_steps=traj.shape[1] - 1, stop_at_target=False)
+    replayed, summary = evaluate_split(path, split, replay, problems=problems, config=config, batch_size=7)
+    assert [r["problem_id"] for r in replayed] == [r["problem_id"] for r in stored]
+    assert [r["error_codes"] for r in replayed] == [r["error_codes"] for r in stored]
+    assert [r["success"] for r in replayed] == [r["success"] for r in stored]
+    for a, b in zip(stored, replayed):
+        assert b["steps"] == a["steps"]
+        assert b["position_error_m"] == pytest.approx(a["position_error_m"], abs=1e-5)
+        assert b["rotation_error_deg"] == pytest.approx(a["rotation_error_deg"], abs=1e-3)
+    assert summary["time_per_step_s"] > 0
+    return stored, replayed
+
+
+def test_expert_replay_through_the_closed_loop_scores_the_stored_trajectories(tiny_dataset):
+    """The stored trajectories replayed as a "policy" by the batched rollout get exactly the error
+    codes (and success) that the same verifier gives the stored trajectories; the synthetic
+    trajectories pass through random obstacles, so both outcomes occur."""
+    stored, _ = _replay_matches_the_stored_scores(tiny_dataset, "train")
+    assert {r["success"] for r in stored} == {True, False}

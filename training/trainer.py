@@ -73,6 +73,9 @@ class TrainConfig:
     checkpoint_every: int = 500
     # continue from the latest checkpoint in `out`
     resume: bool = False
+    # wall-clock budget [s] of one run() (None: none): training stops at the first step past it
+    # (under DDP rank 0 decides and the ranks stop together); `steps` remains the upper bound
+    max_seconds: float | None = None
 
     def __post_init__(self):
         policy_config(self.model)  # validates the name
@@ -87,6 +90,8 @@ class TrainConfig:
             raise ValueError(f"cloud_points must be three counts >= 1, got {self.cloud_points}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.max_seconds is not None and not self.max_seconds > 0:
+            raise ValueError(f"max_seconds must be > 0 or None, got {self.max_seconds!r}")
         if self.amp_dtype not in ("auto", "float16", "bfloat16"):
             raise ValueError(f"amp_dtype must be auto, float16 or bfloat16, got {self.amp_dtype!r}")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
@@ -173,6 +178,9 @@ class Trainer:
         self.epoch = 0
         self.samples_seen = 0  # this rank, since the epoch (or the resumed state) started
         self.history: list[dict] = []
+        # seconds spent outside training (a progress callback evaluating the model adds to it):
+        # not counted against config.max_seconds
+        self.paused_s = 0.0
 
     # ------------------------------------------------------------------ persistence
     def save(self) -> str:
@@ -232,8 +240,24 @@ class Trainer:
             values /= self.world_size
         return dict(zip(names, values.tolist()))
 
+    def _out_of_time(self, t_start: float) -> bool:
+        if self.config.max_seconds is None:
+            return False
+        late = time.perf_counter() - t_start - self.paused_s >= self.config.max_seconds
+        if self.world_size > 1:  # rank 0's clock decides, so every rank stops at the same step
+            flag = torch.tensor([float(late)], device=self.device if self.device.type == "cuda" else "cpu")
+            torch.distributed.broadcast(flag, src=0)
+            late = bool(flag.item())
+        return late
+
     def run(self, progress=None) -> dict:
-        """Train until ``config.steps``; returns a summary dict."""
+        """Train until ``config.steps`` (or ``config.max_seconds``); returns a summary dict.
+
+        Args:
+            progress: optional ``progress(row)`` called after every step with the metrics row (the
+                keys of :data:`METRIC_FIELDS`); it may evaluate ``self.model`` (the next step puts
+                the network back in training mode). Time spent in it counts towards ``wall_s``.
+        """
         cfg = self.config
         if self.rank == 0:
             os.makedirs(cfg.out, exist_ok=True)
@@ -244,7 +268,8 @@ class Trainer:
         t_start = time.perf_counter()
         wall0 = self.history[-1]["wall_s"] if self.history else 0.0
         start_step = self.step
-        while self.step < cfg.steps:
+        stopped = self.step >= cfg.steps
+        while not stopped:
             self.stream.set_epoch(self.epoch)
             t_last = time.perf_counter()
             got_any = False
@@ -274,9 +299,10 @@ class Trainer:
                     raise FloatingPointError(f"loss became {losses['loss']} at step {self.step}")
                 if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
                     self._checkpoint()
-                if self.step >= cfg.steps:
+                if self.step >= cfg.steps or self._out_of_time(t_start):
+                    stopped = True
                     break
-            if self.step >= cfg.steps:
+            if stopped:
                 break
             if not got_any and self.stream.offset == 0:
                 raise RuntimeError("Internal error: an epoch yielded no batch")

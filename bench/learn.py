@@ -122,10 +122,10 @@ SIZES: dict[str, LearnSize] = {
         model="tiny", steps=7000, batch_size=32, lr=1e-3, lr_schedule="cosine", eval_limit=400, curve_limit=64,
         curve_points=5, job=_paper_mix_job(240, 4, 8)),
     "gpu": LearnSize(
-        description="one GPU, <= 8 min in all on a 16-core machine: the paper's model, 3 min of training, AMP",
-        model="mpinets", steps=100_000, batch_size=64, lr=4e-4, minutes=3.0, device="auto", amp=True, workers=None,
-        threads=None, eval_limit=400, curve_limit=64, curve_points=3, rollout_batch=200,
-        job=_paper_mix_job(320, 4, 16)),
+        description="one GPU, <= 8 min in all on a 16-core machine: the paper's model, 2.5 min of training, AMP",
+        model="mpinets", steps=100_000, batch_size=64, lr=4e-4, minutes=2.5, device="auto", amp=True, workers=None,
+        threads=None, eval_limit=200, curve_limit=50, curve_points=2, rollout_batch=200,
+        job=_paper_mix_job(160, 4, 8)),
 }
 
 

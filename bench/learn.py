@@ -226,7 +226,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
     import numpy as np
     import torch
 
-    from training.rollout import RolloutConfig, evaluate_split
+    from training.rollout import RolloutConfig, evaluate_split, summarize
     from training.trainer import TrainConfig, Trainer
 
     run_dir = os.path.join(out, "run-" + os.path.basename(os.path.normpath(data)))
@@ -251,9 +251,13 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
 
     log(f"{cfg.model} policy ({trainer.model.num_parameters():,} parameters) on {trainer.device}; "
         f"{trainer.stream.num_samples:,} training samples an epoch; evaluating {total} test problems")
-    _, untrained = evaluate(eval_problems)
-    _, untrained_curve = evaluate(curve_problems) if curve_problems is not eval_problems else (None, untrained)
-    curve = [{"step": 0, "train_seconds": 0.0, **_pick(untrained_curve)}]
+    curve_ids = {int(i) for p in curve_problems for i in p.problem_id}
+
+    def on_curve(rows):  # the curve's problems out of a full evaluation (saves a second rollout)
+        return summarize([r for r in rows if r["problem_id"] in curve_ids])
+
+    untrained_rows, untrained = evaluate(eval_problems)
+    curve = [{"step": 0, "train_seconds": 0.0, **_pick(on_curve(untrained_rows))}]
     log(f"untrained: {_brief(untrained)} ({untrained['eval_seconds']:.1f} s)")
     if size.curve_points:
         marks = [(k + 1) / (size.curve_points + 1) for k in range(size.curve_points)]
@@ -292,11 +296,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
     steps_done = summary["steps"]
     train_samples = steps_done * size.batch_size
     sps = train_samples / max(train_seconds, 1e-9)
-    if curve_problems is eval_problems:
-        curve.append({"step": steps_done, "train_seconds": train_seconds, **_pick(trained)})
-    else:
-        _, s = evaluate(curve_problems)
-        curve.append({"step": steps_done, "train_seconds": train_seconds, **_pick(s)})
+    curve.append({"step": steps_done, "train_seconds": train_seconds, **_pick(on_curve(rows))})
     log(f"trained {steps_done} steps in {train_seconds:.1f} s: {_brief(trained)} ({trained['eval_seconds']:.1f} s)")
     result = {
         "data": data,

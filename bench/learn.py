@@ -76,6 +76,8 @@ class LearnSize:
     curve_points: int = 3
     # rollout step limit (the paper's 150)
     max_steps: int = 150
+    # points per cloud (robot, obstacle, target) in training and rollouts (the paper's 2048, 4096, 128)
+    cloud_points: tuple[int, int, int] = (2048, 4096, 128)
     # problems per batched rollout
     rollout_batch: int = 128
     # the generating job (a datagen.config.JobConfig mapping; --seed and the output are set here)
@@ -226,6 +228,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
     import numpy as np
     import torch
 
+    from training.pointcloud import PointCloudSampler
     from training.rollout import RolloutConfig, evaluate_split, summarize
     from training.trainer import TrainConfig, Trainer
 
@@ -236,16 +239,19 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
         shutil.rmtree(run_dir)
     cfg = TrainConfig(dataset=data, out=run_dir, steps=steps, batch_size=size.batch_size, lr=size.lr,
                       lr_schedule=size.lr_schedule, model=size.model, device=device, amp=size.amp, workers=workers,
-                      seed=seed, checkpoint_every=0, max_seconds=None if minutes is None else 60.0 * minutes)
+                      seed=seed, checkpoint_every=0, max_seconds=None if minutes is None else 60.0 * minutes,
+                      cloud_points=tuple(size.cloud_points))
     trainer = Trainer(cfg)
     rcfg = RolloutConfig(max_steps=size.max_steps)
+    sampler = PointCloudSampler(*size.cloud_points)
     total = sum(len(p.trajectories) for p in eval_problems)
     curve_problems = _subset(eval_problems, size.curve_limit)
 
     def evaluate(problems):
         t0 = time.perf_counter()
         rows, summary = evaluate_split(data, "test", trainer.model, problems=problems, config=rcfg,
-                                       batch_size=size.rollout_batch, device=trainer.device, seed=seed)
+                                       batch_size=size.rollout_batch, device=trainer.device, seed=seed,
+                                       sampler=sampler)
         summary["eval_seconds"] = time.perf_counter() - t0
         return rows, summary
 
@@ -435,6 +441,11 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=None, help="override the size's optimiser steps")
     parser.add_argument("--minutes", type=float, default=None, help="override the size's training budget [min]")
     parser.add_argument("--eval-limit", type=int, default=None, help="override the number of test problems evaluated")
+    parser.add_argument("--lr", type=float, default=None, help="override the Adam learning rate")
+    parser.add_argument("--batch-size", type=int, default=None, help="override the batch size")
+    parser.add_argument("--cloud", type=int, nargs=3, default=None, metavar=("ROBOT", "OBSTACLE", "TARGET"),
+                        help="override the points per cloud (training and rollouts)")
+    parser.add_argument("--curve-points", type=int, default=None, help="override the intermediate evaluations")
     parser.add_argument("--device", default=None, help="override the size's device (cpu | auto | cuda)")
     parser.add_argument("--workers", type=int, default=None, help="override the DataLoader workers")
     parser.add_argument("--threads", type=int, default=None, help="override torch's intra-op threads")
@@ -447,7 +458,9 @@ def main(argv=None) -> int:
     load_start = os.getloadavg()
     size = SIZES[args.size]
     over = {k: v for k, v in (("steps", args.steps), ("minutes", args.minutes), ("eval_limit", args.eval_limit),
-                              ("device", args.device), ("workers", args.workers), ("threads", args.threads)) if v is not None}
+                              ("device", args.device), ("workers", args.workers), ("threads", args.threads),
+                              ("lr", args.lr), ("batch_size", args.batch_size), ("curve_points", args.curve_points),
+                              ("cloud_points", tuple(args.cloud) if args.cloud else None)) if v is not None}
     size = dataclasses.replace(size, **over)
     out = args.out or os.path.join("runs", f"learn-{args.size}")
     os.makedirs(out, exist_ok=True)
@@ -514,6 +527,8 @@ def main(argv=None) -> int:
     common = {
         "bench": "learn", "size": args.size, "device": _device_name(device), "model": size.model, "seed": args.seed,
         "eval_data": eval_data, "test_problems": expert["problems"], "max_rollout_steps": size.max_steps,
+        "steps": size.steps, "batch_size": size.batch_size, "lr": size.lr, "lr_schedule": size.lr_schedule,
+        "cloud_points": list(size.cloud_points), "minutes": size.minutes,
         "expert_success_pct": expert["success_pct"], "expert_position_error_cm_median": expert["position_error_cm_median"],
         "expert_attempted": attempts["attempted"], "expert_accepted_pct": attempts["accepted_pct"],
         "data_seconds": data_seconds, "wall_seconds": time.perf_counter() - t_wall,

@@ -7,8 +7,9 @@ minutes with ``--minutes``), rolls it out closed-loop on the dataset's **test sp
 scenes) with :func:`training.rollout.evaluate_split` (batched rollouts, judged by
 ``experts.verify.verify``: success is the experts' own acceptance), and prints the paper's Table 1
 columns for the trained policy, for the same network at its initial weights (untrained) and for the
-experts' stored trajectories on the same problems. It also evaluates a subset at a few steps
-during training and writes OUT/learn.png (loss curves; success and median position error over
+experts' stored trajectories on the same problems, plus a "stand still" reference (the start
+configuration kept: what a policy that only learned not to move would score). It also evaluates a
+subset at a few steps during training and writes OUT/learn.png (loss curves; success and median position error over
 the steps), OUT/result.json, and one JSON line last on stdout.
 
     python bench/learn.py --size smoke                    # CPU, tabletop, tiny model (docs/training.md)
@@ -506,6 +507,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     _, expert = evaluate_split(eval_data, "test", problems=problems)
     expert["eval_seconds"] = time.perf_counter() - t0
+    # the "stand still" reference: the start configuration as the whole trajectory (zero displacement)
+    still_problems = [dataclasses.replace(p, trajectories=p.trajectories[:, :1]) for p in problems]
+    _, still = evaluate_split(eval_data, "test", problems=still_problems)
     attempts = expert_attempts(eval_data)
     log(f"experts' stored trajectories on {expert['problems']} test problems: {_brief(expert)}; "
         f"acceptance on the {attempts['attempted']} attempted: {attempts['accepted_pct']:.1f} %")
@@ -531,6 +535,8 @@ def main(argv=None) -> int:
         "cloud_points": list(size.cloud_points), "minutes": size.minutes,
         "expert_success_pct": expert["success_pct"], "expert_position_error_cm_median": expert["position_error_cm_median"],
         "expert_attempted": attempts["attempted"], "expert_accepted_pct": attempts["accepted_pct"],
+        "standstill_position_error_cm_median": still["position_error_cm_median"],
+        "standstill_env_collision_pct": still["env_collision_pct"],
         "data_seconds": data_seconds, "wall_seconds": time.perf_counter() - t_wall,
         "cpu_seconds": sum(u.ru_utime + u.ru_stime for u in usage),
         "load_average_start": list(load_start), "load_average_end": list(os.getloadavg()),
@@ -538,7 +544,7 @@ def main(argv=None) -> int:
     }
     slim = [{k: v for k, v in r.items() if k not in ("history", "curve", "trained_summary", "untrained_summary")}
             for r in results]
-    rows = [("experts (stored trajectories)", expert)]
+    rows = [("experts (stored trajectories)", expert), ("stand still (zero displacement)", still)]
     for r, lab in zip(results, labels):
         rows += [(f"untrained ({lab})" if len(results) > 1 else "untrained", r["untrained_summary"]),
                  (f"trained ({lab})" if len(results) > 1 else "trained", r["trained_summary"])]

@@ -301,7 +301,9 @@ def evaluate_trajectory(
     problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=checkers.obstacles)
     codes = verify(traj, problem, config=config.verify_config(), spheres=checkers.screen,
                    self_screen=checkers.screen, ensemble_factory=checkers.ensemble)
-    metrics = trajectory_metrics(traj if len(traj) >= 2 else np.repeat(traj, 2, axis=0), target)
+    # SPARC needs two speed samples: a shorter trajectory (e.g. stopped at once) holds its last pose
+    full = traj if len(traj) >= 3 else np.concatenate([traj, np.repeat(traj[-1:], 3 - len(traj), axis=0)])
+    metrics = trajectory_metrics(full, target)
     return {
         **metrics,
         "error_codes": codes,

@@ -56,7 +56,8 @@ def test_compare_same_dataset_twice_is_reproducible(split_dataset, tmp_path, cap
         assert a[key] == b[key] and a[f"untrained_{key}"] == b[f"untrained_{key}"]
     assert a["final_loss"] == b["final_loss"] and a["train_samples"] == b["train_samples"] == 4 * 8
     assert line["test_problems"] == 4 and line["eval_data"] == split_dataset
-    assert "| metric |" in text and "| experts (stored trajectories) |" in text
+    assert "| metric |" in text and "| experts (stored trajectories) |" in text and "| stand still" in text
+    assert line["standstill_position_error_cm_median"] > 0  # synthetic starts are away from their targets
     assert (out / "learn.png").stat().st_size > 10_000
     full = json.loads((out / "result.json").read_text())
     curve = full["results"][0]["curve"]

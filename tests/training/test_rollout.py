@@ -95,6 +95,8 @@ def test_rollout_stops_at_the_target_and_after_the_step_limit():
     start = np.stack([Q0, Q0, Q1])
     paths, dt = rollout(_TowardGoal(Q1, 0.2), start, goal, faces, np.zeros(3, dtype=np.int64))
     assert len(paths[2]) == 1  # already at the target: no step
+    at_once = evaluate_trajectory(paths[2], goal[2], SceneCheckers(obstacles))  # a one-configuration trajectory
+    assert at_once["success"] and at_once["steps"] == 0 and at_once["ee_path_length_m"] == 0.0
     assert 2 < len(paths[0]) < 60 and np.array_equal(paths[0], paths[1])
     ok = evaluate_trajectory(paths[0], goal[0], SceneCheckers(obstacles))
     assert ok["position_error_m"] < 0.01 and ok["rotation_error_deg"] < 15

@@ -272,7 +272,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
         marks = []
     budget = cfg.max_seconds
     t_start = time.perf_counter()
-    sps = loader_sps = None
+    loader_sps = None
     if trainer.device.type == "cuda":
         loader_sps = loader_rate(trainer)
         log(f"one process builds {loader_sps:.0f} samples/s")

@@ -224,8 +224,12 @@ def loader_rate(trainer, seconds: float = 6.0) -> float:
 
 # ----------------------------------------------------------------------------------------- run
 def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, out: str, steps: int,
-                       minutes: float | None, device: str, workers: int, log) -> dict:
-    """Train on ``data`` for the budget and evaluate on ``eval_problems`` (training.rollout.SplitProblems)."""
+                       minutes: float | None, device: str, workers: int, log, untrained_cache: dict | None = None) -> dict:
+    """Train on ``data`` for the budget and evaluate on ``eval_problems`` (training.rollout.SplitProblems).
+
+    ``untrained_cache``: a dict shared by the runs of one comparison; the untrained network (same
+    architecture and seed, so the same weights) on the same problems is rolled out once.
+    """
     import numpy as np
     import torch
 
@@ -263,7 +267,10 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
     def on_curve(rows):  # the curve's problems out of a full evaluation (saves a second rollout)
         return summarize([r for r in rows if r["problem_id"] in curve_ids])
 
-    untrained_rows, untrained = evaluate(eval_problems)
+    cache = untrained_cache if untrained_cache is not None else {}
+    if "rows" not in cache:
+        cache["rows"], cache["summary"] = evaluate(eval_problems)
+    untrained_rows, untrained = cache["rows"], cache["summary"]
     curve = [{"step": 0, "train_seconds": 0.0, **_pick(on_curve(untrained_rows))}]
     log(f"untrained: {_brief(untrained)} ({untrained['eval_seconds']:.1f} s)")
     if size.curve_points:
@@ -516,9 +523,10 @@ def main(argv=None) -> int:
 
     steps = size.steps
     results = []
+    untrained_cache: dict = {}
     for d in datasets:
         res = train_and_evaluate(size, d, problems, seed=args.seed, out=out, steps=steps, minutes=size.minutes,
-                                 device=device, workers=workers, log=log)
+                                 device=device, workers=workers, log=log, untrained_cache=untrained_cache)
         res["size"] = args.size
         results.append(res)
     labels = [os.path.basename(os.path.normpath(d)) for d in datasets]

@@ -87,3 +87,59 @@ def assemble_shard(plan: ShardPlan, results: Mapping[int, dict]) -> ShardData:
         "crashes": int(sum(results[i].get("crashes", 0) for i in plan.scene_indices)),
     }
     return ShardData(shard_id=plan.shard_id, split=plan.split, arrays=out, index=rows_to_table(rows), info=info)
+
+
+def merge_scene_parts(parts: list[dict], config: dict) -> dict:
+    """One scene's result from the results of its work items (pair ranges), merged in pair order.
+
+    A scene split into several tasks is built by each of them (a pure function of (seed, scene
+    index)), so their scene facts agree; rows, trajectories and per-trajectory arrays are
+    concatenated in pair order, so the merged result equals the one task that solved the whole
+    scene. A part whose solver could not build the scene (every build crashed or timed out) while
+    another part built it gets `worker_crash` / `timeout` rows for its pairs: nothing goes missing.
+
+    Args:
+        parts: datagen.tasks.solve_items results of one scene (any order).
+        config: JobConfig.to_dict() of the job.
+    """
+    from datagen.tasks import failed_rows
+
+    parts = sorted(parts, key=lambda r: r.get("pair_lo", 0))
+    built = [r for r in parts if r["ok"]]
+    if not built:
+        # a deterministic reason (scene_rejected:...) wins over a crash or timeout of one part
+        reason = next((r for r in parts if r.get("reason", "").startswith("scene_rejected")), parts[0])
+        out = dict(reason)
+    else:
+        out = {k: v for k, v in built[0].items() if k not in ("rows", "trajectories", "target_poses", "goal_volumes",
+                                                                "negative_volumes", "pair_lo", "pair_hi")}
+    for k in ("timeouts", "crashes", "scene_rebuilds"):
+        out[k] = int(sum(r.get(k, 0) for r in parts))
+    if not built:
+        return out
+    pair_indices = built[0]["pair_indices"]
+    experts = ("global", "hybrid") if config["experts"] == "both" else (config["experts"],)
+    rows, trajs, targets, goals, negs = [], [], [], [], []
+    for r in parts:
+        if not r["ok"]:
+            code = "timeout" if r.get("reason") == "scene_timeout" else "worker_crash"
+            for k in range(r["pair_lo"], min(r["pair_hi"], len(pair_indices))):
+                for e in experts:
+                    rows.extend(failed_rows(config, out["scene_index"], pair_indices[k], e, code, float("nan"), out))
+            continue
+        offset = sum(len(t) for t in trajs)
+        for row in r["rows"]:
+            row = dict(row)
+            if "traj" in row:
+                row["traj"] += offset
+            rows.append(row)
+        trajs.append(r["trajectories"])
+        targets.append(r["target_poses"])
+        goals.append(r["goal_volumes"])
+        negs.append(r["negative_volumes"])
+    out["rows"] = rows
+    out["trajectories"] = np.concatenate(trajs)
+    out["target_poses"] = np.concatenate(targets)
+    out["goal_volumes"] = np.concatenate(goals)
+    out["negative_volumes"] = np.concatenate(negs)
+    return out

@@ -6,7 +6,7 @@ A malformed config raises JobConfigError naming the field as a dotted path, e.g.
 
 The job's *content* fields (everything that decides which problems exist and what they contain)
 are recorded in the dataset manifest (`JobConfig.to_dict(content_only=True)`); a `--resume` must
-match them. Runtime fields (`ray.*`, `output`) may differ between a run and its resume.
+match them. Runtime fields (`ray.*`, `output`, `storage_options`) may differ between a run and its resume.
 """
 
 from __future__ import annotations
@@ -142,10 +142,16 @@ class SceneJobConfig:
 class RayConfig:
     """How the job runs on Ray (runtime only: not part of the dataset's identity)."""
 
-    # most tasks in flight at once (None: int(the cluster's CPUs / cpus_per_task) + 2, at least 2)
+    # most tasks in flight at once (None: 2 per solver actor: one running, one queued behind it)
     max_in_flight: int | None = None
-    # scenes per Ray task
+    # whole scenes per Ray task when a task holds whole scenes (see pairs_per_task)
     scenes_per_task: int = 1
+    # solver actors, each keeping one warm solver process (None: int(the cluster's CPUs at start /
+    # cpus_per_task), at least 1; set it on an autoscaling cluster: pending actors scale it up)
+    num_workers: int | None = None
+    # pairs of one scene per task (None: from the job, datagen.plan.pairs_per_task: whole scenes when
+    # there are >= 4 tasks per actor, else scenes split so every actor stays busy to the end)
+    pairs_per_task: int | None = None
     # retries of a task whose worker died (ray max_retries)
     max_retries: int = 3
     # start the Ray dashboard with an in-process cluster (bound to 127.0.0.1)
@@ -158,6 +164,8 @@ class RayConfig:
     def __post_init__(self):
         _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True)
         _int("ray.scenes_per_task", self.scenes_per_task, 1)
+        _int("ray.num_workers", self.num_workers, 1, allow_none=True)
+        _int("ray.pairs_per_task", self.pairs_per_task, 1, allow_none=True)
         _int("ray.max_retries", self.max_retries, 0)
         _int("ray.num_cpus", self.num_cpus, 1, allow_none=True)
         _float("ray.cpus_per_task", self.cpus_per_task, 0.0, strict_lo=True)
@@ -177,6 +185,9 @@ class JobConfig:
         experts: "global", "hybrid" or "both".
         seed: the job seed; every scene's rng is SeedSequence([seed, scene_index]).
         output: dataset directory or fsspec URL.
+        storage_options: keyword arguments of the output's fsspec filesystem (runtime only), e.g.
+            {"endpoint_url": "http://127.0.0.1:9000"} for an S3-compatible server; credentials are
+            better left to the environment (AWS_ACCESS_KEY_ID, ..., AWS_ENDPOINT_URL).
         scenes_per_shard: scenes per shard (shards hold one split each).
         problem_timeout_s: hard wall-clock limit per problem [s]; the two directions of a pair are
             solved together and get 2x; a cut problem is recorded as `timeout`.
@@ -186,6 +197,9 @@ class JobConfig:
         scenes: SceneJobConfig. split: SplitConfig. ray: RayConfig.
         debug_hang_problem_ids: TEST ONLY. Problems with these ids run a planner that never
             returns (a blocking C call), to test the hard timeout. Must stay empty in real jobs.
+        debug_kill_scene_builds: TEST ONLY. Scenes whose first build in a task is SIGKILLed
+            (the solver child, 50 ms after the request) and whose replacement child is SIGKILLed
+            while starting, to test that nothing is lost. Must stay empty in real jobs.
     """
 
     num_problems: int | None = 32
@@ -193,6 +207,7 @@ class JobConfig:
     experts: str = "both"
     seed: int = 0
     output: str = DEFAULT_OUTPUT
+    storage_options: Mapping[str, Any] = field(default_factory=dict)
     scenes_per_shard: int = 16
     problem_timeout_s: float = 60.0
     scene_timeout_s: float = 300.0
@@ -201,6 +216,7 @@ class JobConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     ray: RayConfig = field(default_factory=RayConfig)
     debug_hang_problem_ids: tuple[int, ...] = ()
+    debug_kill_scene_builds: tuple[int, ...] = ()
 
     def __post_init__(self):
         _int("num_problems", self.num_problems, 1, allow_none=True)
@@ -212,6 +228,7 @@ class JobConfig:
         _int("seed", self.seed, 0)
         if not isinstance(self.output, str) or not self.output:
             raise _fail("output", f"must be a non-empty path or URL, got {self.output!r}")
+        object.__setattr__(self, "storage_options", _mapping("storage_options", self.storage_options))
         _int("scenes_per_shard", self.scenes_per_shard, 1)
         _float("problem_timeout_s", self.problem_timeout_s, 0.0, strict_lo=True)
         _float("scene_timeout_s", self.scene_timeout_s, 0.0, strict_lo=True)
@@ -230,6 +247,10 @@ class JobConfig:
         if not isinstance(ids, (list, tuple)) or any(isinstance(i, bool) or not isinstance(i, int) for i in ids):
             raise _fail("debug_hang_problem_ids", f"must be a list of integer problem ids, got {ids!r}")
         object.__setattr__(self, "debug_hang_problem_ids", tuple(int(i) for i in ids))
+        ids = self.debug_kill_scene_builds
+        if not isinstance(ids, (list, tuple)) or any(isinstance(i, bool) or not isinstance(i, int) for i in ids):
+            raise _fail("debug_kill_scene_builds", f"must be a list of integer scene indices, got {ids!r}")
+        object.__setattr__(self, "debug_kill_scene_builds", tuple(int(i) for i in ids))
 
     @property
     def expert_names(self) -> tuple[str, ...]:
@@ -269,9 +290,13 @@ class JobConfig:
             "split": dataclasses.asdict(self.split), "ray": dataclasses.asdict(self.ray),
             "debug_hang_problem_ids": list(self.debug_hang_problem_ids),
         }
+        if self.storage_options:  # only when set (a runtime field, like output)
+            d["storage_options"] = _jsonable(self.storage_options)
+        if self.debug_kill_scene_builds:  # only when set: manifests of earlier datasets stay resumable
+            d["debug_kill_scene_builds"] = list(self.debug_kill_scene_builds)
         if content_only:
-            for k in ("ray", "output"):
-                d.pop(k)
+            for k in ("ray", "output", "storage_options"):
+                d.pop(k, None)
             d["total_scenes"] = self.total_scenes
         return d
 

@@ -1,11 +1,14 @@
-"""The job driver: plans, submits Ray tasks with back-pressure, commits shards, reports progress.
+"""The job driver: plans, runs work on warm solver actors with back-pressure, commits shards.
 
-The driver never plans motions and never imports OMPL: Ray workers do (through their solver
-child processes). It keeps at most `max_in_flight` tasks outstanding and only the results of
-shards still being filled, writes each shard as soon as its last scene arrives, and commits it to
-the manifest (schemas.writer). Shards already committed are skipped, so `--resume` after a kill
-redoes exactly the missing shards; since tasks are pure functions of (config, scene indices), the
-result equals an uninterrupted run.
+The driver never plans motions and never imports OMPL: Ray solver actors do (through their warm
+solver child processes, datagen.tasks.SolverActor). It sizes tasks from the job
+(datagen.plan.pairs_per_task), keeps at most `max_in_flight` tasks outstanding (two per actor by
+default: one running, one queued behind it, so an actor never idles between tasks) and only the
+results of shards still being filled, writes each shard as soon as its last work item arrives, and
+commits it to the manifest (schemas.writer). A task whose actor died is redone by another actor
+(its result is a pure function of (config, work items), and a lost task never returned one, so
+nothing counts twice). Shards already committed are skipped, so `--resume` after a kill redoes
+exactly the missing shards and the result equals an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -17,10 +20,10 @@ from dataclasses import dataclass, field
 
 from schemas.writer import DatasetWriter
 
-from datagen.assemble import assemble_shard
+from datagen.assemble import assemble_shard, merge_scene_parts
 from datagen.config import JobConfig
 from datagen.exceptions import DatagenError
-from datagen.plan import ShardPlan, job_plan
+from datagen.plan import ShardPlan, job_plan, pairs_per_task, work_items
 
 
 @dataclass
@@ -36,7 +39,10 @@ class JobSummary:
     timeouts: int = 0
     crashes: int = 0
     failed_scenes: int = 0
+    scene_rebuilds: int = 0  # scene builds redone on a fresh solver process after it died
+    task_retries: int = 0  # tasks redone on another solver actor after theirs died
     wall_s: float = 0.0
+    first_commit_s: float | None = None  # seconds from the first task submitted to the first commit
     dashboard_url: str | None = None
     removed: list[str] = field(default_factory=list)
 
@@ -106,7 +112,8 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.monotonic()
     plan = job_plan(config)
-    writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume)
+    writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume,
+                           storage_options=dict(config.storage_options) or None)
     committed = writer.committed()
     todo = [p for p in plan if p.shard_id not in committed]
     summary = JobSummary(output=config.output, shards_planned=len(plan), shards_skipped=len(plan) - len(todo),
@@ -122,7 +129,7 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, plan, progress)
+            _run_tasks(ray, config, todo, writer, summary, plan, progress, log)
         finally:
             ray.shutdown()
     writer.start()
@@ -131,56 +138,169 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     return summary
 
 
-def _run_tasks(ray, config: JobConfig, todo: list[ShardPlan], writer: DatasetWriter, summary: JobSummary,
-               plan: list[ShardPlan], progress: bool) -> None:
-    from datagen.tasks import solve_scenes
+def _num_workers(ray, config: JobConfig) -> int:
+    """Solver actors of the job: ray.num_workers, else the cluster's CPUs / cpus_per_task."""
+    if config.ray.num_workers is not None:
+        return config.ray.num_workers
+    cpus = float(ray.cluster_resources().get("CPU", 1))
+    return max(1, int(cpus / config.ray.cpus_per_task))
 
-    remote = ray.remote(solve_scenes).options(num_cpus=config.ray.cpus_per_task,
-                                              max_retries=config.ray.max_retries, retry_exceptions=False)
-    cpus = int(ray.cluster_resources().get("CPU", 1))
-    max_in_flight = config.ray.max_in_flight or max(2, int(cpus / config.ray.cpus_per_task) + 2)
+
+def _task_error(ray, exc: Exception, items: list, shard_id: str, config: JobConfig, tries: int) -> DatagenError:
+    """The one-line DatagenError for a task that failed for good, saying what happened."""
+    scenes = sorted({it[0] for it in items})
+    first = (str(exc).strip().splitlines() or [""])[-1]
+    if isinstance(exc, ray.exceptions.RayTaskError):  # the task itself raised (never retried: a bug)
+        cause = getattr(exc, "cause", None)
+        what = f"raised {type(cause).__name__ if cause is not None else 'an error'}: {cause if cause is not None else first}"
+    else:  # its actor (worker process or node) died on every try
+        what = (f"lost its solver actor on all {tries} tries (ray.max_retries = {config.ray.max_retries}): "
+                f"{type(exc).__name__}: {first}")
+    return DatagenError(f"task for scenes {scenes} (shard {shard_id}) {what}; committed shards are kept: "
+                        f"rerun with --resume")
+
+
+class _ActorPool:
+    """Solver actors, each used only once it answered its first call (so work never waits on an
+    actor that cannot be placed, e.g. after its node died), replaced when it dies."""
+
+    def __init__(self, ray, actor_cls, job: dict, size: int):
+        self.ray, self.actor_cls, self.job = ray, actor_cls, job
+        self.actors: list = [None] * size
+        self.ready = [False] * size
+        self.load = [0] * size
+        self.pings: dict = {}  # ObjectRef of an actor's first call -> its slot
+        self.replaced = 0
+        for i in range(size):
+            self._create(i)
+
+    def _create(self, i: int) -> None:
+        self.actors[i] = self.actor_cls.remote(self.job)
+        self.ready[i] = False
+        self.pings[self.actors[i].stats.remote()] = i
+
+    def replace(self, i: int, actor) -> None:
+        """The actor in slot i died: kill it for good (no Ray restart) and start a fresh one."""
+        if self.actors[i] is not actor:
+            return  # already replaced (another of its tasks reported first)
+        self.ray.kill(actor, no_restart=True)
+        self.replaced += 1
+        self._create(i)
+
+    def on_ping(self, ref) -> None:
+        i = self.pings.pop(ref)
+        try:
+            self.ray.get(ref)
+            self.ready[i] = True
+        except self.ray.exceptions.RayError:
+            self.replace(i, self.actors[i])
+
+    def pick(self, depth: int) -> int | None:
+        """The ready actor with the fewest tasks (None if every ready one has `depth`)."""
+        slots = [i for i in range(len(self.actors)) if self.ready[i] and self.load[i] < depth]
+        return min(slots, key=self.load.__getitem__) if slots else None
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor, no_restart=True)
+
+
+def _run_tasks(ray, config: JobConfig, todo: list[ShardPlan], writer: DatasetWriter, summary: JobSummary,
+               plan: list[ShardPlan], progress: bool, log=None) -> None:
+    """Run the todo shards' work items on a pool of warm solver actors and commit each shard as its
+    last work item arrives.
+
+    Fault tolerance is the driver's: a task whose actor died (worker process, node, or its result
+    object lost) goes back to the front of the queue for another actor, at most ray.max_retries
+    times; the dead actor is replaced by a fresh one. A task that raised is a bug and ends the job.
+    """
+    from datagen.tasks import SolverActor
+
+    log = log or (lambda msg: None)
     job = config.to_dict()
-    job_ref = ray.put(job)
-    step = config.ray.scenes_per_task
-    work = deque((p, p.scene_indices[k:k + step]) for p in todo for k in range(0, len(p.scene_indices), step))
-    pending_scenes = {p.shard_id: set(p.scene_indices) for p in todo}
-    results: dict[str, dict[int, dict]] = {p.shard_id: {} for p in todo}
+    workers = _num_workers(ray, config)
+    actor_cls = ray.remote(SolverActor).options(num_cpus=config.ray.cpus_per_task, max_restarts=0,
+                                                max_task_retries=0)
+    pool = _ActorPool(ray, actor_cls, job, workers)
+    max_in_flight = config.ray.max_in_flight or 2 * workers
+    depth = max(1, -(-max_in_flight // workers))
+    pps = config.pairs_per_scene
+    num_scenes = sum(len(p.scene_indices) for p in todo)
+    per_task = config.ray.pairs_per_task or pairs_per_task(num_scenes, pps, workers)
+    step = config.ray.scenes_per_task if per_task >= pps else 1
+    work: deque = deque()
+    pending: dict[str, set[tuple[int, int]]] = {}  # per shard: (scene, pair_lo) of items not yet back
+    for p in todo:
+        items = work_items(p.scene_indices, pps, min(per_task, pps))
+        pending[p.shard_id] = {(it[0], it[1]) for it in items}
+        for k in range(0, len(items), step):
+            work.append((p, tuple(items[k:k + step]), 1))
+    parts: dict[str, dict[int, list[dict]]] = {p.shard_id: {} for p in todo}
     by_id = {p.shard_id: p for p in todo}
     in_flight: dict = {}
     total = config.total_scenes * config.problems_per_scene
     done_before = sum(s.num_problems for s in writer.manifest.shards)
     bar = _Progress(max(total, done_before), done_before, progress)
+    t0 = time.monotonic()
     try:
         while work or in_flight:
             while work and len(in_flight) < max_in_flight:
-                shard_plan, scenes = work.popleft()
-                in_flight[remote.remote(job_ref, list(scenes))] = (shard_plan.shard_id, scenes)
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
+                a = pool.pick(depth)
+                if a is None:
+                    break
+                shard_plan, items, tries = work.popleft()
+                pool.load[a] += 1
+                ref = pool.actors[a].solve.remote([tuple(it) for it in items])
+                in_flight[ref] = (a, pool.actors[a], shard_plan, items, tries)
+            ready, _ = ray.wait(list(in_flight) + list(pool.pings), num_returns=1, timeout=1.0)
             for ref in ready:
-                shard_id, scenes = in_flight.pop(ref)
+                if ref in pool.pings:
+                    pool.on_ping(ref)
+                    continue
+                a, actor, shard_plan, items, tries = in_flight.pop(ref)
+                shard_id = shard_plan.shard_id
+                if pool.actors[a] is actor:
+                    pool.load[a] -= 1
                 try:
-                    scene_results = ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    raise DatagenError(
-                        f"task for scenes {list(scenes)} (shard {shard_id}) failed after "
-                        f"{config.ray.max_retries} retries: {type(exc).__name__}: {str(exc).splitlines()[0]}; "
-                        f"committed shards are kept: rerun with --resume") from exc
+                    item_results = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    raise _task_error(ray, exc, list(items), shard_id, config, tries) from exc
+                except ray.exceptions.RayError as exc:  # the actor died: the task goes to another
+                    if tries > config.ray.max_retries:
+                        raise _task_error(ray, exc, list(items), shard_id, config, tries) from exc
+                    if pool.actors[a] is actor:
+                        pool.replace(a, actor)
+                        pool.load[a] = 0
+                    summary.task_retries += 1
+                    log(f"a solver actor died ({type(exc).__name__}); its task for scenes "
+                        f"{sorted({it[0] for it in items})} goes to another (try {tries + 1} of "
+                        f"{config.ray.max_retries + 1})")
+                    work.appendleft((shard_plan, items, tries + 1))
+                    continue
                 problems = accepted = 0
-                for r in scene_results:
-                    results[shard_id][r["scene_index"]] = r
-                    pending_scenes[shard_id].discard(r["scene_index"])
+                for r in item_results:
+                    parts[shard_id].setdefault(r["scene_index"], []).append(r)
+                    pending[shard_id].discard((r["scene_index"], r.get("pair_lo", 0)))
                     problems += len(r["rows"])
                     accepted += sum(1 for row in r["rows"] if row["accepted"])
                     summary.timeouts += r.get("timeouts", 0)
                     summary.crashes += r.get("crashes", 0)
-                    summary.failed_scenes += 0 if r["ok"] else 1
+                    summary.scene_rebuilds += r.get("scene_rebuilds", 0)
+                    if r.get("scene_rebuilds"):
+                        log(f"scene {r['scene_index']}: its solver process died while building it "
+                            f"{r['scene_rebuilds']} time(s); rebuilt on a fresh one"
+                            + ("" if r["ok"] else f", then gave up ({r.get('reason')})"))
                 summary.problems += problems
                 summary.accepted += accepted
                 bar.update(problems, accepted)
-                if not pending_scenes[shard_id]:
-                    data = assemble_shard(by_id[shard_id], results.pop(shard_id))
-                    writer.write_shard(data)
+                if not pending[shard_id]:
+                    results = {i: merge_scene_parts(ps, job) for i, ps in parts.pop(shard_id).items()}
+                    summary.failed_scenes += sum(1 for r in results.values() if not r["ok"])
+                    writer.write_shard(assemble_shard(by_id[shard_id], results))
+                    if summary.first_commit_s is None:
+                        summary.first_commit_s = time.monotonic() - t0
                     summary.shards_written += 1
-                    del pending_scenes[shard_id]
+                    del pending[shard_id]
     finally:
         bar.close()
+        pool.close()

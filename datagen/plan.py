@@ -82,3 +82,39 @@ def job_plan(config) -> list[ShardPlan]:
     """The shards of a datagen.config.JobConfig."""
     s = config.split
     return plan_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard)
+
+
+#: Tasks per solver actor below which scenes are split into pair ranges (the tail balance).
+TASKS_PER_WORKER = 4
+
+
+def pairs_per_task(num_scenes: int, pairs_per_scene: int, num_workers: int,
+                   tasks_per_worker: int = TASKS_PER_WORKER) -> int:
+    """Pairs of one scene a task solves: a pure function of the job's size and the worker count.
+
+    A scene's problems are the natural task (its build is paid once), and with a warm solver per
+    actor the per-task overhead is one Ray call, so a task holds a whole scene as long as there
+    are at least `tasks_per_worker` x `num_workers` scenes: then the last tasks are a small share
+    of every worker's time. A smaller job (a 100-problem job with 49 pairs a scene is one scene)
+    splits each scene into ceil(tasks_per_worker x num_workers / num_scenes) pair ranges so every
+    worker stays busy to the end; each range rebuilds the scene once per actor (the build is
+    cached in the actor's solver child between tasks).
+
+    The split never changes the dataset: the driver merges a scene's ranges in pair order.
+
+    Returns:
+        Pairs per task, in [1, pairs_per_scene].
+    """
+    want = max(1, int(tasks_per_worker) * int(num_workers))
+    if num_scenes >= want or pairs_per_scene <= 1:
+        return max(1, int(pairs_per_scene))
+    chunks = min(int(pairs_per_scene), -(-want // int(num_scenes)))
+    return max(1, int(pairs_per_scene) // chunks)  # floor: at least `chunks` ranges a scene
+
+
+def work_items(scene_indices: Sequence[int], pairs_per_scene: int, pairs_per_task: int) -> list[tuple[int, int, int]]:
+    """(scene_index, pair_lo, pair_hi) ranges covering every pair position of the scenes, in
+    scene order then pair order (the order the driver merges them in)."""
+    step = max(1, int(pairs_per_task))
+    return [(int(s), lo, min(lo + step, int(pairs_per_scene))) for s in scene_indices
+            for lo in range(0, max(1, int(pairs_per_scene)), step)]

@@ -1,8 +1,9 @@
-"""The solver child process: builds scenes and runs the experts for one Ray task.
+"""The solver child process: builds scenes and runs the experts for one Ray solver actor.
 
     python -m datagen.solver READ_FD WRITE_FD
 
-A Ray task starts one of these (datagen.tasks.SolverProcess) and sends it framed requests
+A Ray solver actor (datagen.tasks.SolverActor) keeps one of these across its tasks
+(datagen.tasks.SolverProcess) and sends it framed requests
 (datagen.protocol); the task waits for each answer with a deadline and SIGKILLs this process when
 the deadline passes. That is the hard per-problem timeout: it holds whatever the planner does,
 even inside a C++ call that never returns, because the whole process dies. The process asks the
@@ -11,6 +12,9 @@ planning. It leaves through os._exit (OMPL 1.7.0 crashes in interpreter teardown
 
 Requests (header "op"):
   init   {"config": JobConfig dict}                    -> {"ok": true}
+  warmup {}                                            -> {"ok": true} after importing the scene
+                                                          builders and every expert of the job
+                                                          (and their numba kernels)
   scene  {"scene_index": i}                            -> scene facts + obstacle arrays + target
                                                           poses + support volumes, or ok false
   solve  {"scene_index": i, "pair_index": k, "expert": e, "hang": bool}
@@ -63,6 +67,18 @@ class _State:
 
             self.experts[name] = get_expert(name, self.config.expert_config(name))
         return self.experts[name]
+
+    def warmup(self) -> dict:
+        """Import the scene builders and construct (and warm up) every expert of the job, so the
+        first problem pays none of it."""
+        import scenes.generate  # noqa: F401 - imported for its side effect: the import cost
+
+        t0 = time.perf_counter()
+        for name in self.config.expert_names:
+            e = self.expert(name)
+            if hasattr(e, "warmup"):
+                e.warmup()
+        return {"ok": True, "time_s": time.perf_counter() - t0}
 
     def build_scene(self, scene_index: int) -> tuple[dict, dict]:
         from robot.transforms import matrix_to_pose7
@@ -146,6 +162,8 @@ def serve(read_fd: int, write_fd: int) -> int:
         if op == "init":
             state = _State(header["config"])
             send(write_fd, {"ok": True, "pid": os.getpid()})
+        elif op == "warmup":
+            send(write_fd, state.warmup())
         elif op == "scene":
             send(write_fd, *state.build_scene(int(header["scene_index"])))
         elif op == "solve":

@@ -1,13 +1,19 @@
-"""The Ray task of a job: a pure function of (job config, scene indices) returning its results.
+"""The work of a job on Ray: solver actors that keep one warm solver child process across tasks.
 
-`solve_scenes` runs in a Ray worker. It never writes anything: it starts a solver child process
-(datagen.solver), asks it for each scene and each (pair, expert), waits for every answer with a
-deadline, and returns plain values (dicts, lists, numpy arrays) that the driver turns into shards.
+A `SolverActor` (one per Ray worker slot, created by the driver) owns one `SolverProcess`: a
+datagen.solver child that imports the planners, loads the numba caches and builds its checkers
+once, then serves every task the actor gets. Each task is a list of `WorkItem`s (a scene and a range
+of its pair positions) and returns plain values (dicts, lists, numpy arrays) that the driver turns
+into shards; a task never writes anything and is a pure function of (job config, work items), so a
+retried task returns the same result and the driver, which owns every commit, counts it once.
 
 Hard timeout: a (pair, expert) solve that exceeds 2 x problem_timeout_s (its two directions) is cut
 by SIGKILLing the child; both directions are recorded with error code `timeout`, a fresh child is
-started and the task goes on. A child that dies on its own records `worker_crash`. Neither depends
-on the planner cooperating.
+started and the task goes on. A child that dies on its own (or is killed by anyone) while solving
+records `worker_crash` for that (pair, expert); killed while building a scene, the scene is rebuilt
+on a fresh child (up to `SCENE_BUILD_ATTEMPTS` builds), and a child killed while starting is
+restarted (up to `START_ATTEMPTS` starts). So every problem of a built scene leaves a row, whatever
+dies when. None of this depends on the planner cooperating.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,6 +38,21 @@ _SCENE_EXTRAS = ("target_pose", "volume_centers", "volume_dims", "volume_quats",
 
 #: Seconds a fresh solver process may take to import its libraries and answer `init`.
 STARTUP_TIMEOUT_S = 300.0
+#: Starts of a solver process before `SolverProcess.start` gives up (a child killed while starting).
+START_ATTEMPTS = 3
+#: Builds of one scene (each on a fresh child after a crash) before it is recorded as `scene_crash`.
+SCENE_BUILD_ATTEMPTS = 3
+#: TEST ONLY (debug_kill_scene_builds): seconds after the scene request that the child is killed.
+_DEBUG_KILL_DELAY_S = 0.05
+
+
+class WorkItem(NamedTuple):
+    """One scene's share of a task: pair positions [pair_lo, pair_hi) of the built scene's pairs
+    (positions past the scene's actual pair count are empty)."""
+
+    scene_index: int
+    pair_lo: int
+    pair_hi: int
 
 
 class SolverProcess:
@@ -43,9 +65,13 @@ class SolverProcess:
     def __init__(self, config: dict):
         self.config = config
         self.proc: subprocess.Popen | None = None
-        self.restarts = 0
+        self.restarts = 0  # kills (timeouts, crashes) of this object's children
+        self.starts = 0  # children started successfully
+        self.failed_starts = 0  # children that died or hung before answering `init`
+        self.debug_kill_next_start = False  # TEST ONLY: SIGKILL the next child right after spawning it
+        self.scene: tuple[int, dict, dict] | None = None  # (scene_index, header, arrays) the child holds
 
-    def start(self) -> None:
+    def _spawn(self) -> None:
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self.proc = subprocess.Popen(
@@ -54,20 +80,44 @@ class SolverProcess:
         os.close(to_child_r)
         os.close(from_child_w)
         self._w, self._r = to_child_w, from_child_r
-        try:
-            self.request({"op": "init", "config": self.config}, STARTUP_TIMEOUT_S)
-        except (FrameEOF, FrameTimeout):
-            code = self.proc.poll()
-            self.kill()
-            raise SolverProcessError(
-                f"the solver process did not start (exit status {code}); see the Ray worker log") from None
+        self.scene = None
+        if self.debug_kill_next_start:
+            self.debug_kill_next_start = False
+            self.proc.send_signal(signal.SIGKILL)
 
-    def request(self, header: dict, timeout_s: float) -> tuple[dict, dict]:
-        """Send one request and wait at most `timeout_s` for the answer.
+    def start(self, attempts: int = START_ATTEMPTS) -> None:
+        """Start a child and wait for its `init` answer, retrying a child that dies or hangs.
+
+        Raises:
+            SolverProcessError: `attempts` children in a row did not start (their exit statuses
+                are in the message).
+        """
+        codes = []
+        for _ in range(attempts):
+            self._spawn()
+            try:
+                send(self._w, {"op": "init", "config": self.config})
+                recv(self._r, time.monotonic() + STARTUP_TIMEOUT_S)
+                self.starts += 1
+                return
+            except (FrameEOF, FrameTimeout, BrokenPipeError, OSError):
+                codes.append(self.proc.poll())
+                self._reap()
+                self.failed_starts += 1
+        raise SolverProcessError(
+            f"the solver process did not start in {attempts} attempts (exit statuses {codes}; "
+            f"-9 is SIGKILL); see the Ray worker log")
+
+    def request(self, header: dict, timeout_s: float, debug_kill_after_s: float | None = None) -> tuple[dict, dict]:
+        """Send one request and wait at most `timeout_s` for the answer (starts a child if none).
+
+        Args:
+            debug_kill_after_s: TEST ONLY: SIGKILL the child this many seconds after sending.
 
         Raises:
             FrameTimeout: no answer in time (the caller kills the process).
             FrameEOF: the process died.
+            SolverProcessError: no child could be started.
         """
         if self.proc is None:
             self.start()
@@ -75,12 +125,12 @@ class SolverProcess:
             send(self._w, header)
         except (BrokenPipeError, OSError):
             raise FrameEOF() from None
+        if debug_kill_after_s is not None:
+            time.sleep(debug_kill_after_s)
+            self.proc.send_signal(signal.SIGKILL)
         return recv(self._r, time.monotonic() + timeout_s)
 
-    def kill(self) -> None:
-        """SIGKILL the process (a hung planner cannot delay this) and reap it."""
-        if self.proc is None:
-            return
+    def _reap(self) -> None:
         try:
             self.proc.send_signal(signal.SIGKILL)
         except ProcessLookupError:
@@ -92,6 +142,13 @@ class SolverProcess:
             except OSError:
                 pass
         self.proc = None
+        self.scene = None
+
+    def kill(self) -> None:
+        """SIGKILL the process (a hung planner cannot delay this) and reap it."""
+        if self.proc is None:
+            return
+        self._reap()
         self.restarts += 1
 
     def close(self) -> None:
@@ -102,8 +159,7 @@ class SolverProcess:
             self.proc.wait(timeout=10)
         except (OSError, subprocess.TimeoutExpired):
             pass
-        self.kill()
-        self.restarts -= 1
+        self._reap()
 
     def __enter__(self) -> SolverProcess:
         return self
@@ -112,8 +168,10 @@ class SolverProcess:
         self.close()
 
 
-def _failed_rows(config: dict, scene_index: int, pair_index: int, expert: str, code: str,
-                 elapsed: float, scene: dict) -> list[dict]:
+def failed_rows(config: dict, scene_index: int, pair_index: int, expert: str, code: str,
+                elapsed: float, scene: dict) -> list[dict]:
+    """The two rows (forward, backward) of a (pair, expert) that produced no outcome, with error
+    code `code` (timeout | worker_crash); `scene` holds scene_id, scene_type, problem_type."""
     return [_row(config, scene_index, pair_index, expert, d, scene,
                  {"accepted": False, "error_codes": [code], "plan_time_s": float("nan"),
                   "total_time_s": elapsed, "metrics": {}}) for d in DIRECTIONS]
@@ -136,32 +194,58 @@ def _row(config: dict, scene_index: int, pair_index: int, expert: str, direction
     return row
 
 
-def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids: set[int]) -> dict:
-    scene_timeout = float(config["scene_timeout_s"])
+def _build_scene(sp: SolverProcess, config: dict, scene_index: int, result: dict,
+                 debug_kill: set[int]) -> tuple[dict, dict] | None:
+    """The scene's (header, arrays), built on `sp`'s child (or its cached copy there).
+
+    A child that dies while building is replaced and the scene rebuilt (it is a pure function of
+    (seed, scene index)); after SCENE_BUILD_ATTEMPTS crashes, or a build past scene_timeout_s,
+    result["reason"] says why and None is returned.
+    """
+    if sp.scene is not None and sp.scene[0] == scene_index and sp.proc is not None:
+        return sp.scene[1], sp.scene[2]
+    for attempt in range(SCENE_BUILD_ATTEMPTS):
+        if attempt == 0 and scene_index in debug_kill:
+            sp.debug_kill_next_start = True  # the replacement child dies too, while starting
+        try:
+            head, arrays = sp.request({"op": "scene", "scene_index": scene_index}, float(config["scene_timeout_s"]),
+                                      _DEBUG_KILL_DELAY_S if attempt == 0 and scene_index in debug_kill else None)
+        except FrameTimeout:
+            sp.kill()
+            result["reason"] = "scene_timeout"
+            return None
+        except FrameEOF:
+            sp.kill()
+            result["crashes"] += 1
+            result["scene_rebuilds"] += 1
+            continue
+        sp.scene = (scene_index, head, arrays)
+        return head, arrays
+    result["reason"] = "scene_crash"
+    return None
+
+
+def _empty_result(scene_index: int) -> dict:
+    return {"scene_index": scene_index, "ok": False, "rows": [], "crashes": 0, "timeouts": 0, "scene_rebuilds": 0}
+
+
+def _solve_item(sp: SolverProcess, config: dict, item: WorkItem, hang_ids: set[int], debug_kill: set[int]) -> dict:
+    scene_index = item.scene_index
     pair_timeout = 2.0 * float(config["problem_timeout_s"])
     experts = ("global", "hybrid") if config["experts"] == "both" else (config["experts"],)
-    result = {"scene_index": scene_index, "ok": False, "rows": [], "crashes": 0, "timeouts": 0}
-
-    def build() -> tuple[dict, dict]:
-        return sp.request({"op": "scene", "scene_index": scene_index}, scene_timeout)
-
-    try:
-        head, arrays = build()
-    except FrameTimeout:
-        sp.kill()
-        result["reason"] = "scene_timeout"
+    result = _empty_result(scene_index)
+    result.update(pair_lo=item.pair_lo, pair_hi=item.pair_hi)
+    built = _build_scene(sp, config, scene_index, result, debug_kill)
+    if built is None:
         return result
-    except FrameEOF:
-        sp.kill()
-        result["reason"] = "scene_crash"
-        result["crashes"] += 1
-        return result
+    head, arrays = built
     if not head["ok"]:
         result["reason"] = head["reason"]
         return result
     scene = {k: head[k] for k in ("scene_id", "scene_type", "problem_type", "num_cuboids", "num_cylinders")}
     result.update(scene)
     result["ok"] = True
+    result["pair_indices"] = list(head["pair_indices"])
     result["obstacles"] = {k: v for k, v in arrays.items() if k not in _SCENE_EXTRAS}
     targets = arrays["target_pose"]  # (P, 2, 7): forward target = goal, backward target = start
     # support volumes: the scene's table and, per (pair, direction), its goal's row and negatives
@@ -172,26 +256,38 @@ def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids
     goal_vol = arrays.get("goal_volume", np.full((len(targets), 2), -1, np.int32))
     neg_vol = arrays.get("negative_volumes", np.zeros((len(targets), 2, nvol), bool))
     trajectories, target_poses, rows, goal_volumes, negative_volumes = [], [], [], [], []
-    for k, pair_index in enumerate(head["pair_indices"]):
+    pair_indices = head["pair_indices"]
+    for k in range(item.pair_lo, min(item.pair_hi, len(pair_indices))):
+        pair_index = pair_indices[k]
         for expert in experts:
             hang = any(problem_id(config["seed"], scene_index, pair_index, d, expert) in hang_ids
                        for d in DIRECTIONS)
             t0 = time.monotonic()
+            # after a kill the fresh child rebuilds the (deterministic) scene first
+            if sp.proc is None or sp.scene is None or sp.scene[0] != scene_index:
+                rebuild = _empty_result(scene_index)
+                rebuilt = _build_scene(sp, config, scene_index, rebuild, debug_kill)
+                result["crashes"] += rebuild["crashes"]
+                result["scene_rebuilds"] += rebuild["scene_rebuilds"]
+                if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
+                    code = "timeout" if rebuild["reason"] == "scene_timeout" else "worker_crash"
+                    result["timeouts"] += code == "timeout"
+                    rows.extend(failed_rows(config, scene_index, pair_index, expert, code,
+                                             time.monotonic() - t0, scene))
+                    continue
             try:
-                if sp.proc is None:  # restarted after a kill: rebuild the (deterministic) scene
-                    build()
                 answer, trajs = sp.request({"op": "solve", "scene_index": scene_index, "pair_index": pair_index,
                                             "expert": expert, "hang": hang}, pair_timeout)
             except FrameTimeout:
                 sp.kill()
                 result["timeouts"] += 1
-                rows.extend(_failed_rows(config, scene_index, pair_index, expert, "timeout",
+                rows.extend(failed_rows(config, scene_index, pair_index, expert, "timeout",
                                          time.monotonic() - t0, scene))
                 continue
             except FrameEOF:
                 sp.kill()
                 result["crashes"] += 1
-                rows.extend(_failed_rows(config, scene_index, pair_index, expert, "worker_crash",
+                rows.extend(failed_rows(config, scene_index, pair_index, expert, "worker_crash",
                                          time.monotonic() - t0, scene))
                 continue
             for outcome in answer["outcomes"]:
@@ -214,29 +310,75 @@ def _solve_one_scene(sp: SolverProcess, config: dict, scene_index: int, hang_ids
     return result
 
 
+def solve_items(sp: SolverProcess, config: dict, items: Sequence[WorkItem]) -> list[dict]:
+    """Solve every (pair, expert) of the given work items on `sp`; one result dict per item.
+
+    Args:
+        sp: the solver process to use (started on demand, restarted after kills).
+        config: JobConfig.to_dict() of the job.
+        items: WorkItems (scene, pair positions [pair_lo, pair_hi)).
+
+    Returns:
+        Per item: {"scene_index", "pair_lo", "pair_hi", "ok", "reason" (if not ok), "scene_id",
+        "scene_type", "problem_type", "pair_indices" (all of the scene's), "obstacles" (padded
+        float64 arrays), "volumes" (the scene's support volumes: "volume_centers" (V, 3),
+        "volume_dims" (V, 3), "volume_quats" (V, 4)), "num_volumes" V, "rows" (index rows without
+        split/shard/row/scene_row; accepted ones carry "traj", their position in "trajectories"),
+        "trajectories" (k, 50, 7) float32, "target_poses" (k, 7) float32, "goal_volumes" (k,)
+        int32 (row in "volumes", -1: none), "negative_volumes" (k, V) bool, "timeouts",
+        "crashes", "scene_rebuilds"}.
+
+    Raises:
+        SolverProcessError: START_ATTEMPTS children in a row died or hung while starting.
+    """
+    hang_ids = set(int(i) for i in config.get("debug_hang_problem_ids", ()))
+    debug_kill = set(int(i) for i in config.get("debug_kill_scene_builds", ()))
+    return [_solve_item(sp, config, WorkItem(*map(int, it)), hang_ids, debug_kill) for it in items]
+
+
 def solve_scenes(config: dict, scene_indices: Sequence[int]) -> list[dict]:
-    """Solve every (pair, expert) of the given scenes; returns one result dict per scene.
+    """Solve every (pair, expert) of whole scenes on a fresh solver process (one per call).
+
+    The driver uses the warm `SolverActor` instead; this is the same work for one-off callers.
+    Returns one result per scene (see solve_items).
+    """
+    big = 1 << 30
+    with SolverProcess(config) as sp:
+        return solve_items(sp, config, [WorkItem(int(si), 0, big) for si in scene_indices])
+
+
+class SolverActor:
+    """A Ray actor that keeps one warm solver child across tasks of one job.
+
+    The child is started (and its experts warmed up: imports, numba caches, checker construction)
+    when the actor is created, before its first task arrives, and replaced only after a kill (hard
+    timeout) or a crash. Tasks are pure functions of their work items, so Ray may rerun one on a
+    restarted actor (max_task_retries) without changing its result.
 
     Args:
         config: JobConfig.to_dict() of the job.
-        scene_indices: scenes to solve.
-
-    Returns:
-        Per scene: {"scene_index", "ok", "reason" (if not ok), "scene_id", "scene_type",
-        "problem_type", "obstacles" (padded float64 arrays), "volumes" (the scene's support
-        volumes: "volume_centers" (V, 3), "volume_dims" (V, 3), "volume_quats" (V, 4)),
-        "num_volumes" V, "rows" (index rows without split/shard/row/scene_row; accepted ones
-        carry "traj", their position in "trajectories"), "trajectories" (k, 50, 7) float32,
-        "target_poses" (k, 7) float32, "goal_volumes" (k,) int32 (row in "volumes", -1: none),
-        "negative_volumes" (k, V) bool, "timeouts", "crashes"}.
     """
-    hang_ids = set(int(i) for i in config.get("debug_hang_problem_ids", ()))
-    out = []
-    sp = SolverProcess(config)
-    try:
-        for si in scene_indices:
-            out.append(_solve_one_scene(sp, config, int(si), hang_ids))
-    finally:
-        sp.close()
-    return out
 
+    def __init__(self, config: dict):
+        self.config = config
+        self.sp = SolverProcess(config)
+        self.tasks = 0
+        try:
+            self.sp.start()
+            self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
+        except (SolverProcessError, FrameEOF, FrameTimeout):
+            self.sp.kill()  # the first task starts a child again (and reports if it cannot)
+
+    def solve(self, items: Sequence[Sequence[int]]) -> list[dict]:
+        """Results of the work items [(scene_index, pair_lo, pair_hi), ...] (see solve_items)."""
+        self.tasks += 1
+        return solve_items(self.sp, self.config, [WorkItem(*map(int, it)) for it in items])
+
+    def stats(self) -> dict:
+        """Starts, failed starts, kills and tasks of this actor's solver (for tests and benchmarks)."""
+        return {"pid": os.getpid(), "solver_pid": self.sp.proc.pid if self.sp.proc else None,
+                "starts": self.sp.starts, "failed_starts": self.sp.failed_starts, "kills": self.sp.restarts,
+                "tasks": self.tasks}
+
+    def shutdown(self) -> None:
+        self.sp.close()

@@ -164,3 +164,20 @@ def test_hanging_planner_is_cut_at_timeout(ray_cluster, tmp_path):
         assert 3.5 <= r["total_time_s"] < 30.0  # 2 x problem_timeout_s for the pair
     other = [r for r in rows.values() if r["scene_index"] == 1]
     assert len(other) == 2 and all("timeout" not in r["error_codes"] for r in other)
+
+
+def test_solver_killed_during_scene_build_loses_nothing(ray_cluster, uninterrupted, tmp_path):
+    """Issue 12 item 2: the solver child SIGKILLed while building scenes 0 and 3, and its replacement
+    SIGKILLed while starting: the scenes are rebuilt on fresh children, every problem keeps its row
+    and the dataset equals an undisturbed run's, row by row."""
+    out = tmp_path / "ds"
+    proc = _driver(_write_config(tmp_path / "job.yaml", debug_kill_scene_builds=[0, 3]), out, ray_cluster.address)
+    output, _ = proc.communicate(timeout=400)
+    assert proc.returncode == 0, output
+    assert "scene 0: its solver process died while building it 1 time(s); rebuilt on a fresh one" in output
+    assert "scene 3: its solver process died while building it" in output
+    ds, rows = _check_exactly_once(out)
+    assert not [s for e in ds.shards() for s, why in e.info["failed_scenes"] if why in ("scene_crash", "")]
+    assert sum(e.info["crashes"] for e in ds.shards()) >= 2
+    ref_rows, _ = _rows(uninterrupted[0])
+    assert rows == ref_rows

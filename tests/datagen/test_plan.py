@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from datagen.plan import expert_rng, plan_shards, scene_split, split_uniform
@@ -41,3 +42,19 @@ def test_expert_rng_depends_on_every_part():
     assert len(set(draws.values())) == len(draws)
     assert expert_rng(0, 1, 1, "global").integers(2**62) == draws[(0, 1, 1, "global")]
     assert np.array_equal(expert_rng(5, 5, 5, "hybrid").random(3), expert_rng(5, 5, 5, "hybrid").random(3))
+
+
+@pytest.mark.parametrize("scenes,pairs,workers", [(1, 49, 2), (3, 49, 16), (100, 1, 2), (16_700, 49, 2560),
+                                                  (2, 4, 64), (7, 5, 3), (1, 1, 8)])
+def test_task_sizing_covers_every_pair_once_and_feeds_every_worker(scenes, pairs, workers):
+    from datagen.plan import TASKS_PER_WORKER, pairs_per_task, work_items
+
+    per = pairs_per_task(scenes, pairs, workers)
+    assert 1 <= per <= pairs
+    items = work_items(range(scenes), pairs, per)
+    covered = [(s, k) for s, lo, hi in items for k in range(lo, hi)]
+    assert covered == [(s, k) for s in range(scenes) for k in range(pairs)]  # each pair once, in order
+    if scenes >= TASKS_PER_WORKER * workers:
+        assert per == pairs  # big jobs: one task a scene (its build paid once)
+    else:  # small jobs: enough tasks to keep every worker busy, unless a scene has too few pairs
+        assert len(items) >= min(scenes * pairs, TASKS_PER_WORKER * workers)

@@ -101,9 +101,10 @@ def compute_stats(table: pa.Table) -> dict:
     return {"problems": n, "accepted": int(cols["accepted"].sum()), "groups": groups}
 
 
-def dataset_stats(path: str) -> dict:
-    """compute_stats over the committed shards of the dataset at `path`, plus manifest counts."""
-    ds = open_dataset(path)
+def dataset_stats(path: str, storage_options: dict | None = None) -> dict:
+    """compute_stats over the committed shards of the dataset at `path` (fsspec `storage_options`
+    for a URL), plus manifest counts."""
+    ds = open_dataset(path, storage_options)
     table = ds.read_index(columns=STATS_COLUMNS)
     out = compute_stats(table)
     out["dataset"] = str(path)

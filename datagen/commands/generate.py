@@ -66,5 +66,5 @@ def run(args: argparse.Namespace) -> int:
           f"{summary.problems} problems, {summary.accepted} accepted, {summary.timeouts} timeouts, "
           f"{summary.crashes} solver crashes, {summary.failed_scenes} failed scenes in {summary.wall_s:.1f} s "
           f"-> {summary.output}")
-    print(format_report(dataset_stats(config.output)))
+    print(format_report(dataset_stats(config.output, dict(config.storage_options) or None)))
     return 0

@@ -1,12 +1,25 @@
-"""Datagen benchmarks: end-to-end throughput of the demo mix, storage per trajectory, and a
-synthetic paper-scale dataset through the real writer.
+"""Datagen benchmarks: end-to-end throughput of whole `mpigen generate` jobs (default and paper
+configs, 100 to 10,000 problems, time to the first commit, a projection of the 3.27 M job), the
+demo mix, storage per trajectory, and a synthetic paper-scale dataset through the real writer.
 
     .venv/bin/python bench/datagen.py                        # everything, 3.27 M synthetic
-    .venv/bin/python bench/datagen.py --num-trajectories 200000 --skip-e2e
-    .venv/bin/python bench/datagen.py --skip-synthetic --scenes 8 --pairs 2
+    .venv/bin/python bench/datagen.py --num-trajectories 200000 --skip-e2e --skip-jobs
+    .venv/bin/python bench/datagen.py --skip-synthetic --skip-e2e --job-sizes 100,1000 --job-configs default,paper
+    .venv/bin/python bench/datagen.py --skip-synthetic --skip-jobs --scenes 8 --pairs 2
 
-Results: bench/results/datagen.json (+ a markdown table on stdout). Writes datasets under --tmp
-(default /tmp/mpigen-bench) and deletes them unless --keep.
+Jobs (`--job-sizes`, `--job-configs`): each runs `python -m mpigen generate` as a subprocess, the
+way a user does, on an in-process local Ray with `--cpus` CPUs: "default" is
+`mpigen generate --num-problems N` (the demo job's settings, --job-pairs pairs a scene), "paper"
+is `--config configs/paper.yaml --num-problems N` (49 pairs a scene, the paper's mix) written to a
+local folder. Measured: wall time of the command, seconds from the command's start to the first
+committed shard (polling manifest.json), accepted trajectories per core-hour end to end (wall x
+cores) per expert (each expert's share of the wall by its share of the solve time), next to the
+experts' own rate on the same problems (accepted / summed solve time, as bench/experts.py counts
+it); and the 3.27 M job's core-hours and wall time on --nodes x --cores from the measured
+per-problem core time. The load average is recorded with every figure: rerun on an idle machine.
+
+Results: bench/results/datagen.json (or --results; + a markdown table on stdout). Writes datasets
+under --tmp (default /tmp/mpigen-bench) and deletes them unless --keep.
 """
 
 from __future__ import annotations
@@ -64,6 +77,83 @@ def bench_e2e(args, out: Path) -> dict:
         "core_hours_for_3.27M_expert": PAPER_TRAJECTORIES / per_expert_core_h if per_expert_core_h else None,
         "wall_hours_3.27M_on_80x32_cores": PAPER_TRAJECTORIES / per_core_h / (80 * 32) if per_core_h else None,
         "bytes_per_trajectory": size / max(1, accepted), "dataset_bytes": size,
+    }
+
+
+PAPER_PROBLEMS = 3_270_000
+
+
+def _committed(out: Path) -> int:
+    try:
+        return len(json.loads((out / "manifest.json").read_text())["shards"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def bench_job(args, kind: str, size: int, out: Path) -> dict:
+    """One `mpigen generate` job of `size` problems with the `kind` ("default" | "paper") config."""
+    import subprocess
+
+    import yaml
+
+    from schemas.reader import open_dataset
+
+    repo = Path(__file__).resolve().parent.parent
+    if kind == "paper":
+        job = yaml.safe_load((repo / "configs" / "paper.yaml").read_text())
+    else:
+        from datagen.config import demo_config
+
+        job = demo_config().to_dict()
+        n = max(1, int(np.ceil(np.sqrt(args.job_pairs))))
+        job["scenes"].update(candidates_per_set=n, max_pairs=args.job_pairs)
+        job["num_scenes"] = None
+    job.update(num_problems=int(size), output=str(out))
+    job.setdefault("ray", {}).update(include_dashboard=False, num_cpus=args.cpus)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    config = out.parent / f"{out.name}.yaml"
+    config.write_text(yaml.safe_dump(job))
+    load0 = os.getloadavg()
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = None
+    while proc.poll() is None:
+        if first is None and _committed(out) >= 1:
+            first = time.monotonic() - t0
+        time.sleep(0.05)
+    wall = time.monotonic() - t0
+    output = proc.stdout.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"generate failed (rc {proc.returncode}):\n{output[-3000:]}")
+    if first is None:
+        first = wall
+    index = open_dataset(out).read_index(columns=["accepted", "expert", "total_time_s"])
+    acc = np.asarray(index["accepted"].to_pylist(), bool)
+    expert = np.asarray(index["expert"].to_pylist())
+    solve = np.nan_to_num(index["total_time_s"].to_numpy(zero_copy_only=False).astype(float))
+    core_h = wall * args.cpus / 3600.0
+    per_expert = {}
+    for e in sorted(set(expert)):
+        m = expert == e
+        share = solve[m].sum() / max(1e-12, solve.sum())
+        e2e = acc[m].sum() / max(1e-12, core_h * share)
+        own = acc[m].sum() / max(1e-12, solve[m].sum() / 3600.0)
+        per_expert[e] = {"problems": int(m.sum()), "accepted": int(acc[m].sum()),
+                         "accepted_per_core_hour_e2e": float(e2e), "accepted_per_core_hour_experts_own": float(own),
+                         "e2e_over_own": float(e2e / own) if own else float("nan")}
+    core_s_per_problem = wall * args.cpus / max(1, index.num_rows)
+    proj_core_h = PAPER_PROBLEMS * core_s_per_problem / 3600.0
+    return {
+        "config": kind, "num_problems_requested": int(size), "problems": index.num_rows, "accepted": int(acc.sum()),
+        "cores": args.cpus, "wall_s": wall, "first_commit_s": first,
+        "accepted_per_core_hour_e2e": float(acc.sum() / core_h),
+        "accepted_per_core_hour_experts_own": float(acc.sum() / max(1e-12, solve.sum() / 3600.0)),
+        "solve_share_of_core_time": float(solve.sum() / (wall * args.cpus)),
+        "per_expert": per_expert,
+        "projection_3.27M": {"core_hours": proj_core_h, "nodes": args.nodes, "cores_per_node": args.cores,
+                             "wall_hours": proj_core_h / (args.nodes * args.cores)},
+        "load_avg_before": load0, "load_avg_after": os.getloadavg(),
     }
 
 
@@ -134,7 +224,25 @@ def bench_synthetic(args, out: Path) -> dict:
 
 
 def markdown(results: dict) -> str:
-    lines = ["| measurement | value |", "|---|---|"]
+    lines = []
+    if results.get("jobs"):
+        lines += ["| job | problems | wall s | first commit s | accepted/core-h e2e (global / hybrid) | "
+                  "experts' own (global / hybrid) | e2e / own | 3.27 M: core-h, wall h on N x C | load |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for j in results["jobs"]:
+            pe = j["per_expert"]
+            g, h = pe.get("global", {}), pe.get("hybrid", {})
+            f = lambda d, k: f"{d[k]:,.0f}" if d else "—"  # noqa: E731
+            r = lambda d: f"{100 * d['e2e_over_own']:.0f} %" if d else "—"  # noqa: E731
+            p = j["projection_3.27M"]
+            lines.append(
+                f"| {j['config']} {j['num_problems_requested']} | {j['problems']} | {j['wall_s']:.1f} | "
+                f"{j['first_commit_s']:.1f} | {f(g, 'accepted_per_core_hour_e2e')} / {f(h, 'accepted_per_core_hour_e2e')} | "
+                f"{f(g, 'accepted_per_core_hour_experts_own')} / {f(h, 'accepted_per_core_hour_experts_own')} | "
+                f"{r(g)} / {r(h)} | {p['core_hours']:,.0f}, {p['wall_hours']:.1f} h on {p['nodes']} x {p['cores_per_node']} | "
+                f"{j['load_avg_before'][0]:.1f} → {j['load_avg_after'][0]:.1f} |")
+        lines.append("")
+    lines += ["| measurement | value |", "|---|---|"]
     e = results.get("e2e")
     if e:
         lines += [
@@ -167,6 +275,12 @@ def main() -> int:
     p.add_argument("--scenes", type=int, default=8, help="scenes of the end-to-end demo-mix job")
     p.add_argument("--pairs", type=int, default=1, help="pairs per scene of the end-to-end job")
     p.add_argument("--cpus", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--job-sizes", default="100,1000", help="problems of the generate jobs ('' = none; 10000 is long)")
+    p.add_argument("--job-configs", default="default,paper", help="configs of the generate jobs: default, paper")
+    p.add_argument("--job-pairs", type=int, default=1, help="pairs a scene of the default-config jobs")
+    p.add_argument("--nodes", type=int, default=80, help="nodes of the 3.27 M projection")
+    p.add_argument("--cores", type=int, default=32, help="cores per node of the 3.27 M projection")
+    p.add_argument("--skip-jobs", action="store_true")
     p.add_argument("--skip-e2e", action="store_true")
     p.add_argument("--skip-synthetic", action="store_true")
     p.add_argument("--tmp", type=Path, default=Path("/tmp/mpigen-bench"))
@@ -178,6 +292,15 @@ def main() -> int:
     args.tmp.mkdir(parents=True)
     results = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                            "load_avg_at_start": os.getloadavg()}, "args": {k: str(v) for k, v in vars(args).items()}}
+    if not args.skip_jobs:
+        results["jobs"] = []
+        for kind in [k for k in args.job_configs.split(",") if k]:
+            if kind not in ("default", "paper"):
+                p.error(f"--job-configs: valid: default, paper; got {kind!r}")
+            for size in [int(x) for x in args.job_sizes.split(",") if x]:
+                print(f"job: {kind} config, {size} problems (load {os.getloadavg()[0]:.1f})", file=sys.stderr)
+                results["jobs"].append(bench_job(args, kind, size, args.tmp / f"job-{kind}-{size}"))
+                shutil.rmtree(args.tmp / f"job-{kind}-{size}", ignore_errors=True)
     if not args.skip_e2e:
         results["e2e"] = bench_e2e(args, args.tmp / "e2e")
     if not args.skip_synthetic:

@@ -50,6 +50,9 @@ worker_start_ray_commands:
   - ~/venv/bin/ray stop
   - ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --disable-usage-stats
 
+# The driver starts one solver actor per worker CPU it sees when the job starts (ray.num_workers,
+# default: the cluster's CPUs then). With min_workers 0, set `ray: {num_workers: 2560}` in the job
+# config (pending actors make the autoscaler add the nodes), or submit once `ray status` shows them.
 # Submit the job (from your machine, after `ray up cluster/aws.yaml` and `ray dashboard cluster/aws.yaml`):
 #   ray job submit --address http://127.0.0.1:8265 --working-dir . -- \
 #     mpigen generate --config configs/paper.yaml --address auto --out s3://BUCKET/mpigen/paper-v1 --resume

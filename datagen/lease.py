@@ -396,7 +396,8 @@ def holds_writer_lease(run):
 
     @functools.wraps(run)
     def wrapper(config, *args, **kwargs):
-        lease = WriterLease.acquire(config.output, log=kwargs.get("log"))
+        lease = WriterLease.acquire(config.output, log=kwargs.get("log"),
+                                    storage_options=dict(getattr(config, "storage_options", None) or {}) or None)
         try:
             return run(config, *args, **kwargs)
         finally:

@@ -67,7 +67,7 @@ def uncommit_damaged_shards(config, log) -> list[str]:
     Returns:
         the uncommitted shard ids.
     """
-    location = Location(config.output)
+    location = Location(config.output, dict(config.storage_options) or None)
     if not location.exists(MANIFEST_PATH):
         return []
     manifest = Manifest.loads(location.read_bytes(MANIFEST_PATH), where=location.path(MANIFEST_PATH))

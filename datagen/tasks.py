@@ -56,6 +56,10 @@ class WorkItem(NamedTuple):
     pair_hi: int
 
 
+#: Seconds a child that failed to start gets to exit, so its exit status can be reported.
+EXIT_STATUS_WAIT_S = 2.0
+
+
 class SolverProcess:
     """A solver child process with deadline-bounded requests.
 
@@ -102,7 +106,10 @@ class SolverProcess:
                 self.starts += 1
                 return
             except (FrameEOF, FrameTimeout, BrokenPipeError, OSError):
-                codes.append(self.proc.poll())
+                try:  # its pipe closes a moment before it exits: give the status a moment to appear
+                    codes.append(self.proc.wait(timeout=EXIT_STATUS_WAIT_S))
+                except subprocess.TimeoutExpired:
+                    codes.append(None)  # hung: _reap SIGKILLs it
                 self._reap()
                 self.failed_starts += 1
         raise SolverProcessError(

@@ -175,7 +175,7 @@ def s_driver_killed(b: Bench, ref, tmp: Path) -> dict:
 def s_ray_worker_killed(b: Bench, ref, tmp: Path) -> dict:
     out = tmp / "ds"
     p = b.start(out)
-    n = _kill_matching(p, lambda c: c.startswith("ray::solve_scenes"))
+    n = _kill_matching(p, lambda c: c.startswith(("ray::solve_scenes", "ray::SolverActor")))
     o, e = p.communicate(timeout=1200)
     return _score(ref, out, f"killed {n} worker(s); rc {p.returncode}")
 

@@ -43,7 +43,7 @@ STARTUP_TIMEOUT_S = 300.0
 START_ATTEMPTS = 3
 #: Builds of one scene (each on a fresh child after a crash) before it is recorded as `scene_crash`.
 SCENE_BUILD_ATTEMPTS = 3
-#: TEST ONLY (debug_kill_scene_builds): seconds after the scene request that the child is killed.
+#: TEST ONLY (debug_kill_scene_builds): marks a build request whose child is SIGKILLed before it arrives.
 _DEBUG_KILL_DELAY_S = 0.05
 
 
@@ -120,7 +120,9 @@ class SolverProcess:
         """Send one request and wait at most `timeout_s` for the answer (starts a child if none).
 
         Args:
-            debug_kill_after_s: TEST ONLY: SIGKILL the child this many seconds after sending.
+            debug_kill_after_s: TEST ONLY: SIGKILL the child before the request reaches it (the
+                value is unused; a kill after sending raced a fast answer: flaky tests), so the
+                request always meets a dead child, as a crash mid-build does.
 
         Raises:
             FrameTimeout: no answer in time (the caller kills the process).
@@ -129,13 +131,13 @@ class SolverProcess:
         """
         if self.proc is None:
             self.start()
+        if debug_kill_after_s is not None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait()
         try:
             send(self._w, header)
         except (BrokenPipeError, OSError):
             raise FrameEOF() from None
-        if debug_kill_after_s is not None:
-            time.sleep(debug_kill_after_s)
-            self.proc.send_signal(signal.SIGKILL)
         return recv(self._r, time.monotonic() + timeout_s)
 
     def _reap(self) -> None:

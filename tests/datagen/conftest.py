@@ -13,8 +13,10 @@ import socket
 import subprocess
 import sys
 import tempfile
+import json
 import time
 from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 import pytest
@@ -26,6 +28,36 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def committed_shards(out: Path) -> int:
+    """Shards committed in the manifest of a local dataset (0 before the first commit)."""
+    try:
+        return len(json.loads((Path(out) / "manifest.json").read_text())["shards"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def wait_committed(proc: subprocess.Popen, committed: Callable[[], int], n: int = 1, timeout: float = 240) -> None:
+    """Wait until `committed()` reaches `n` while the driver `proc` runs (fails if it ends first)."""
+    deadline = time.monotonic() + timeout
+    while committed() < n:
+        assert proc.poll() is None, proc.stdout.read()
+        assert time.monotonic() < deadline, "no shard committed in time"
+        time.sleep(0.2)
+
+
+def kill_after_commits(proc: subprocess.Popen, committed: Callable[[], int], n: int = 1,
+                       timeout: float = 240) -> int:
+    """SIGKILL the driver `proc` once `n` shards are committed; returns how many were committed."""
+    try:
+        wait_committed(proc, committed, n, timeout)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return committed()
 
 
 def children_map() -> dict[int, list[int]]:

@@ -18,6 +18,7 @@ import yaml
 from schemas.arrays import SCENE_ARRAYS
 from schemas.ids import problem_id
 from schemas.reader import open_dataset
+from tests.datagen.conftest import committed_shards, kill_after_commits, wait_committed
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -46,21 +47,6 @@ def _driver(config: str, out, address: str, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _committed(out) -> int:
-    try:
-        return len(json.loads((out / "manifest.json").read_text())["shards"])
-    except (OSError, ValueError, KeyError):
-        return 0
-
-
-def _wait_committed(proc, out, n, timeout=240):
-    deadline = time.monotonic() + timeout
-    while _committed(out) < n:
-        assert proc.poll() is None, proc.stdout.read()
-        assert time.monotonic() < deadline, "no shard committed in time"
-        time.sleep(0.2)
-
-
 def _rows(out):
     t = pq.read_table(out / "index.parquet")
     return t.select(ROW_KEYS).to_pylist(), t
@@ -87,7 +73,7 @@ def uninterrupted(ray_cluster, tmp_path_factory):
     out = tmp / "ds"
     proc = _driver(_write_config(tmp / "job.yaml"), out, ray_cluster.address)
     try:
-        _wait_committed(proc, out, 1)
+        wait_committed(proc, lambda: committed_shards(out), 1)
         deadline = time.monotonic() + 60
         victims = []
         while not victims and proc.poll() is None and time.monotonic() < deadline:
@@ -121,13 +107,7 @@ def test_driver_killed_then_resume_equals_uninterrupted(ray_cluster, uninterrupt
     out = tmp_path / "ds"
     config = _write_config(tmp_path / "job.yaml")
     proc = _driver(config, out, ray_cluster.address)
-    try:
-        _wait_committed(proc, out, 1)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    kill_after_commits(proc, lambda: committed_shards(out))
     before = {e["id"]: e for e in json.loads((out / "manifest.json").read_text())["shards"]}
     assert 1 <= len(before) < NUM_SCENES, "the driver finished before it was killed"
     resumed = _driver(config, out, ray_cluster.address, "--resume")

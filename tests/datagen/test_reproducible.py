@@ -9,12 +9,9 @@ whichever node and worker process solved what, and whatever those processes had 
 
 from __future__ import annotations
 
-import json
 import math
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -23,6 +20,7 @@ import yaml
 
 from schemas.arrays import SCENE_ARRAYS, TRAJECTORY_ARRAYS
 from schemas.reader import open_dataset
+from tests.datagen.conftest import committed_shards, kill_after_commits
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -38,13 +36,6 @@ def _driver(config, out, address, *extra) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--out", str(out),
                              "--address", address, "--no-progress", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _committed(out) -> int:
-    try:
-        return len(json.loads((out / "manifest.json").read_text())["shards"])
-    except (OSError, ValueError, KeyError):
-        return 0
 
 
 def _rows(out) -> list[dict]:
@@ -64,18 +55,7 @@ def two_runs(ray_cluster, tmp_path_factory):
     output, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, output
     proc = _driver(config, b, ray_cluster.address)
-    try:
-        deadline = time.monotonic() + 240
-        while _committed(b) < 1:
-            assert proc.poll() is None, proc.stdout.read()
-            assert time.monotonic() < deadline, "no shard committed in time"
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    killed_at = _committed(b)
+    killed_at = kill_after_commits(proc, lambda: committed_shards(b))
     resumed = _driver(config, b, ray_cluster.address, "--resume")
     output, _ = resumed.communicate(timeout=400)
     assert resumed.returncode == 0, output

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import yaml
+
+from tests.datagen.conftest import kill_after_commits
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -84,18 +84,7 @@ def test_generate_resume_stats_validate_stream_over_s3(s3_env, tmp_path):
     key = f"{BUCKET}/runs/ds"
     url = f"s3://{key}"
     proc = _mpigen("generate", "--config", str(config), "--out", url, "--no-progress")
-    try:
-        deadline = time.monotonic() + 300
-        while _committed(key) < 1:
-            assert proc.poll() is None, proc.stdout.read()
-            assert time.monotonic() < deadline, "no shard committed in time"
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    killed_at = _committed(key)
+    killed_at = kill_after_commits(proc, lambda: _committed(key), timeout=300)
     assert 1 <= killed_at < NUM_SCENES, "the driver finished before it was killed"
     resumed = _mpigen("generate", "--config", str(config), "--out", url, "--no-progress", "--resume")
     output, _ = resumed.communicate(timeout=400)

@@ -50,9 +50,6 @@ class JobSummary:
     removed: list[str] = field(default_factory=list)
 
 
-_init_ray = init_ray  # the former name (datagen/runtime.py now holds the ray.init code)
-
-
 class _Progress:
     """tqdm bar: problems done, acceptance, trajectories/s, ETA."""
 

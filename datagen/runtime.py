@@ -110,12 +110,8 @@ def init_ray(config, address: str | None):
                                   f"{str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}"
                                   ) from None
     else:
-        ctx = _init_local(ray, config)
+        ctx = start_local_ray(ray, num_cpus=config.ray.num_cpus, include_dashboard=config.ray.include_dashboard)
     url = getattr(ctx, "dashboard_url", None) or None
     if url and not url.startswith("http"):
         url = "http://" + url
     return ray, url
-
-
-def _init_local(ray, config):
-    return start_local_ray(ray, num_cpus=config.ray.num_cpus, include_dashboard=config.ray.include_dashboard)

@@ -102,6 +102,26 @@ def _worker(rank: int, nproc: int, port: int, config_json: str, report_dir: str,
         torch.distributed.destroy_process_group()
 
 
+def _check_launch(config, nproc: int, start_method: str | None) -> str:
+    """Validate a :func:`launch` request; returns the start method (the default picked by device)."""
+    if nproc < 1:
+        raise ValueError(f"nproc must be >= 1, got {nproc}")
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        raise ValueError("launch() starts its own process group; call it from a plain (non-distributed) process")
+    wants_cuda = config.device != "cpu" and (config.device != "auto" or torch.cuda.is_available())
+    if wants_cuda:
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {config.device!r} requested but torch sees no CUDA device")
+        if nproc > torch.cuda.device_count():
+            raise ValueError(f"nproc {nproc} exceeds the {torch.cuda.device_count()} visible CUDA devices")
+    if start_method is None:
+        fork_ok = "fork" in torch.multiprocessing.get_all_start_methods()
+        start_method = "spawn" if wants_cuda or not fork_ok else "fork"
+    if start_method not in ("fork", "spawn"):
+        raise ValueError(f"start_method must be fork or spawn, got {start_method!r}")
+    return start_method
+
+
 def launch(
     config,
     nproc: int,
@@ -136,21 +156,7 @@ def launch(
         torch.multiprocessing.ProcessRaisedException: a rank failed (its traceback is included).
     """
     nproc = int(nproc)
-    if nproc < 1:
-        raise ValueError(f"nproc must be >= 1, got {nproc}")
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        raise ValueError("launch() starts its own process group; call it from a plain (non-distributed) process")
-    wants_cuda = config.device != "cpu" and (config.device != "auto" or torch.cuda.is_available())
-    if wants_cuda:
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {config.device!r} requested but torch sees no CUDA device")
-        if nproc > torch.cuda.device_count():
-            raise ValueError(f"nproc {nproc} exceeds the {torch.cuda.device_count()} visible CUDA devices")
-    if start_method is None:
-        fork_ok = "fork" in torch.multiprocessing.get_all_start_methods()
-        start_method = "spawn" if wants_cuda or not fork_ok else "fork"
-    if start_method not in ("fork", "spawn"):
-        raise ValueError(f"start_method must be fork or spawn, got {start_method!r}")
+    start_method = _check_launch(config, nproc, start_method)
     tmp = None
     if report_dir is None:
         tmp = tempfile.TemporaryDirectory(prefix="mpigen-ddp-")

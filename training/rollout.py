@@ -147,6 +147,37 @@ def _errors(q: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return pos, np.degrees(np.arccos(cos))
 
 
+def _scene_clouds(sampler: PointCloudSampler, targets: np.ndarray, faces: FaceTable, scene: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+    """(B, N, 4) float32 clouds with labels, obstacle and target points filled (drawn once per
+    problem); the robot rows are left for every step to fill."""
+    nr, no = sampler.num_robot, sampler.num_obstacle
+    cloud = np.empty((len(targets), sampler.num_points, 4), np.float32)
+    cloud[..., 3] = sampler.labels()
+    cloud[:, nr : nr + no, :3] = faces.sample(scene, no, rng, allocation=sampler.obstacle_allocation)
+    sampler.target(targets, rng, out=cloud[:, nr + no :, :3])
+    return cloud
+
+
+def _at_target(q: np.ndarray, targets: np.ndarray, config: RolloutConfig) -> np.ndarray:
+    """(B,) bool: the right_gripper at q is within both tolerances of its target."""
+    pos, rot = _errors(q, targets)
+    return (pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg)
+
+
+def _policy_step(policy: torch.nn.Module, cloud: np.ndarray, q: np.ndarray, chunk: int, device) -> np.ndarray:
+    """One closed-loop step of B problems, ``chunk`` per forward pass:
+    q ← unnormalise(clamp(normalise(q) + δ, -1, 1)) [rad], (B, 7)."""
+    x_all = normalize_np(q).astype(np.float32)
+    nxt = np.empty_like(x_all)
+    for lo in range(0, len(q), chunk):
+        pc = torch.from_numpy(cloud[lo : lo + chunk]).to(device)
+        x = torch.from_numpy(x_all[lo : lo + chunk]).to(device)
+        delta = policy(pc, x).float()
+        nxt[lo : lo + chunk] = torch.clamp(x + delta, -1.0, 1.0).cpu().numpy()
+    return unnormalize_np(nxt)
+
+
 @torch.no_grad()
 def rollout(
     policy: torch.nn.Module,
@@ -183,43 +214,28 @@ def rollout(
     start = np.asarray(start, np.float64)
     targets = np.asarray(targets, np.float64)
     b = start.shape[0]
-    nr, no = sampler.num_robot, sampler.num_obstacle
-    cloud = np.empty((b, sampler.num_points, 4), np.float32)
-    cloud[..., 3] = sampler.labels()
-    cloud[:, nr : nr + no, :3] = faces.sample(scene, no, rng, allocation=sampler.obstacle_allocation)
-    sampler.target(targets, rng, out=cloud[:, nr + no :, :3])
+    cloud = _scene_clouds(sampler, targets, faces, scene, rng)
     q = start.copy()
     paths = np.empty((b, config.max_steps + 1, 7))
     paths[:, 0] = q
     length = np.ones(b, np.int64)
     active = np.ones(b, bool)
     if config.stop_at_target:
-        pos, rot = _errors(q, targets)
-        active = ~((pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg))
-    chunk = config.forward_batch or b
+        active = ~_at_target(q, targets, config)
     steps, elapsed = 0, 0.0
     for _ in range(config.max_steps):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
         t0 = time.perf_counter()
-        cloud[idx, :nr, :3] = sampler.robot(q[idx], rng)
-        x_all = normalize_np(q[idx]).astype(np.float32)
-        nxt = np.empty_like(x_all)
-        for lo in range(0, idx.size, chunk):
-            pc = torch.from_numpy(cloud[idx[lo : lo + chunk]]).to(device)
-            x = torch.from_numpy(x_all[lo : lo + chunk]).to(device)
-            delta = policy(pc, x).float()
-            nxt[lo : lo + chunk] = torch.clamp(x + delta, -1.0, 1.0).cpu().numpy()
+        cloud[idx, : sampler.num_robot, :3] = sampler.robot(q[idx], rng)
+        q[idx] = _policy_step(policy, cloud[idx], q[idx], config.forward_batch or b, device)
         elapsed += time.perf_counter() - t0
         steps += 1
-        q[idx] = unnormalize_np(nxt)
         paths[idx, length[idx]] = q[idx]
         length[idx] += 1
         if config.stop_at_target:
-            pos, rot = _errors(q[idx], targets[idx])
-            done = (pos < config.position_tolerance_m) & (rot < config.rotation_tolerance_deg)
-            active[idx[done]] = False
+            active[idx[_at_target(q[idx], targets[idx], config)]] = False
     return [paths[i, : length[i]] for i in range(b)], elapsed / max(steps, 1)
 
 
@@ -402,6 +418,49 @@ def load_split_problems(path_or_url: str, split: str = "test", *, limit: int | N
     return out
 
 
+def _policy_paths(policy, part: SplitProblems, batch_size: int, sampler, config: RolloutConfig,
+                  rng: np.random.Generator, device) -> tuple[list[np.ndarray], list[float]]:
+    """Roll ``policy`` out on one shard's problems, ``batch_size`` at once in scene order: (the
+    trajectories in storage order, the seconds per step of each batch)."""
+    n = len(part.trajectories)
+    order = np.argsort(part.scene_row, kind="stable")
+    faces = FaceTable.from_arrays(*(part.primitives[k] for k in PRIMITIVE_KEYS))
+    paths: list = [None] * n
+    times: list[float] = []
+    for lo in range(0, n, batch_size):
+        sel = order[lo : lo + batch_size]
+        got, dt = rollout(policy, part.trajectories[sel, 0], part.targets[sel], faces, part.scene_row[sel],
+                          sampler=sampler, config=config, rng=rng, device=device)
+        times.append(dt)
+        for i, p in zip(sel, got):
+            paths[i] = p
+    return paths, times
+
+
+def _judge_part(part: SplitProblems, paths: list, checkers: SceneCheckers | None, config: RolloutConfig,
+                rows: list[dict]) -> SceneCheckers | None:
+    """Append the :func:`evaluate_trajectory` row of every path of one shard to ``rows`` (in scene
+    order, switching the checkers per scene); returns the checkers (created on first need)."""
+    from schemas.reader import trajectory_volumes
+
+    current = None
+    for i in np.argsort(part.scene_row, kind="stable"):
+        if part.scene_row[i] != current:
+            current = part.scene_row[i]
+            obstacles = Obstacles.from_arrays(*(part.primitives[k][current] for k in PRIMITIVE_KEYS))
+            if checkers is None:
+                checkers = SceneCheckers(obstacles)
+            else:
+                checkers.set_obstacles(obstacles)
+        volume, negatives = trajectory_volumes(part.volumes, int(i))
+        row = evaluate_trajectory(paths[i], part.targets[i], checkers, volume=volume,
+                                  negative_volumes=negatives, config=config)
+        row["problem_id"] = int(part.problem_id[i])
+        row["shard"] = part.shard
+        rows.append(row)
+    return checkers
+
+
 def evaluate_split(
     path_or_url: str,
     split: str = "test",
@@ -431,43 +490,18 @@ def evaluate_split(
     """
     if problems is None:
         problems = load_split_problems(path_or_url, split, limit=limit, storage_options=storage_options)
-    from schemas.reader import trajectory_volumes
-
     rng = np.random.default_rng(seed)
     sampler = sampler or (PointCloudSampler() if policy is not None else None)
     rows: list[dict] = []
     step_times: list[float] = []
     checkers = None
     for part in problems:
-        n = len(part.trajectories)
-        order = np.argsort(part.scene_row, kind="stable")
         if policy is not None:
-            faces = FaceTable.from_arrays(*(part.primitives[k] for k in PRIMITIVE_KEYS))
-            paths: list = [None] * n
-            for lo in range(0, n, batch_size):
-                sel = order[lo : lo + batch_size]
-                got, dt = rollout(policy, part.trajectories[sel, 0], part.targets[sel], faces, part.scene_row[sel],
-                                  sampler=sampler, config=config, rng=rng, device=device)
-                step_times.append(dt)
-                for i, p in zip(sel, got):
-                    paths[i] = p
+            paths, times = _policy_paths(policy, part, batch_size, sampler, config, rng, device)
+            step_times += times
         else:
             paths = list(part.trajectories)
-        current = None
-        for i in order:
-            if part.scene_row[i] != current:
-                current = part.scene_row[i]
-                obstacles = Obstacles.from_arrays(*(part.primitives[k][current] for k in PRIMITIVE_KEYS))
-                if checkers is None:
-                    checkers = SceneCheckers(obstacles)
-                else:
-                    checkers.set_obstacles(obstacles)
-            volume, negatives = trajectory_volumes(part.volumes, int(i))
-            row = evaluate_trajectory(paths[i], part.targets[i], checkers, volume=volume,
-                                      negative_volumes=negatives, config=config)
-            row["problem_id"] = int(part.problem_id[i])
-            row["shard"] = part.shard
-            rows.append(row)
+        checkers = _judge_part(part, paths, checkers, config, rows)
     if checkers is not None:
         checkers.close()
     return rows, summarize(rows, float(np.mean(step_times)) if step_times else float("nan"))

@@ -183,6 +183,29 @@ def _unpack_slot(buf: torch.Tensor, base: int, slot: int, spec: list, n: int) ->
     return out
 
 
+def _check_arguments(split, batch_size, chunk, shuffle_window, max_cached_shards, noise_std, target_points,
+                     rank, world_size) -> None:
+    """ValueError (naming the valid choices) for arguments of :class:`TrajectoryStream` out of range."""
+    from schemas.index import SPLITS
+    from training.pointcloud import TARGET_POINTS
+
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if batch_size < 1 or chunk < 1 or shuffle_window < 1 or max_cached_shards < 1:
+        raise ValueError(
+            f"batch_size, chunk, shuffle_window and max_cached_shards must be >= 1, got "
+            f"{batch_size}, {chunk}, {shuffle_window}, {max_cached_shards}"
+        )
+    if noise_std < 0:
+        raise ValueError(f"noise_std must be >= 0 [rad], got {noise_std}")
+    if target_points not in TARGET_POINTS:
+        raise ValueError(f"target_points must be one of {', '.join(TARGET_POINTS)}, got {target_points!r}")
+    if (rank is None) != (world_size is None):
+        raise ValueError("give both rank and world_size, or neither")
+    if world_size is not None:
+        sampling.World(rank=rank, world_size=world_size)  # validates
+
+
 class TrajectoryStream(IterableDataset):
     """Streams (trajectory, timestep) samples of one split with a fresh point cloud per item.
 
@@ -236,28 +259,9 @@ class TrajectoryStream(IterableDataset):
         max_cached_shards: int = 4,
         batched: bool = False,
     ):
-        from schemas.arrays import NUM_TIMESTEPS
-        from schemas.index import SPLITS
-        from schemas.reader import open_dataset
-
-        if split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-        if batch_size < 1 or chunk < 1 or shuffle_window < 1 or max_cached_shards < 1:
-            raise ValueError(
-                f"batch_size, chunk, shuffle_window and max_cached_shards must be >= 1, got "
-                f"{batch_size}, {chunk}, {shuffle_window}, {max_cached_shards}"
-            )
-        if noise_std < 0:
-            raise ValueError(f"noise_std must be >= 0 [rad], got {noise_std}")
-        from training.pointcloud import TARGET_POINTS
-
-        if target_points not in TARGET_POINTS:
-            raise ValueError(f"target_points must be one of {', '.join(TARGET_POINTS)}, got {target_points!r}")
+        _check_arguments(split, batch_size, chunk, shuffle_window, max_cached_shards, noise_std, target_points,
+                         rank, world_size)
         self.target_points = target_points
-        if (rank is None) != (world_size is None):
-            raise ValueError("give both rank and world_size, or neither")
-        if world_size is not None:
-            sampling.World(rank=rank, world_size=world_size)  # validates
         self.url = os.fspath(path_or_url)
         self.split = split
         self.batch_size = int(batch_size)
@@ -270,13 +274,7 @@ class TrajectoryStream(IterableDataset):
         self.max_cached_shards = int(max_cached_shards)
         self.batched = bool(batched)
         self._rank, self._world_size = rank, world_size
-        self._dataset = open_dataset(self.url, self.storage_options)
-        self._entries = self._dataset.shards(split)
-        self.timesteps = NUM_TIMESTEPS
-        self.shard_trajectories = np.array([e.num_trajectories for e in self._entries], dtype=np.int64)
-        self.num_samples = int(self.shard_trajectories.sum()) * self.timesteps
-        self.num_cuboids = max([e.arrays["cuboid_centers"].shape[1] for e in self._entries] or [1])
-        self.num_cylinders = max([e.arrays["cylinder_centers"].shape[1] for e in self._entries] or [1])
+        self._open_split()
         # the robot and target points with the dataset's finger opening (0.025 when it records none)
         self.finger_width = job_finger_width(self._dataset.job)
         self.sampler = PointCloudSampler(
@@ -294,6 +292,19 @@ class TrajectoryStream(IterableDataset):
         self._yielded = 0
         self._cache: OrderedDict[int, ShardSamples] = OrderedDict()
         self._perm_cache: dict = {}
+
+    def _open_split(self) -> None:
+        """Open the dataset and read the split's shard list, sizes and primitive paddings."""
+        from schemas.arrays import NUM_TIMESTEPS
+        from schemas.reader import open_dataset
+
+        self._dataset = open_dataset(self.url, self.storage_options)
+        self._entries = self._dataset.shards(self.split)
+        self.timesteps = NUM_TIMESTEPS
+        self.shard_trajectories = np.array([e.num_trajectories for e in self._entries], dtype=np.int64)
+        self.num_samples = int(self.shard_trajectories.sum()) * self.timesteps
+        self.num_cuboids = max([e.arrays["cuboid_centers"].shape[1] for e in self._entries] or [1])
+        self.num_cylinders = max([e.arrays["cylinder_centers"].shape[1] for e in self._entries] or [1])
 
     # ------------------------------------------------------------------ world and order
     def world(self) -> sampling.World:

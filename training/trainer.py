@@ -250,6 +250,51 @@ class Trainer:
             late = bool(flag.item())
         return late
 
+    def _start_outputs(self):
+        """Rank 0: create ``out``, write config.json and open metrics.csv (its writer; None elsewhere)."""
+        cfg = self.config
+        if self.rank != 0:
+            return None
+        os.makedirs(cfg.out, exist_ok=True)
+        with open(os.path.join(cfg.out, "config.json"), "w") as f:
+            json.dump(cfg.to_json(), f, indent=1)
+        return _MetricsWriter(os.path.join(cfg.out, "metrics.csv"), self.history)
+
+    def _train_epoch(self, writer, progress, t_start: float, wall0: float) -> tuple[bool, bool]:
+        """Train on the rest of the current epoch; returns (stopped: steps or time reached, got a batch)."""
+        cfg = self.config
+        t_last = time.perf_counter()
+        got_any = False
+        for batch in self._loader():
+            got_any = True
+            losses = self.train_step(batch)
+            n = int(batch["configuration"].shape[0])
+            self.samples_seen += n
+            self.step += 1
+            now = time.perf_counter()
+            row = {
+                "step": self.step,
+                "epoch": self.epoch,
+                **losses,
+                "lr": self.optimizer.param_groups[0]["lr"],
+                "step_time_s": now - t_last,
+                "samples_per_s": n * self.world_size / max(now - t_last, 1e-9),
+                "wall_s": wall0 + now - t_start,
+            }
+            t_last = now
+            self.history.append(row)
+            if writer:
+                writer.write(row)
+            if progress is not None:
+                progress(row)
+            if not math.isfinite(losses["loss"]):
+                raise FloatingPointError(f"loss became {losses['loss']} at step {self.step}")
+            if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
+                self._checkpoint()
+            if self.step >= cfg.steps or self._out_of_time(t_start):
+                return True, got_any
+        return False, got_any
+
     def run(self, progress=None) -> dict:
         """Train until ``config.steps`` (or ``config.max_seconds``); returns a summary dict.
 
@@ -259,49 +304,14 @@ class Trainer:
                 the network back in training mode). Time spent in it counts towards ``wall_s``.
         """
         cfg = self.config
-        if self.rank == 0:
-            os.makedirs(cfg.out, exist_ok=True)
-            with open(os.path.join(cfg.out, "config.json"), "w") as f:
-                json.dump(cfg.to_json(), f, indent=1)
-        metrics_path = os.path.join(cfg.out, "metrics.csv")
-        writer = _MetricsWriter(metrics_path, self.history) if self.rank == 0 else None
+        writer = self._start_outputs()
         t_start = time.perf_counter()
         wall0 = self.history[-1]["wall_s"] if self.history else 0.0
         start_step = self.step
         stopped = self.step >= cfg.steps
         while not stopped:
             self.stream.set_epoch(self.epoch)
-            t_last = time.perf_counter()
-            got_any = False
-            for batch in self._loader():
-                got_any = True
-                losses = self.train_step(batch)
-                n = int(batch["configuration"].shape[0])
-                self.samples_seen += n
-                self.step += 1
-                now = time.perf_counter()
-                row = {
-                    "step": self.step,
-                    "epoch": self.epoch,
-                    **losses,
-                    "lr": self.optimizer.param_groups[0]["lr"],
-                    "step_time_s": now - t_last,
-                    "samples_per_s": n * self.world_size / max(now - t_last, 1e-9),
-                    "wall_s": wall0 + now - t_start,
-                }
-                t_last = now
-                self.history.append(row)
-                if writer:
-                    writer.write(row)
-                if progress is not None:
-                    progress(row)
-                if not math.isfinite(losses["loss"]):
-                    raise FloatingPointError(f"loss became {losses['loss']} at step {self.step}")
-                if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
-                    self._checkpoint()
-                if self.step >= cfg.steps or self._out_of_time(t_start):
-                    stopped = True
-                    break
+            stopped, got_any = self._train_epoch(writer, progress, t_start, wall0)
             if stopped:
                 break
             if not got_any and self.stream.offset == 0:

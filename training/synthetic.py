@@ -17,17 +17,32 @@ from robot.constants import REAL_JOINT_LIMITS
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7
 
-__all__ = ["smooth_trajectories", "write_synthetic_dataset"]
+__all__ = ["PROFILES", "smooth_trajectories", "write_synthetic_dataset"]
+
+#: Time profiles of the synthetic motions, by name: path fraction s(u) ∈ [0, 1] at time u ∈ [0, 1].
+#: "min_jerk" is rest-to-rest (10u³ − 15u⁴ + 6u⁵: the first step is ≈ 0.4 % of the mean step, as
+#: in a minimum-jerk retimed expert trajectory); "trapezoid" accelerates over the first and last
+#: fifth of the time at a constant rate (first step ≈ 6 % of the mean, like the time-optimal
+#: retiming); "linear" moves at constant speed.
+PROFILES = {
+    "min_jerk": lambda u: 10 * u**3 - 15 * u**4 + 6 * u**5,
+    "trapezoid": lambda u: np.where(u < 0.2, u**2 / 0.32,
+                                    np.where(u > 0.8, 1.0 - (1.0 - u) ** 2 / 0.32, (u - 0.1) / 0.8)),
+    "linear": lambda u: u,
+}
 
 
-def smooth_trajectories(rng: np.random.Generator, n: int, steps: int = 50, reach: float = 0.6) -> np.ndarray:
-    """(n, steps, 7) float32 minimum-jerk motions between random in-limit configurations [rad]."""
+def smooth_trajectories(rng: np.random.Generator, n: int, steps: int = 50, reach: float = 0.6,
+                        profile: str = "min_jerk") -> np.ndarray:
+    """(n, steps, 7) float32 motions between random in-limit configurations [rad], straight in joint
+    space, timed by ``profile`` (a name of :data:`PROFILES`)."""
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
     lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
     margin = 0.1 * (hi - lo)
     start = rng.uniform(lo + margin, hi - margin, (n, 7))
     goal = np.clip(start + rng.uniform(-reach, reach, (n, 7)), lo + margin, hi - margin)
-    s = np.linspace(0.0, 1.0, steps)
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    blend = PROFILES[profile](np.linspace(0.0, 1.0, steps))
     return (start[:, None] + (goal - start)[:, None] * blend[None, :, None]).astype(np.float32)
 
 
@@ -41,8 +56,10 @@ def write_synthetic_dataset(
     seed: int = 0,
     max_cuboids: int = 12,
     max_cylinders: int = 4,
+    profile: str = "min_jerk",
 ) -> str:
-    """Write a dataset with ``shards`` shards per split, every problem accepted.
+    """Write a dataset with ``shards`` shards per split, every problem accepted; the trajectories'
+    time profile is ``profile`` (:data:`PROFILES`).
 
     Returns:
         the dataset path.
@@ -72,7 +89,7 @@ def write_synthetic_dataset(
             arrays = dict(base.arrays)
             n = arrays["trajectories"].shape[0]
             rng = np.random.default_rng([seed, number, 7919])
-            traj = smooth_trajectories(rng, n)
+            traj = smooth_trajectories(rng, n, profile=profile)
             arrays["trajectories"] = traj
             arrays["target_pose"] = matrix_to_pose7(eef_pose(traj[:, -1].astype(np.float64))).astype(np.float32)
             writer.write_shard(ShardData(shard_id=base.shard_id, split=split, arrays=arrays, index=base.index, info=dict(base.info)))

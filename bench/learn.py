@@ -207,7 +207,7 @@ class GpuMonitor:
     def summary(self) -> dict:
         s = sorted(self.samples)
         if not s:
-            return {"gpu_util_mean_pct": None, "gpu_util_median_pct": None, "gpu_util_samples": 0}
+            return {"gpu_util_mean_pct": "n/a", "gpu_util_median_pct": "n/a", "gpu_util_samples": 0}
         return {"gpu_util_mean_pct": sum(s) / len(s), "gpu_util_median_pct": s[len(s) // 2], "gpu_util_samples": len(s)}
 
 
@@ -223,18 +223,9 @@ def loader_rate(trainer, seconds: float = 6.0) -> float:
 
 
 # ----------------------------------------------------------------------------------------- run
-def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, out: str, steps: int,
-                       minutes: float | None, device: str, workers: int, log, untrained_cache: dict | None = None) -> dict:
-    """Train on ``data`` for the budget and evaluate on ``eval_problems`` (training.rollout.SplitProblems).
-
-    ``untrained_cache``: a dict shared by the runs of one comparison; the untrained network (same
-    architecture and seed, so the same weights) on the same problems is rolled out once.
-    """
-    import numpy as np
-    import torch
-
-    from training.pointcloud import PointCloudSampler
-    from training.rollout import RolloutConfig, evaluate_split, summarize
+def _trainer(size: LearnSize, data: str, *, seed: int, out: str, steps: int, minutes: float | None, device: str,
+             workers: int):
+    """A fresh :class:`training.trainer.Trainer` of the size on ``data`` in OUT/run-<dataset name>."""
     from training.trainer import TrainConfig, Trainer
 
     run_dir = os.path.join(out, "run-" + os.path.basename(os.path.normpath(data)))
@@ -246,11 +237,93 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
                       lr_schedule=size.lr_schedule, model=size.model, device=device, amp=size.amp, workers=workers,
                       seed=seed, checkpoint_every=0, max_seconds=None if minutes is None else 60.0 * minutes,
                       cloud_points=tuple(size.cloud_points))
-    trainer = Trainer(cfg)
+    return Trainer(cfg)
+
+
+class _Curve:
+    """The evaluations during training: a subset of the test problems at ``size.curve_points`` evenly
+    spaced points of the budget (steps, or training seconds under a time budget), as the trainer's
+    ``progress`` hook; their time is booked in ``trainer.paused_s``."""
+
+    def __init__(self, size: LearnSize, trainer, evaluate, curve_problems, log):
+        self.trainer, self.evaluate, self.problems, self.log = trainer, evaluate, curve_problems, log
+        self.ids = {int(i) for p in curve_problems for i in p.problem_id}
+        self.marks = [(k + 1) / (size.curve_points + 1) for k in range(size.curve_points)]
+        self.points: list[dict] = []
+        self.t_start = time.perf_counter()
+
+    def of_rows(self, rows) -> dict:
+        """The curve's problems out of a full evaluation (saves a second rollout)."""
+        from training.rollout import summarize
+
+        return summarize([r for r in rows if r["problem_id"] in self.ids])
+
+    def add(self, step: int, train_seconds: float, summary: dict) -> None:
+        self.points.append({"step": step, "train_seconds": train_seconds, **_pick(summary)})
+
+    def __call__(self, row) -> None:
+        trainer, cfg = self.trainer, self.trainer.config
+        if not self.marks:
+            return
+        budget = cfg.max_seconds
+        done = (time.perf_counter() - self.t_start - trainer.paused_s) / budget if budget else row["step"] / cfg.steps
+        if done >= self.marks[0] and row["step"] < cfg.steps:
+            self.marks.pop(0)
+            t0 = time.perf_counter()
+            _, s = self.evaluate(self.problems)
+            self.add(row["step"], t0 - self.t_start - trainer.paused_s, s)
+            self.log(f"step {row['step']}: loss {row['loss']:.4g}; {_brief(s)}")
+            trainer.paused_s += time.perf_counter() - t0
+
+
+def device_report(trainer, samples_per_s: float, loader_sps: float | None, monitor) -> dict:
+    """GPU utilisation, peak GPU memory, DataLoader workers and the workers needed to feed the
+    training rate (⌈samples/s ÷ samples/s one process builds⌉); "n/a" where not measured (no
+    CUDA device, no utilisation reading, the stream not timed alone)."""
+    import numpy as np
+    import torch
+
+    out = {"workers": trainer.config.workers, "gpu_util_mean_pct": "n/a", "gpu_util_median_pct": "n/a",
+           "gpu_util_samples": 0, "peak_gpu_memory_gib": "n/a", "loader_samples_per_s_per_process": "n/a",
+           "workers_needed": "n/a"}
+    if monitor is not None:
+        out.update(monitor.summary())
+    if trainer.device.type == "cuda":
+        out["peak_gpu_memory_gib"] = torch.cuda.max_memory_allocated(trainer.device) / 2**30
+    if loader_sps:
+        out["loader_samples_per_s_per_process"] = loader_sps
+        out["workers_needed"] = int(np.ceil(samples_per_s / max(loader_sps, 1e-9)))
+    return out
+
+
+def _run_monitored(trainer, progress):
+    """``trainer.run(progress)`` with GPU utilisation sampled on CUDA: (summary, the GpuMonitor or None)."""
+    monitor = GpuMonitor(trainer.device) if trainer.device.type == "cuda" else None
+    if monitor:
+        monitor.__enter__()
+    try:
+        return trainer.run(progress=progress), monitor
+    finally:
+        if monitor:
+            monitor.__exit__()
+
+
+def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, out: str, steps: int,
+                       minutes: float | None, device: str, workers: int, log, untrained_cache: dict | None = None) -> dict:
+    """Train on ``data`` for the budget and evaluate on ``eval_problems`` (training.rollout.SplitProblems).
+
+    ``untrained_cache``: a dict shared by the runs of one comparison; the untrained network (same
+    architecture and seed, so the same weights) on the same problems is rolled out once. The stream
+    is timed alone (:func:`loader_rate`) on CUDA or with DataLoader workers, and GPU utilisation is
+    sampled on CUDA (:func:`device_report`).
+    """
+    from training.pointcloud import PointCloudSampler
+    from training.rollout import RolloutConfig, evaluate_split
+
+    trainer = _trainer(size, data, seed=seed, out=out, steps=steps, minutes=minutes, device=device, workers=workers)
     rcfg = RolloutConfig(max_steps=size.max_steps)
     sampler = PointCloudSampler(*size.cloud_points)
     total = sum(len(p.trajectories) for p in eval_problems)
-    curve_problems = _subset(eval_problems, size.curve_limit)
 
     def evaluate(problems):
         t0 = time.perf_counter()
@@ -260,83 +333,41 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
         summary["eval_seconds"] = time.perf_counter() - t0
         return rows, summary
 
-    log(f"{cfg.model} policy ({trainer.model.num_parameters():,} parameters) on {trainer.device}; "
+    log(f"{size.model} policy ({trainer.model.num_parameters():,} parameters) on {trainer.device}; "
         f"{trainer.stream.num_samples:,} training samples an epoch; evaluating {total} test problems")
-    curve_ids = {int(i) for p in curve_problems for i in p.problem_id}
-
-    def on_curve(rows):  # the curve's problems out of a full evaluation (saves a second rollout)
-        return summarize([r for r in rows if r["problem_id"] in curve_ids])
-
     cache = untrained_cache if untrained_cache is not None else {}
     if "rows" not in cache:
         cache["rows"], cache["summary"] = evaluate(eval_problems)
-    untrained_rows, untrained = cache["rows"], cache["summary"]
-    curve = [{"step": 0, "train_seconds": 0.0, **_pick(on_curve(untrained_rows))}]
+    untrained = cache["summary"]
+    curve = _Curve(size, trainer, evaluate, _subset(eval_problems, size.curve_limit), log)
+    curve.add(0, 0.0, curve.of_rows(cache["rows"]))
     log(f"untrained: {_brief(untrained)} ({untrained['eval_seconds']:.1f} s)")
-    if size.curve_points:
-        marks = [(k + 1) / (size.curve_points + 1) for k in range(size.curve_points)]
-    else:
-        marks = []
-    budget = cfg.max_seconds
-    t_start = time.perf_counter()
     loader_sps = None
-    if trainer.device.type == "cuda":
+    if trainer.device.type == "cuda" or workers > 0:
         loader_sps = loader_rate(trainer)
         log(f"one process builds {loader_sps:.0f} samples/s")
-        t_start = time.perf_counter()
-
-    def progress(row):
-        if not marks:
-            return
-        done = (time.perf_counter() - t_start - trainer.paused_s) / budget if budget else row["step"] / cfg.steps
-        if done >= marks[0] and row["step"] < cfg.steps:
-            marks.pop(0)
-            t0 = time.perf_counter()
-            _, s = evaluate(curve_problems)
-            curve.append({"step": row["step"], "train_seconds": t0 - t_start - trainer.paused_s, **_pick(s)})
-            log(f"step {row['step']}: loss {row['loss']:.4g}; {_brief(s)}")
-            trainer.paused_s += time.perf_counter() - t0
-
-    monitor = GpuMonitor(trainer.device) if trainer.device.type == "cuda" else None
-    if monitor:
-        monitor.__enter__()
-    try:
-        summary = trainer.run(progress=progress)
-    finally:
-        if monitor:
-            monitor.__exit__()
+    curve.t_start = time.perf_counter()
+    summary, monitor = _run_monitored(trainer, curve)
     train_seconds = summary["elapsed_s"] - trainer.paused_s
     rows, trained = evaluate(eval_problems)
-    steps_done = summary["steps"]
-    train_samples = steps_done * size.batch_size
+    train_samples = summary["steps"] * size.batch_size
     sps = train_samples / max(train_seconds, 1e-9)
-    curve.append({"step": steps_done, "train_seconds": train_seconds, **_pick(on_curve(rows))})
-    log(f"trained {steps_done} steps in {train_seconds:.1f} s: {_brief(trained)} ({trained['eval_seconds']:.1f} s)")
-    result = {
+    curve.add(summary["steps"], train_seconds, curve.of_rows(rows))
+    log(f"trained {summary['steps']} steps in {train_seconds:.1f} s: {_brief(trained)} ({trained['eval_seconds']:.1f} s)")
+    return {
         "data": data,
         **{k: trained[k] for k in POLICY_KEYS},
         **{f"untrained_{k}": untrained[k] for k in POLICY_KEYS},
-        "test_problems": total,
-        "train_samples": train_samples,
-        "train_steps": steps_done,
-        "train_seconds": train_seconds,
-        "train_samples_per_s": sps,
-        "epoch_samples": trainer.stream.num_samples,
-        "final_loss": summary["final_loss"],
-        "eval_seconds": trained["eval_seconds"],
+        "test_problems": total, "train_samples": train_samples, "train_steps": summary["steps"],
+        "train_seconds": train_seconds, "train_samples_per_s": sps, "epoch_samples": trainer.stream.num_samples,
+        "final_loss": summary["final_loss"], "eval_seconds": trained["eval_seconds"],
         "parameters": trainer.model.num_parameters(),
-        "workers": workers,
-        "curve": curve,
+        **device_report(trainer, sps, loader_sps, monitor),
+        "curve": curve.points,
         "history": [{k: r[k] for k in ("step", "loss", "point_match", "collision")} for r in trainer.history],
         "trained_summary": trained,
         "untrained_summary": untrained,
     }
-    if monitor:
-        result.update(monitor.summary())
-        result["loader_samples_per_s_per_process"] = loader_sps
-        result["workers_needed"] = int(np.ceil(sps / max(loader_sps, 1e-9)))
-        result["peak_gpu_memory_gib"] = torch.cuda.max_memory_allocated(trainer.device) / 2**30
-    return result
 
 
 def _subset(problems, limit: int):

@@ -81,6 +81,8 @@ class LearnSize:
     cloud_points: tuple[int, int, int] = (2048, 4096, 128)
     # problems per batched rollout
     rollout_batch: int = 128
+    # seconds the stream is timed alone (one process) on CUDA or with DataLoader workers
+    loader_seconds: float = 6.0
     # the generating job (a datagen.config.JobConfig mapping; --seed and the output are set here)
     job: dict = field(default_factory=dict)
 
@@ -114,7 +116,7 @@ SIZES: dict[str, LearnSize] = {
     "tiny": LearnSize(
         description="test size: 4 steps on a 4-scene tabletop job, 8-step rollouts (seconds, plus Ray start-up)",
         model="tiny", steps=4, batch_size=8, lr=1e-3, eval_limit=8, curve_limit=4, curve_points=1,
-        max_steps=8, rollout_batch=8, job=_tabletop_job(4, 1, "global", test=0.5)),
+        max_steps=8, rollout_batch=8, loader_seconds=1.0, job=_tabletop_job(4, 1, "global", test=0.5)),
     "smoke": LearnSize(
         description="CPU, <= 15 min on 2 cores: tiny model, tabletop only (both experts)",
         model="tiny", steps=700, batch_size=32, lr=1e-3, lr_schedule="cosine", eval_limit=96, curve_limit=32,
@@ -344,7 +346,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
     log(f"untrained: {_brief(untrained)} ({untrained['eval_seconds']:.1f} s)")
     loader_sps = None
     if trainer.device.type == "cuda" or workers > 0:
-        loader_sps = loader_rate(trainer)
+        loader_sps = loader_rate(trainer, size.loader_seconds)
         log(f"one process builds {loader_sps:.0f} samples/s")
     curve.t_start = time.perf_counter()
     summary, monitor = _run_monitored(trainer, curve)
@@ -468,7 +470,7 @@ def _device_name(device: str) -> str:
 
 
 # ----------------------------------------------------------------------------------------- main
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="smoke", choices=sorted(SIZES), help="benchmark size (default smoke)")
     parser.add_argument("--data", default=None, help="dataset to train on and evaluate (default: generate one)")
@@ -480,6 +482,7 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=None, help="override the size's optimiser steps")
     parser.add_argument("--minutes", type=float, default=None, help="override the size's training budget [min]")
     parser.add_argument("--eval-limit", type=int, default=None, help="override the number of test problems evaluated")
+    parser.add_argument("--max-steps", type=int, default=None, help="override the rollout step limit (the paper's 150)")
     parser.add_argument("--lr", type=float, default=None, help="override the Adam learning rate")
     parser.add_argument("--batch-size", type=int, default=None, help="override the batch size")
     parser.add_argument("--cloud", type=int, nargs=3, default=None, metavar=("ROBOT", "OBSTACLE", "TARGET"),
@@ -491,39 +494,40 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=None, help="output folder (default runs/learn-<size>)")
     parser.add_argument("--results", default=None, help="result JSON (default bench/results/learn-<size>.json)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    args = parser.parse_args(argv)
+    return parser
 
-    t_wall = time.perf_counter()
-    load_start = os.getloadavg()
-    size = SIZES[args.size]
+
+def _size_of(args) -> LearnSize:
+    """The named size with the command line's overrides."""
     over = {k: v for k, v in (("steps", args.steps), ("minutes", args.minutes), ("eval_limit", args.eval_limit),
                               ("device", args.device), ("workers", args.workers), ("threads", args.threads),
                               ("lr", args.lr), ("batch_size", args.batch_size), ("curve_points", args.curve_points),
+                              ("max_steps", args.max_steps),
                               ("cloud_points", tuple(args.cloud) if args.cloud else None)) if v is not None}
-    size = dataclasses.replace(size, **over)
-    out = args.out or os.path.join("runs", f"learn-{args.size}")
-    os.makedirs(out, exist_ok=True)
+    return dataclasses.replace(SIZES[args.size], **over)
 
-    def log(msg):
-        if not args.quiet:
-            print(f"[learn {time.perf_counter() - t_wall:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    import torch
+def _references(eval_data: str, problems, log) -> tuple[dict, dict, dict]:
+    """(the experts' stored trajectories' summary, the stand-still summary, the experts' acceptance on
+    the attempted test problems) on the evaluated problems."""
+    from training.rollout import evaluate_split
 
-    if size.threads:
-        torch.set_num_threads(size.threads)
-    device = size.device
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        print(f"bench/learn.py: error: device {device!r} requested but torch sees no CUDA device", file=sys.stderr)
-        return 2
-    workers = size.workers if size.workers is not None else (min(8, max(0, (os.cpu_count() or 2) - 2)) if device != "cpu" else 0)
+    t0 = time.perf_counter()
+    _, expert = evaluate_split(eval_data, "test", problems=problems)
+    expert["eval_seconds"] = time.perf_counter() - t0
+    # the "stand still" reference: the start configuration as the whole trajectory (zero displacement)
+    still_problems = [dataclasses.replace(p, trajectories=p.trajectories[:, :1]) for p in problems]
+    _, still = evaluate_split(eval_data, "test", problems=still_problems)
+    attempts = expert_attempts(eval_data)
+    log(f"experts' stored trajectories on {expert['problems']} test problems: {_brief(expert)}; "
+        f"acceptance on the {attempts['attempted']} attempted: {attempts['accepted_pct']:.1f} %")
+    return expert, still, attempts
 
+
+def _datasets(args, size: LearnSize, out: str, log) -> list[str] | None:
+    """The datasets to train on (generated when none is given); None after a one-line error."""
     from schemas.reader import open_dataset
-    from training.rollout import evaluate_split, load_split_problems
 
-    t_data = time.perf_counter()
     if args.compare:
         datasets = list(args.compare)
     elif args.data:
@@ -535,51 +539,90 @@ def main(argv=None) -> int:
             open_dataset(d)
         except Exception as exc:  # missing or foreign dataset: one line, exit 2
             print(f"bench/learn.py: error: {d}: {exc}", file=sys.stderr)
-            return 2
+            return None
+    return datasets
+
+
+def _device(size: LearnSize) -> tuple[str | None, int]:
+    """(the device to train on, or None after a one-line error; the DataLoader workers)."""
+    import torch
+
+    if size.threads:
+        torch.set_num_threads(size.threads)
+    device = size.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        print(f"bench/learn.py: error: device {device!r} requested but torch sees no CUDA device", file=sys.stderr)
+        return None, 0
+    cores = os.cpu_count() or 2
+    workers = size.workers if size.workers is not None else (min(8, max(0, cores - 2)) if device != "cpu" else 0)
+    return device, workers
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    t_wall = time.perf_counter()
+    load_start = os.getloadavg()
+    size = _size_of(args)
+    out = args.out or os.path.join("runs", f"learn-{args.size}")
+    os.makedirs(out, exist_ok=True)
+
+    def log(msg):
+        if not args.quiet:
+            print(f"[learn {time.perf_counter() - t_wall:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    from training.rollout import load_split_problems
+
+    device, workers = _device(size)
+    t_data = time.perf_counter()
+    datasets = _datasets(args, size, out, log) if device else None
+    if datasets is None:
+        return 2
     data_seconds = time.perf_counter() - t_data
     eval_data = args.eval_data or datasets[0]
     problems = load_split_problems(eval_data, "test", limit=size.eval_limit)
     if not problems:
         print(f"bench/learn.py: error: {eval_data} has no committed test trajectories to evaluate on", file=sys.stderr)
         return 2
-    t0 = time.perf_counter()
-    _, expert = evaluate_split(eval_data, "test", problems=problems)
-    expert["eval_seconds"] = time.perf_counter() - t0
-    # the "stand still" reference: the start configuration as the whole trajectory (zero displacement)
-    still_problems = [dataclasses.replace(p, trajectories=p.trajectories[:, :1]) for p in problems]
-    _, still = evaluate_split(eval_data, "test", problems=still_problems)
-    attempts = expert_attempts(eval_data)
-    log(f"experts' stored trajectories on {expert['problems']} test problems: {_brief(expert)}; "
-        f"acceptance on the {attempts['attempted']} attempted: {attempts['accepted_pct']:.1f} %")
-
-    steps = size.steps
+    expert, still, attempts = _references(eval_data, problems, log)
     results = []
     untrained_cache: dict = {}
     for d in datasets:
-        res = train_and_evaluate(size, d, problems, seed=args.seed, out=out, steps=steps, minutes=size.minutes,
+        res = train_and_evaluate(size, d, problems, seed=args.seed, out=out, steps=size.steps, minutes=size.minutes,
                                  device=device, workers=workers, log=log, untrained_cache=untrained_cache)
         res["size"] = args.size
         results.append(res)
+    common = {"bench": "learn", "size": args.size, "device": _device_name(device), "model": size.model,
+              "seed": args.seed, "eval_data": eval_data, "test_problems": expert["problems"],
+              "max_rollout_steps": size.max_steps, "steps": size.steps, "batch_size": size.batch_size, "lr": size.lr,
+              "lr_schedule": size.lr_schedule, "cloud_points": list(size.cloud_points), "minutes": size.minutes,
+              "data_seconds": data_seconds, "load_average_start": list(load_start)}
+    _report(args, size, out, datasets, results, (expert, still, attempts), common, t_wall)
+    return 0
+
+
+def _report(args, size: LearnSize, out: str, datasets: list[str], results: list[dict], references, common: dict,
+            t_wall: float) -> None:
+    """Print the tables and the JSON line; write OUT/learn.png, OUT/result.json and the result JSON."""
+    import torch
+
+    expert, still, attempts = references
     labels = [os.path.basename(os.path.normpath(d)) for d in datasets]
     if len(set(labels)) < len(labels):
         labels = [f"{chr(65 + i)}: {lab}" for i, lab in enumerate(labels)]
     png = os.path.join(out, "learn.png")
     plot(results, labels, png)
-
     usage = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     common = {
-        "bench": "learn", "size": args.size, "device": _device_name(device), "model": size.model, "seed": args.seed,
-        "eval_data": eval_data, "test_problems": expert["problems"], "max_rollout_steps": size.max_steps,
-        "steps": size.steps, "batch_size": size.batch_size, "lr": size.lr, "lr_schedule": size.lr_schedule,
-        "cloud_points": list(size.cloud_points), "minutes": size.minutes,
+        **common,
         "expert_success_pct": expert["success_pct"], "expert_position_error_cm_median": expert["position_error_cm_median"],
         "expert_attempted": attempts["attempted"], "expert_accepted_pct": attempts["accepted_pct"],
+        "expert_eval_seconds": expert["eval_seconds"],
         "standstill_position_error_cm_median": still["position_error_cm_median"],
         "standstill_env_collision_pct": still["env_collision_pct"],
-        "data_seconds": data_seconds, "wall_seconds": time.perf_counter() - t_wall,
-        "cpu_seconds": sum(u.ru_utime + u.ru_stime for u in usage),
-        "load_average_start": list(load_start), "load_average_end": list(os.getloadavg()),
-        "cores": os.cpu_count(), "torch": torch.__version__, "plot": png,
+        "wall_seconds": time.perf_counter() - t_wall, "cpu_seconds": sum(u.ru_utime + u.ru_stime for u in usage),
+        "load_average_end": list(os.getloadavg()), "cores": os.cpu_count(), "torch": torch.__version__, "plot": png,
     }
     slim = [{k: v for k, v in r.items() if k not in ("history", "curve", "trained_summary", "untrained_summary")}
             for r in results]
@@ -591,6 +634,7 @@ def main(argv=None) -> int:
     budget = ", ".join(f"{lab}: {r['train_steps']} steps × {size.batch_size} = {r['train_samples']} samples in "
                        f"{r['train_seconds']:.0f} s" for r, lab in zip(results, labels))
     print(f"\ntrain: {budget}; expert acceptance on the attempted test problems {attempts['accepted_pct']:.1f} %; plot {png}")
+    print("device: " + "; ".join(f"{lab}: {_device_line(r)}" for r, lab in zip(results, labels)))
     if len(results) > 1:
         print("\n" + compare_table(results, labels))
         line = {**common, "compare": slim, "labels": labels}
@@ -604,7 +648,16 @@ def main(argv=None) -> int:
     with open(target, "w") as f:
         json.dump(line, f, indent=1, default=float)
     print(json.dumps(line, default=float))
-    return 0
+
+
+def _device_line(r: dict) -> str:
+    def fmt(v, spec):
+        return v if isinstance(v, str) else format(v, spec)
+
+    return (f"{r['train_samples_per_s']:.0f} samples/s, GPU utilisation mean {fmt(r['gpu_util_mean_pct'], '.0f')} % "
+            f"({r['gpu_util_samples']} samples), peak GPU memory {fmt(r['peak_gpu_memory_gib'], '.2f')} GiB, "
+            f"{r['workers']} DataLoader workers, one process builds "
+            f"{fmt(r['loader_samples_per_s_per_process'], '.0f')} samples/s, workers needed {r['workers_needed']}")
 
 
 def compare_table(results: list[dict], labels: list[str]) -> str:

@@ -122,3 +122,21 @@ def test_generated_tabletop_dataset_end_to_end(tmp_path):
     spec.loader.exec_module(rollout_tests)
     stored, _ = rollout_tests._replay_matches_the_stored_scores(str(data), "test")
     assert all(row["success"] for row in stored)
+
+
+def test_device_report_on_cpu_with_workers(split_dataset, tmp_path, capsys):
+    """The GPU size's reporting on a CPU: with DataLoader workers the stream is timed alone and
+    workers_needed computed; GPU utilisation and memory read "n/a" without CUDA; --max-steps caps
+    the rollouts."""
+    learn = _learn()
+    code = learn.main(["--size", "tiny", "--data", split_dataset, "--out", str(tmp_path / "o"), "--workers", "1",
+                       "--results", str(tmp_path / "r.json"), "--quiet", "--max-steps", "3", "--curve-points", "0"])
+    assert code == 0
+    text = capsys.readouterr().out
+    line = _last_json(text)
+    assert line["workers"] == 1 and line["max_rollout_steps"] == 3
+    assert line["gpu_util_mean_pct"] == "n/a" and line["peak_gpu_memory_gib"] == "n/a" and line["gpu_util_samples"] == 0
+    assert line["loader_samples_per_s_per_process"] > 0
+    assert isinstance(line["workers_needed"], int) and line["workers_needed"] >= 1
+    assert line["untrained_mean_steps"] <= 3 and line["mean_steps"] <= 3
+    assert "GPU utilisation mean n/a" in text

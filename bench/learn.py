@@ -60,6 +60,8 @@ class LearnSize:
     batch_size: int
     lr: float
     lr_schedule: str = "constant"
+    # σ of the training inputs' joint noise [rad] (the paper's 0.015)
+    noise_std: float = 0.015
     # wall-clock training budget [min] (None: `steps` decides)
     minutes: float | None = None
     # "cpu" | "auto" (cuda when available)
@@ -92,6 +94,8 @@ class LearnSize:
         policy_config(self.model)
         if self.steps < 1 or self.batch_size < 1 or self.curve_limit < 1 or self.curve_points < 0:
             raise ValueError(f"steps, batch_size, curve_limit must be >= 1 and curve_points >= 0, got {self}")
+        if not self.noise_std >= 0:
+            raise ValueError(f"noise_std must be >= 0 [rad], got {self.noise_std!r}")
         if self.minutes is not None and not self.minutes > 0:
             raise ValueError(f"minutes must be > 0 or None, got {self.minutes!r}")
 
@@ -238,7 +242,7 @@ def _trainer(size: LearnSize, data: str, *, seed: int, out: str, steps: int, min
     cfg = TrainConfig(dataset=data, out=run_dir, steps=steps, batch_size=size.batch_size, lr=size.lr,
                       lr_schedule=size.lr_schedule, model=size.model, device=device, amp=size.amp, workers=workers,
                       seed=seed, checkpoint_every=0, max_seconds=None if minutes is None else 60.0 * minutes,
-                      cloud_points=tuple(size.cloud_points))
+                      cloud_points=tuple(size.cloud_points), noise_std=size.noise_std)
     return Trainer(cfg)
 
 
@@ -485,6 +489,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-steps", type=int, default=None, help="override the rollout step limit (the paper's 150)")
     parser.add_argument("--lr", type=float, default=None, help="override the Adam learning rate")
     parser.add_argument("--batch-size", type=int, default=None, help="override the batch size")
+    parser.add_argument("--noise", type=float, default=None, help="override the input joint noise σ [rad]")
     parser.add_argument("--cloud", type=int, nargs=3, default=None, metavar=("ROBOT", "OBSTACLE", "TARGET"),
                         help="override the points per cloud (training and rollouts)")
     parser.add_argument("--curve-points", type=int, default=None, help="override the intermediate evaluations")
@@ -502,7 +507,7 @@ def _size_of(args) -> LearnSize:
     over = {k: v for k, v in (("steps", args.steps), ("minutes", args.minutes), ("eval_limit", args.eval_limit),
                               ("device", args.device), ("workers", args.workers), ("threads", args.threads),
                               ("lr", args.lr), ("batch_size", args.batch_size), ("curve_points", args.curve_points),
-                              ("max_steps", args.max_steps),
+                              ("max_steps", args.max_steps), ("noise_std", args.noise),
                               ("cloud_points", tuple(args.cloud) if args.cloud else None)) if v is not None}
     return dataclasses.replace(SIZES[args.size], **over)
 
@@ -575,6 +580,8 @@ def main(argv=None) -> int:
     from training.rollout import load_split_problems
 
     device, workers = _device(size)
+    if size.device == "auto" and device == "cpu":
+        log("warning: torch sees no CUDA device; this size trains on the CPU (a CPU-only torch build?)")
     t_data = time.perf_counter()
     datasets = _datasets(args, size, out, log) if device else None
     if datasets is None:
@@ -596,7 +603,8 @@ def main(argv=None) -> int:
     common = {"bench": "learn", "size": args.size, "device": _device_name(device), "model": size.model,
               "seed": args.seed, "eval_data": eval_data, "test_problems": expert["problems"],
               "max_rollout_steps": size.max_steps, "steps": size.steps, "batch_size": size.batch_size, "lr": size.lr,
-              "lr_schedule": size.lr_schedule, "cloud_points": list(size.cloud_points), "minutes": size.minutes,
+              "lr_schedule": size.lr_schedule, "noise_std": size.noise_std, "cloud_points": list(size.cloud_points),
+              "minutes": size.minutes,
               "data_seconds": data_seconds, "load_average_start": list(load_start)}
     _report(args, size, out, datasets, results, (expert, still, attempts), common, t_wall)
     return 0

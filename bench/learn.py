@@ -498,8 +498,50 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, default=None, help="override torch's intra-op threads")
     parser.add_argument("--out", default=None, help="output folder (default runs/learn-<size>)")
     parser.add_argument("--results", default=None, help="result JSON (default bench/results/learn-<size>.json)")
+    parser.add_argument("--overfit", default=None, metavar="PROFILE",
+                        help="diagnosis instead of the benchmark: train on two synthetic trajectories with this time "
+                             "profile (training.synthetic.PROFILES) and roll out on them (see overfit())")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return parser
+
+
+def overfit(profile: str, steps: int, noise_std: float, lr: float = 2e-3, seed: int = 1, out: str = "runs/overfit") -> dict:
+    """Can the policy learn what it is trained on? Two synthetic straight joint-space motions (one
+    scene, :func:`training.synthetic.write_synthetic_dataset`) timed by ``profile``; the tiny network
+    with small clouds (256 / 512 / 64) trains ``steps`` × 8 samples at ``lr`` (cosine) with input
+    noise ``noise_std``, then rolls out closed-loop (80 steps) from both starts. Returns the final
+    position errors [cm] of the untrained and trained network and of standing still."""
+    import numpy as np
+    import torch
+
+    from training.pointcloud import PointCloudSampler
+    from training.rollout import RolloutConfig, evaluate_split, load_split_problems
+    from training.synthetic import write_synthetic_dataset
+    from training.trainer import TrainConfig, Trainer
+
+    torch.set_num_threads(1)
+    ds = write_synthetic_dataset(os.path.join(out, f"ds-{profile}"), shards=1, scenes_per_shard=1,
+                                 problems_per_scene=2, seed=5, max_cuboids=3, max_cylinders=1, profile=profile)
+    cloud = (256, 512, 64)
+    trainer = Trainer(TrainConfig(dataset=ds, out=os.path.join(out, f"run-{profile}"), steps=steps, batch_size=8,
+                                  model="tiny", lr=lr, lr_schedule="cosine", noise_std=noise_std, cloud_points=cloud,
+                                  loss_points=128, checkpoint_every=0, seed=seed, device="cpu"))
+    problems = load_split_problems(ds, "train")
+
+    def errors(model, probs):
+        rows, _ = evaluate_split(ds, "train", model, problems=probs, config=RolloutConfig(max_steps=80),
+                                 sampler=PointCloudSampler(*cloud), seed=0)
+        return [round(100.0 * r["position_error_m"], 2) for r in rows]
+
+    t0 = time.process_time()
+    untrained = errors(trainer.model, problems)
+    summary = trainer.run()
+    trained = errors(trainer.model, problems)
+    still = errors(None, [dataclasses.replace(p, trajectories=p.trajectories[:, :1]) for p in problems])
+    return {"overfit": profile, "steps": steps, "noise_std": noise_std, "lr": lr, "untrained_cm": untrained,
+            "trained_cm": trained, "standstill_cm": still, "trained_cm_median": float(np.median(trained)),
+            "final_loss": summary["final_loss"], "cpu_seconds": time.process_time() - t0,
+            "load_average": list(os.getloadavg())}
 
 
 def _size_of(args) -> LearnSize:
@@ -567,6 +609,10 @@ def _device(size: LearnSize) -> tuple[str | None, int]:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.overfit:
+        print(json.dumps(overfit(args.overfit, args.steps or 300, 0.0 if args.noise is None else args.noise,
+                                 lr=args.lr or 2e-3, out=args.out or "runs/overfit")))
+        return 0
     t_wall = time.perf_counter()
     load_start = os.getloadavg()
     size = _size_of(args)

@@ -133,7 +133,7 @@ SIZES: dict[str, LearnSize] = {
     "gpu": LearnSize(
         description="one GPU, <= 8 min in all on a 16-core machine: the paper's model, 2.5 min of training, AMP",
         model="mpinets", steps=100_000, batch_size=64, lr=4e-4, minutes=2.5, device="auto", amp=True, workers=None,
-        threads=None, eval_limit=200, curve_limit=50, curve_points=2, rollout_batch=200,
+        threads=None, eval_limit=100, curve_limit=25, curve_points=2, rollout_batch=100,
         job=_paper_mix_job(160, 4, 8)),
 }
 
@@ -708,8 +708,8 @@ def _device_line(r: dict) -> str:
     def fmt(v, spec):
         return v if isinstance(v, str) else format(v, spec)
 
-    return (f"{r['train_samples_per_s']:.0f} samples/s, GPU utilisation mean {fmt(r['gpu_util_mean_pct'], '.0f')} % "
-            f"({r['gpu_util_samples']} samples), peak GPU memory {fmt(r['peak_gpu_memory_gib'], '.2f')} GiB, "
+    return (f"{r['train_samples_per_s']:.0f} samples/s, GPU utilisation mean {fmt(r['gpu_util_mean_pct'], '.0f')}"
+            f" ({r['gpu_util_samples']} samples of %), peak GPU memory {fmt(r['peak_gpu_memory_gib'], '.2f')} GiB, "
             f"{r['workers']} DataLoader workers, one process builds "
             f"{fmt(r['loader_samples_per_s_per_process'], '.0f')} samples/s, workers needed {r['workers_needed']}")
 

@@ -139,4 +139,4 @@ def test_device_report_on_cpu_with_workers(split_dataset, tmp_path, capsys):
     assert line["loader_samples_per_s_per_process"] > 0
     assert isinstance(line["workers_needed"], int) and line["workers_needed"] >= 1
     assert line["untrained_mean_steps"] <= 3 and line["mean_steps"] <= 3
-    assert "GPU utilisation mean n/a" in text
+    assert "GPU utilisation mean n/a (0 samples of %)" in text

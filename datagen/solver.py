@@ -103,7 +103,7 @@ class _State:
         try:
             scene, problem_type, pairs = build_problems(
                 self.config.seed, scene_index, mix, cfg.scene_configs(), cfg.candidates_per_set,
-                cfg.max_pairs, candidate_config=cfg.candidate_config())
+                cfg.max_pairs, candidate_config=cfg.candidate_config(), finger_width=self.config.finger_width)
         except SceneRejected as exc:
             return {"ok": False, "reason": f"scene_rejected:{exc.reason}",
                     "scene_type": getattr(exc, "scene_type", None), "time_s": time.perf_counter() - t0}, {}

@@ -4,6 +4,7 @@
     mpigen render robot --config 0,-0.5,0,-2.3,0,1.8,0.8 --camera front --out robot.png
     mpigen render robot --config neutral --finger-width 0.04 --out open.png
     mpigen render scene --type tabletop --seed 3 --out scene.png
+    mpigen render scene --type cubby --seed 3 --finger-width 0.04 --out open.png
 """
 
 from __future__ import annotations
@@ -69,6 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     scene.add_argument("--type", required=True, choices=SCENE_TYPES, help="scene type")
     scene.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
     scene.add_argument("--out", default="scene.png", help="PNG path (default scene.png)")
+    scene.add_argument("--finger-width", type=float, default=None, metavar="M",
+                       help="opening of each finger [m], 0 to 0.04, for the candidates and the drawing (default 0.025)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -84,6 +87,6 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"'mpigen render scene' needs scenes.render.render_scene, which is not available: {exc}") from None
         if args.seed < 0:
             raise UsageError(f"--seed must be >= 0, got {args.seed}")
-        out = render_scene(args.type, args.seed, args.out)
+        out = render_scene(args.type, args.seed, args.out, finger_width=parse_finger_width(args.finger_width))
     print(f"wrote {Path(out)}")
     return 0

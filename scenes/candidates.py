@@ -29,7 +29,8 @@ from typing import Callable
 
 import numpy as np
 
-from robot.constants import NEUTRAL_CONFIG, REAL_JOINT_LIMITS
+from robot.collision.scene_checks import SceneCheckers
+from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG, REAL_JOINT_LIMITS
 from robot.kinematics import eef_pose
 from robot.transforms import make_pose, quat_to_matrix, rpy_to_matrix
 from scenes.config import CandidateConfig, TabletopConfig
@@ -143,27 +144,36 @@ def sample_target_poses(scene: Scene, n: int, rng: np.random.Generator, region: 
 
 # ---- collision checks ----------------------------------------------------------------------------
 class CandidateChecks:
-    """The checks a candidate must pass, against one scene's obstacles.
+    """The checks a candidate must pass, against one scene's obstacles at one finger opening.
 
-    ``fast`` (the sphere model: arm and floating gripper) screens every draw; ``ensemble`` (pybullet
-    + FCL meshes) re-checks the survivors when ``verify`` is set.
+    ``fast`` (the sphere model: arm and floating gripper; robot.collision.scene_checks.SceneCheckers
+    .spheres, finger-only contacts decided by the meshes off the default opening) screens every
+    draw; ``ensemble`` (pybullet + FCL meshes) re-checks the survivors when ``verify`` is set. Both
+    come from one :class:`~robot.collision.scene_checks.SceneCheckers` (``checkers``), the cache the
+    experts use too.
+
+    Args:
+        obstacles: the scene (robot base frame).
+        verify: re-check candidates with the mesh ensemble.
+        fast: a screening checker to use instead of the cache's sphere model.
+        finger_width: opening of each finger [m] (0 to 0.04; default 0.025, the paper's) the
+            candidates' arm and floating gripper are checked with.
+        checkers: an existing SceneCheckers of `obstacles` at `finger_width` to share.
     """
 
-    def __init__(self, obstacles, verify: bool = True, fast=None):
-        from robot.collision.spheres import SphereChecker
-
+    def __init__(self, obstacles, verify: bool = True, fast=None, *, finger_width: float = FINGER_WIDTH,
+                 checkers: SceneCheckers | None = None):
+        if checkers is not None and not checkers.serves(obstacles, finger_width):
+            raise ValueError("checkers must be a SceneCheckers of these obstacles at this finger_width")
+        self.checkers = checkers if checkers is not None else SceneCheckers(obstacles, finger_width)
         self.obstacles = obstacles
-        self.fast = fast if fast is not None else SphereChecker(obstacles)
+        self.finger_width = self.checkers.finger_width
+        self.fast = fast if fast is not None else self.checkers.spheres
         self.verify = verify
-        self._ensemble = None
 
     @property
     def ensemble(self):
-        if self._ensemble is None:
-            from robot.collision.ensemble import CollisionEnsemble
-
-            self._ensemble = CollisionEnsemble(self.obstacles)
-        return self._ensemble
+        return self.checkers.ensemble
 
     def gripper_free(self, poses: np.ndarray) -> np.ndarray:
         """bool (B,): the floating gripper at poses (B, 4, 4) touches nothing."""
@@ -185,13 +195,11 @@ class CandidateChecks:
 
     def close(self) -> None:
         """Release the ensemble's pybullet body (safe to call twice)."""
-        if self._ensemble is not None:
-            self._ensemble.close()
-            self._ensemble = None
+        self.checkers.close()
 
 
-def default_checker(obstacles, verify: bool = True) -> CandidateChecks:
-    return CandidateChecks(obstacles, verify=verify)
+def default_checker(obstacles, verify: bool = True, finger_width: float = FINGER_WIDTH) -> CandidateChecks:
+    return CandidateChecks(obstacles, verify=verify, finger_width=finger_width)
 
 
 # ---- candidate sets -------------------------------------------------------------------------------
@@ -202,6 +210,8 @@ def task_candidates(
     region: int | None = None,
     checks: CandidateChecks | None = None,
     config: CandidateConfig | None = None,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> list[Candidate]:
     """Up to n task-oriented candidates in `region` (None: any region of the scene).
 
@@ -209,12 +219,12 @@ def task_candidates(
     collision-free IK for them at once (by ``config.ik_rule``: the posture rule nearest
     NEUTRAL_CONFIG by default) and keeps the ensemble-verified solutions; at most
     ``config.max_rounds`` rounds. Every candidate's position lies in its region's box, so inside its
-    support volume.
+    support volume. Without `checks`, the candidates are checked at `finger_width` [m per finger].
     """
     from robot.ik import collision_free_ik_many
 
     cfg = config or CandidateConfig()
-    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble)
+    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble, finger_width)
     out: list[Candidate] = []
     for _ in range(cfg.max_rounds):
         if len(out) >= n:
@@ -239,21 +249,18 @@ def task_candidates(
         for pose, r, q in zip(poses[ok], which[ok], configs[ok]):
             if len(out) >= n:
                 break
-            if r < 0:
-                out.append(Candidate(q, pose, kind="task"))
-            else:
-                reg = scene.regions[int(r)]
-                out.append(
-                    Candidate(
-                        q,
-                        pose,
-                        volume=scene.volumes[reg.volume],
-                        negative_volumes=scene.negative_volumes(reg.volume),
-                        kind="task",
-                        region=reg.name,
-                    )
-                )
+            out.append(_task_candidate(scene, q, pose, int(r)))
     return out
+
+
+def _task_candidate(scene: Scene, q: np.ndarray, pose: np.ndarray, region: int) -> Candidate:
+    """The task Candidate at configuration q (7,) and pose (4, 4) of scene region `region` (< 0:
+    none, tabletop): with the region's support volume and negative volumes."""
+    if region < 0:
+        return Candidate(q, pose, kind="task")
+    reg = scene.regions[region]
+    return Candidate(q, pose, volume=scene.volumes[reg.volume], negative_volumes=scene.negative_volumes(reg.volume),
+                     kind="task", region=reg.name)
 
 
 #: Rz(π) in the gripper frame: T·_FLIP is T's symmetric twin (experts.grasp holds the experts' copy;
@@ -302,11 +309,14 @@ def neutral_candidates(
     rng: np.random.Generator,
     checks: CandidateChecks | None = None,
     config: CandidateConfig | None = None,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> list[Candidate]:
     """Up to n neutral candidates: NEUTRAL_CONFIG + U(config.neutral_noise) per joint, clipped to
-    the real limits, free of collision (arm and gripper), verified by the ensemble."""
+    the real limits, free of collision (arm and gripper), verified by the ensemble (without
+    `checks`: all at `finger_width` [m per finger])."""
     cfg = config or CandidateConfig()
-    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble)
+    checks = checks or default_checker(scene.obstacles, cfg.verify_with_ensemble, finger_width)
     lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
     out: list[Candidate] = []
     for _ in range(cfg.max_rounds):

@@ -27,6 +27,7 @@ from scenes.config import (
     config_class,
 )
 from scenes.exceptions import CandidatesExhausted, SceneConfigError, SceneRejected
+from robot.constants import FINGER_WIDTH
 from scenes.problem import ProblemPair, Scene
 from scenes.registry import resolve
 
@@ -86,6 +87,8 @@ def make_pairs(
     scene_index: int = 0,
     candidate_config: CandidateConfig | None = None,
     checks: CandidateChecks | None = None,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> list[ProblemPair]:
     """Two candidate sets and all their ordered pairs (set A × set B), as in the reference.
 
@@ -97,8 +100,13 @@ def make_pairs(
     scene. With `max_pairs`, sets of ⌈√max_pairs⌉ candidates are drawn and `max_pairs` pairs chosen
     at random (in pair order). Pair indices are 0, 1, … in (a, b) row-major order of the kept pairs.
 
+    `finger_width` [m per finger, 0 to 0.04] is the opening the candidates are checked at (arm,
+    floating gripper and ensemble) and the pairs carry to their problems; `checks`, when given,
+    must be at that width.
+
     Raises:
         CandidatesExhausted: a set came out empty.
+        SceneConfigError: `checks` at another finger width.
     """
     check_problem_type(problem_type)
     if isinstance(candidates_per_set, bool) or not isinstance(candidates_per_set, (int, np.integer)) or candidates_per_set < 1:
@@ -107,8 +115,10 @@ def make_pairs(
         raise SceneConfigError(f"max_pairs must be None or an integer >= 1, got {max_pairs!r}")
     cfg = candidate_config or CandidateConfig()
     if checks is not None:
+        if checks.finger_width != finger_width:
+            raise SceneConfigError(f"checks are at finger_width {checks.finger_width}, the pairs at {finger_width}")
         return _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_seed, scene_index, cfg, checks)
-    checks = CandidateChecks(scene.obstacles, verify=cfg.verify_with_ensemble)
+    checks = CandidateChecks(scene.obstacles, verify=cfg.verify_with_ensemble, finger_width=finger_width)
     try:
         return _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_seed, scene_index, cfg, checks)
     finally:
@@ -144,6 +154,7 @@ def _make_pairs(scene, problem_type, rng, candidates_per_set, max_pairs, job_see
             obstacles=scene.obstacles,
             start=set_a[a],
             goal=set_b[b],
+            finger_width=checks.finger_width,
         )
         for k, (a, b) in enumerate(combos)
     ]
@@ -158,13 +169,16 @@ def build_problems(
     max_pairs: int | None = None,
     candidate_config: CandidateConfig | None = None,
     max_attempts: int = 20,
+    *,
+    finger_width: float = FINGER_WIDTH,
 ) -> tuple[Scene, str, list[ProblemPair]]:
     """The per-scene step of a job: a deterministic function of its arguments.
 
     The rng is :func:`scene_rng` (job_seed, scene_index); (scene type, problem type) is drawn from
     `mix` first; rejected scenes (SceneRejected, including empty candidate sets) are regenerated from
     the same rng stream, at most `max_attempts` scenes. The accepted scene's
-    ``params["rejected_attempts"]`` lists the reasons of the earlier attempts.
+    ``params["rejected_attempts"]`` lists the reasons of the earlier attempts. Candidates are
+    checked, and the pairs planned, at `finger_width` [m per finger] (the job's ``finger_width``).
 
     Returns:
         (scene, problem_type, pairs).
@@ -195,6 +209,7 @@ def build_problems(
                 job_seed=job_seed,
                 scene_index=scene_index,
                 candidate_config=candidate_config,
+                finger_width=finger_width,
             )
         except SceneRejected as exc:
             reasons.append(exc.reason)
@@ -202,11 +217,17 @@ def build_problems(
         params = dict(scene.params)
         params["rejected_attempts"] = list(reasons)
         return dataclasses.replace(scene, params=params), problem_type, pairs
+    raise _attempts_exhausted(scene_type, problem_type, reasons)
+
+
+def _attempts_exhausted(scene_type: str, problem_type: str, reasons: list[str]) -> SceneRejected:
+    """The SceneRejected of a scene whose every attempt was rejected: reason "attempts_exhausted",
+    with ``attempts`` (the reasons), ``scene_type`` and ``problem_type`` attributes."""
     exc = SceneRejected(
         "attempts_exhausted",
-        f"{scene_type}/{problem_type}: {max_attempts} scenes rejected ({', '.join(reasons)})",
+        f"{scene_type}/{problem_type}: {len(reasons)} scenes rejected ({', '.join(reasons)})",
     )
     exc.attempts = reasons
     exc.scene_type = scene_type
     exc.problem_type = problem_type
-    raise exc
+    return exc

@@ -24,10 +24,11 @@ _ARM_LINKS = ("panda_link0", "panda_link1", "panda_link2", "panda_link3", "panda
               "panda_link5", "panda_link6", "panda_link7", "panda_link8")
 
 
-def _gripper_outline(pose: np.ndarray) -> list[np.ndarray]:
-    """Line strips (k, 3) of a gripper drawn at T_right_gripper_in_base: palm bar, two fingers and
-    the stem back to the flange (right_gripper's z axis is the approach direction)."""
-    w = FINGER_WIDTH + 0.01
+def _gripper_outline(pose: np.ndarray, finger_width: float = FINGER_WIDTH) -> list[np.ndarray]:
+    """Line strips (k, 3) of a gripper drawn at T_right_gripper_in_base: palm bar, two fingers
+    (each `finger_width` [m] off the hand's centre plane, plus 1 cm for the finger pad) and the
+    stem back to the flange (right_gripper's z axis is the approach direction)."""
+    w = finger_width + 0.01
     local = [
         np.array([[0, -w, -0.045], [0, w, -0.045]]),  # palm
         np.array([[0, -w, -0.045], [0, -w, 0.0]]),  # finger
@@ -60,7 +61,8 @@ def _box_edges(box: Cuboid) -> list[np.ndarray]:
     return edges
 
 
-def _draw(ax, obstacles: Obstacles, q: np.ndarray | None, ghosts, volume, negatives, elev, azim) -> None:
+def _draw(ax, obstacles: Obstacles, q: np.ndarray | None, ghosts, volume, negatives, elev, azim,
+          finger_width: float = FINGER_WIDTH) -> None:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
     faces = []
@@ -79,12 +81,12 @@ def _draw(ax, obstacles: Obstacles, q: np.ndarray | None, ghosts, volume, negati
     for neg in negatives:
         ax.add_collection3d(Line3DCollection(_box_edges(neg), colors="red", linewidths=0.6, linestyles="dashed"))
     if q is not None:
-        frames = fk(np.asarray(q)[None])[0]
+        frames = fk(np.asarray(q)[None], finger_width)[0]
         pts = np.array([frames[LINK_NAMES.index(n)][:3, 3] for n in _ARM_LINKS])
         ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color="black", lw=3, ms=3)
-        ax.add_collection3d(Line3DCollection(_gripper_outline(frames[EEF_INDEX]), colors="black", linewidths=2))
+        ax.add_collection3d(Line3DCollection(_gripper_outline(frames[EEF_INDEX], finger_width), colors="black", linewidths=2))
     for pose in ghosts:
-        ax.add_collection3d(Line3DCollection(_gripper_outline(pose), colors="darkorange", linewidths=2.5))
+        ax.add_collection3d(Line3DCollection(_gripper_outline(pose, finger_width), colors="darkorange", linewidths=2.5))
         ax.scatter(*pose[:3, 3], color="darkorange", s=12)
     lo = np.array([-0.4, -0.9, -0.05])
     hi = np.array([1.2, 0.9, 1.0])
@@ -99,7 +101,8 @@ def _draw(ax, obstacles: Obstacles, q: np.ndarray | None, ghosts, volume, negati
 
 
 def draw_problem(problem, out: str | Path, title: str = "") -> Path:
-    """Render one PlanningProblem (robot at its start, ghost gripper at its goal) to a PNG."""
+    """Render one PlanningProblem (robot at its start, ghost gripper at its goal, fingers at the
+    problem's ``finger_width``) to a PNG."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -111,7 +114,8 @@ def draw_problem(problem, out: str | Path, title: str = "") -> Path:
     goal = problem.goal
     for k, (elev, azim) in enumerate(((22, -150), (70, -175))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        _draw(ax, problem.obstacles, problem.start_config, [goal.pose], goal.volume, goal.negative_volumes, elev, azim)
+        _draw(ax, problem.obstacles, problem.start_config, [goal.pose], goal.volume, goal.negative_volumes, elev, azim,
+              problem.finger_width)
     fig.suptitle(title or problem.name)
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -121,7 +125,7 @@ def draw_problem(problem, out: str | Path, title: str = "") -> Path:
 
 def render_scene(scene_type: str, seed: int, out: str | Path, config: SceneConfig | None = None,
                  problem_type: str = "task", direction: str = "forward", candidate_config=None,
-                 renderer: str = "auto") -> Path:
+                 renderer: str = "auto", finger_width: float = FINGER_WIDTH) -> Path:
     """Render scene `seed` of `scene_type` (job seed `seed`, scene index 0) with the robot at the
     first pair's start and a ghost gripper at its target; returns the PNG path.
 
@@ -129,6 +133,8 @@ def render_scene(scene_type: str, seed: int, out: str | Path, config: SceneConfi
         renderer: "pybullet" (robot.render: the Panda's meshes, TinyRenderer, "fixture" camera),
             "matplotlib" (this module: two views, support volume green, negative volumes red), or
             "auto" (pybullet when robot.render is importable).
+        finger_width: opening of each finger [m] (0 to 0.04): the candidates are drawn (collision
+            checked) at it, and the robot and the ghost gripper drawn with it.
     """
     from scenes.generate import build_problems
 
@@ -138,7 +144,7 @@ def render_scene(scene_type: str, seed: int, out: str | Path, config: SceneConfi
     mix = ProblemMix.only(scene_type, problem_type)
     configs = {scene_type: config} if config is not None else None
     scene, ptype, pairs = build_problems(int(seed), 0, mix, configs, candidates_per_set=2, max_pairs=1,
-                                         candidate_config=candidate_config)
+                                         candidate_config=candidate_config, finger_width=finger_width)
     problem = pairs[0].problem(direction)
     if renderer in ("auto", "pybullet"):
         try:
@@ -149,6 +155,7 @@ def render_scene(scene_type: str, seed: int, out: str | Path, config: SceneConfi
             robot_render = None
         if robot_render is not None:
             return Path(robot_render(q=problem.start_config, obstacles=problem.obstacles,
-                                     ghost_gripper_poses=[problem.goal.pose], out=out, camera="fixture"))
+                                     ghost_gripper_poses=[problem.goal.pose], out=out, camera="fixture",
+                                     finger_width=problem.finger_width))
     title = f"{scene_type} / {ptype} · seed {seed} · {problem.name}"
     return draw_problem(problem, out, title)

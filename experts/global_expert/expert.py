@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,27 +51,36 @@ from experts.verify import finger_width_of, goal_configs_of, target_pose_for, ve
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7, rotation_angle
+from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH
 
 
-@dataclass
 class _Scene:
-    """Checkers for one obstacle set, shared by the directions of a pair."""
+    """Checkers for one obstacle set, shared by the directions of a pair: the planning checker and
+    the verification's screen and mesh ensemble come from one
+    :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``), each built once."""
 
-    obstacles: object
-    checker: object
-    ensemble: object | None = None
-    screen: object | None = None
-    certifier: object | None = None
-    finger_width: float = FINGER_WIDTH
+    def __init__(self, checks: SceneCheckers, checker) -> None:
+        self.checks = checks
+        self.checker = checker
+        self.certifier = None
+
+    @property
+    def obstacles(self):
+        return self.checks.obstacles
+
+    @property
+    def finger_width(self) -> float:
+        return self.checks.finger_width
+
+    @property
+    def ensemble(self):
+        """The mesh ensemble if it was built, else None (verification builds it on need)."""
+        return self.checks.peek("ensemble")
 
     def get_screen(self):
-        """The verification screen (experts.verify.self_screen_checker), built once per scene."""
-        if self.screen is None:
-            from experts.verify import self_screen_checker
-
-            self.screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
-        return self.screen
+        """The verification screen (experts.verify.self_screen_checker's checker), built once per scene."""
+        return self.checks.screen
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
         q = np.atleast_2d(q)
@@ -82,11 +90,7 @@ class _Scene:
         return ok
 
     def get_ensemble(self):
-        if self.ensemble is None:
-            from robot.collision.ensemble import CollisionEnsemble
-
-            self.ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
-        return self.ensemble
+        return self.checks.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
         """Within limits, free by the planning checker and by the mesh ensemble ("any").
@@ -126,14 +130,15 @@ class GlobalExpert:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
         share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
+        if last is not None and last.checks.serves(obstacles, finger_width):
             return last
+        checks = SceneCheckers(obstacles, finger_width)
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
         # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
         # grasps sit a few mm from the object; robot.collision.spheres); the default path is unchanged
-        checker = getattr(importlib.import_module(module), cls)(
-            obstacles, finger_width=finger_width, mesh_fingers=finger_width != FINGER_WIDTH)
-        self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
+        checker = checks.get(f"planning:{self.config.checker}", lambda: getattr(importlib.import_module(module), cls)(
+            obstacles, finger_width=checks.finger_width, mesh_fingers=checks.finger_width != FINGER_WIDTH))
+        self._last_scene = _Scene(checks, checker)
         return self._last_scene
 
     def _planner(self, scene: _Scene) -> JointPlanner:

@@ -52,6 +52,7 @@ from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import smooth_path
 from experts.verify import finger_width_of, target_pose_for, verify_report, within_limits
+from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7
@@ -86,17 +87,22 @@ class StageTimings:
 
 
 class _Scene:
-    """Everything built once per obstacle set: gripper checker, fabric, mesh ensemble (lazily)."""
+    """Everything built once per obstacle set: fabric, and from one
+    :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``) the gripper checker, the
+    verification's screen and the mesh ensemble (lazily)."""
 
     def __init__(self, obstacles, config: HybridExpertConfig, finger_width: float = FINGER_WIDTH):
+        self.checks = SceneCheckers(obstacles, finger_width)
         self.obstacles = obstacles
         self.config = config
-        self.finger_width = finger_width
-        self.gripper_exact = GripperChecker(obstacles, margin=0.0, finger_width=finger_width)
+        self.finger_width = self.checks.finger_width
         self.fabric = FabricController(obstacles, config.fabric)
-        self._ensemble = None
-        self._screen = None
         self._certifier = None
+
+    @property
+    def gripper_exact(self) -> GripperChecker:
+        """The floating gripper's exact checker (margin 0, at the scene's finger width)."""
+        return self.checks.get("gripper_exact", lambda: GripperChecker(self.obstacles, margin=0.0, finger_width=self.finger_width))
 
     def certify_fn(self, ends: np.ndarray):
         """The smoothing's polyline certificate (sphere form, margin capped by the clearance of `ends` (E, 7)), or None."""
@@ -112,20 +118,17 @@ class _Scene:
 
     @property
     def screen(self):
-        """Sphere screen of the verification (experts.verify.self_screen_checker), built lazily."""
-        if self._screen is None:
-            from experts.verify import self_screen_checker
-
-            self._screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
-        return self._screen
+        """Sphere screen of the verification (experts.verify.self_screen_checker's checker), built lazily."""
+        return self.checks.screen
 
     @property
     def ensemble(self):
-        if self._ensemble is None:
-            from robot.collision.ensemble import CollisionEnsemble
+        return self.checks.ensemble
 
-            self._ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
-        return self._ensemble
+    @property
+    def _ensemble(self):
+        """The mesh ensemble if it was built, else None."""
+        return self.checks.peek("ensemble")
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
         """Within the real limits and free by the fabric's spheres, bool (B,)."""
@@ -184,7 +187,7 @@ class HybridExpert:
         """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
         one scene share it): checkers, fabric and mesh ensemble are built once per scene."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
+        if last is not None and last.checks.serves(obstacles, finger_width):
             return last
         self._last_scene = _Scene(obstacles, self.config, finger_width)
         return self._last_scene

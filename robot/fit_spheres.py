@@ -136,6 +136,42 @@ def fit_link(points: np.ndarray, candidates: np.ndarray, depth: np.ndarray, reac
     return centres[keep], radii[keep]
 
 
+def _bisect_reach(fit_all, total: int, hi: float = 0.08, steps: int = 14):
+    """The smallest shared reach [m] in [0, hi] (bisected `steps` times) whose fits need at most
+    `total` spheres -> (reach, fits); `fit_all(reach)` returns (fits, sphere count).
+
+    Raises:
+        RuntimeError: no reach up to `hi` fits.
+    """
+    lo = 0.0
+    best = None
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        fits, count = fit_all(mid)
+        print(f"  reach {mid * 1000:6.2f} mm -> {count} spheres", file=sys.stderr)
+        if count <= total:
+            hi, best = mid, (mid, fits)
+        else:
+            lo = mid
+    if best is None:
+        raise RuntimeError(f"Internal error: no fit with <= {total} spheres at reach {hi} m")
+    return best
+
+
+def _grow_to_cover(centres: np.ndarray, radii: np.ndarray, check: np.ndarray) -> int:
+    """Grow `radii` (K,) in place until every point of `check` (P, 3) lies in a sphere: the point
+    farthest outside grows its nearest sphere by its gap (+10 µm), repeatedly -> spheres grown."""
+    grown = 0
+    while True:
+        gap = np.min(np.linalg.norm(check[:, None] - centres[None], axis=2) - radii[None], axis=1)
+        if gap.max() <= 0:
+            return grown
+        i = int(np.argmax(gap))
+        j = int(np.argmin(np.linalg.norm(check[i] - centres, axis=1) - radii))
+        radii[j] += gap[i] + 1e-5
+        grown += 1
+
+
 def fit_model(total: int = 64, seed: int = 0, n_surface: int = 4000, n_volume: int = 1000,
               n_candidates: int = 1500, margin: float = 0.002, n_check: int = 40000) -> dict:
     """Fit the whole sphere model; returns the JSON-able dict written to robot/data.
@@ -161,19 +197,7 @@ def fit_model(total: int = 64, seed: int = 0, n_surface: int = 4000, n_volume: i
             return None, 10**9
         return fits, sum(len(f[1]) * weight[n] for n, f in fits.items())
 
-    lo, hi = 0.0, 0.08
-    best = None
-    for _ in range(14):
-        mid = (lo + hi) / 2
-        fits, count = fit_all(mid)
-        print(f"  reach {mid * 1000:6.2f} mm -> {count} spheres", file=sys.stderr)
-        if count <= total:
-            hi, best = mid, (mid, fits)
-        else:
-            lo = mid
-    if best is None:
-        raise RuntimeError(f"Internal error: no fit with <= {total} spheres at reach {hi} m")
-    reach, fits = best
+    reach, fits = _bisect_reach(fit_all, total)
 
     # margin, then a check on a fresh, denser sample: grow spheres until every point is inside
     spheres, report = [], {}
@@ -181,15 +205,7 @@ def fit_model(total: int = 64, seed: int = 0, n_surface: int = 4000, n_volume: i
         centres, radii = fits[name]
         radii = radii + margin
         check = sample_solid(hulls[name], n_check, n_check // 4, rng)
-        grown = 0
-        while True:
-            gap = np.min(np.linalg.norm(check[:, None] - centres[None], axis=2) - radii[None], axis=1)
-            if gap.max() <= 0:
-                break
-            i = int(np.argmax(gap))
-            j = int(np.argmin(np.linalg.norm(check[i] - centres, axis=1) - radii))
-            radii[j] += gap[i] + 1e-5
-            grown += 1
+        grown = _grow_to_cover(centres, radii, check)
         report[name] = {"spheres": len(radii), "reach_beyond_hull_m": round(reach * REACH_SCALE.get(name, 1.0) + margin, 5),
                         "grown_on_check": grown}
         for owner in [name] + [k for k, v in shared.items() if v == name]:

@@ -141,25 +141,24 @@ def within_limits(q: np.ndarray) -> np.ndarray:
         return np.all((q >= lo) & (q <= hi), axis=-1)
 
 
-def closed_form(poses: np.ndarray, q7: np.ndarray) -> np.ndarray:
-    """Closed-form branches, unchecked and not wrapped into the limits.
-
-    Args:
-        poses: T_gripper_in_base, (N, 4, 4), already validated.
-        q7: (N,) [rad].
+def _frame6(g, poses: np.ndarray, q7: np.ndarray):
+    """Step 1, frame 6 from q7: T_6 = T_g · T_g_in_7⁻¹ · Rz(−q7) · [C_7|t_7]⁻¹.
 
     Returns:
-        (N, 8, 7) [rad], NaN in the branches whose roots do not exist (pose out of reach).
+        (R_6 (N, 3, 3), d = O_2 − O_6 in the base frame (N, 3)).
     """
-    g = _geometry()
     c, t = g.c, g.t
-    n = poses.shape[0]
-    # 1. Frame 6 from q7: T_6 = T_g · T_g_in_7⁻¹ · Rz(−q7) · [C_7|t_7]⁻¹.
     t7 = poses @ g.tool_inv
     r7 = t7[:, :3, :3]
     r6 = r7 @ np.swapaxes(rot_z(q7), -1, -2) @ c[6].T  # (N, 3, 3)
     o6 = t7[:, :3, 3] - np.einsum("nij,j->ni", r6, t[6])
-    d = g.shoulder - o6  # O_2 − O_6 in the base frame, (N, 3)
+    return r6, g.shoulder - o6
+
+
+def _elbow_and_wrist(g, r6: np.ndarray, d: np.ndarray):
+    """Steps 2–4: q4 (N, 2), q6 (N, 2, 2) and q5 (N, 2, 2) [rad] from R_6 and d (see _frame6)."""
+    c, t = g.c, g.t
+    n = r6.shape[0]
     # 2. q4: A cos q4 + B sin q4 = q4_k0 − |d|²/2.
     k4 = g.q4_k0 - 0.5 * np.einsum("ni,ni->n", d, d)
     q4, _ = _two_roots(np.full(n, g.q4_ab[0]), np.full(n, g.q4_ab[1]), k4)  # (N, 2)
@@ -180,7 +179,13 @@ def closed_form(poses: np.ndarray, q7: np.ndarray) -> np.ndarray:
     rp = np.stack([c6 * px - s6 * py, s6 * px + c6 * py, np.broadcast_to(pz, c6.shape)], -1)  # Rz(q6) p
     w = np.einsum("ij,nabj->nabi", c[5], rp)  # (N, 2, 2, 3)
     q5 = np.arctan2(v[:, :, None, 1], v[:, :, None, 0]) - np.arctan2(w[..., 1], w[..., 0])
-    # 5. Shoulder: M = C_1ᵀ R_6 (C_4 Rz(q4) C_5 Rz(q5) C_6 Rz(q6))ᵀ = Rz(q1) Rot(n, q2) Rz(q3).
+    return q4, q5, q6
+
+
+def _shoulder(g, r6: np.ndarray, q4: np.ndarray, q5: np.ndarray, q6: np.ndarray):
+    """Step 5, the shoulder: M = C_1ᵀ R_6 (C_4 Rz(q4) C_5 Rz(q5) C_6 Rz(q6))ᵀ = Rz(q1) Rot(n, q2) Rz(q3)
+    -> q1, q2, q3, each (N, 2, 2, 2) [rad] (the last axis: the two shoulder branches)."""
+    c = g.c
     q4b = np.broadcast_to(q4[:, :, None], q6.shape)
     r36 = c[3] @ rot_z(q4b) @ c[4] @ rot_z(q5) @ c[5] @ rot_z(q6)  # R_3ᵀ R_6, (N, 2, 2, 3, 3)
     m = c[0].T @ r6[:, None, None] @ np.swapaxes(r36, -1, -2)
@@ -202,6 +207,24 @@ def closed_form(poses: np.ndarray, q7: np.ndarray) -> np.ndarray:
     # In the singular case both shoulder branches are the same configuration: one is reported.
     q3 = np.where(singular[..., None], np.stack([gamma, gamma], -1) + g.psi, q3)
     q1 = np.where(singular[..., None], np.stack([alpha, alpha], -1) - g.psi, q1)
+    return q1, q2, q3
+
+
+def closed_form(poses: np.ndarray, q7: np.ndarray) -> np.ndarray:
+    """Closed-form branches, unchecked and not wrapped into the limits.
+
+    Args:
+        poses: T_gripper_in_base, (N, 4, 4), already validated.
+        q7: (N,) [rad].
+
+    Returns:
+        (N, 8, 7) [rad], NaN in the branches whose roots do not exist (pose out of reach).
+    """
+    g = _geometry()
+    n = poses.shape[0]
+    r6, d = _frame6(g, poses, q7)
+    q4, q5, q6 = _elbow_and_wrist(g, r6, d)
+    q1, q2, q3 = _shoulder(g, r6, q4, q5, q6)
     shape = (n, 2, 2, 2)
     out = np.stack(
         [

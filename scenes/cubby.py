@@ -54,18 +54,23 @@ def _draw(cfg: CubbyConfig, rng: np.random.Generator) -> dict:
     }
 
 
-def _build(scene_type: str, cfg: CubbyConfig, p: dict, removed: tuple[str, ...]) -> Scene:
-    L, R, B, T = p["left"], p["right"], p["bottom"], p["top"]
-    F, K, S, C, t = p["front"], p["back"], p["shelf"], p["centre"], p["thickness"]
-    centre = np.array([(F + K) / 2, (L + R) / 2, (B + T) / 2])
-    # T_cubby_in_base: yaw about the vertical axis through the centre; boxes are given in a frame
-    # whose origin is that centre.
+def _box_maker(p: dict):
+    """A function (lo (3,), hi (3,)) -> Cuboid for bounds given in the unrotated cubby frame, placed
+    by T_cubby_in_base: the yaw about the vertical axis through the fixture's centre."""
+    centre = np.array([(p["front"] + p["back"]) / 2, (p["left"] + p["right"]) / 2, (p["bottom"] + p["top"]) / 2])
     frame = make_pose(rot_z(p["yaw"]), centre)
 
     def box(lo, hi) -> Cuboid:
         return box_from_bounds(np.asarray(lo) - centre, np.asarray(hi) - centre, frame)
 
-    walls = {
+    return box
+
+
+def _walls(p: dict, box) -> dict[str, Cuboid]:
+    """The 7 boxes of the cubby by name (back, bottom, top, left, right, shelf, centre_wall)."""
+    L, R, B, T = p["left"], p["right"], p["bottom"], p["top"]
+    F, K, S, C, t = p["front"], p["back"], p["shelf"], p["centre"], p["thickness"]
+    return {
         "back": box([K - t, R, B], [K, L, T]),
         "bottom": box([F, R, B], [K, L, B + t]),
         "top": box([F, R, T - t], [K, L, T]),
@@ -74,40 +79,54 @@ def _build(scene_type: str, cfg: CubbyConfig, p: dict, removed: tuple[str, ...])
         "shelf": box([F, R + t, S - t / 2], [K - t, L - t, S + t / 2]),
         "centre_wall": box([F, C - t / 2, B + t], [K - t, C + t / 2, T - t]),
     }
-    prims = [w for name, w in walls.items() if name not in removed]
-    # pocket bounds (x, y, z) per row / column in the unrotated frame
+
+
+def _pocket_bounds(p: dict, rows, cols):
+    """Bounds (lo, hi) in the unrotated frame of the pockets in `rows` (0 bottom, 1 top) × `cols`
+    (0 left, 1 right) taken together."""
+    L, R, B, T = p["left"], p["right"], p["bottom"], p["top"]
+    F, K, S, C, t = p["front"], p["back"], p["shelf"], p["centre"], p["thickness"]
     zr = ((B + t, S - t / 2), (S + t / 2, T - t))  # bottom, top row
     yc = ((C + t / 2, L - t), (R + t, C - t / 2))  # left, right column
-    x = (F, K - t)
+    z0, z1 = min(zr[r][0] for r in rows), max(zr[r][1] for r in rows)
+    y0, y1 = min(yc[c][0] for c in cols), max(yc[c][1] for c in cols)
+    return [F, y0, z0], [K - t, y1, z1]
 
-    def bounds(rows, cols):
-        z0, z1 = min(zr[r][0] for r in rows), max(zr[r][1] for r in rows)
-        y0, y1 = min(yc[c][0] for c in cols), max(yc[c][1] for c in cols)
-        return [x[0], y0, z0], [x[1], y1, z1]
 
-    # holes: the pockets joined by the removed walls
+def _holes(removed: tuple[str, ...]) -> list[tuple[str, tuple[int, ...], tuple[int, ...]]]:
+    """The holes (name, rows, cols) left when the walls `removed` are gone: the pockets they join."""
     if "shelf" in removed and "centre_wall" in removed:
-        holes = [("all", (0, 1), (0, 1))]
-    elif "shelf" in removed:
-        holes = [("left", (0, 1), (0,)), ("right", (0, 1), (1,))]
-    elif "centre_wall" in removed:
-        holes = [("bottom", (0,), (0, 1)), ("top", (1,), (0, 1))]
-    else:
-        holes = [(POCKETS[i], (i // 2,), (i % 2,)) for i in range(4)]
+        return [("all", (0, 1), (0, 1))]
+    if "shelf" in removed:
+        return [("left", (0, 1), (0,)), ("right", (0, 1), (1,))]
+    if "centre_wall" in removed:
+        return [("bottom", (0,), (0, 1)), ("top", (1,), (0, 1))]
+    return [(POCKETS[i], (i // 2,), (i % 2,)) for i in range(4)]
+
+
+def _volumes_and_regions(cfg: CubbyConfig, p: dict, removed: tuple[str, ...], box):
+    """Support volumes (one per hole), their names, and one target region per pocket (the pocket
+    shrunk by target_margin, pointing at the hole it belongs to)."""
     volumes, names, hole_of = [], [], {}
-    for name, rows, cols in holes:
-        lo, hi = bounds(rows, cols)
-        volumes.append(box(lo, hi))
+    for name, rows, cols in _holes(removed):
+        volumes.append(box(*_pocket_bounds(p, rows, cols)))
         names.append(name)
         for r in rows:
             for c in cols:
                 hole_of[2 * r + c] = len(volumes) - 1
     regions = []
     for i, name in enumerate(POCKETS):
-        lo, hi = bounds((i // 2,), (i % 2,))
-        pocket = box(lo, hi)
+        pocket = box(*_pocket_bounds(p, (i // 2,), (i % 2,)))
         sample = shrink(pocket, cfg.target_margin) or Cuboid(pocket.center, np.zeros(3), pocket.quat)
         regions.append(Region(name=name, box=sample, volume=hole_of[i]))
+    return volumes, names, regions
+
+
+def _build(scene_type: str, cfg: CubbyConfig, p: dict, removed: tuple[str, ...]) -> Scene:
+    """The scene of drawn parameters `p` (see _draw) without the walls `removed`."""
+    box = _box_maker(p)
+    prims = [w for name, w in _walls(p, box).items() if name not in removed]
+    volumes, names, regions = _volumes_and_regions(cfg, p, removed, box)
     params = dict(p)
     params["removed_walls"] = list(removed)
     params["pocket_dims"] = [regions[i].box.dims.tolist() for i in range(4)]

@@ -90,6 +90,77 @@ def _exposed_bounds(cfg: DresserConfig, cell, depth: float, opening: float, hidd
     return (lo, hi) if np.all(hi >= lo) else None
 
 
+def _draw_layout(cfg: DresserConfig, inner, rng: np.random.Generator):
+    """Drawer cells of the front rectangle `inner` (x0, x1, z0, z1): split_cells redrawn until it
+    gives at least min_drawers cells, at most layout_attempts times -> (cells, draws used)."""
+    from scenes.exceptions import SceneRejected
+
+    for draw in range(cfg.layout_attempts):
+        cells = split_cells(cfg, inner, rng)
+        if len(cells) >= cfg.min_drawers:
+            return cells, draw + 1
+    raise SceneRejected("too_few_drawers", f"no layout with {cfg.min_drawers} drawers in {cfg.layout_attempts} draws")
+
+
+def _dresser_walls(W: float, D: float, H: float, t: float, frame: np.ndarray) -> list[Cuboid]:
+    """The 5 dresser walls (two sides, top, bottom, back) of width W, depth D, height H and
+    thickness t [m], placed by T_dresser_in_base `frame` (4, 4)."""
+    return [
+        box_from_bounds([-W / 2, -D / 2, 0], [-W / 2 + t, D / 2, H], frame),
+        box_from_bounds([W / 2 - t, -D / 2, 0], [W / 2, D / 2, H], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, H - t], [W / 2 - t, D / 2, H], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, 0], [W / 2 - t, D / 2, t], frame),
+        box_from_bounds([-W / 2 + t, -D / 2, t], [W / 2 - t, -D / 2 + t, H - t], frame),
+    ]
+
+
+def _exposed(cfg: DresserConfig, cells, D: float, i: int, opening: float, other: int, other_opening: float):
+    """Target bounds of drawer i open by `opening` [m] while drawer `other` is open by `other_opening`
+    (hiding part of i when it hangs over it), or None."""
+    hidden = D / 2 + other_opening if _covers(cells[other], cells[i]) else None
+    return _exposed_bounds(cfg, cells[i], D, opening, hidden)
+
+
+def _choose_drawers(cfg: DresserConfig, cells, D: float, travel: float, rng: np.random.Generator):
+    """(start drawer, target drawer, target opening fraction).
+
+    The start drawer opens fully (`travel` [m]), the target drawer by a fraction of its travel. The
+    pair is drawn uniformly among the ordered pairs that leave room for targets in both drawers at
+    some fraction of target_open_fraction (a grid of 11), then the fraction by rejection from
+    U(target_open_fraction).
+    """
+    from scenes.exceptions import SceneRejected
+
+    def admissible(a: int, b: int, frac: float) -> bool:
+        return (_exposed(cfg, cells, D, a, travel, b, frac * travel) is not None
+                and _exposed(cfg, cells, D, b, frac * travel, a, travel) is not None)
+
+    n = len(cells)
+    grid = np.linspace(cfg.target_open_fraction[0], cfg.target_open_fraction[1], 11)
+    pairs = [(a, b) for a in range(n) for b in range(n) if a != b and any(admissible(a, b, f) for f in grid)]
+    if not pairs:
+        raise SceneRejected("no_open_drawers", f"no two of {n} drawers leave room for targets when open")
+    start, target = pairs[int(rng.integers(len(pairs)))]
+    for _ in range(100):
+        frac = _u(rng, cfg.target_open_fraction)
+        if admissible(start, target, frac):
+            return start, target, frac
+    return start, target, float(next(f for f in grid if admissible(start, target, f)))
+
+
+def _drawers(cfg: DresserConfig, cells, D: float, openings: list[float], frame: np.ndarray):
+    """Per drawer, its 5 boxes and its interior (the support volume ``drawer_i``), in the base frame
+    -> (boxes, volumes, names)."""
+    boxes: list[Cuboid] = []
+    volumes, names = [], []
+    for i, cell in enumerate(cells):
+        parts, (ilo, ihi) = _drawer_bounds(cfg, cell, D, openings[i])
+        boxes += [box_from_bounds(lo, hi, frame) for lo, hi in parts]
+        volumes.append(box_from_bounds(ilo, ihi, frame))
+        names.append(f"drawer_{i}")
+    return boxes, volumes, names
+
+
 def generate_dresser(config: DresserConfig, rng: np.random.Generator) -> Scene:
     """A dresser scene, a pure function of (config, rng state).
 
@@ -108,58 +179,17 @@ def generate_dresser(config: DresserConfig, rng: np.random.Generator) -> Scene:
     W, D, H = _u(rng, cfg.width), _u(rng, cfg.depth), _u(rng, cfg.height)
     x, y, yaw = _u(rng, cfg.x), _u(rng, cfg.y), _u(rng, cfg.yaw)
     t = cfg.wall_thickness
-    inner = (-W / 2 + t, W / 2 - t, t, H - t)
-    for draw in range(cfg.layout_attempts):
-        cells = split_cells(cfg, inner, rng)
-        if len(cells) >= cfg.min_drawers:
-            break
-    else:
-        raise SceneRejected("too_few_drawers", f"no layout with {cfg.min_drawers} drawers in {cfg.layout_attempts} draws")
+    cells, draws = _draw_layout(cfg, (-W / 2 + t, W / 2 - t, t, H - t), rng)
     if 5 + 5 * len(cells) >= MAX_CUBOIDS:  # rejected anyway by generate_scene: skip the rest
         raise SceneRejected("too_many_cuboids", f"{5 + 5 * len(cells)} cuboids (limit {MAX_CUBOIDS - 1})")
     frame = make_pose(rot_z(yaw), np.array([x, y, 0.0]))
-    walls = [
-        box_from_bounds([-W / 2, -D / 2, 0], [-W / 2 + t, D / 2, H], frame),
-        box_from_bounds([W / 2 - t, -D / 2, 0], [W / 2, D / 2, H], frame),
-        box_from_bounds([-W / 2 + t, -D / 2, H - t], [W / 2 - t, D / 2, H], frame),
-        box_from_bounds([-W / 2 + t, -D / 2, 0], [W / 2 - t, D / 2, t], frame),
-        box_from_bounds([-W / 2 + t, -D / 2, t], [W / 2 - t, -D / 2 + t, H - t], frame),
-    ]
     travel = cfg.drawer_depth_fraction * D - cfg.face_thickness  # full opening = the body's depth
-    n = len(cells)
-
-    def exposed(i: int, opening: float, other: int, other_opening: float):
-        hidden = D / 2 + other_opening if _covers(cells[other], cells[i]) else None
-        return _exposed_bounds(cfg, cells[i], D, opening, hidden)
-
-    def admissible(a: int, b: int, frac: float) -> bool:
-        return exposed(a, travel, b, frac * travel) is not None and exposed(b, frac * travel, a, travel) is not None
-
-    # The start drawer opens fully, the target drawer by a fraction of its travel. The pair is drawn
-    # uniformly among the ordered pairs that leave room for targets in both drawers at some fraction
-    # of target_open_fraction (a grid of 11), then the fraction by rejection from U(target_open_fraction).
-    grid = np.linspace(cfg.target_open_fraction[0], cfg.target_open_fraction[1], 11)
-    pairs = [(a, b) for a in range(n) for b in range(n) if a != b and any(admissible(a, b, f) for f in grid)]
-    if not pairs:
-        raise SceneRejected("no_open_drawers", f"no two of {n} drawers leave room for targets when open")
-    start, target = pairs[int(rng.integers(len(pairs)))]
-    for _ in range(100):
-        frac = _u(rng, cfg.target_open_fraction)
-        if admissible(start, target, frac):
-            break
-    else:
-        frac = float(next(f for f in grid if admissible(start, target, f)))
-    openings = [0.0] * n
+    start, target, frac = _choose_drawers(cfg, cells, D, travel, rng)
+    openings = [0.0] * len(cells)
     openings[start], openings[target] = travel, frac * travel
-    boxes: list[Cuboid] = list(walls)
-    volumes, names = [], []
-    for i, cell in enumerate(cells):
-        parts, (ilo, ihi) = _drawer_bounds(cfg, cell, D, openings[i])
-        boxes += [box_from_bounds(lo, hi, frame) for lo, hi in parts]
-        volumes.append(box_from_bounds(ilo, ihi, frame))
-        names.append(f"drawer_{i}")
-    ex_start = exposed(start, openings[start], target, openings[target])
-    ex_target = exposed(target, openings[target], start, openings[start])
+    drawer_boxes, volumes, names = _drawers(cfg, cells, D, openings, frame)
+    ex_start = _exposed(cfg, cells, D, start, openings[start], target, openings[target])
+    ex_target = _exposed(cfg, cells, D, target, openings[target], start, openings[start])
     regions = (
         Region(name=f"drawer_{start}", box=box_from_bounds(*ex_start, frame), volume=start),
         Region(name=f"drawer_{target}", box=box_from_bounds(*ex_target, frame), volume=target),
@@ -167,18 +197,10 @@ def generate_dresser(config: DresserConfig, rng: np.random.Generator) -> Scene:
     params = {
         "width": W, "depth": D, "height": H, "x": x, "y": y, "yaw": yaw,
         "cells": [list(map(float, c)) for c in cells],
-        "num_drawers": n,
+        "num_drawers": len(cells),
         "start_drawer": start, "target_drawer": target,
         "openings": openings, "target_open_fraction": frac,
-        "layout_draws": draw + 1,
+        "layout_draws": draws,
     }
-    return Scene(
-        "dresser",
-        Obstacles.from_primitives(boxes),
-        params,
-        volumes=tuple(volumes),
-        volume_names=tuple(names),
-        regions=regions,
-        task_regions=(0, 1),
-        config=cfg,
-    )
+    return Scene("dresser", Obstacles.from_primitives(_dresser_walls(W, D, H, t, frame) + drawer_boxes), params,
+                 volumes=tuple(volumes), volume_names=tuple(names), regions=regions, task_regions=(0, 1), config=cfg)

@@ -9,10 +9,12 @@ in-process (one core).
     .venv/bin/python bench/plan.py --per-type 10 --expert global --finger-width 0.04 --out bench/results/plan_open.json
 
 ``--finger-width W`` writes W (m per finger) into every exported problem, so the problems are
-planned and verified with the fingers there. Each row also reports the subset whose start and goal
-are free under the meshes at that width (``free_*``: the problems the plan command's precheck, limits
-and the mesh ensemble, lets through; our scenes' candidates are collision-free at 0.025, and opening
-the fingers makes some touch).
+planned and verified with the fingers there, and builds the scenes' candidates at W (the scenes
+as an open-finger job makes them: every start and goal free at W); ``--paper-candidates`` builds them
+at 0.025 instead (then opening the fingers makes some touch). Each row also reports the subset whose
+start and goal are free under the meshes at that width (``free_*``: the problems the plan command's
+precheck, limits and the mesh ensemble, lets through). ``failures`` in the JSON lists every
+unsolved problem with its codes, reasons, times and the trajectory's minimum clearance.
 
 Writes bench/results/plan.json (and the problem files under bench/results/plan_problems/) and
 prints a markdown table.
@@ -33,12 +35,17 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 from scenes.registry import SCENE_TYPE_NAMES as SCENE_TYPES  # noqa: E402  (the one registration)
 
 
-def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str, finger_width: float | None = None) -> dict[str, Path]:
+def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str, finger_width: float | None = None,
+           candidates_width: float | None = None) -> dict[str, Path]:
+    """Problem files (one per scene type) of `per_type` forward problems each; `finger_width` is
+    written into every problem, `candidates_width` [m] is the opening the candidates are checked at
+    (None: 0.025)."""
     from experts.problem_file import problem_to_dict, write_problems
     from scenes.exceptions import ScenesError
     from scenes.generate import generate_scene, make_pairs, scene_rng
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    width_kw = {} if candidates_width is None else {"finger_width": candidates_width}
     files = {}
     for t_i, st in enumerate(SCENE_TYPES):
         entries, index = [], 0
@@ -46,7 +53,8 @@ def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str, finger_wid
             rng = scene_rng(job_seed + t_i, index)
             try:
                 scene = generate_scene(st, None, rng)
-                for pair in make_pairs(scene, ("neutral", "task")[index % 2], rng, max_pairs=2, job_seed=job_seed + t_i, scene_index=index):
+                for pair in make_pairs(scene, ("neutral", "task")[index % 2], rng, max_pairs=2, job_seed=job_seed + t_i,
+                                       scene_index=index, **width_kw):
                     entries.append(problem_to_dict(pair.problem("forward"), f"{st}-{index}-{pair.pair_index}", goal_as,
                                                    finger_width=finger_width))
             except ScenesError:
@@ -55,6 +63,14 @@ def export(per_type: int, job_seed: int, out_dir: Path, goal_as: str, finger_wid
         files[st] = out_dir / f"{st}.json"
         write_problems(files[st], entries[:per_type])
     return files
+
+
+def _failure(entry: dict, expert: str, scene_type: str) -> dict:
+    """One unsolved problem's record in the JSON (no trajectory)."""
+    m = entry.get("metrics") or {}
+    return {"name": entry["name"], "expert": expert, "scene_type": scene_type, "codes": entry["error_codes"],
+            "reasons": [r["message"] for r in entry.get("reasons", ())], "total_time_s": entry["total_time_s"],
+            "cpu_s": entry.get("cpu_s"), "min_clearance_m": m.get("min_clearance_m")}
 
 
 def main(argv=None) -> int:
@@ -72,6 +88,8 @@ def main(argv=None) -> int:
                              "on a loaded machine to tell load-induced timeouts from real ones")
     parser.add_argument("--finger-width", type=float, default=None, metavar="M",
                         help="finger opening written into every problem [m per finger, 0-0.04] (default: none, 0.025)")
+    parser.add_argument("--paper-candidates", action="store_true",
+                        help="with --finger-width: build the scenes' candidates at 0.025 (default: at the width)")
     parser.add_argument("--out", default=str(_HERE / "results" / "plan.json"))
     args = parser.parse_args(argv)
     if args.quick:
@@ -83,10 +101,12 @@ def main(argv=None) -> int:
         from robot.kinematics import check_finger_width
 
         check_finger_width(args.finger_width, "--finger-width")
-    problem_dir = Path(args.out).parent / ("plan_problems" if args.finger_width is None else f"plan_problems_fw{args.finger_width:g}")
-    files = export(args.per_type, args.job_seed, problem_dir, args.goal_as, args.finger_width)
+    cand_w = None if args.finger_width is None or args.paper_candidates else args.finger_width
+    tag = "" if args.finger_width is None else f"_fw{args.finger_width:g}" + ("" if cand_w is None else "_cand")
+    problem_dir = Path(args.out).parent / f"plan_problems{tag}"
+    files = export(args.per_type, args.job_seed, problem_dir, args.goal_as, args.finger_width, cand_w)
     experts = ("global", "hybrid") if args.expert == "both" else (args.expert,)
-    results = {"args": vars(args), "load_avg": os.getloadavg(), "rows": []}
+    results = {"args": vars(args), "load_avg": os.getloadavg(), "rows": [], "failures": []}
     free_entries: dict[str, list] = {name: [] for name in experts}
     for name in experts:
         for st, f in files.items():
@@ -106,6 +126,7 @@ def main(argv=None) -> int:
             # free under the meshes: the plan command's precheck (limits + mesh ensemble "any") passes;
             # an expert may still refuse such a start or goal (its planning checker is the spheres)
             free = [e for e, p in zip(entries, problems) if not precheck(p)]
+            results["failures"] += [_failure(e, name, st) for e in entries if e["status"] != "solved"]
             free_entries[name] += free
             sf = summarize(free)
             sf_cpu = [e["cpu_s"] for e in free]

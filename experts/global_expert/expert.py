@@ -60,10 +60,41 @@ class _Scene:
     the verification's screen and mesh ensemble come from one
     :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``), each built once."""
 
+    #: Mesh clearance [m] the planning checker demands of configurations where only finger spheres
+    #: touch (off the paper's opening, ``mesh_fingers``), tapered to 0 within 0.1 rad of a solve's
+    #: start and goals. The planner and the smoothing check configurations 3° apart, over which a
+    #: finger pad moves centimetres: with 2 mm (the SphereChecker default) 16 of 197 open-finger
+    #: problems clipped a finger between checks (env_collision / low_clearance, bench/plan.py);
+    #: 10 mm is about the cushion the finger spheres give at 0.025 (up to 11 mm beyond the hulls).
+    #: Endpoints (strictly_valid: the start, goal configurations, IK goals) need only the 2 mm of
+    #: ``checks.spheres``, and so do configurations within ENDPOINT_RADIUS_RAD of an accepted one.
+    FINGER_CLEARANCE_M = 0.01
+    ENDPOINT_RADIUS_RAD = 0.1
+
     def __init__(self, checks: SceneCheckers, checker) -> None:
         self.checks = checks
         self.checker = checker
         self.certifier = None
+        self._ends = np.zeros((0, 7))  # endpoints accepted by strictly_valid in this solve (open fingers)
+
+    def begin_solve(self) -> None:
+        """Forget the endpoints of the previous solve (each solve registers its own)."""
+        self._ends = np.zeros((0, 7))
+
+    def _near_end_rescue(self, q: np.ndarray, ok: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """Open fingers: rows of q (B, 7) refused by the planning checker but within limits and
+        ENDPOINT_RADIUS_RAD (max joint difference) of an accepted endpoint are judged by
+        ``checks.spheres`` (finger contacts by the meshes at 2 mm) instead; `ok` updated in place."""
+        if not self._ends.shape[0]:
+            return ok
+        cand = limits & ~ok
+        if cand.any():
+            idx = np.flatnonzero(cand)
+            near = np.abs(q[idx, None, :] - self._ends[None]).max(axis=2).min(axis=1) <= self.ENDPOINT_RADIUS_RAD
+            idx = idx[near]
+            if idx.size:
+                ok[idx] = ~np.asarray(self.checks.spheres.in_collision(q[idx]), dtype=bool)
+        return ok
 
     @property
     def obstacles(self):
@@ -83,17 +114,22 @@ class _Scene:
         return self.checks.screen
 
     def is_valid(self, q: np.ndarray) -> np.ndarray:
+        """Within limits and free by the planning checker (open fingers: or near an accepted
+        endpoint and free by ``checks.spheres``), bool (B,)."""
         q = np.atleast_2d(q)
-        ok = within_limits(q)
+        limits = within_limits(q)
+        ok = limits.copy()
         if ok.any():
             ok[ok] = ~np.asarray(self.checker.in_collision(q[ok]), dtype=bool)
-        return ok
+        return self._near_end_rescue(q, ok, limits)
 
     def get_ensemble(self):
         return self.checks.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
-        """Within limits, free by the planning checker and by the mesh ensemble ("any").
+        """Within limits, free by the planning checker (open fingers: or by ``checks.spheres``, 2 mm
+        at finger contacts) and by the mesh ensemble ("any"); accepted rows become this solve's
+        endpoints (open fingers, see _near_end_rescue).
 
         The mesh env check is implied by the sphere check (the spheres contain the link hulls); the
         mesh self check runs only where the self screen (mesh checkers' link pairs) flags a
@@ -101,6 +137,11 @@ class _Scene:
         """
         q = np.atleast_2d(q)
         ok = self.is_valid(q)
+        if self.checker.mesh_fingers:  # an endpoint needs the 2 mm of checks.spheres, not the planner's clearance
+            limits = within_limits(q)
+            cand = limits & ~ok
+            if cand.any():
+                ok[cand] = ~np.asarray(self.checks.spheres.in_collision(q[cand]), dtype=bool)
         if ok.any():
             idx = np.flatnonzero(ok)
             flagged = np.asarray(self.get_screen().self_collision(q[idx]), dtype=bool)
@@ -109,6 +150,8 @@ class _Scene:
                 ens = self.get_ensemble()
                 bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
                 ok[idx[flagged][bad]] = False
+        if self.checker.mesh_fingers and ok.any():
+            self._ends = np.vstack([self._ends, q[ok]])
         return ok
 
 
@@ -131,13 +174,17 @@ class GlobalExpert:
         share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
+            last.begin_solve()
             return last
         checks = SceneCheckers(obstacles, finger_width)
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
         # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
-        # grasps sit a few mm from the object; robot.collision.spheres); the default path is unchanged
+        # grasps sit a few mm from the object; robot.collision.spheres) with _Scene.FINGER_CLEARANCE_M
+        # of clearance away from the ends; the default path is unchanged
+        opened = checks.finger_width != FINGER_WIDTH
+        kw = {"mesh_fingers": True, "mesh_fingers_clearance_m": _Scene.FINGER_CLEARANCE_M} if opened else {"mesh_fingers": False}
         checker = checks.get(f"planning:{self.config.checker}", lambda: getattr(importlib.import_module(module), cls)(
-            obstacles, finger_width=checks.finger_width, mesh_fingers=checks.finger_width != FINGER_WIDTH))
+            obstacles, finger_width=checks.finger_width, **kw))
         self._last_scene = _Scene(checks, checker)
         return self._last_scene
 

@@ -67,7 +67,8 @@ class _Scene:
     #: problems clipped a finger between checks (env_collision / low_clearance, bench/plan.py);
     #: 10 mm is about the cushion the finger spheres give at 0.025 (up to 11 mm beyond the hulls).
     #: Endpoints (strictly_valid: the start, goal configurations, IK goals) need only the 2 mm of
-    #: ``checks.spheres``, and so do configurations within ENDPOINT_RADIUS_RAD of an accepted one.
+    #: ``checks.spheres``; within ENDPOINT_RADIUS_RAD of one accepted in the solve, the clearance
+    #: tapers to 0 as it does at the given start and goals.
     FINGER_CLEARANCE_M = 0.01
     ENDPOINT_RADIUS_RAD = 0.1
 
@@ -81,10 +82,21 @@ class _Scene:
         """Forget the endpoints of the previous solve (each solve registers its own)."""
         self._ends = np.zeros((0, 7))
 
+    def _ends_checker(self):
+        """The planning checker's twin whose clearance tapers at this solve's accepted endpoints."""
+        return self.checks.get("planning:endpoints", lambda: type(self.checker)(
+            self.obstacles, finger_width=self.finger_width, mesh_fingers=True,
+            mesh_fingers_clearance_m=self.FINGER_CLEARANCE_M))
+
+    def _add_ends(self, q: np.ndarray) -> None:
+        """Register accepted endpoints (K, 7): the clearance tapers at them too."""
+        self._ends = np.vstack([self._ends, q])
+        self._ends_checker().taper_clearance_near(self._ends, self.ENDPOINT_RADIUS_RAD)
+
     def _near_end_rescue(self, q: np.ndarray, ok: np.ndarray, limits: np.ndarray) -> np.ndarray:
         """Open fingers: rows of q (B, 7) refused by the planning checker but within limits and
-        ENDPOINT_RADIUS_RAD (max joint difference) of an accepted endpoint are judged by
-        ``checks.spheres`` (finger contacts by the meshes at 2 mm) instead; `ok` updated in place."""
+        ENDPOINT_RADIUS_RAD (max joint difference) of an accepted endpoint are judged with the
+        clearance tapered at those endpoints instead; `ok` updated in place."""
         if not self._ends.shape[0]:
             return ok
         cand = limits & ~ok
@@ -93,7 +105,7 @@ class _Scene:
             near = np.abs(q[idx, None, :] - self._ends[None]).max(axis=2).min(axis=1) <= self.ENDPOINT_RADIUS_RAD
             idx = idx[near]
             if idx.size:
-                ok[idx] = ~np.asarray(self.checks.spheres.in_collision(q[idx]), dtype=bool)
+                ok[idx] = ~np.asarray(self._ends_checker().in_collision(q[idx]), dtype=bool)
         return ok
 
     @property
@@ -151,7 +163,7 @@ class _Scene:
                 bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
                 ok[idx[flagged][bad]] = False
         if self.checker.mesh_fingers and ok.any():
-            self._ends = np.vstack([self._ends, q[ok]])
+            self._add_ends(q[ok])
         return ok
 
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,44 +51,97 @@ from experts.verify import finger_width_of, goal_configs_of, target_pose_for, ve
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7, rotation_angle
+from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH
 
 
-@dataclass
 class _Scene:
-    """Checkers for one obstacle set, shared by the directions of a pair."""
+    """Checkers for one obstacle set, shared by the directions of a pair: the planning checker and
+    the verification's screen and mesh ensemble come from one
+    :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``), each built once."""
 
-    obstacles: object
-    checker: object
-    ensemble: object | None = None
-    screen: object | None = None
-    certifier: object | None = None
-    finger_width: float = FINGER_WIDTH
+    #: Mesh clearance [m] the planning checker demands of configurations where only finger spheres
+    #: touch (off the paper's opening, ``mesh_fingers``), tapered to 0 within 0.1 rad of a solve's
+    #: start and goals. The planner and the smoothing check configurations 3° apart, over which a
+    #: finger pad moves centimetres: with 2 mm (the SphereChecker default) 16 of 197 open-finger
+    #: problems clipped a finger between checks (env_collision / low_clearance, bench/plan.py);
+    #: 10 mm is about the cushion the finger spheres give at 0.025 (up to 11 mm beyond the hulls).
+    #: Endpoints (strictly_valid: the start, goal configurations, IK goals) need only the 2 mm of
+    #: ``checks.spheres``; within ENDPOINT_RADIUS_RAD of one accepted in the solve, the clearance
+    #: tapers to 0 as it does at the given start and goals.
+    FINGER_CLEARANCE_M = 0.01
+    ENDPOINT_RADIUS_RAD = 0.1
 
-    def get_screen(self):
-        """The verification screen (experts.verify.self_screen_checker), built once per scene."""
-        if self.screen is None:
-            from experts.verify import self_screen_checker
+    def __init__(self, checks: SceneCheckers, checker) -> None:
+        self.checks = checks
+        self.checker = checker
+        self.certifier = None
+        self._ends = np.zeros((0, 7))  # endpoints accepted by strictly_valid in this solve (open fingers)
 
-            self.screen = self_screen_checker(self.obstacles, finger_width=self.finger_width)
-        return self.screen
+    def begin_solve(self) -> None:
+        """Forget the endpoints of the previous solve (each solve registers its own)."""
+        self._ends = np.zeros((0, 7))
 
-    def is_valid(self, q: np.ndarray) -> np.ndarray:
-        q = np.atleast_2d(q)
-        ok = within_limits(q)
-        if ok.any():
-            ok[ok] = ~np.asarray(self.checker.in_collision(q[ok]), dtype=bool)
+    def _ends_checker(self):
+        """The planning checker's twin whose clearance tapers at this solve's accepted endpoints."""
+        return self.checks.get("planning:endpoints", lambda: type(self.checker)(
+            self.obstacles, finger_width=self.finger_width, mesh_fingers=True,
+            mesh_fingers_clearance_m=self.FINGER_CLEARANCE_M))
+
+    def _add_ends(self, q: np.ndarray) -> None:
+        """Register accepted endpoints (K, 7): the clearance tapers at them too."""
+        self._ends = np.vstack([self._ends, q])
+        self._ends_checker().taper_clearance_near(self._ends, self.ENDPOINT_RADIUS_RAD)
+
+    def _near_end_rescue(self, q: np.ndarray, ok: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """Open fingers: rows of q (B, 7) refused by the planning checker but within limits and
+        ENDPOINT_RADIUS_RAD (max joint difference) of an accepted endpoint are judged with the
+        clearance tapered at those endpoints instead; `ok` updated in place."""
+        if not self._ends.shape[0]:
+            return ok
+        cand = limits & ~ok
+        if cand.any():
+            idx = np.flatnonzero(cand)
+            near = np.abs(q[idx, None, :] - self._ends[None]).max(axis=2).min(axis=1) <= self.ENDPOINT_RADIUS_RAD
+            idx = idx[near]
+            if idx.size:
+                ok[idx] = ~np.asarray(self._ends_checker().in_collision(q[idx]), dtype=bool)
         return ok
 
-    def get_ensemble(self):
-        if self.ensemble is None:
-            from robot.collision.ensemble import CollisionEnsemble
+    @property
+    def obstacles(self):
+        return self.checks.obstacles
 
-            self.ensemble = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
-        return self.ensemble
+    @property
+    def finger_width(self) -> float:
+        return self.checks.finger_width
+
+    @property
+    def ensemble(self):
+        """The mesh ensemble if it was built, else None (verification builds it on need)."""
+        return self.checks.peek("ensemble")
+
+    def get_screen(self):
+        """The verification screen (experts.verify.self_screen_checker's checker), built once per scene."""
+        return self.checks.screen
+
+    def is_valid(self, q: np.ndarray) -> np.ndarray:
+        """Within limits and free by the planning checker (open fingers: or near an accepted
+        endpoint and free by ``checks.spheres``), bool (B,)."""
+        q = np.atleast_2d(q)
+        limits = within_limits(q)
+        ok = limits.copy()
+        if ok.any():
+            ok[ok] = ~np.asarray(self.checker.in_collision(q[ok]), dtype=bool)
+        return self._near_end_rescue(q, ok, limits)
+
+    def get_ensemble(self):
+        return self.checks.ensemble
 
     def strictly_valid(self, q: np.ndarray) -> np.ndarray:
-        """Within limits, free by the planning checker and by the mesh ensemble ("any").
+        """Within limits, free by the planning checker (open fingers: or by ``checks.spheres``, 2 mm
+        at finger contacts) and by the mesh ensemble ("any"); accepted rows become this solve's
+        endpoints (open fingers, see _near_end_rescue).
 
         The mesh env check is implied by the sphere check (the spheres contain the link hulls); the
         mesh self check runs only where the self screen (mesh checkers' link pairs) flags a
@@ -97,6 +149,11 @@ class _Scene:
         """
         q = np.atleast_2d(q)
         ok = self.is_valid(q)
+        if self.checker.mesh_fingers:  # an endpoint needs the 2 mm of checks.spheres, not the planner's clearance
+            limits = within_limits(q)
+            cand = limits & ~ok
+            if cand.any():
+                ok[cand] = ~np.asarray(self.checks.spheres.in_collision(q[cand]), dtype=bool)
         if ok.any():
             idx = np.flatnonzero(ok)
             flagged = np.asarray(self.get_screen().self_collision(q[idx]), dtype=bool)
@@ -105,6 +162,8 @@ class _Scene:
                 ens = self.get_ensemble()
                 bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
                 ok[idx[flagged][bad]] = False
+        if self.checker.mesh_fingers and ok.any():
+            self._add_ends(q[ok])
         return ok
 
 
@@ -126,14 +185,19 @@ class GlobalExpert:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
         share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
         last = self._last_scene
-        if last is not None and last.obstacles is obstacles and last.finger_width == finger_width:
+        if last is not None and last.checks.serves(obstacles, finger_width):
+            last.begin_solve()
             return last
+        checks = SceneCheckers(obstacles, finger_width)
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
         # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
-        # grasps sit a few mm from the object; robot.collision.spheres); the default path is unchanged
-        checker = getattr(importlib.import_module(module), cls)(
-            obstacles, finger_width=finger_width, mesh_fingers=finger_width != FINGER_WIDTH)
-        self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
+        # grasps sit a few mm from the object; robot.collision.spheres) with _Scene.FINGER_CLEARANCE_M
+        # of clearance away from the ends; the default path is unchanged
+        opened = checks.finger_width != FINGER_WIDTH
+        kw = {"mesh_fingers": True, "mesh_fingers_clearance_m": _Scene.FINGER_CLEARANCE_M} if opened else {"mesh_fingers": False}
+        checker = checks.get(f"planning:{self.config.checker}", lambda: getattr(importlib.import_module(module), cls)(
+            obstacles, finger_width=checks.finger_width, **kw))
+        self._last_scene = _Scene(checks, checker)
         return self._last_scene
 
     def _planner(self, scene: _Scene) -> JointPlanner:

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from experts import result as rc
+from experts.certificate import EnvCertificate, certified_env, certified_self  # noqa: F401 (re-exported)
 from experts.metrics import max_jerk, pose_errors
 from experts.smoothing import interpolate_path
 from robot.constants import FINGER_WIDTH, LIMIT_TOLERANCE, REAL_JOINT_LIMITS
@@ -67,10 +68,16 @@ class VerifyConfig:
     clearance_margin_m: float = 0.002
     # halvings per segment of the mesh stage of the certificate
     certify_max_depth: int = 14
+    # with certify: self collision certified too (sphere gaps, then pybullet's hull-hull distances per
+    # link pair; experts.certificate.certified_self); False: sampled at collision_resolution_rad
+    certify_self: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.clearance_margin_m <= 0.1:
             raise ValueError(f"clearance_margin_m must be in [0, 0.1] m, got {self.clearance_margin_m!r}")
+        for name in ("certify", "certify_self"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if not 1 <= self.certify_max_depth <= 30:
             raise ValueError(f"certify_max_depth must be in [1, 30], got {self.certify_max_depth!r}")
         if not 0 < self.collision_resolution_rad <= 0.5:
@@ -209,100 +216,6 @@ def collision_codes(
 
 
 @dataclass(frozen=True)
-class EnvCertificate:
-    """What :func:`certified_env` found.
-
-    Attributes:
-        code: None (certified), ``env_collision`` or ``low_clearance``.
-        min_clearance_m: the smallest mesh (hull) distance to the scene found at the configurations
-            the certificate checked [m] (+inf without obstacles); negative = penetration.
-        required_m: the clearance that was certified [m].
-        mesh_checked: configurations that went to pybullet.
-    """
-
-    code: str | None
-    min_clearance_m: float
-    required_m: float
-    mesh_checked: int
-
-
-def certified_env(traj: np.ndarray, obstacles, *, margin_m: float, spheres=None, get_ensemble=None,
-                  max_depth: int = 14, probe: int = 3) -> EnvCertificate:
-    """Certify the polyline `traj` (T, 7) [rad] against the obstacles; see docs/verification.md §2.
-
-    Required clearance, per link: ``min(margin_m, d_0 / 2, d_T / 2)`` with d_0, d_T the link's mesh
-    clearance at the first and last configuration (ends that sit close to an obstacle, a target in a
-    pocket, the base on its mount, stay admissible; half, so that the segment next to such an end can
-    still be certified). ``required_m`` reports the smallest of them.
-
-    Stage 1, spheres: segments certified by the sphere model (a lower bound of the mesh distance)
-    need no mesh query. Stage 2, meshes: what is left is certified with pybullet's per-link hull
-    distances, halving up to `max_depth` times. min_clearance_m: the mesh distance at every stage-2
-    configuration and at the `probe` waypoints of smallest sphere clearance.
-    """
-    from robot.collision.certify import certify_polyline, certify_segments, mesh_distance_fn, reach_table, sphere_distance_fn
-
-    traj = np.atleast_2d(np.asarray(traj, dtype=np.float64))
-    if len(obstacles) == 0:
-        return EnvCertificate(None, float("inf"), margin_m, 0)
-    if spheres is None:
-        from robot.collision.spheres import SphereChecker
-
-        spheres = SphereChecker(obstacles)
-    if get_ensemble is None:
-        from robot.collision.ensemble import CollisionEnsemble
-
-        holder = []
-
-        def get_ensemble():
-            if not holder:
-                holder.append(CollisionEnsemble(obstacles))
-            return holder[0]
-
-    sfn = sphere_distance_fn(spheres)
-    sd = sfn(traj)
-    smin = sd.min(axis=1)
-    pyb = get_ensemble().pybullet
-    mfn, mreach = mesh_distance_fn(pyb)
-    # the waypoints to probe with the meshes: both ends (for the required margin) and the closest ones
-    probe_idx = np.unique(np.concatenate([[0, traj.shape[0] - 1], np.argsort(smin, kind="stable")[:probe]]))
-    md = mfn(traj[probe_idx])
-    min_clear = float(md.min())
-    if min(md[0].min(), md[-1].min()) < 0:
-        return EnvCertificate(rc.ENV_COLLISION, min_clear, margin_m, len(probe_idx))
-    # per link: the margin, capped at half the link's clearance at either end
-    req_mesh = np.clip(np.minimum(margin_m, 0.5 * np.minimum(md[0], md[-1])), 0.0, None)
-    req_link = np.full(len(reach_table().link), float(margin_m))
-    req_link[pyb.collision_link_rows] = req_mesh
-    required = float(req_mesh.min())
-    checked = len(probe_idx)
-
-    def run(req_l: np.ndarray, req_m: np.ndarray):
-        """(certified, smallest mesh distance seen, mesh configurations checked) at these requirements."""
-        if traj.shape[0] == 1:
-            return True, np.inf, 0
-        stage1 = certify_polyline(traj, sfn, reach_table().sphere, req_l[spheres.model.link], max_depth=3,
-                                  stop_on_violation=False)
-        if stage1.certified:
-            return True, np.inf, 0
-        stage2 = certify_segments(stage1.open_a, stage1.open_b, mfn, mreach, req_m, max_depth=max_depth)
-        return stage2.certified, stage2.min_checked_m, stage2.num_checked
-
-    ok = not np.any(md < req_mesh)
-    if ok:
-        ok, low, n = run(req_link, req_mesh)
-        min_clear, checked = min(min_clear, low), checked + n
-    if ok:
-        return EnvCertificate(None, min_clear, required, checked)
-    if min_clear >= 0 and required > 0:
-        # stopped at a configuration below the margin: search on at margin 0 to tell a penetration
-        _, low, n = run(np.zeros_like(req_link), np.zeros_like(req_mesh))
-        min_clear, checked = min(min_clear, low), checked + n
-    code = rc.ENV_COLLISION if min_clear < 0 else rc.LOW_CLEARANCE
-    return EnvCertificate(code, min_clear, required, checked)
-
-
-@dataclass(frozen=True)
 class VerifyReport:
     """:func:`verify_report`'s result: the error codes and the trajectory's minimum clearance [m]
     (mesh distance over the certified motion, :class:`EnvCertificate`; NaN when not certified)."""
@@ -367,43 +280,57 @@ def verify_report(
     codes: list[str] = []
     if not np.all(within_limits(traj, config.limit_tolerance_rad)):
         codes.append(rc.JOINT_LIMIT)
-    dense = interpolate_path(traj, config.collision_resolution_rad)
-    fw = finger_width_of(problem)
-    min_clearance = float("nan")
+    checkers = dict(ensemble=ensemble, spheres=spheres, self_screen=self_screen, ensemble_factory=ensemble_factory)
     if config.certify:
-        holder = [ensemble]
-
-        def get_ensemble():
-            if holder[0] is None:
-                if ensemble_factory is not None:
-                    holder[0] = ensemble_factory()
-                else:
-                    from robot.collision.ensemble import CollisionEnsemble
-
-                    holder[0] = CollisionEnsemble(problem.obstacles, finger_width=fw)
-            return holder[0]
-
-        if self_screen is None and config.screen_margin_m is not None:
-            self_screen = self_screen_checker(problem.obstacles, finger_width=fw)
-        cert = certified_env(traj, problem.obstacles, margin_m=config.clearance_margin_m,
-                             spheres=spheres if spheres is not None else self_screen, get_ensemble=get_ensemble,
-                             max_depth=config.certify_max_depth)
-        min_clearance = cert.min_clearance_m
-        if cert.code is not None:
-            codes.append(cert.code)
-        codes.extend(
-            collision_codes(
-                dense, problem.obstacles, ensemble=holder[0], spheres=spheres, screen_margin_m=config.screen_margin_m,
-                self_screen=self_screen, ensemble_factory=get_ensemble, env=False, finger_width=fw,
-            )
-        )
+        collision, min_clearance = _certified_codes(traj, problem, config, **checkers)
     else:
-        codes.extend(
-            collision_codes(
-                dense, problem.obstacles, ensemble=ensemble, spheres=spheres, screen_margin_m=config.screen_margin_m,
-                self_screen=self_screen, ensemble_factory=ensemble_factory, finger_width=fw,
-            )
+        dense = interpolate_path(traj, config.collision_resolution_rad)
+        collision = collision_codes(dense, problem.obstacles, screen_margin_m=config.screen_margin_m,
+                                    finger_width=finger_width_of(problem), **checkers)
+        min_clearance = float("nan")
+    codes.extend(collision)
+    codes.extend(goal_codes(traj, problem, config, symmetric_grasp))
+    return VerifyReport(rc.sort_codes(codes), min_clearance)
+
+
+def _certified_codes(traj: np.ndarray, problem, config: VerifyConfig, *, ensemble, spheres, self_screen,
+                     ensemble_factory) -> tuple[tuple[str, ...], float]:
+    """Collision codes and min clearance [m] of `traj` (T, 7) by the certificates
+    (experts.certificate): environment at the margin, self collision certified or sampled."""
+    fw = finger_width_of(problem)
+    holder = [ensemble]
+
+    def get_ensemble():
+        if holder[0] is None:
+            if ensemble_factory is not None:
+                holder[0] = ensemble_factory()
+            else:
+                from robot.collision.ensemble import CollisionEnsemble
+
+                holder[0] = CollisionEnsemble(problem.obstacles, finger_width=fw)
+        return holder[0]
+
+    if self_screen is None and (config.screen_margin_m is not None or config.certify_self):
+        self_screen = self_screen_checker(problem.obstacles, finger_width=fw)
+    cert = certified_env(traj, problem.obstacles, margin_m=config.clearance_margin_m,
+                         spheres=spheres if spheres is not None else self_screen, get_ensemble=get_ensemble,
+                         max_depth=config.certify_max_depth)
+    codes = [] if cert.code is None else [cert.code]
+    if config.certify_self:
+        code = certified_self(traj, self_screen, get_ensemble, max_depth=config.certify_max_depth)
+        codes += [] if code is None else [code]
+    else:
+        dense = interpolate_path(traj, config.collision_resolution_rad)
+        codes += collision_codes(
+            dense, problem.obstacles, ensemble=holder[0], spheres=spheres, screen_margin_m=config.screen_margin_m,
+            self_screen=self_screen, ensemble_factory=get_ensemble, env=False, finger_width=fw,
         )
+    return tuple(codes), cert.min_clearance_m
+
+
+def goal_codes(traj: np.ndarray, problem, config: VerifyConfig, symmetric_grasp: bool = False) -> tuple[str, ...]:
+    """miss_position / miss_orientation / wrong_volume / high_jerk of a trajectory (T, 7) [rad]."""
+    codes = []
     final_pose = eef_pose(traj[-1:])[0]
     target = target_pose_for(problem, traj[-1], symmetric_grasp)
     pos_err, rot_err = pose_errors(final_pose, target)
@@ -415,7 +342,7 @@ def verify_report(
         codes.append(rc.WRONG_VOLUME)
     if max_jerk(traj) > config.jerk_threshold_rad:
         codes.append(rc.HIGH_JERK)
-    return VerifyReport(rc.sort_codes(codes), min_clearance)
+    return tuple(codes)
 
 
 def _wrong_volume(hand_position: np.ndarray, goal) -> bool:

@@ -45,6 +45,7 @@ from robot.kinematics import LINK_NAMES, fk
 __all__ = [
     "ReachTable", "Certificate", "reach_table", "motion_bound", "segment_lower_bound", "certify_segments",
     "certify_polyline", "sphere_distance_fn", "mesh_distance_fn", "SphereCertifier", "gripper_reach",
+    "relative_reach", "self_sphere_distance_fn", "self_mesh_distance_fn",
 ]
 
 #: (B, 7) configurations [rad] -> (B, K) lower bounds of each part's clearance [m].
@@ -274,6 +275,62 @@ def sphere_distance_fn(checker, cap: float = 0.1) -> DistanceFn:
         return np.asarray(checker.sphere_distances(q, cap=cap), dtype=np.float64)
 
     return fn
+
+
+def relative_reach(links: np.ndarray, reach_a: np.ndarray, reach_b: np.ndarray) -> np.ndarray:
+    """Reach rows (P, 7) [m] that bound how fast the distance between two parts of the robot shrinks.
+
+    Part a rides on LINK_NAMES[links[i, 0]], part b on LINK_NAMES[links[i, 1]]; reach_a, reach_b
+    (P, 7) are their own reach rows. With r_a ≤ r_b the revolute links carrying them, joints
+    j ≤ r_a turn both parts rigidly (their distance does not change); in the frame of link r_a only
+    joints r_a < j ≤ r_b move part b, each point by at most |Δq_j| · R_j. So a pair's distance
+    shrinks along a segment by at most ``motion_bound`` with the returned row: the downstream
+    part's reach with the shared joints' columns zeroed (all zero for two parts rigid on one link).
+    """
+    links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+    ra, rb = np.minimum(links[:, 0], _ARM_LINKS), np.minimum(links[:, 1], _ARM_LINKS)
+    down = np.where((rb >= ra)[:, None], reach_b, reach_a)
+    shared = np.minimum(ra, rb)  # joints 1..shared (columns 0..shared-1) move both rigidly
+    return np.where(np.arange(_ARM_LINKS)[None, :] < shared[:, None], 0.0, down)
+
+
+def self_sphere_distance_fn(checker) -> tuple[DistanceFn, np.ndarray]:
+    """Per tested link pair, the smallest sphere-sphere gap |c_a − c_b| − r_a − r_b [m], (B, G), and
+    the pair reach rows (G, 7) (:func:`relative_reach`, the per-link maximum over its spheres).
+
+    `checker` is a SphereChecker whose self pairs are those to certify (experts.verify's self screen
+    tests the mesh checkers' pairs). The spheres contain the link hulls, so a gap ≥ 0 proves the
+    two hulls apart; negative gaps decide nothing (the mesh stage does).
+    """
+    links, start, pa, pb = checker.self_pair_groups
+    rsum = checker.radii[pa] + checker.radii[pb]
+    sph = reach_table().sphere
+    link_of = checker.model.link
+    per_link = np.zeros((len(LINK_NAMES), _ARM_LINKS))
+    np.maximum.at(per_link, link_of, sph)
+    reach = relative_reach(links, per_link[links[:, 0]], per_link[links[:, 1]])
+
+    def fn(q: np.ndarray) -> np.ndarray:
+        if q.shape[0] == 0 or len(pa) == 0:
+            return np.zeros((q.shape[0], links.shape[0]))
+        c = checker.sphere_centers(q)
+        gap = np.linalg.norm(c[:, pa] - c[:, pb], axis=2) - rsum
+        return np.minimum.reduceat(gap, start[:-1], axis=1)
+
+    return fn, reach
+
+
+def self_mesh_distance_fn(pybullet_checker, max_distance: float = 0.2) -> tuple[DistanceFn, np.ndarray]:
+    """Per self-tested link pair, pybullet's hull-hull distance (B, P) [m] (capped at `max_distance`)
+    and the pair reach rows (P, 7) (:func:`relative_reach` of the link meshes' reach)."""
+    links = pybullet_checker.self_pair_rows
+    table = reach_table().link
+    reach = relative_reach(links, table[links[:, 0]], table[links[:, 1]])
+
+    def fn(q: np.ndarray) -> np.ndarray:
+        return pybullet_checker.self_pair_distances(q, max_distance)
+
+    return fn, reach
 
 
 def mesh_distance_fn(pybullet_checker, max_distance: float = 0.2) -> tuple[DistanceFn, np.ndarray]:

@@ -126,6 +126,9 @@ class PybulletChecker:
         # pybullet link index -> column of link_distances, and the LINK_NAMES row of each column
         self._link_column = {pb: i for i, pb in enumerate(links)}
         self.collision_link_rows = np.array([LINK_NAMES.index(names[pb]) for pb in links], dtype=np.int64)
+        # (P, 2) LINK_NAMES rows of the self-tested link pairs, in the columns of self_pair_distances
+        self.self_pair_rows = np.array([(LINK_NAMES.index(names[a]), LINK_NAMES.index(names[b]))
+                                        for a, b in self._self_pairs], dtype=np.int64).reshape(-1, 2)
         if obstacles is not None:
             self.set_obstacles(obstacles)
 
@@ -333,4 +336,25 @@ class PybulletChecker:
                         d = pt[8] + MESH_MARGIN
                         if d < row[c]:
                             row[c] = d
+        return out
+
+    def self_pair_distances(self, q: np.ndarray, max_distance: float = 0.2) -> np.ndarray:
+        """Per self-tested link pair, the hull-hull distance [m] (negative = penetration), (B, P).
+
+        Columns follow :attr:`self_pair_rows`. Both hulls' mesh margins are added back (true hull
+        surfaces: ``self_collision`` flags a pair exactly where this is < 0); a pair with nothing
+        within `max_distance` reads max_distance.
+        """
+        import pybullet as p
+
+        qb, _ = as_batch(q)
+        out = np.full((len(qb), len(self._self_pairs)), float(max_distance))
+        for i, qi in enumerate(qb):
+            self._set(qi)
+            row = out[i]
+            for k, (a, b) in enumerate(self._self_pairs):
+                pts = p.getClosestPoints(self.robot, self.robot, max_distance, linkIndexA=a, linkIndexB=b,
+                                         physicsClientId=self.client)
+                if pts:
+                    row[k] = min(min(pt[8] for pt in pts) + 2 * MESH_MARGIN, max_distance)
         return out

@@ -235,6 +235,16 @@ class SphereChecker:
     def num_self_pairs(self) -> int:
         return len(self._pairs[3])
 
+    @property
+    def self_pair_groups(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The self-tested sphere pairs grouped by link pair: ``(links, start, a, b)`` with links
+        (G, 2) the LINK_NAMES rows of each tested link pair, start (G+1,) offsets into the sphere
+        index arrays a, b (P,) (group g holds the pairs start[g]:start[g+1])."""
+        ga, gb, start, pa, pb = self._pairs
+        first = self._groups[0][:-1]
+        links = np.stack([self.model.link[first[ga]], self.model.link[first[gb]]], axis=1).reshape(-1, 2)
+        return links, start, pa, pb
+
     def _centres(self, qb: np.ndarray) -> np.ndarray:
         return self.model.sphere_centers(qb, self.finger_width)
 

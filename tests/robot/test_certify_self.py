@@ -1,0 +1,91 @@
+"""Self collision between checked configurations: the pair bound and the certificate (issue 10)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experts import result as rc
+from experts.certificate import certified_self
+from experts.smoothing import interpolate_path
+from experts.verify import VerifyConfig, collision_codes, self_screen_checker, verify
+from robot.collision.certify import motion_bound, relative_reach, self_mesh_distance_fn, self_sphere_distance_fn
+from robot.constants import REAL_JOINT_LIMITS
+from robot.kinematics import LINK_NAMES, eef_pose
+from robot.primitives import Obstacles
+from scenes.problem import Candidate, PlanningProblem
+
+# Found by a random search (free ends, 2.8° apart on every joint, so the old 3° sampling checks the
+# two ends only): the left finger clips the base link near the middle of the segment.
+QA = np.array([-0.09724334, 1.45428243, 0.38361313, -2.15838011, -0.02645683, 1.29744777, 1.2107766])
+QB = np.array([-0.08738607, 1.50302263, 0.36258108, -2.12428098, -0.04776203, 1.34631699, 1.16892769])
+
+
+@pytest.fixture(scope="module")
+def ensemble():
+    from robot.collision.ensemble import CollisionEnsemble
+
+    return CollisionEnsemble(Obstacles())
+
+
+def _problem(traj: np.ndarray) -> PlanningProblem:
+    goal = Candidate(config=traj[-1], pose=eef_pose(traj[-1:])[0])
+    return PlanningProblem(start_config=traj[0], goal=goal, obstacles=Obstacles())
+
+
+def test_relative_reach_drops_the_shared_joints():
+    reach = np.arange(1.0, 8.0)[None].repeat(3, axis=0)
+    links = np.array([[LINK_NAMES.index("panda_link2"), LINK_NAMES.index("panda_link5")],
+                      [LINK_NAMES.index("panda_link5"), LINK_NAMES.index("panda_link2")],
+                      [LINK_NAMES.index("panda_link7"), LINK_NAMES.index("panda_rightfinger")]])
+    out = relative_reach(links, reach * 10, reach)
+    assert np.array_equal(out[0], [0, 0, 3, 4, 5, 6, 7])  # joints 3..5 move link5 relative to link2
+    assert np.array_equal(out[1], [0, 0, 30, 40, 50, 60, 70])  # the downstream part is a here
+    assert np.array_equal(out[2], np.zeros(7))  # both rigid on link7
+
+
+def test_pair_distances_shrink_no_faster_than_the_bound(ensemble):
+    rng = np.random.default_rng(3)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    screen = self_screen_checker(Obstacles())
+    for fn, reach in (self_mesh_distance_fn(ensemble.pybullet, max_distance=1.0), self_sphere_distance_fn(screen)):
+        for _ in range(6):
+            qa = rng.uniform(lo, hi)
+            qb = np.clip(qa + rng.normal(size=7) * 0.3, lo, hi)
+            s = np.linspace(0.0, 1.0, 21)
+            d = fn(qa + s[:, None] * (qb - qa))
+            m = motion_bound(qa[None], qb[None], reach)[0]
+            # 1-Lipschitz in s with constant M, from either end (pybullet's GJK answers a rigid pair,
+            # M = 0, to within a few µm)
+            assert np.all(d >= d[0] - s[:, None] * m - 2e-5)
+            assert np.all(d >= d[-1] - (1.0 - s)[:, None] * m - 2e-5)
+
+
+def test_self_crossing_between_3deg_samples_is_caught(ensemble):
+    traj = np.stack([QA, QB])
+    assert np.abs(QB - QA).max() < np.radians(3.0)  # one 3° piece: the old check sees the ends only
+    assert not np.any(ensemble.self_collision(traj))
+    fine = QA + np.linspace(0.0, 1.0, 61)[:, None] * (QB - QA)
+    assert np.any(ensemble.self_collision(fine))  # the crossing is real
+    dense = interpolate_path(traj, np.radians(3.0))
+    assert collision_codes(dense, Obstacles(), ensemble=ensemble, env=False) == ()  # the old rule misses it
+    assert certified_self(traj, self_screen_checker(Obstacles()), lambda: ensemble) == rc.SELF_COLLISION
+    problem = _problem(traj)
+    assert rc.SELF_COLLISION in verify(traj, problem, ensemble=ensemble)
+    assert rc.SELF_COLLISION not in verify(traj, problem, config=VerifyConfig(certify_self=False), ensemble=ensemble)
+
+
+def test_free_motions_are_certified_self_free(ensemble):
+    screen = self_screen_checker(Obstacles())
+    rng = np.random.default_rng(1)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    agree = 0
+    for _ in range(6):
+        a = rng.uniform(lo, hi)
+        b = np.clip(a + rng.normal(size=7) * 0.6, lo, hi)
+        traj = a + np.linspace(0.0, 1.0, 50)[:, None] * (b - a)
+        sampled = bool(collision_codes(interpolate_path(traj, np.radians(0.5)), Obstacles(), ensemble=ensemble, env=False))
+        certified = certified_self(traj, screen, lambda: ensemble) is not None
+        assert certified or not sampled  # never free where a fine sampling finds a contact
+        agree += certified == sampled
+    assert agree == 6  # and, on these, no motion a fine sampling calls free is rejected

@@ -80,6 +80,10 @@ class GlobalExpertConfig:
             bench/clearance.py), while verification's certificate alone keeps the stored data free.
         certify_smoothing: the smoothing's checks (spline grid and 50-step output) are certified
             the same way (off by default for the same reason; alone it raised high_jerk).
+        certify_retry: a trajectory that verification rejects for env_collision or low_clearance
+            is made again by the planner rule (docs/verification.md §2.3): shortcut and smoothing
+            certified, and, when the raw plan itself is not certified, AIT* again with certified
+            edges first (GlobalExpert._certified_retry). Costs nothing where verification accepts.
         planning_margin_m: sphere clearance [m] the certified edges and smoothing keep (the sphere
             model inflated by it); None: verify.clearance_margin_m.
             Each sphere's requirement is capped at half its clearance at the start and goals (as
@@ -121,6 +125,7 @@ class GlobalExpertConfig:
     verify: VerifyConfig = field(default_factory=VerifyConfig)
     certify_edges: bool = False
     certify_smoothing: bool = False
+    certify_retry: bool = True
     planning_margin_m: float | None = None
 
     def __post_init__(self) -> None:
@@ -150,7 +155,7 @@ class GlobalExpertConfig:
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
-        for name in ("bridge_backward", "symmetric_grasp", "retreat"):
+        for name in ("bridge_backward", "symmetric_grasp", "retreat", "certify_edges", "certify_smoothing", "certify_retry"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.termination not in ("iterations", "time"):

@@ -46,13 +46,16 @@ from experts.global_expert.ompl_joint import JointPlanner, PlanResult, segment_c
 from experts.global_expert.retreat import retreat_path
 from experts.metrics import max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
-from experts.smoothing import smooth_path
+from experts.smoothing import interpolate_path, smooth_path
 from experts.grasp import twins
 from experts.verify import finger_width_of, goal_configs_of, target_pose_for, verify_report, within_limits
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7, rotation_angle
 from robot.constants import FINGER_WIDTH
+
+#: Verification codes the certified retry (GlobalExpertConfig.certify_retry) answers.
+_CLEARANCE_CODES = frozenset((rc.ENV_COLLISION, rc.LOW_CLEARANCE))
 
 
 @dataclass
@@ -136,23 +139,22 @@ class GlobalExpert:
         self._last_scene = _Scene(obstacles, checker, finger_width=finger_width)
         return self._last_scene
 
-    def _planner(self, scene: _Scene) -> JointPlanner:
+    def _planner(self, scene: _Scene, certify: bool | None = None) -> JointPlanner:
+        """The scene's AIT* planner; its edges certified with `certify` (None: `certify_edges`)."""
         c = self.config
+        certify = c.certify_edges if certify is None else certify
         return JointPlanner(
             scene.is_valid,
             resolution_rad=c.collision_resolution_rad,
             bound_margin_rad=c.bound_margin_rad,
             batch_size=c.batch_size,
             rewire_factor=c.rewire_factor,
-            edge_certifier=self._certifier(scene) if c.certify_edges else None,
+            edge_certifier=self._certifier(scene) if certify else None,
         )
 
     def _certifier(self, scene: _Scene):
-        """The scene's SphereCertifier at the planning margin (None with certify_edges and
-        certify_smoothing off)."""
+        """The scene's SphereCertifier at the planning margin (built on first use)."""
         c = self.config
-        if not (c.certify_edges or c.certify_smoothing):
-            return None
         if scene.certifier is None:
             from robot.collision.certify import SphereCertifier
 
@@ -160,8 +162,10 @@ class GlobalExpert:
             scene.certifier = SphereCertifier(scene.checker, margin)
         return scene.certifier
 
-    def _smooth(self, path: np.ndarray, scene: _Scene):
-        cert = self._certifier(scene) if self.config.certify_smoothing else None
+    def _smooth(self, path: np.ndarray, scene: _Scene, certify: bool | None = None):
+        """smooth_path with the scene's checks; certified with `certify` (None: `certify_smoothing`)."""
+        certify = self.config.certify_smoothing if certify is None else certify
+        cert = self._certifier(scene) if certify else None
         return smooth_path(path, is_valid=scene.is_valid, config=self.config.smoothing,
                            certify=None if cert is None else cert.with_ends(path[[0, -1]]))
 
@@ -261,11 +265,12 @@ class GlobalExpert:
         smoothed = self._shortcut_and_smooth(raw_path, scene, rng, deadline)
         if smoothed is None:
             return fail(rc.TIMEOUT)
-        traj = smoothed.trajectory
-        report = verify_report(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
-                       self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble,
-                       symmetric_grasp=c.symmetric_grasp)
-        codes = report.codes
+        report = self._verify(smoothed.trajectory, problem, scene)
+        if c.certify_retry and set(report.codes) & _CLEARANCE_CODES and time.perf_counter() < deadline:
+            retried = self._certified_retry(raw_path, scene, rng, deadline)
+            if retried is not None:
+                smoothed, report = retried, self._verify(retried.trajectory, problem, scene)
+        traj, codes = smoothed.trajectory, report.codes
         reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
         metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
         metrics["min_clearance_m"] = report.min_clearance_m
@@ -276,22 +281,45 @@ class GlobalExpert:
         return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics,
                              target_pose=matrix_to_pose7(reached))
 
-    def _shortcut_and_smooth(self, raw_path, scene: _Scene, rng, deadline):
+    def _verify(self, traj: np.ndarray, problem, scene: _Scene):
+        c = self.config
+        return verify_report(traj, problem, config=c.verify, ensemble=scene.ensemble, spheres=scene.checker,
+                             self_screen=scene.get_screen(), ensemble_factory=scene.get_ensemble,
+                             symmetric_grasp=c.symmetric_grasp)
+
+    def _certified_retry(self, raw_path: np.ndarray, scene: _Scene, rng, deadline):
+        """The planner rule (docs/verification.md §2.3) for a trajectory verification rejected for
+        env_collision or low_clearance: when the raw path (its 3° polyline) is certified at the
+        planning margin (SphereCertifier, capped at its ends), shortcut and smooth it again with
+        certified shortcut edges and smoothing checks; else plan again between its ends with
+        certified AIT* edges first. Returns the new SmoothedPath, or None (no plan, or past the
+        deadline)."""
+        c = self.config
+        cert = self._certifier(scene).with_ends(raw_path[[0, -1]])
+        if not cert(interpolate_path(raw_path, c.collision_resolution_rad)):
+            plan = self._plan(raw_path[0], raw_path[-1:], scene, rng, deadline, certify=True)
+            if plan.path is None:
+                return None
+            raw_path = plan.path
+        return self._shortcut_and_smooth(raw_path, scene, rng, deadline, certify=True)
+
+    def _shortcut_and_smooth(self, raw_path, scene: _Scene, rng, deadline, certify: bool | None = None):
         """Shortcut (randomised) and smooth; retried with fresh shortcuts while the jerk is too high.
 
-        Returns the smoothed path with the lowest max jerk among the valid attempts (or the last
-        attempt when none was valid), or None past the deadline.
+        `certify` (None: the config's certify_edges / certify_smoothing) certifies the shortcut
+        edges and the smoothing's checks. Returns the smoothed path with the lowest max jerk among
+        the valid attempts (or the last attempt when none was valid), or None past the deadline.
         """
         c = self.config
         best = None
         for _ in range(c.smoothing_attempts):
             path = raw_path
             if c.shortcut_rounds:
-                path = self._planner(scene).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds,
-                                                     interpolate_to=c.shortcut_interpolate)
+                path = self._planner(scene, certify).shortcut(raw_path, seed=self._seed(rng), rounds=c.shortcut_rounds,
+                                                              interpolate_to=c.shortcut_interpolate)
             if time.perf_counter() >= deadline:
                 return None
-            smoothed = self._smooth(path, scene)
+            smoothed = self._smooth(path, scene, certify)
             jerk = max_jerk(smoothed.trajectory)
             if best is None or (smoothed.valid, -jerk) > (best[0].valid, -best[1]):
                 best = (smoothed, jerk)
@@ -333,13 +361,14 @@ class GlobalExpert:
             return ExpertOutcome.failure(direction, code, plan_time_s=plan.time_s, total_time_s=time.perf_counter() - t0)
         return self._finish(direction, plan.path, problem, scene, plan, time.perf_counter() - t0, deadline, rng)
 
-    def _plan(self, start, goals, scene, rng, deadline) -> PlanResult:
+    def _plan(self, start, goals, scene, rng, deadline, certify: bool | None = None) -> PlanResult:
         """AIT* from start to any goal; on no solution after `retreat_after_s`, the retreat fallback.
 
         Fallback (start or goals with little clearance, deep in a pocket or drawer): the hand backs
         out along its approach axis (:func:`experts.global_expert.retreat.retreat_path`) from the start
         and from every goal; AIT* then plans between the retreat ends with the rest of the budget and
-        the retreat segments are joined to its path.
+        the retreat segments are joined to its path. `certify`: AIT* edges certified (None:
+        `certify_edges`).
         """
         c = self.config
         t0 = time.perf_counter()
@@ -357,7 +386,7 @@ class GlobalExpert:
         if give_up == 0:  # retreat first
             plan = PlanResult(None, 0.0, np.inf, np.inf, 0, False)
         else:
-            plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up)
+            plan = self._run_planner(scene, start, goals, budget, rng, deadline, give_up_s=give_up, certify=certify)
         if plan.path is not None or plan.hit_deadline or give_up is None:
             return plan
         first = plan.time_s
@@ -369,7 +398,7 @@ class GlobalExpert:
         if rest <= 0:
             return PlanResult(None, time.perf_counter() - t0, np.inf, np.inf, 0, False)
         ends = np.array([g[-1] for g in g_paths])
-        plan2 = self._run_planner(scene, s_path[-1], ends, rest, rng, deadline)
+        plan2 = self._run_planner(scene, s_path[-1], ends, rest, rng, deadline, certify=certify)
         elapsed = time.perf_counter() - t0
         if plan2.path is None:
             return PlanResult(None, elapsed, np.inf, np.inf, 0, plan2.hit_deadline)
@@ -380,11 +409,12 @@ class GlobalExpert:
         return PlanResult(path, elapsed, cost, first + plan2.first_solution_s, plan2.improvements, False,
                           plan.iterations + plan2.iterations)
 
-    def _run_planner(self, scene, start, goals, budget_s, rng, deadline, give_up_s=None) -> PlanResult:
+    def _run_planner(self, scene, start, goals, budget_s, rng, deadline, give_up_s=None,
+                     certify: bool | None = None) -> PlanResult:
         """One AIT* run; `budget_s` and `give_up_s` are termination checks in iterations mode."""
         c = self.config
         by_iterations = c.termination == "iterations"
-        return self._planner(scene).plan(
+        return self._planner(scene, certify).plan(
             np.asarray(start, dtype=np.float64),
             goals,
             budget_s=None if by_iterations else budget_s,

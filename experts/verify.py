@@ -91,8 +91,16 @@ class VerifyConfig:
 
 def within_limits(q: np.ndarray, tol: float = LIMIT_TOLERANCE) -> np.ndarray:
     """bool (B,): every joint of each configuration (B, 7) within REAL_JOINT_LIMITS ± tol."""
-    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    return np.all((q >= REAL_JOINT_LIMITS[:, 0] - tol) & (q <= REAL_JOINT_LIMITS[:, 1] + tol), axis=1)
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim < 2:
+        q = q.reshape(1, -1)
+    lo, hi = (_LOW, _HIGH) if tol == LIMIT_TOLERANCE else (REAL_JOINT_LIMITS[:, 0] - tol, REAL_JOINT_LIMITS[:, 1] + tol)
+    return ((q >= lo) & (q <= hi)).all(axis=1)
+
+
+#: REAL_JOINT_LIMITS widened by LIMIT_TOLERANCE (the bounds within_limits tests by default; constants).
+_LOW = REAL_JOINT_LIMITS[:, 0] - LIMIT_TOLERANCE
+_HIGH = REAL_JOINT_LIMITS[:, 1] + LIMIT_TOLERANCE
 
 
 def points_in_cuboid(points: np.ndarray, cuboid) -> np.ndarray:

@@ -100,6 +100,34 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certi
     return BatchMotionValidator(si)
 
 
+def termination_rule(termination: str, *, budget_s, min_time_s, patience_s, epsilon, give_up_s, max_iterations,
+                     min_iterations, patience_iterations, give_up_iterations) -> TerminationRule:
+    """The AIT* stopping rule of :meth:`JointPlanner.plan`'s arguments (validated)."""
+    if termination not in TERMINATION_MODES:
+        raise ValueError(f"termination must be one of {', '.join(TERMINATION_MODES)}, got {termination!r}")
+    if termination == "iterations":
+        if max_iterations is None or max_iterations < 1:
+            raise ValueError(f"termination='iterations' needs max_iterations >= 1, got {max_iterations!r}")
+        return TerminationRule("iterations", maximum=int(max_iterations), minimum=min_iterations,
+                               patience=patience_iterations, epsilon=epsilon, give_up=give_up_iterations)
+    if budget_s is None:
+        raise ValueError("termination='time' needs budget_s")
+    return TerminationRule("time", maximum=budget_s, minimum=min_time_s, patience=patience_s, epsilon=epsilon,
+                           give_up=give_up_s)
+
+
+def _solve(planner, pdef, term: Termination) -> Termination:
+    """Run the planner until `term` (checked between AIT* iterations) says stop; returns `term`."""
+    ob, _, _ = _ompl()
+
+    def done() -> bool:
+        has = pdef.hasExactSolution()
+        return term.check(has, planner.bestCost().value() if has else math.inf)
+
+    planner.solve(ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done)))
+    return term
+
+
 @dataclass(frozen=True)
 class PlanResult:
     """Result of :meth:`JointPlanner.plan`.
@@ -193,24 +221,11 @@ class JointPlanner:
         return s
 
     # -- planning --------------------------------------------------------------------------------
-    def plan(
-        self,
-        start: np.ndarray,
-        goals: np.ndarray,
-        *,
-        seed: int,
-        budget_s: float | None = None,
-        min_time_s: float = 0.0,
-        patience_s: float = 0.1,
-        epsilon: float = 0.01,
-        deadline: float | None = None,
-        give_up_s: float | None = None,
-        termination: str = "time",
-        max_iterations: int | None = None,
-        min_iterations: int = 0,
-        patience_iterations: int = 1000,
-        give_up_iterations: int | None = None,
-    ) -> PlanResult:
+    def plan(self, start: np.ndarray, goals: np.ndarray, *, seed: int, budget_s: float | None = None,
+             min_time_s: float = 0.0, patience_s: float = 0.1, epsilon: float = 0.01, deadline: float | None = None,
+             give_up_s: float | None = None, termination: str = "time", max_iterations: int | None = None,
+             min_iterations: int = 0, patience_iterations: int = 1000,
+             give_up_iterations: int | None = None) -> PlanResult:
         """Plan from `start` (7,) to any of `goals` (K, 7) [rad]; see the module docstring.
 
         Args:
@@ -230,14 +245,12 @@ class JointPlanner:
             give_up_iterations: iterations mode: stop after this many checks without an exact
                 solution (None: at `max_iterations`).
         """
-        if termination not in TERMINATION_MODES:
-            raise ValueError(f"termination must be one of {', '.join(TERMINATION_MODES)}, got {termination!r}")
+        rule = termination_rule(termination, budget_s=budget_s, min_time_s=min_time_s, patience_s=patience_s,
+                                epsilon=epsilon, give_up_s=give_up_s, max_iterations=max_iterations,
+                                min_iterations=min_iterations, patience_iterations=patience_iterations,
+                                give_up_iterations=give_up_iterations)
         by_iterations = termination == "iterations"
-        if by_iterations and (max_iterations is None or max_iterations < 1):
-            raise ValueError(f"termination='iterations' needs max_iterations >= 1, got {max_iterations!r}")
-        if not by_iterations and budget_s is None:
-            raise ValueError("termination='time' needs budget_s")
-        ob, og, ou = _ompl()
+        _, _, ou = _ompl()
         start = np.asarray(start, dtype=np.float64)
         goals = np.atleast_2d(np.asarray(goals, dtype=np.float64))
         level = ou.getLogLevel()
@@ -245,54 +258,50 @@ class JointPlanner:
         try:
             ou.RNG.setSeed(int(seed))
             si, space, keep = self._space_information(np.vstack([start[None], goals]))
-            pdef = ob.ProblemDefinition(si)
-            pdef.addStartState(self._state(space, start))
-            goal = ob.GoalStates(si)
-            goal_states = [self._state(space, g) for g in goals]
-            for g in goal_states:
-                goal.addState(g)
-            pdef.setGoal(goal)
-            pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-            planner = og.AITstar(si)
-            planner.setBatchSize(self.batch_size)
-            planner.setRewireFactor(self.rewire_factor)
-            planner.setMaxNumberOfGoals(max(1, len(goals)))
-            planner.setProblemDefinition(pdef)
-            planner.setup()
-
-            if by_iterations:
-                rule = TerminationRule("iterations", maximum=int(max_iterations), minimum=min_iterations,
-                                       patience=patience_iterations, epsilon=epsilon, give_up=give_up_iterations)
-            else:
-                rule = TerminationRule("time", maximum=budget_s, minimum=min_time_s, patience=patience_s,
-                                       epsilon=epsilon, give_up=give_up_s)
+            pdef, planner, goal_states = self._setup(si, space, start, goals)
             t0 = time.perf_counter()
             # iterations mode: budget_s is an extra wall-clock safety cap (its firing is a timeout)
             caps = [c for c in (deadline, t0 + budget_s if by_iterations and budget_s is not None else None)
                     if c is not None]
-            term = Termination(rule, deadline=min(caps) if caps else None)
-
-            def done() -> bool:
-                has = pdef.hasExactSolution()
-                return term.check(has, planner.bestCost().value() if has else math.inf)
-
-            ptc = ob.PlannerTerminationCondition(ob.PlannerTerminationConditionFn(done))
-            planner.solve(ptc)
+            term = _solve(planner, pdef, Termination(rule, deadline=min(caps) if caps else None))
             elapsed = time.perf_counter() - t0
-            n_checks = term.checks
-            capped = term.capped
-            if not pdef.hasExactSolution() or (by_iterations and capped):
-                return PlanResult(None, elapsed, np.inf, np.inf, 0, capped, n_checks)
-            sol = pdef.getSolutionPath()
-            path = np.array([state_to_array(sol.getState(i)) for i in range(sol.getStateCount())])
-            path[0] = start
-            # snap the end onto the exact goal configuration it reached
-            k = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
-            path[-1] = goals[k]
-            del keep
-            return PlanResult(path, elapsed, float(sol.length()), term.first_s, term.improvements, capped, n_checks)
+            if not pdef.hasExactSolution() or (by_iterations and term.capped):
+                return PlanResult(None, elapsed, np.inf, np.inf, 0, term.capped, term.checks)
+            path, length = self._solution(pdef, start, goals)
+            del keep, goal_states
+            return PlanResult(path, elapsed, length, term.first_s, term.improvements, term.capped, term.checks)
         finally:
             ou.setLogLevel(level)
+
+    def _setup(self, si, space, start: np.ndarray, goals: np.ndarray):
+        """(ProblemDefinition, AITstar set up for it, goal states to keep alive) for start (7,) → goals (K, 7)."""
+        ob, og, _ = _ompl()
+        pdef = ob.ProblemDefinition(si)
+        pdef.addStartState(self._state(space, start))
+        goal = ob.GoalStates(si)
+        goal_states = [self._state(space, g) for g in goals]
+        for g in goal_states:
+            goal.addState(g)
+        pdef.setGoal(goal)
+        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        planner = og.AITstar(si)
+        planner.setBatchSize(self.batch_size)
+        planner.setRewireFactor(self.rewire_factor)
+        planner.setMaxNumberOfGoals(max(1, len(goals)))
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+        return pdef, planner, goal_states
+
+    @staticmethod
+    def _solution(pdef, start: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, float]:
+        """The exact solution as (N, 7) [rad], its ends snapped onto the start and the goal it reached,
+        and its OMPL length."""
+        sol = pdef.getSolutionPath()
+        path = np.array([state_to_array(sol.getState(i)) for i in range(sol.getStateCount())])
+        path[0] = start
+        k = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
+        path[-1] = goals[k]
+        return path, float(sol.length())
 
     def shortcut(self, path: np.ndarray, *, seed: int, rounds: int = 1, max_steps: int = 0,
                  interpolate_to: int = 0) -> np.ndarray:

@@ -174,26 +174,7 @@ def plan_se3_result(
     if np.any(collision_fn(np.stack([start_pose, goal_pose]))):
         return SE3PlanResult(None)
     ou.setLogLevel(ou.LOG_WARN)
-
-    space = ob.SE3StateSpace()
-    bounds = ob.RealVectorBounds(3)
-    for i in range(3):
-        bounds.setLow(i, float(config.xyz_low[i]))
-        bounds.setHigh(i, float(config.xyz_high[i]))
-    space.setBounds(bounds)
-    if config.rotation_weight != 1.0:
-        space.setSubspaceWeight(1, float(config.rotation_weight))  # SO(3) part of the distance (path cost)
-    si = ob.SpaceInformation(space)
-
-    def valid(s) -> bool:
-        p, q = _state_xyzq(s)
-        return not bool(collision_fn(make_pose(quat_to_matrix(q), p)[None])[0])
-
-    si.setStateValidityChecker(ob.StateValidityCheckerFn(valid))
-    validator = _make_motion_validator(ob, si, collision_fn, config)
-    si.setMotionValidator(validator)
-    si.setup()
-
+    si, space, keep = _se3_space_information(ob, collision_fn, config)
     start = ob.State(space)
     goal = ob.State(space)
     _set_state(start(), start_pose)
@@ -221,7 +202,38 @@ def plan_se3_result(
     n, capped = term.checks, term.capped
     if not pdef.hasExactSolution() or (by_iterations and capped):
         return SE3PlanResult(None, n, capped, elapsed)
-    path = pdef.getSolutionPath()
+    poses = _solution_poses(og, si, pdef.getSolutionPath(), config, start_pose, goal_pose)
+    del keep
+    return SE3PlanResult(poses, n, capped, elapsed)
+
+
+def _se3_space_information(ob, collision_fn: CollisionFn, config: SE3PlannerConfig):
+    """(SpaceInformation, SE3StateSpace, objects to keep alive) with the config's bounds, rotation
+    weight, the validity checker and the batched motion validator."""
+    space = ob.SE3StateSpace()
+    bounds = ob.RealVectorBounds(3)
+    for i in range(3):
+        bounds.setLow(i, float(config.xyz_low[i]))
+        bounds.setHigh(i, float(config.xyz_high[i]))
+    space.setBounds(bounds)
+    if config.rotation_weight != 1.0:
+        space.setSubspaceWeight(1, float(config.rotation_weight))  # SO(3) part of the distance (path cost)
+    si = ob.SpaceInformation(space)
+
+    def valid(s) -> bool:
+        p, q = _state_xyzq(s)
+        return not bool(collision_fn(make_pose(quat_to_matrix(q), p)[None])[0])
+
+    si.setStateValidityChecker(ob.StateValidityCheckerFn(valid))
+    validator = _make_motion_validator(ob, si, collision_fn, config)
+    si.setMotionValidator(validator)
+    si.setup()
+    return si, space, (valid, validator)
+
+
+def _solution_poses(og, si, path, config: SE3PlannerConfig, start_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
+    """The solution path (rope-shortcut when `config.simplify`, interpolated to `config.waypoints`)
+    as poses (N, 4, 4), its ends set exactly to the start and goal poses."""
     if config.simplify:
         simplifier = og.PathSimplifier(si)
         simplifier.ropeShortcutPath(path)
@@ -232,4 +244,4 @@ def plan_se3_result(
         poses[i] = make_pose(quat_to_matrix(q), p)
     poses[0] = start_pose
     poses[-1] = goal_pose
-    return SE3PlanResult(poses, n, capped, elapsed)
+    return poses

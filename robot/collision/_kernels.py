@@ -78,6 +78,71 @@ def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_l
 
 
 @njit(cache=True, fastmath=False)
+def _box_sdf(lx, ly, lz, size, want_grad):
+    """Signed distance of a point in the box's frame to a box of half-sides `size`, and its gradient
+    in that frame (zeros without `want_grad`): (d, gx, gy, gz)."""
+    qx = abs(lx) - size[0]
+    qy = abs(ly) - size[1]
+    qz = abs(lz) - size[2]
+    ox = max(qx, 0.0)
+    oy = max(qy, 0.0)
+    oz = max(qz, 0.0)
+    outside = np.sqrt(ox * ox + oy * oy + oz * oz)
+    inside = min(max(qx, max(qy, qz)), 0.0)
+    d = outside + inside
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
+    if want_grad:
+        if outside > 0.0:
+            gx = ox / outside * (1.0 if lx >= 0 else -1.0)
+            gy = oy / outside * (1.0 if ly >= 0 else -1.0)
+            gz = oz / outside * (1.0 if lz >= 0 else -1.0)
+        elif qx >= qy and qx >= qz:
+            gx = 1.0 if lx >= 0 else -1.0
+        elif qy >= qz:
+            gy = 1.0 if ly >= 0 else -1.0
+        else:
+            gz = 1.0 if lz >= 0 else -1.0
+    return d, gx, gy, gz
+
+
+@njit(cache=True, fastmath=False)
+def _cylinder_sdf(lx, ly, lz, size, want_grad):
+    """Signed distance of a point in the cylinder's frame (axis z, radius size[0], half height
+    size[1]) and its gradient in that frame (zeros without `want_grad`): (d, gx, gy, gz)."""
+    rho = np.sqrt(lx * lx + ly * ly)
+    dr = rho - size[0]
+    dh = abs(lz) - size[1]
+    ox = max(dr, 0.0)
+    oz = max(dh, 0.0)
+    outside = np.sqrt(ox * ox + oz * oz)
+    inside = min(max(dr, dh), 0.0)
+    d = outside + inside
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
+    if want_grad:
+        ux = 1.0
+        uy = 0.0
+        if rho > 1e-12:
+            ux = lx / rho
+            uy = ly / rho
+        sz = 1.0 if lz >= 0 else -1.0
+        if outside > 0.0:
+            gr = ox / outside
+            gx = gr * ux
+            gy = gr * uy
+            gz = oz / outside * sz
+        elif dr >= dh:
+            gx = ux
+            gy = uy
+        else:
+            gz = sz
+    return d, gx, gy, gz
+
+
+@njit(cache=True, fastmath=False)
 def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
     """Signed distance of point (x, y, z) to one primitive; gradient (base frame) into out_grad."""
     dx = x - centre[0]
@@ -87,63 +152,16 @@ def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
     lx = rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz
     ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
     lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
-    gx = 0.0
-    gy = 0.0
-    gz = 0.0
     if kind == PRIM_BOX:
-        qx = abs(lx) - size[0]
-        qy = abs(ly) - size[1]
-        qz = abs(lz) - size[2]
-        ox = max(qx, 0.0)
-        oy = max(qy, 0.0)
-        oz = max(qz, 0.0)
-        outside = np.sqrt(ox * ox + oy * oy + oz * oz)
-        inside = min(max(qx, max(qy, qz)), 0.0)
-        d = outside + inside
-        if want_grad:
-            if outside > 0.0:
-                gx = ox / outside * (1.0 if lx >= 0 else -1.0)
-                gy = oy / outside * (1.0 if ly >= 0 else -1.0)
-                gz = oz / outside * (1.0 if lz >= 0 else -1.0)
-            elif qx >= qy and qx >= qz:
-                gx = 1.0 if lx >= 0 else -1.0
-            elif qy >= qz:
-                gy = 1.0 if ly >= 0 else -1.0
-            else:
-                gz = 1.0 if lz >= 0 else -1.0
+        d, gx, gy, gz = _box_sdf(lx, ly, lz, size, want_grad)
     else:
-        rho = np.sqrt(lx * lx + ly * ly)
-        dr = rho - size[0]
-        dh = abs(lz) - size[1]
-        ox = max(dr, 0.0)
-        oz = max(dh, 0.0)
-        outside = np.sqrt(ox * ox + oz * oz)
-        inside = min(max(dr, dh), 0.0)
-        d = outside + inside
-        if want_grad:
-            ux = 1.0
-            uy = 0.0
-            if rho > 1e-12:
-                ux = lx / rho
-                uy = ly / rho
-            sz = 1.0 if lz >= 0 else -1.0
-            if outside > 0.0:
-                gr = ox / outside
-                gx = gr * ux
-                gy = gr * uy
-                gz = oz / outside * sz
-            elif dr >= dh:
-                gx = ux
-                gy = uy
-            else:
-                gz = sz
+        d, gx, gy, gz = _cylinder_sdf(lx, ly, lz, size, want_grad)
     if want_grad:
         # back to the base frame: R g
         out_grad[0] = rot[0, 0] * gx + rot[0, 1] * gy + rot[0, 2] * gz
         out_grad[1] = rot[1, 0] * gx + rot[1, 1] * gy + rot[1, 2] * gz
         out_grad[2] = rot[2, 0] * gx + rot[2, 1] * gy + rot[2, 2] * gz
     return d
-
 
 
 @njit(cache=True, fastmath=False)

@@ -214,10 +214,20 @@ def certify_segments(
     req = w[:, None] * base  # (B, K)
     low = float(min(da.min(initial=np.inf), db.min(initial=np.inf)))
     below = bool(np.any(da < req) or np.any(db < req))
-    best_lb = np.inf
-    empty = np.zeros((0, 7))
     if stop_on_violation and below:
-        return Certificate(False, low, -np.inf, checked, empty, empty, True)
+        return Certificate(False, low, -np.inf, checked, _EMPTY, _EMPTY, True)
+    return _bisect(qa, qb, da, db, req, distance_fn, reach, max_depth, stop_on_violation, low, below, checked)
+
+
+_EMPTY = np.zeros((0, 7))
+_EMPTY.flags.writeable = False
+
+
+def _bisect(qa, qb, da, db, req, distance_fn, reach, max_depth: int, stop_on_violation: bool, low: float,
+            below: bool, checked: int) -> Certificate:
+    """The bisection loop of :func:`certify_segments` (segments (B, 7), end distances (B, K),
+    requirements (B, K)); one batched distance call per level for every open segment."""
+    best_lb = np.inf
     held_a, held_b = [], []  # segments left open because an end is below `required`
     for depth in range(max_depth + 1):
         if not stop_on_violation:
@@ -239,14 +249,14 @@ def certify_segments(
         low = min(low, float(dm.min()))
         below = below or bool(np.any(dm < req))
         if stop_on_violation and below:
-            return Certificate(False, low, -np.inf, checked, empty, empty, True)
+            return Certificate(False, low, -np.inf, checked, _EMPTY, _EMPTY, True)
         qa, qb = np.concatenate([qa, mid]), np.concatenate([mid, qb])
         da, db = np.concatenate([da, dm]), np.concatenate([dm, db])
         req = np.concatenate([req, req])
     open_a = np.concatenate(held_a + [qa]) if held_a else qa
     open_b = np.concatenate(held_b + [qb]) if held_b else qb
     if open_a.shape[0] == 0:
-        return Certificate(True, low, best_lb, checked, empty, empty, False)
+        return Certificate(True, low, best_lb, checked, _EMPTY, _EMPTY, False)
     return Certificate(False, low, -np.inf, checked, open_a, open_b, below)
 
 

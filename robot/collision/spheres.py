@@ -194,6 +194,7 @@ class SphereChecker:
         self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
         self._taper = None
         self._mesh = None
+        self._chain = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -246,7 +247,12 @@ class SphereChecker:
         return links, start, pa, pb
 
     def _centres(self, qb: np.ndarray) -> np.ndarray:
-        return self.model.sphere_centers(qb, self.finger_width)
+        """Centres (B, S, 3) for validated configurations qb (B, 7) (the kernel straight away: the
+        planners call this once per sampled state, where the checks of SphereModel.sphere_centers
+        cost as much as the kernel)."""
+        if self._chain is None:
+            self._chain = _chain_arrays(self.finger_width)
+        return K.sphere_centres(qb, len(LINK_NAMES), *self._chain, self.model.link, self.model.centers_local)
 
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""

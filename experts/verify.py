@@ -64,7 +64,8 @@ class VerifyConfig:
     certify: bool = True
     # minimum mesh clearance [m] over the certified motion (capped at half the clearance of the
     # trajectory's first and last configuration); below it: low_clearance. 2 mm, not the 5 mm first
-    # asked for: at 5 mm Global dresser success fell by more than 2 points (docs/benchmarks.md)
+    # asked for: at 5 mm Global cubby success fell by 7.5 points and its cubby / dresser throughput
+    # under 10,000 per CPU-hour, even with the planner rule (40 per type; docs/benchmarks.md)
     clearance_margin_m: float = 0.002
     # halvings per segment of the mesh stage of the certificate
     certify_max_depth: int = 14

@@ -194,6 +194,7 @@ class SphereChecker:
         self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
         self._taper = None
         self._mesh = None
+        self._chain = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -235,8 +236,23 @@ class SphereChecker:
     def num_self_pairs(self) -> int:
         return len(self._pairs[3])
 
+    @property
+    def self_pair_groups(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The self-tested sphere pairs grouped by link pair: ``(links, start, a, b)`` with links
+        (G, 2) the LINK_NAMES rows of each tested link pair, start (G+1,) offsets into the sphere
+        index arrays a, b (P,) (group g holds the pairs start[g]:start[g+1])."""
+        ga, gb, start, pa, pb = self._pairs
+        first = self._groups[0][:-1]
+        links = np.stack([self.model.link[first[ga]], self.model.link[first[gb]]], axis=1).reshape(-1, 2)
+        return links, start, pa, pb
+
     def _centres(self, qb: np.ndarray) -> np.ndarray:
-        return self.model.sphere_centers(qb, self.finger_width)
+        """Centres (B, S, 3) for validated configurations qb (B, 7) (the kernel straight away: the
+        planners call this once per sampled state, where the checks of SphereModel.sphere_centers
+        cost as much as the kernel)."""
+        if self._chain is None:
+            self._chain = _chain_arrays(self.finger_width)
+        return K.sphere_centres(qb, len(LINK_NAMES), *self._chain, self.model.link, self.model.centers_local)
 
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
         """(B, S, 3) sphere centres in the base frame for q (B, 7)."""

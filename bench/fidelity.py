@@ -116,7 +116,7 @@ def _expert_configs(job, retiming: str | None) -> dict:
 def collect(args) -> tuple[list[dict], dict]:
     """Solve pairs of the paper mix until every expert attempted `args.trajectories` directions."""
     from datagen.config import load_job_config
-    from datagen.plan import expert_rng
+    from datagen.sharding import expert_rng
     from experts.registry import get_expert
     from scenes.exceptions import SceneRejected
     from scenes.generate import build_problems

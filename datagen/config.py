@@ -166,7 +166,7 @@ class RayConfig:
     # solver actors, each keeping one warm solver process (None: int(the cluster's CPUs at start /
     # cpus_per_task), at least 1; set it on an autoscaling cluster: pending actors scale it up)
     num_workers: int | None = None
-    # pairs of one scene per task (None: from the job, datagen.plan.pairs_per_task: whole scenes when
+    # pairs of one scene per task (None: from the job, datagen.sharding.pairs_per_task: whole scenes when
     # there are >= 4 tasks per actor, else scenes split so every actor stays busy to the end)
     pairs_per_task: int | None = None
     # retries of a task whose worker died (ray max_retries)

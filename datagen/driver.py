@@ -1,8 +1,8 @@
-"""The job driver: plans, runs work on warm solver actors with back-pressure, commits shards.
+"""The job driver: shards the job, runs work on warm solver actors with back-pressure, commits shards.
 
 The driver never plans motions and never imports OMPL: Ray solver actors do (through their warm
 solver child processes, datagen.tasks.SolverActor). It sizes tasks from the job
-(datagen.plan.pairs_per_task), keeps at most `max_in_flight` tasks outstanding (two per actor by
+(datagen.sharding.pairs_per_task), keeps at most `max_in_flight` tasks outstanding (two per actor by
 default: one running, one queued behind it, so an actor never idles between tasks) and only the
 results of shards still being filled, writes each shard as soon as its last work item arrives, and
 commits it to the manifest (schemas.writer). A task whose actor died is redone by another actor
@@ -24,7 +24,7 @@ from datagen.assemble import assemble_shard, merge_scene_parts
 from datagen.config import JobConfig
 from datagen.exceptions import DatagenError
 from datagen.lease import holds_writer_lease
-from datagen.plan import ShardPlan, job_plan, pairs_per_task, work_items
+from datagen.sharding import ShardAssignment, job_shards, pairs_per_task, work_items
 from datagen.repair import uncommit_damaged_shards
 from datagen.runtime import init_ray, shutdown_ray
 
@@ -101,17 +101,17 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     t0 = time.monotonic()
     if resume:
         uncommit_damaged_shards(config, log)  # a committed shard failing its checksums is regenerated
-    plan = job_plan(config)
+    shards = job_shards(config)
     writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume,
                            storage_options=dict(config.storage_options) or None)
     committed = writer.committed()
-    todo = [p for p in plan if p.shard_id not in committed]
-    summary = JobSummary(output=config.output, shards_planned=len(plan), shards_skipped=len(plan) - len(todo),
+    todo = [p for p in shards if p.shard_id not in committed]
+    summary = JobSummary(output=config.output, shards_planned=len(shards), shards_skipped=len(shards) - len(todo),
                          removed=list(writer.removed))
     if summary.removed:
         log(f"removed {len(summary.removed)} uncommitted leftovers of an earlier run")
     if summary.shards_skipped:
-        log(f"resuming: {summary.shards_skipped} of {len(plan)} shards already committed")
+        log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
     if todo:
         ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
         summary.dashboard_url = url
@@ -119,7 +119,7 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, plan, progress, log)
+            _run_tasks(ray, config, todo, writer, summary, progress, log)
         finally:
             shutdown_ray(ray)
     writer.start()
@@ -195,8 +195,107 @@ class _ActorPool:
             self.ray.kill(actor, no_restart=True)
 
 
-def _run_tasks(ray, config: JobConfig, todo: list[ShardPlan], writer: DatasetWriter, summary: JobSummary,
-               plan: list[ShardPlan], progress: bool, log=None) -> None:
+@dataclass
+class _Work:
+    """The driver's bookkeeping of one run: queued tasks, outstanding ones, and the results of
+    shards still being filled.
+
+    Attributes:
+        queue: (shard, work items, tries) tasks not yet submitted, in submission order.
+        pending: per shard id, the (scene_index, pair_lo) of its work items not yet back.
+        parts: per shard id, per scene index, the ItemResults back so far.
+        in_flight: task ObjectRef -> (actor slot, actor, shard, work items, tries).
+    """
+
+    queue: deque
+    pending: dict[str, set[tuple[int, int]]]
+    parts: dict[str, dict[int, list]]
+    in_flight: dict = field(default_factory=dict)
+    by_id: dict[str, ShardAssignment] = field(default_factory=dict)
+
+
+def _queue_work(config: JobConfig, todo: list[ShardAssignment], workers: int) -> _Work:
+    """Every task of the todo shards, in shard then scene then pair order (sizes: datagen.sharding)."""
+    pps = config.pairs_per_scene
+    num_scenes = sum(len(p.scene_indices) for p in todo)
+    per_task = config.ray.pairs_per_task or pairs_per_task(num_scenes, pps, workers)
+    step = config.ray.scenes_per_task if per_task >= pps else 1
+    work = _Work(queue=deque(), pending={}, parts={p.shard_id: {} for p in todo},
+                 by_id={p.shard_id: p for p in todo})
+    for p in todo:
+        items = work_items(p.scene_indices, pps, min(per_task, pps))
+        work.pending[p.shard_id] = {(it[0], it[1]) for it in items}
+        for k in range(0, len(items), step):
+            work.queue.append((p, tuple(items[k:k + step]), 1))
+    return work
+
+
+def _submit(work: _Work, pool: _ActorPool, max_in_flight: int, depth: int) -> None:
+    """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding."""
+    while work.queue and len(work.in_flight) < max_in_flight:
+        a = pool.pick(depth)
+        if a is None:
+            return
+        shard, items, tries = work.queue.popleft()
+        pool.load[a] += 1
+        ref = pool.actors[a].solve.remote([tuple(it) for it in items])
+        work.in_flight[ref] = (a, pool.actors[a], shard, items, tries)
+
+
+def _retry(ray, exc: Exception, work: _Work, pool: _ActorPool, task: tuple, config: JobConfig,
+           summary: JobSummary, log) -> None:
+    """A task's actor died: replace the actor and queue the task first for another one.
+
+    Raises:
+        DatagenError: the task has had ray.max_retries + 1 tries.
+    """
+    a, actor, shard, items, tries = task
+    if tries > config.ray.max_retries:
+        raise _task_error(ray, exc, list(items), shard.shard_id, config, tries) from exc
+    if pool.actors[a] is actor:
+        pool.replace(a, actor)
+        pool.load[a] = 0
+    summary.task_retries += 1
+    log(f"a solver actor died ({type(exc).__name__}); its task for scenes {sorted({it[0] for it in items})} "
+        f"goes to another (try {tries + 1} of {config.ray.max_retries + 1})")
+    work.queue.appendleft((shard, items, tries + 1))
+
+
+def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
+    """File a task's item results under their shard and count them."""
+    problems = accepted = 0
+    for r in item_results:
+        work.parts[shard_id].setdefault(r.scene_index, []).append(r)
+        work.pending[shard_id].discard((r.scene_index, r.pair_lo))
+        problems += len(r.rows)
+        accepted += r.accepted
+        summary.timeouts += r.timeouts
+        summary.crashes += r.crashes
+        summary.scene_rebuilds += r.scene_rebuilds
+        if r.scene_rebuilds:
+            log(f"scene {r.scene_index}: its solver process died while building it {r.scene_rebuilds} time(s); "
+                f"rebuilt on a fresh one" + ("" if r.ok else f", then gave up ({r.reason})"))
+    summary.problems += problems
+    summary.accepted += accepted
+    bar.update(problems, accepted)
+
+
+def _commit_if_complete(work: _Work, shard_id: str, job: dict, writer: DatasetWriter, summary: JobSummary,
+                        t0: float) -> None:
+    """Write and commit shard `shard_id` once its last work item is back."""
+    if work.pending[shard_id]:
+        return
+    results = {i: merge_scene_parts(ps, job) for i, ps in work.parts.pop(shard_id).items()}
+    summary.failed_scenes += sum(1 for r in results.values() if not r.ok)
+    writer.write_shard(assemble_shard(work.by_id[shard_id], results))
+    if summary.first_commit_s is None:
+        summary.first_commit_s = time.monotonic() - t0
+    summary.shards_written += 1
+    del work.pending[shard_id]
+
+
+def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
+               progress: bool, log=None) -> None:
     """Run the todo shards' work items on a pool of warm solver actors and commit each shard as its
     last work item arrives.
 
@@ -214,83 +313,31 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardPlan], writer: DatasetWri
     pool = _ActorPool(ray, actor_cls, job, workers)
     max_in_flight = config.ray.max_in_flight or 2 * workers
     depth = max(1, -(-max_in_flight // workers))
-    pps = config.pairs_per_scene
-    num_scenes = sum(len(p.scene_indices) for p in todo)
-    per_task = config.ray.pairs_per_task or pairs_per_task(num_scenes, pps, workers)
-    step = config.ray.scenes_per_task if per_task >= pps else 1
-    work: deque = deque()
-    pending: dict[str, set[tuple[int, int]]] = {}  # per shard: (scene, pair_lo) of items not yet back
-    for p in todo:
-        items = work_items(p.scene_indices, pps, min(per_task, pps))
-        pending[p.shard_id] = {(it[0], it[1]) for it in items}
-        for k in range(0, len(items), step):
-            work.append((p, tuple(items[k:k + step]), 1))
-    parts: dict[str, dict[int, list[dict]]] = {p.shard_id: {} for p in todo}
-    by_id = {p.shard_id: p for p in todo}
-    in_flight: dict = {}
-    total = config.total_scenes * config.problems_per_scene
+    work = _queue_work(config, todo, workers)
     done_before = sum(s.num_problems for s in writer.manifest.shards)
-    bar = _Progress(max(total, done_before), done_before, progress)
+    bar = _Progress(max(config.total_scenes * config.problems_per_scene, done_before), done_before, progress)
     t0 = time.monotonic()
     try:
-        while work or in_flight:
-            while work and len(in_flight) < max_in_flight:
-                a = pool.pick(depth)
-                if a is None:
-                    break
-                shard_plan, items, tries = work.popleft()
-                pool.load[a] += 1
-                ref = pool.actors[a].solve.remote([tuple(it) for it in items])
-                in_flight[ref] = (a, pool.actors[a], shard_plan, items, tries)
-            ready, _ = ray.wait(list(in_flight) + list(pool.pings), num_returns=1, timeout=1.0)
+        while work.queue or work.in_flight:
+            _submit(work, pool, max_in_flight, depth)
+            ready, _ = ray.wait(list(work.in_flight) + list(pool.pings), num_returns=1, timeout=1.0)
             for ref in ready:
                 if ref in pool.pings:
                     pool.on_ping(ref)
                     continue
-                a, actor, shard_plan, items, tries = in_flight.pop(ref)
-                shard_id = shard_plan.shard_id
+                task = work.in_flight.pop(ref)
+                a, actor, shard, items, tries = task
                 if pool.actors[a] is actor:
                     pool.load[a] -= 1
                 try:
                     item_results = ray.get(ref)
                 except ray.exceptions.RayTaskError as exc:
-                    raise _task_error(ray, exc, list(items), shard_id, config, tries) from exc
+                    raise _task_error(ray, exc, list(items), shard.shard_id, config, tries) from exc
                 except ray.exceptions.RayError as exc:  # the actor died: the task goes to another
-                    if tries > config.ray.max_retries:
-                        raise _task_error(ray, exc, list(items), shard_id, config, tries) from exc
-                    if pool.actors[a] is actor:
-                        pool.replace(a, actor)
-                        pool.load[a] = 0
-                    summary.task_retries += 1
-                    log(f"a solver actor died ({type(exc).__name__}); its task for scenes "
-                        f"{sorted({it[0] for it in items})} goes to another (try {tries + 1} of "
-                        f"{config.ray.max_retries + 1})")
-                    work.appendleft((shard_plan, items, tries + 1))
+                    _retry(ray, exc, work, pool, task, config, summary, log)
                     continue
-                problems = accepted = 0
-                for r in item_results:
-                    parts[shard_id].setdefault(r["scene_index"], []).append(r)
-                    pending[shard_id].discard((r["scene_index"], r.get("pair_lo", 0)))
-                    problems += len(r["rows"])
-                    accepted += sum(1 for row in r["rows"] if row["accepted"])
-                    summary.timeouts += r.get("timeouts", 0)
-                    summary.crashes += r.get("crashes", 0)
-                    summary.scene_rebuilds += r.get("scene_rebuilds", 0)
-                    if r.get("scene_rebuilds"):
-                        log(f"scene {r['scene_index']}: its solver process died while building it "
-                            f"{r['scene_rebuilds']} time(s); rebuilt on a fresh one"
-                            + ("" if r["ok"] else f", then gave up ({r.get('reason')})"))
-                summary.problems += problems
-                summary.accepted += accepted
-                bar.update(problems, accepted)
-                if not pending[shard_id]:
-                    results = {i: merge_scene_parts(ps, job) for i, ps in parts.pop(shard_id).items()}
-                    summary.failed_scenes += sum(1 for r in results.values() if not r["ok"])
-                    writer.write_shard(assemble_shard(by_id[shard_id], results))
-                    if summary.first_commit_s is None:
-                        summary.first_commit_s = time.monotonic() - t0
-                    summary.shards_written += 1
-                    del pending[shard_id]
+                _record(work, shard.shard_id, item_results, summary, bar, log)
+                _commit_if_complete(work, shard.shard_id, job, writer, summary, t0)
     finally:
         bar.close()
         pool.close()

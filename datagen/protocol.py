@@ -35,7 +35,7 @@ def send(fd: int, header: Mapping, arrays: Mapping[str, np.ndarray] | None = Non
     blobs = []
     specs = []
     for name, a in arrays.items():
-        a = np.ascontiguousarray(a)
+        a = np.asarray(a)  # 0-d arrays stay 0-d (ascontiguousarray makes them 1-d); tobytes() is C order
         if a.dtype.name not in _ALLOWED_DTYPES:
             raise TypeError(f"array {name}: dtype {a.dtype} cannot be framed")
         a = a.astype(a.dtype.newbyteorder("<"), copy=False)

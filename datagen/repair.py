@@ -1,6 +1,6 @@
 """Repairing a dataset: a committed shard that fails its checksums is uncommitted and regenerated.
 
-Shards are pure functions of (job config, seed, shard): `datagen.plan` derives every scene's rng,
+Shards are pure functions of (job config, seed, shard): `datagen.sharding` derives every scene's rng,
 split and shard from (seed, scene index), so a shard dropped from the manifest is rebuilt by the
 next `generate --resume` from the job config stored in the manifest: the same scenes, problems,
 ids and rows (the experts' trajectories are the planner's answer under its time budget and may

@@ -15,10 +15,13 @@ Requests (header "op"):
   warmup {}                                            -> {"ok": true} after importing the scene
                                                           builders and every expert of the job
                                                           (and their numba kernels)
-  scene  {"scene_index": i}                            -> scene facts + obstacle arrays + target
-                                                          poses + support volumes, or ok false
+  scene  {"scene_index": i}                            -> scene facts + the SceneRecord's arrays +
+                                                          per (pair, direction) goal arrays, or ok false
   solve  {"scene_index": i, "pair_index": k, "expert": e, "hang": bool}
-                                                       -> two outcomes (+ accepted trajectories)
+                                                       -> two outcomes (+ a TrajectoryRecord's
+                                                          arrays per accepted direction)
+
+Records travel as plain named arrays (schemas.records: `to_arrays` / `from_arrays`), never pickled.
   exit   {}
 """
 
@@ -61,6 +64,8 @@ class _State:
         self.experts = {}
         self.scene_index = None
         self.pairs = []
+        self.goals: dict[str, np.ndarray] = {}  # the built scene's per (pair, direction) goal arrays
+        self.outcomes = ()  # the last solve's experts.Outcome list (tests compare with it)
 
     def expert(self, name: str):
         if name not in self.experts:
@@ -81,77 +86,126 @@ class _State:
                 e.warmup()
         return {"ok": True, "time_s": time.perf_counter() - t0}
 
-    def build_scene(self, scene_index: int) -> tuple[dict, dict]:
-        from robot.transforms import matrix_to_pose7
+    def _problem_mix(self, scene_index: int):
+        """The scenes.config.ProblemMix scene `scene_index` is drawn from (its mix entry under round_robin)."""
         from scenes.config import ProblemMix
-        from scenes.exceptions import SceneRejected
-        from schemas.ids import DIRECTIONS, scene_id
 
-        from datagen.plan import scene_mix_entry
-        from datagen.volumes import encode_goal_volumes
+        from datagen.sharding import scene_mix_entry
 
         cfg = self.config.scenes
         if cfg.order == "round_robin":
-            st, pt = scene_mix_entry(cfg.mix_entries(), scene_index)
-            mix = ProblemMix.only(st, pt)
-        else:
-            mix = cfg.problem_mix()
+            return ProblemMix.only(*scene_mix_entry(cfg.mix_entries(), scene_index))
+        return cfg.problem_mix()
+
+    def build_scene(self, scene_index: int) -> tuple[dict, dict]:
+        """Build scene `scene_index` and keep its pairs for `solve`.
+
+        Returns:
+            (header, arrays): header {"ok", "scene_type", "problem_type", "pair_indices",
+            "num_pairs", "time_s"} (or {"ok": False, "reason", ...}); arrays: the scene's
+            schemas.records.SceneRecord (`to_arrays()`) and, under GOAL_PREFIX, the per (pair,
+            direction) goal arrays `target_pose` (P, 2, 7), `goal_volume` (P, 2) and
+            `negative_volumes` (P, 2, V) (see `_goal_arrays`).
+        """
+        from scenes.exceptions import SceneRejected
         from scenes.generate import build_problems
 
-        self.scene_index, self.pairs = None, []
+        cfg = self.config.scenes
+        self.scene_index, self.pairs, self.goals = None, [], {}
         t0 = time.perf_counter()
         try:
             scene, problem_type, pairs = build_problems(
-                self.config.seed, scene_index, mix, cfg.scene_configs(), cfg.candidates_per_set,
-                cfg.max_pairs, candidate_config=cfg.candidate_config())
+                self.config.seed, scene_index, self._problem_mix(scene_index), cfg.scene_configs(),
+                cfg.candidates_per_set, cfg.max_pairs, candidate_config=cfg.candidate_config())
         except SceneRejected as exc:
             return {"ok": False, "reason": f"scene_rejected:{exc.reason}",
                     "scene_type": getattr(exc, "scene_type", None), "time_s": time.perf_counter() - t0}, {}
-        self.scene_index, self.pairs = scene_index, pairs
-        obs = scene.obstacles
-        arrays = obs.padded(max(1, obs.num_cuboids), max(1, obs.num_cylinders))
-        targets = np.array([[matrix_to_pose7(p.goal.pose), matrix_to_pose7(p.start.pose)] for p in pairs])
-        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
-        arrays["target_pose"] = targets.reshape(len(pairs), 2, 7)
-        # the goal of each direction: forward -> pair.goal, backward -> pair.start (DIRECTIONS order)
-        vols = encode_goal_volumes(scene.volumes, [p.problem(d).goal for p in pairs for d in DIRECTIONS])
-        num_volumes = len(vols["volume_centers"])
-        for name in ("volume_centers", "volume_dims", "volume_quats"):
-            arrays[name] = vols[name]
-        arrays["goal_volume"] = vols["goal_volume"].reshape(len(pairs), 2)
-        arrays["negative_volumes"] = vols["negative_volumes"].reshape(len(pairs), 2, num_volumes)
+        record, goals = _scene_record(self.config.seed, scene_index, scene, pairs)
+        self.scene_index, self.pairs, self.goals = scene_index, pairs, goals
         header = {"ok": True, "scene_type": scene.scene_type, "problem_type": problem_type,
-                  "scene_id": scene_id(self.config.seed, scene_index), "num_pairs": len(pairs),
-                  "pair_indices": [p.pair_index for p in pairs], "num_cuboids": obs.num_cuboids,
-                  "num_cylinders": obs.num_cylinders, "num_volumes": num_volumes,
+                  "num_pairs": len(pairs), "pair_indices": [p.pair_index for p in pairs],
                   "time_s": time.perf_counter() - t0}
-        return header, arrays
+        return header, {**record.to_arrays(), **{GOAL_PREFIX + k: v for k, v in goals.items()}}
 
     def solve(self, scene_index: int, pair_index: int, expert: str, hang: bool) -> tuple[dict, dict]:
-        from datagen.plan import expert_rng
+        """Run `expert` on one pair of the built scene (both directions).
+
+        Returns:
+            (header, arrays): header {"ok", "outcomes": [per direction {"direction", "accepted",
+            "error_codes", "plan_time_s", "total_time_s", "metrics"}]}; arrays: per accepted
+            direction d its schemas.records.TrajectoryRecord, `to_arrays(prefix=d + ".")`.
+        """
+        from schemas.ids import DIRECTIONS, problem_id
+        from schemas.records import TrajectoryRecord
+
+        from datagen.sharding import expert_rng
 
         if scene_index != self.scene_index:
             raise RuntimeError(f"Internal error: solve for scene {scene_index}, built {self.scene_index}")
-        pair = next(p for p in self.pairs if p.pair_index == pair_index)
+        k, pair = next((k, p) for k, p in enumerate(self.pairs) if p.pair_index == pair_index)
         if hang:
             hang_forever()
         rng = expert_rng(self.config.seed, scene_index, pair_index, expert)
         if self.config.finger_width != pair.finger_width:
             pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
-        outcomes = self.expert(expert).solve_pair(pair, rng)
+        self.outcomes = self.expert(expert).solve_pair(pair, rng)
         header = {"ok": True, "outcomes": []}
         arrays = {}
-        for o in outcomes:
+        for o in self.outcomes:
             header["outcomes"].append({
                 "direction": o.direction, "accepted": bool(o.accepted), "error_codes": list(o.error_codes),
                 "plan_time_s": float(o.plan_time_s), "total_time_s": float(o.total_time_s),
-                "metrics": {k: float(v) for k, v in o.metrics.items()},
-                # the target the trajectory reached (symmetric grasps: T or T·Rz(π)); None: the requested one
-                "target_pose": None if o.target_pose is None else [float(v) for v in o.target_pose],
-            })
+                "metrics": {key: float(v) for key, v in o.metrics.items()}})
             if o.accepted:
-                arrays[o.direction] = np.asarray(o.trajectory, dtype=np.float64)
+                j = DIRECTIONS.index(o.direction)
+                # the target the trajectory reached (symmetric grasps: T or T·Rz(π)); None: the requested one
+                target = self.goals["target_pose"][k, j] if o.target_pose is None else o.target_pose
+                record = TrajectoryRecord(
+                    problem_id=problem_id(self.config.seed, scene_index, pair_index, o.direction, expert),
+                    trajectories=np.asarray(o.trajectory, np.float64), target_pose=np.asarray(target, np.float64),
+                    goal_volume=self.goals["goal_volume"][k, j], negative_volumes=self.goals["negative_volumes"][k, j])
+                arrays.update(record.to_arrays(prefix=o.direction + "."))
         return header, arrays
+
+
+#: Key prefix of the per (pair, direction) goal arrays in a scene answer.
+GOAL_PREFIX = "goal."
+
+
+def _goal_arrays(scene, pairs) -> dict[str, np.ndarray]:
+    """Per (pair, direction) the requested target pose and the goal's support volumes.
+
+    Returns:
+        {"target_pose" (P, 2, 7) float64 (forward: pair.goal, backward: pair.start; DIRECTIONS
+         order), "goal_volume" (P, 2) int32 (-1: none), "negative_volumes" (P, 2, V) bool},
+        plus the scene's volume table under "volume_centers" / "volume_dims" / "volume_quats" (V, ·).
+    """
+    from robot.transforms import matrix_to_pose7
+    from schemas.ids import DIRECTIONS
+    from schemas.volumes import encode_goal_volumes
+
+    targets = np.array([[matrix_to_pose7(p.goal.pose), matrix_to_pose7(p.start.pose)] for p in pairs])
+    vols = encode_goal_volumes(scene.volumes, [p.problem(d).goal for p in pairs for d in DIRECTIONS])
+    num_volumes = len(vols["volume_centers"])
+    return {"target_pose": targets.reshape(len(pairs), 2, 7),
+            "goal_volume": vols["goal_volume"].reshape(len(pairs), 2),
+            "negative_volumes": vols["negative_volumes"].reshape(len(pairs), 2, num_volumes),
+            **{k: vols[k] for k in ("volume_centers", "volume_dims", "volume_quats")}}
+
+
+def _scene_record(seed: int, scene_index: int, scene, pairs):
+    """The scene's schemas.records.SceneRecord and its pairs' goal arrays (see _goal_arrays)."""
+    from schemas.ids import scene_id
+    from schemas.records import SceneRecord
+
+    obs = scene.obstacles
+    goals = _goal_arrays(scene, pairs)
+    record = SceneRecord(
+        scene_id=scene_id(seed, scene_index), scene_index=scene_index, num_cuboids=obs.num_cuboids,
+        num_cylinders=obs.num_cylinders, **obs.padded(max(1, obs.num_cuboids), max(1, obs.num_cylinders)),
+        num_volumes=len(goals["volume_centers"]),
+        **{k: goals.pop(k) for k in ("volume_centers", "volume_dims", "volume_quats")})
+    return record, goals
 
 
 def serve(read_fd: int, write_fd: int) -> int:

@@ -287,6 +287,89 @@ def format_report(stats: dict) -> str:
             + format_quality_table(stats) + "\n" + format_clearance(stats.get("clearance", {})))
 
 
+def _plot_distributions(axes, table, acc: np.ndarray, st: np.ndarray, types: list[str]) -> None:
+    """Histograms of EE path length and expert time per accepted trajectory, one line per scene type."""
+    path_len = np.asarray(table["ee_path_length_m"].to_numpy(zero_copy_only=False), dtype=float)
+    times = np.asarray(table["total_time_s"].to_numpy(zero_copy_only=False), dtype=float)
+    for s in types:
+        m = acc & (st == s)
+        v = path_len[m & np.isfinite(path_len)]
+        if len(v):
+            axes[0].hist(v, bins=30, histtype="step", linewidth=1.5, label=f"{s} (n={len(v)})")
+        v = times[m & np.isfinite(times)]
+        if len(v):
+            axes[1].hist(v, bins=30, histtype="step", linewidth=1.5, label=s)
+    axes[0].set(title="EE path length of accepted trajectories", xlabel="m", ylabel="count")
+    axes[1].set(title="expert time per accepted trajectory", xlabel="s", ylabel="count")
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+
+
+def _plot_error_codes(ax, table, st: np.ndarray, types: list[str]) -> None:
+    """Bars: share of problems with each of the 8 most frequent error codes, by scene type."""
+    flat = pc.list_flatten(table["error_codes"].combine_chunks()).to_numpy(zero_copy_only=False)
+    parents = pc.list_parent_indices(table["error_codes"].combine_chunks()).to_numpy()
+    names, counts = np.unique(flat, return_counts=True)
+    shown = [str(c) for c in names[np.argsort(-counts)][:8]]
+    width = 0.8 / max(1, len(shown))
+    x = np.arange(len(types))
+    for k, code in enumerate(shown):
+        has = np.zeros(table.num_rows, dtype=bool)
+        has[parents[flat == code]] = True
+        vals = [100.0 * (has & (st == s)).sum() / max(1, (st == s).sum()) for s in types]
+        ax.bar(x + k * width, vals, width, label=code)
+    ax.set_xticks(x + 0.4 - width / 2, types)
+    ax.set(title="error codes by scene type (% of problems; may overlap)", ylabel="%")
+    if shown:
+        ax.legend(fontsize=7)
+
+
+def _group_bars(ax, stats: dict, types: list[str], value, title: str, ylabel: str, err=None, hline=None) -> None:
+    """Bars of `value(group)` (± `err(group)`) per scene type, one bar per expert (stats groups)."""
+    per_type: dict[str, list] = {}
+    for g in stats["groups"]:
+        if g["scene_type"] != "all":
+            per_type.setdefault(g["scene_type"], []).append(g)
+    experts = sorted({g["expert"] for g in stats["groups"] if g["expert"] != "all"})
+    bw, x = 0.8 / max(1, len(experts)), np.arange(len(types))
+    shown = False
+    for k, e in enumerate(experts):
+        groups = [next((g for g in per_type.get(s, []) if g["expert"] == e), None) for s in types]
+        vals = [np.nan if g is None or value(g) is None else value(g) for g in groups]
+        errs = None if err is None else [0.0 if g is None or err(g) is None else err(g) for g in groups]
+        ax.bar(x + k * bw, vals, bw, yerr=errs, capsize=3, label=e)
+        shown |= bool(np.isfinite(vals).any())
+    if not shown:
+        ax.text(0.5, 0.5, "not recorded\n(the dataset predates this column)", ha="center", va="center",
+                transform=ax.transAxes, color="0.4")
+    ax.set_xticks(x + bw * (len(experts) - 1) / 2, types)
+    ax.set(title=title, ylabel=ylabel)
+    if hline is not None:
+        ax.axhline(hline, color="k", linestyle="--", linewidth=1)
+    if experts:
+        ax.legend(fontsize=8)
+
+
+def _plot_quality(axes, stats: dict, types: list[str]) -> None:
+    """Acceptance and the trajectory-quality bars (axes[1, :] and axes[2, :])."""
+    q = lambda name, stat: (lambda g: g["quality"][name][stat])  # noqa: E731 - a tiny accessor factory
+    _group_bars(axes[1, 0], stats, types, lambda g: g["acceptance_pct"], "acceptance by scene type and expert",
+                "% accepted")
+    axes[1, 0].set_ylim(0, 100)
+    _group_bars(axes[1, 1], stats, types, q("rotation_deg", "mean"), "hand rotation travelled (mean ± std)", "deg",
+                err=q("rotation_deg", "std"))
+    _group_bars(axes[1, 2], stats, types, q("rotation_beyond_direct_deg", "mean"),
+                "rotation beyond the direct start→end rotation (mean ± std)", "deg",
+                err=q("rotation_beyond_direct_deg", "std"))
+    _group_bars(axes[2, 0], stats, types, q("first_step_ratio", "median"),
+                "first step ÷ mean step (median; dashed: 5 %)", "ratio", hline=STEP_RATIO_MIN)
+    _group_bars(axes[2, 1], stats, types, q("joint_step_cv", "median"),
+                "CV of the joint step lengths (median; 0 = constant speed)", "std / mean")
+    _group_bars(axes[2, 2], stats, types, q("duration_s", "mean"), "duration (mean ± std)", "s",
+                err=q("duration_s", "std"))
+
+
 def plot_stats(path: str, out_png: str) -> None:
     """A 3 x 3 PNG: EE path length and time per accepted trajectory by scene type, error codes and
     acceptance by scene type and expert, then the trajectory quality per expert x scene type (bars;
@@ -307,74 +390,9 @@ def plot_stats(path: str, out_png: str) -> None:
                     else table["scene_type"].to_numpy(zero_copy_only=False))
     types = [s for s in SCENE_TYPES if s in set(st.tolist())]
     fig, axes = plt.subplots(3, 3, figsize=(17, 12))
-    path_len = np.asarray(table["ee_path_length_m"].to_numpy(zero_copy_only=False), dtype=float)
-    times = np.asarray(table["total_time_s"].to_numpy(zero_copy_only=False), dtype=float)
-    for s in types:
-        m = acc & (st == s)
-        v = path_len[m & np.isfinite(path_len)]
-        if len(v):
-            axes[0, 0].hist(v, bins=30, histtype="step", linewidth=1.5, label=f"{s} (n={len(v)})")
-        v = times[m & np.isfinite(times)]
-        if len(v):
-            axes[0, 1].hist(v, bins=30, histtype="step", linewidth=1.5, label=s)
-    axes[0, 0].set(title="EE path length of accepted trajectories", xlabel="m", ylabel="count")
-    axes[0, 1].set(title="expert time per accepted trajectory", xlabel="s", ylabel="count")
-    for ax in axes[0, :2]:
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    per_type = {}
-    for g in stats["groups"]:
-        if g["scene_type"] != "all":
-            per_type.setdefault(g["scene_type"], []).append(g)
-    flat = pc.list_flatten(table["error_codes"].combine_chunks()).to_numpy(zero_copy_only=False)
-    parents = pc.list_parent_indices(table["error_codes"].combine_chunks()).to_numpy()
-    names, counts = np.unique(flat, return_counts=True)
-    shown = [str(c) for c in names[np.argsort(-counts)][:8]]
-    width = 0.8 / max(1, len(shown))
-    x = np.arange(len(types))
-    for k, code in enumerate(shown):
-        has = np.zeros(table.num_rows, dtype=bool)
-        has[parents[flat == code]] = True
-        vals = [100.0 * (has & (st == s)).sum() / max(1, (st == s).sum()) for s in types]
-        axes[0, 2].bar(x + k * width, vals, width, label=code)
-    axes[0, 2].set_xticks(x + 0.4 - width / 2, types)
-    axes[0, 2].set(title="error codes by scene type (% of problems; may overlap)", ylabel="%")
-    if shown:
-        axes[0, 2].legend(fontsize=7)
-    experts = sorted({g["expert"] for g in stats["groups"] if g["expert"] != "all"})
-    bw = 0.8 / max(1, len(experts))
-
-    def bars(ax, value, title, ylabel, err=None, hline=None):
-        shown = False
-        for k, e in enumerate(experts):
-            groups = [next((g for g in per_type.get(s, []) if g["expert"] == e), None) for s in types]
-            vals = [np.nan if g is None or value(g) is None else value(g) for g in groups]
-            errs = None if err is None else [0.0 if g is None or err(g) is None else err(g) for g in groups]
-            ax.bar(x + k * bw, vals, bw, yerr=errs, capsize=3, label=e)
-            shown |= bool(np.isfinite(vals).any())
-        if not shown:
-            ax.text(0.5, 0.5, "not recorded\n(the dataset predates this column)", ha="center", va="center",
-                    transform=ax.transAxes, color="0.4")
-        ax.set_xticks(x + bw * (len(experts) - 1) / 2, types)
-        ax.set(title=title, ylabel=ylabel)
-        if hline is not None:
-            ax.axhline(hline, color="k", linestyle="--", linewidth=1)
-        if experts:
-            ax.legend(fontsize=8)
-
-    bars(axes[1, 0], lambda g: g["acceptance_pct"], "acceptance by scene type and expert", "% accepted")
-    axes[1, 0].set_ylim(0, 100)
-    bars(axes[1, 1], lambda g: g["quality"]["rotation_deg"]["mean"], "hand rotation travelled (mean ± std)", "deg",
-         err=lambda g: g["quality"]["rotation_deg"]["std"])
-    bars(axes[1, 2], lambda g: g["quality"]["rotation_beyond_direct_deg"]["mean"],
-         "rotation beyond the direct start→end rotation (mean ± std)", "deg",
-         err=lambda g: g["quality"]["rotation_beyond_direct_deg"]["std"])
-    bars(axes[2, 0], lambda g: g["quality"]["first_step_ratio"]["median"],
-         "first step ÷ mean step (median; dashed: 5 %)", "ratio", hline=STEP_RATIO_MIN)
-    bars(axes[2, 1], lambda g: g["quality"]["joint_step_cv"]["median"],
-         "CV of the joint step lengths (median; 0 = constant speed)", "std / mean")
-    bars(axes[2, 2], lambda g: g["quality"]["duration_s"]["mean"], "duration (mean ± std)", "s",
-         err=lambda g: g["quality"]["duration_s"]["std"])
+    _plot_distributions(axes[0, :2], table, acc, st, types)
+    _plot_error_codes(axes[0, 2], table, st, types)
+    _plot_quality(axes, stats, types)
     fig.suptitle(f"{path}: {stats['problems']} problems, {stats['accepted']} accepted")
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)

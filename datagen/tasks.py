@@ -26,16 +26,12 @@ import time
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import numpy as np
+from schemas.ids import DIRECTIONS, problem_id
+from schemas.records import SceneRecord, TrajectoryRecord
 
 from datagen.exceptions import SolverProcessError
 from datagen.protocol import FrameEOF, FrameTimeout, recv, send
-from schemas.ids import DIRECTIONS, problem_id
-from schemas.index import METRIC_COLUMNS
-
-#: Arrays of the solver's scene answer that are not obstacle arrays.
-_SCENE_EXTRAS = ("target_pose", "volume_centers", "volume_dims", "volume_quats", "goal_volume",
-                 "negative_volumes")
+from datagen.results import ItemResult, failed_rows, job_experts, outcome_row
 
 #: Seconds a fresh solver process may take to import its libraries and answer `init`.
 STARTUP_TIMEOUT_S = 300.0
@@ -178,40 +174,14 @@ class SolverProcess:
         self.close()
 
 
-def failed_rows(config: dict, scene_index: int, pair_index: int, expert: str, code: str,
-                elapsed: float, scene: dict) -> list[dict]:
-    """The two rows (forward, backward) of a (pair, expert) that produced no outcome, with error
-    code `code` (timeout | worker_crash); `scene` holds scene_id, scene_type, problem_type."""
-    return [_row(config, scene_index, pair_index, expert, d, scene,
-                 {"accepted": False, "error_codes": [code], "plan_time_s": float("nan"),
-                  "total_time_s": elapsed, "metrics": {}}) for d in DIRECTIONS]
-
-
-def _row(config: dict, scene_index: int, pair_index: int, expert: str, direction: str, scene: dict,
-         outcome: dict) -> dict:
-    row = {
-        "problem_id": problem_id(config["seed"], scene_index, pair_index, direction, expert),
-        "scene_id": scene["scene_id"], "scene_index": scene_index, "pair_index": pair_index,
-        "scene_type": scene["scene_type"], "problem_type": scene["problem_type"], "expert": expert,
-        "direction": direction, "accepted": bool(outcome["accepted"]),
-        "error_codes": list(outcome["error_codes"]), "seed": config["seed"],
-        "plan_time_s": outcome["plan_time_s"], "total_time_s": outcome["total_time_s"],
-        "finger_width_m": float(config.get("finger_width", 0.025)),
-    }
-    for k, v in outcome.get("metrics", {}).items():
-        if k in METRIC_COLUMNS:
-            row[k] = float(v) if v is not None else float("nan")
-    return row
-
-
-def _build_scene(sp: SolverProcess, config: dict, scene_index: int, result: dict,
-                 debug_kill: set[int]) -> tuple[dict, dict] | None:
-    """The scene's (header, arrays), built on `sp`'s child (or its cached copy there).
+def _build_scene(sp: SolverProcess, config: dict, result: ItemResult, debug_kill: set[int]) -> tuple[dict, dict] | None:
+    """The scene's (header, arrays) answer, built on `sp`'s child (or its cached copy there).
 
     A child that dies while building is replaced and the scene rebuilt (it is a pure function of
     (seed, scene index)); after SCENE_BUILD_ATTEMPTS crashes, or a build past scene_timeout_s,
-    result["reason"] says why and None is returned.
+    result.reason says why and None is returned. Crashes and rebuilds are counted in `result`.
     """
+    scene_index = result.scene_index
     if sp.scene is not None and sp.scene[0] == scene_index and sp.proc is not None:
         return sp.scene[1], sp.scene[2]
     for attempt in range(SCENE_BUILD_ATTEMPTS):
@@ -222,123 +192,92 @@ def _build_scene(sp: SolverProcess, config: dict, scene_index: int, result: dict
                                       _DEBUG_KILL_DELAY_S if attempt == 0 and scene_index in debug_kill else None)
         except FrameTimeout:
             sp.kill()
-            result["reason"] = "scene_timeout"
+            result.reason = "scene_timeout"
             return None
         except FrameEOF:
             sp.kill()
-            result["crashes"] += 1
-            result["scene_rebuilds"] += 1
+            result.crashes += 1
+            result.scene_rebuilds += 1
             continue
         sp.scene = (scene_index, head, arrays)
         return head, arrays
-    result["reason"] = "scene_crash"
+    result.reason = "scene_crash"
     return None
 
 
-def _empty_result(scene_index: int) -> dict:
-    return {"scene_index": scene_index, "ok": False, "rows": [], "crashes": 0, "timeouts": 0, "scene_rebuilds": 0}
-
-
-def _solve_item(sp: SolverProcess, config: dict, item: WorkItem, hang_ids: set[int], debug_kill: set[int]) -> dict:
-    scene_index = item.scene_index
-    pair_timeout = 2.0 * float(config["problem_timeout_s"])
-    experts = ("global", "hybrid") if config["experts"] == "both" else (config["experts"],)
-    result = _empty_result(scene_index)
-    result.update(pair_lo=item.pair_lo, pair_hi=item.pair_hi)
-    built = _build_scene(sp, config, scene_index, result, debug_kill)
+def _start_item(sp: SolverProcess, config: dict, item: WorkItem, debug_kill: set[int]) -> ItemResult:
+    """The item's result with its scene built (or result.reason saying why not), no rows yet."""
+    result = ItemResult(item.scene_index, item.pair_lo, item.pair_hi)
+    built = _build_scene(sp, config, result, debug_kill)
     if built is None:
         return result
     head, arrays = built
+    result.scene_type = head.get("scene_type")
     if not head["ok"]:
-        result["reason"] = head["reason"]
+        result.reason = head["reason"]
         return result
-    scene = {k: head[k] for k in ("scene_id", "scene_type", "problem_type", "num_cuboids", "num_cylinders")}
-    result.update(scene)
-    result["ok"] = True
-    result["pair_indices"] = list(head["pair_indices"])
-    result["obstacles"] = {k: v for k, v in arrays.items() if k not in _SCENE_EXTRAS}
-    targets = arrays["target_pose"]  # (P, 2, 7): forward target = goal, backward target = start
-    # support volumes: the scene's table and, per (pair, direction), its goal's row and negatives
-    nvol = int(head.get("num_volumes", 0))
-    result["volumes"] = {k: arrays[k] if k in arrays else np.zeros((0, w), np.float64)
-                         for k, w in (("volume_centers", 3), ("volume_dims", 3), ("volume_quats", 4))}
-    result["num_volumes"] = nvol
-    goal_vol = arrays.get("goal_volume", np.full((len(targets), 2), -1, np.int32))
-    neg_vol = arrays.get("negative_volumes", np.zeros((len(targets), 2, nvol), bool))
-    trajectories, target_poses, rows, goal_volumes, negative_volumes = [], [], [], [], []
-    pair_indices = head["pair_indices"]
-    for k in range(item.pair_lo, min(item.pair_hi, len(pair_indices))):
-        pair_index = pair_indices[k]
-        for expert in experts:
-            hang = any(problem_id(config["seed"], scene_index, pair_index, d, expert) in hang_ids
-                       for d in DIRECTIONS)
-            t0 = time.monotonic()
-            # after a kill the fresh child rebuilds the (deterministic) scene first
-            if sp.proc is None or sp.scene is None or sp.scene[0] != scene_index:
-                rebuild = _empty_result(scene_index)
-                rebuilt = _build_scene(sp, config, scene_index, rebuild, debug_kill)
-                result["crashes"] += rebuild["crashes"]
-                result["scene_rebuilds"] += rebuild["scene_rebuilds"]
-                if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
-                    code = "timeout" if rebuild["reason"] == "scene_timeout" else "worker_crash"
-                    result["timeouts"] += code == "timeout"
-                    rows.extend(failed_rows(config, scene_index, pair_index, expert, code,
-                                             time.monotonic() - t0, scene))
-                    continue
-            try:
-                answer, trajs = sp.request({"op": "solve", "scene_index": scene_index, "pair_index": pair_index,
-                                            "expert": expert, "hang": hang}, pair_timeout)
-            except FrameTimeout:
-                sp.kill()
-                result["timeouts"] += 1
-                rows.extend(failed_rows(config, scene_index, pair_index, expert, "timeout",
-                                         time.monotonic() - t0, scene))
-                continue
-            except FrameEOF:
-                sp.kill()
-                result["crashes"] += 1
-                rows.extend(failed_rows(config, scene_index, pair_index, expert, "worker_crash",
-                                         time.monotonic() - t0, scene))
-                continue
-            for outcome in answer["outcomes"]:
-                d = outcome["direction"]
-                row = _row(config, scene_index, pair_index, expert, d, scene, outcome)
-                if row["accepted"]:
-                    row["traj"] = len(trajectories)
-                    trajectories.append(trajs[d].astype(np.float32))
-                    reached = outcome.get("target_pose")  # symmetric grasps: the twin the expert reached
-                    target_poses.append((targets[k, DIRECTIONS.index(d)] if reached is None
-                                         else np.asarray(reached)).astype(np.float32))
-                    goal_volumes.append(int(goal_vol[k, DIRECTIONS.index(d)]))
-                    negative_volumes.append(np.asarray(neg_vol[k, DIRECTIONS.index(d)], bool))
-                rows.append(row)
-    result["rows"] = rows
-    result["trajectories"] = (np.stack(trajectories) if trajectories
-                              else np.zeros((0, 50, 7), np.float32))
-    result["target_poses"] = np.stack(target_poses) if target_poses else np.zeros((0, 7), np.float32)
-    result["goal_volumes"] = np.array(goal_volumes, np.int32)
-    result["negative_volumes"] = (np.stack(negative_volumes) if negative_volumes
-                                  else np.zeros((0, nvol), bool))
+    result.problem_type = head["problem_type"]
+    result.pair_indices = tuple(int(i) for i in head["pair_indices"])
+    result.scene = SceneRecord.from_arrays(arrays)
     return result
 
 
-def solve_items(sp: SolverProcess, config: dict, items: Sequence[WorkItem]) -> list[dict]:
-    """Solve every (pair, expert) of the given work items on `sp`; one result dict per item.
+def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index: int, expert: str,
+                hang: bool, debug_kill: set[int]) -> None:
+    """Solve one (pair, expert) of the item's scene on `sp` and append its two rows (and accepted
+    trajectory records) to `result`: rows with `timeout` / `worker_crash` when the child was cut
+    or died (or the scene could not be rebuilt on a fresh one)."""
+    scene_index, scene = result.scene_index, result.facts()
+    t0 = time.monotonic()
+    # after a kill the fresh child rebuilds the (deterministic) scene first
+    if sp.proc is None or sp.scene is None or sp.scene[0] != scene_index:
+        rebuild = ItemResult(scene_index)
+        rebuilt = _build_scene(sp, config, rebuild, debug_kill)
+        result.crashes += rebuild.crashes
+        result.scene_rebuilds += rebuild.scene_rebuilds
+        if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
+            code = "timeout" if rebuild.reason == "scene_timeout" else "worker_crash"
+            result.timeouts += code == "timeout"
+            result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
+            return
+    try:
+        answer, arrays = sp.request({"op": "solve", "scene_index": scene_index, "pair_index": pair_index,
+                                     "expert": expert, "hang": hang}, 2.0 * float(config["problem_timeout_s"]))
+    except (FrameTimeout, FrameEOF) as exc:
+        sp.kill()
+        code = "timeout" if isinstance(exc, FrameTimeout) else "worker_crash"
+        result.timeouts += code == "timeout"
+        result.crashes += code == "worker_crash"
+        result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
+        return
+    for outcome in answer["outcomes"]:
+        d = outcome["direction"]
+        result.rows.append(outcome_row(config, scene_index, pair_index, expert, d, scene, outcome))
+        if outcome["accepted"]:
+            result.trajectories.append(TrajectoryRecord.from_arrays(arrays, prefix=d + "."))
+
+
+def _solve_item(sp: SolverProcess, config: dict, item: WorkItem, hang_ids: set[int], debug_kill: set[int]) -> ItemResult:
+    """Build the item's scene and solve each of its (pair, expert)s in pair, expert order."""
+    result = _start_item(sp, config, item, debug_kill)
+    if not result.ok:
+        return result
+    for pair_index in result.pair_indices[item.pair_lo:item.pair_hi]:
+        for expert in job_experts(config):
+            hang = any(problem_id(config["seed"], item.scene_index, pair_index, d, expert) in hang_ids
+                       for d in DIRECTIONS)
+            _solve_pair(sp, config, result, pair_index, expert, hang, debug_kill)
+    return result
+
+
+def solve_items(sp: SolverProcess, config: dict, items: Sequence[WorkItem]) -> list[ItemResult]:
+    """Solve every (pair, expert) of the given work items on `sp`; one datagen.results.ItemResult
+    per item, in item order.
 
     Args:
         sp: the solver process to use (started on demand, restarted after kills).
         config: JobConfig.to_dict() of the job.
         items: WorkItems (scene, pair positions [pair_lo, pair_hi)).
-
-    Returns:
-        Per item: {"scene_index", "pair_lo", "pair_hi", "ok", "reason" (if not ok), "scene_id",
-        "scene_type", "problem_type", "pair_indices" (all of the scene's), "obstacles" (padded
-        float64 arrays), "volumes" (the scene's support volumes: "volume_centers" (V, 3),
-        "volume_dims" (V, 3), "volume_quats" (V, 4)), "num_volumes" V, "rows" (index rows without
-        split/shard/row/scene_row; accepted ones carry "traj", their position in "trajectories"),
-        "trajectories" (k, 50, 7) float32, "target_poses" (k, 7) float32, "goal_volumes" (k,)
-        int32 (row in "volumes", -1: none), "negative_volumes" (k, V) bool, "timeouts",
-        "crashes", "scene_rebuilds"}.
 
     Raises:
         SolverProcessError: START_ATTEMPTS children in a row died or hung while starting.
@@ -348,7 +287,7 @@ def solve_items(sp: SolverProcess, config: dict, items: Sequence[WorkItem]) -> l
     return [_solve_item(sp, config, WorkItem(*map(int, it)), hang_ids, debug_kill) for it in items]
 
 
-def solve_scenes(config: dict, scene_indices: Sequence[int]) -> list[dict]:
+def solve_scenes(config: dict, scene_indices: Sequence[int]) -> list[ItemResult]:
     """Solve every (pair, expert) of whole scenes on a fresh solver process (one per call).
 
     The driver uses the warm `SolverActor` instead; this is the same work for one-off callers.
@@ -381,7 +320,7 @@ class SolverActor:
         except (SolverProcessError, FrameEOF, FrameTimeout):
             self.sp.kill()  # the first task starts a child again (and reports if it cannot)
 
-    def solve(self, items: Sequence[Sequence[int]]) -> list[dict]:
+    def solve(self, items: Sequence[Sequence[int]]) -> list[ItemResult]:
         """Results of the work items [(scene_index, pair_lo, pair_hi), ...] (see solve_items)."""
         self.tasks += 1
         return solve_items(self.sp, self.config, [WorkItem(*map(int, it)) for it in items])

@@ -154,15 +154,9 @@ def _check_index(ds: Dataset, tables: dict, uniq: np.ndarray, report: Validation
                             f"per-shard rows were used")
 
 
-def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, seed: int) -> None:
-    from robot.primitives import Obstacles
-    from robot.transforms import pose7_to_matrix
-    from scenes.problem import Candidate, PlanningProblem
-
-    from datagen.config import JobConfig
-    from experts.verify import verify
-    from schemas.index import job_finger_width
-
+def _samples(tables: dict, sample: int | None, seed: int) -> list[tuple]:
+    """The accepted rows to re-verify, (shard id, row, expert, problem id, scene type, problem
+    type), in a stable order: `sample` of them drawn with `seed` (None: all)."""
     candidates = []
     for sid, t in sorted(tables.items()):
         acc = t.filter(t["accepted"])
@@ -170,54 +164,88 @@ def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, 
                      acc["scene_type"].to_pylist(), acc["problem_type"].to_pylist()):
             candidates.append((sid, *r))
     if not candidates:
-        return
-    rng = np.random.default_rng(seed)
+        return []
     if sample is None:  # --all
         picks = np.arange(len(candidates))
     else:
-        picks = rng.choice(len(candidates), size=min(sample, len(candidates)), replace=False)
+        picks = np.random.default_rng(seed).choice(len(candidates), size=min(sample, len(candidates)), replace=False)
+    return [candidates[k] for k in sorted(picks.tolist())]
+
+
+def _verify_config(job, expert: str):
+    """The job's verification config of `expert` (None: a foreign job config, verify with defaults)."""
+    if job is None:
+        return None
+    try:
+        return job.expert_config(expert).verify
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def _stored_problem(ds: Dataset, shard, pick: tuple, report: ValidationReport):
+    """(trajectory float64 (50, 7), PlanningProblem) of one stored row, rebuilt from the shard
+    alone; None (and a finding) when its arrays cannot be read or are unusable."""
+    from robot.primitives import Obstacles
+    from robot.transforms import pose7_to_matrix
+    from scenes.problem import Candidate, PlanningProblem
+
+    from schemas.index import job_finger_width
+
+    sid, row, expert, pid, stype, ptype = pick
+    try:
+        traj = shard.trajectory(row).astype(np.float64)
+        target = shard.array("target_pose")[row].astype(np.float64)
+        scene = shard.scene(int(shard.array("scene_row")[row]))
+        obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
+        volume, negatives = shard.volumes(row)
+    except Exception as exc:  # noqa: BLE001 - a damaged input is a finding, never a crash
+        report.findings.append(Finding(f"{SHARDS_DIR}/{sid}.zarr row {row}",
+                                       f"problem {pid}: cannot read it for re-verification: "
+                                       f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"))
+        return None
+    try:
+        goal = Candidate(config=traj[-1], pose=pose7_to_matrix(target),
+                         volume=None if volume is None else _cuboid(volume),
+                         negative_volumes=tuple(_cuboid(v) for v in negatives))
+    except ValueError as exc:
+        report.findings.append(Finding(f"{shard.entry.path} row {row}",
+                                       f"problem {pid}: stored target or volumes unusable: {exc}"))
+        return None
+    return traj, PlanningProblem(start_config=traj[0], goal=goal, obstacles=obstacles, scene_type=stype,
+                                 problem_type=ptype, name=f"{sid}/row{row}", finger_width=job_finger_width(ds.job))
+
+
+def _reverify(ds: Dataset, tables: dict, report: ValidationReport, sample: int, seed: int) -> None:
+    from datagen.config import JobConfig
+    from experts.verify import verify
+
+    picks = _samples(tables, sample, seed)
+    if not picks:
+        return
     try:
         job = JobConfig.from_mapping({k: v for k, v in ds.job.items() if k != "total_scenes"})
     except Exception:  # noqa: BLE001 - a foreign job config: verify with defaults
         job = None
     shards: dict[str, object] = {}
     without_volumes: set[str] = set()
-    for k in sorted(picks.tolist()):
-        sid, row, expert, pid, stype, ptype = candidates[k]
+    for pick in picks:
+        sid, row, expert, pid = pick[:4]
         try:
             shard = shards.setdefault(sid, ds.open_shard(sid))
-            traj = shard.trajectory(row).astype(np.float64)
-            target = shard.array("target_pose")[row].astype(np.float64)
-            scene_row = int(shard.array("scene_row")[row])
-            scene = shard.scene(scene_row)
-            obstacles = Obstacles.from_arrays(**{n: np.asarray(scene[n], np.float64) for n in OBSTACLE_ARRAYS})
-            volume, negatives = shard.volumes(row)
         except Exception as exc:  # noqa: BLE001 - a damaged input is a finding, never a crash
             report.findings.append(Finding(f"{SHARDS_DIR}/{sid}.zarr row {row}",
                                            f"problem {pid}: cannot read it for re-verification: "
                                            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"))
             continue
+        stored = _stored_problem(ds, shard, pick, report)
+        if stored is None:
+            continue
         if not shard.has_volumes:
             without_volumes.add(sid)
-        try:
-            goal = Candidate(config=traj[-1], pose=pose7_to_matrix(target),
-                             volume=None if volume is None else _cuboid(volume),
-                             negative_volumes=tuple(_cuboid(v) for v in negatives))
-        except ValueError as exc:
-            report.findings.append(Finding(f"{shard.entry.path} row {row}",
-                                           f"problem {pid}: stored target or volumes unusable: {exc}"))
-            continue
-        problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=obstacles, scene_type=stype,
-                                  problem_type=ptype, name=f"{sid}/row{row}", finger_width=job_finger_width(ds.job))
-        vcfg = None
-        if job is not None:
-            try:
-                vcfg = job.expert_config(expert).verify
-            except Exception:  # noqa: BLE001
-                vcfg = None
+        traj, problem = stored
         # the same certificate as at generation (robot.collision.certify, the job's clearance margin)
         try:
-            codes = list(verify(traj, problem, config=vcfg))
+            codes = list(verify(traj, problem, config=_verify_config(job, expert)))
         except Exception as exc:  # noqa: BLE001 - e.g. non-finite stored values
             report.findings.append(Finding(f"{shard.entry.path} row {row}",
                                            f"problem {pid}: re-verification failed: {type(exc).__name__}: {exc}"))

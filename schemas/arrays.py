@@ -18,6 +18,9 @@ import numpy as np
 NUM_TIMESTEPS = 50
 DOF = 7
 
+#: Padding value of the orientation arrays: the identity quaternion (w, x, y, z).
+IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+
 #: Axis names.
 TRAJECTORY_AXIS = "trajectory"
 SCENE_AXIS = "scene"
@@ -37,6 +40,8 @@ class ArraySpec:
         doc: meaning, units and frame.
         required: False for arrays added after the first v1 datasets (the support volumes): a shard
             without them is still valid and reads as `no_volumes` (no support volumes).
+        pad: value of padding rows along "C"/"Y"/"V" (broadcast over the last axis): 0 (zero-size
+            boxes, False masks) or the identity quaternion (1, 0, 0, 0) for the orientation arrays.
     """
 
     name: str
@@ -47,11 +52,17 @@ class ArraySpec:
     doc: str
     transpose: bool = False
     required: bool = True
+    pad: float | tuple[float, ...] = 0.0
 
     def shape(self, rows: int, num_cuboids: int, num_cylinders: int, num_volumes: int = 1) -> tuple[int, ...]:
         """Full shape for a shard with `rows` rows and padded counts C, Y (and V)."""
         sizes = {"C": num_cuboids, "Y": num_cylinders, "V": num_volumes}
         return (int(rows), *(sizes[d] if isinstance(d, str) else d for d in self.tail))
+
+    @property
+    def padded(self) -> bool:
+        """Whether a tail dimension is a padded count ("C", "Y" or "V")."""
+        return any(isinstance(d, str) for d in self.tail)
 
     def tail_matches(self, shape: tuple[int, ...]) -> bool:
         """Whether `shape` (full) has this spec's fixed tail dimensions."""
@@ -84,11 +95,13 @@ SCENE_ARRAYS: tuple[ArraySpec, ...] = (
     ArraySpec("num_cylinders", "int32", SCENE_AXIS, (), 4096, "real (unpadded) cylinder count"),
     ArraySpec("cuboid_centers", "float32", SCENE_AXIS, ("C", 3), 256, "cuboid centres [m], base frame"),
     ArraySpec("cuboid_dims", "float32", SCENE_AXIS, ("C", 3), 256, "cuboid full side lengths [m]"),
-    ArraySpec("cuboid_quats", "float32", SCENE_AXIS, ("C", 4), 256, "cuboid orientation (w, x, y, z)"),
+    ArraySpec("cuboid_quats", "float32", SCENE_AXIS, ("C", 4), 256, "cuboid orientation (w, x, y, z)",
+              pad=IDENTITY_QUAT),
     ArraySpec("cylinder_centers", "float32", SCENE_AXIS, ("Y", 3), 256, "cylinder centres [m], base frame"),
     ArraySpec("cylinder_radii", "float32", SCENE_AXIS, ("Y",), 256, "cylinder radii [m]"),
     ArraySpec("cylinder_heights", "float32", SCENE_AXIS, ("Y",), 256, "cylinder heights [m] along local z"),
-    ArraySpec("cylinder_quats", "float32", SCENE_AXIS, ("Y", 4), 256, "cylinder orientation (w, x, y, z)"),
+    ArraySpec("cylinder_quats", "float32", SCENE_AXIS, ("Y", 4), 256, "cylinder orientation (w, x, y, z)",
+              pad=IDENTITY_QUAT),
     ArraySpec("num_volumes", "int32", SCENE_AXIS, (), 4096, "real (unpadded) support-volume count",
               required=False),
     ArraySpec("volume_centers", "float32", SCENE_AXIS, ("V", 3), 256,
@@ -96,7 +109,8 @@ SCENE_ARRAYS: tuple[ArraySpec, ...] = (
     ArraySpec("volume_dims", "float32", SCENE_AXIS, ("V", 3), 256,
               "support volume full side lengths [m]; padding rows 0", required=False),
     ArraySpec("volume_quats", "float32", SCENE_AXIS, ("V", 4), 256,
-              "support volume orientation (w, x, y, z); padding rows (1, 0, 0, 0)", required=False),
+              "support volume orientation (w, x, y, z); padding rows (1, 0, 0, 0)", required=False,
+              pad=IDENTITY_QUAT),
 )
 
 ARRAYS: dict[str, ArraySpec] = {a.name: a for a in TRAJECTORY_ARRAYS + SCENE_ARRAYS}

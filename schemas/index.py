@@ -63,6 +63,13 @@ def job_finger_width(job) -> float:
 METRIC_COLUMNS = ("ee_path_length_m", "ee_rotation_deg", "sparc_joint", "sparc_ee",
                   "final_position_error_m", "final_rotation_error_deg", "max_jerk") + QUALITY_COLUMNS + ("min_clearance_m",)
 
+
+def metric_values(metrics: Mapping[str, object]) -> dict[str, float]:
+    """The metric columns of an expert outcome's metrics as row values: names outside
+    METRIC_COLUMNS are dropped, None becomes NaN (a metric the expert could not compute)."""
+    return {k: float("nan") if v is None else float(v) for k, v in metrics.items() if k in METRIC_COLUMNS}
+
+
 #: Columns added within schema v1 and the value that rows written before them read as (None: null).
 #: Readers fill them in (:func:`with_added_columns`), so old datasets stay readable and comparable.
 ADDED_COLUMN_DEFAULTS: Mapping[str, object] = MappingProxyType(

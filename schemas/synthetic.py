@@ -41,38 +41,60 @@ def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes:
     """
     rng = np.random.default_rng([seed, number])
     sid = make_shard_id(split, number)
-    ncub = rng.integers(1, max_cuboids + 1, num_scenes)
-    ncyl = rng.integers(0, max_cylinders + 1, num_scenes)
+    scene_indices = first_scene_index + np.arange(num_scenes)
+    arrays = _scene_arrays(rng, job_seed, scene_indices, max_cuboids, max_cylinders)
+    rows, pids, scene_rows, targets = _problems(rng, arrays["scene_id"], scene_indices, problems_per_scene,
+                                                accept_rate, job_seed, split, sid)
+    n = len(pids)
+    arrays["trajectories"] = random_walk(rng, n)
+    arrays["problem_id"] = np.array(pids, dtype=np.int64)
+    arrays["scene_row"] = np.array(scene_rows, dtype=np.int32)
+    arrays["target_pose"] = np.array(targets, dtype=np.float32).reshape(n, 7)
+    arrays.update(_synthetic_volumes(np.random.default_rng([seed, number, 1]), arrays["scene_row"], num_scenes,
+                                     max_volumes))
+    info = {"synthetic_seed": seed,
+            "scene_indices": [int(scene_indices[0]), int(scene_indices[-1]) + 1] if num_scenes else []}
+    return ShardData(shard_id=sid, split=split, arrays=arrays, index=rows_to_table(rows), info=info)
+
+
+def _quats(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Uniformly random unit quaternions (w, x, y, z), shape (*shape, 4)."""
+    q = rng.normal(size=(*shape, 4))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _scene_arrays(rng: np.random.Generator, job_seed: int, scene_indices: np.ndarray, max_cuboids: int,
+                  max_cylinders: int) -> dict[str, np.ndarray]:
+    """The obstacle and id arrays of the scenes: 1..max_cuboids boxes and 0..max_cylinders
+    cylinders each, padded to the largest counts (at least 1) with zero-size rows."""
+    s = len(scene_indices)
+    ncub = rng.integers(1, max_cuboids + 1, s)
+    ncyl = rng.integers(0, max_cylinders + 1, s)
     c, y = max(1, int(ncub.max(initial=1))), max(1, int(ncyl.max(initial=1)))
-    s = num_scenes
     cub_mask = (np.arange(c)[None, :] < ncub[:, None])
     cyl_mask = (np.arange(y)[None, :] < ncyl[:, None])
-
-    def quats(shape):
-        q = rng.normal(size=(*shape, 4))
-        return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-    scene_indices = first_scene_index + np.arange(s)
-    arrays = {
+    return {
         "scene_id": np.array([scene_id(job_seed, i) for i in scene_indices], dtype=np.int64),
         "scene_index": scene_indices.astype(np.int64),
         "num_cuboids": ncub.astype(np.int32), "num_cylinders": ncyl.astype(np.int32),
         "cuboid_centers": rng.uniform(-1, 1, (s, c, 3)) * cub_mask[..., None],
         "cuboid_dims": rng.uniform(0.02, 0.6, (s, c, 3)) * cub_mask[..., None],
-        "cuboid_quats": np.where(cub_mask[..., None], quats((s, c)), [1.0, 0, 0, 0]),
+        "cuboid_quats": np.where(cub_mask[..., None], _quats(rng, (s, c)), [1.0, 0, 0, 0]),
         "cylinder_centers": rng.uniform(-1, 1, (s, y, 3)) * cyl_mask[..., None],
         "cylinder_radii": rng.uniform(0.02, 0.15, (s, y)) * cyl_mask,
         "cylinder_heights": rng.uniform(0.05, 0.35, (s, y)) * cyl_mask,
-        "cylinder_quats": np.where(cyl_mask[..., None], quats((s, y)), [1.0, 0, 0, 0]),
+        "cylinder_quats": np.where(cyl_mask[..., None], _quats(rng, (s, y)), [1.0, 0, 0, 0]),
     }
+
+
+def _problems(rng: np.random.Generator, scene_ids: np.ndarray, scene_indices: np.ndarray, problems_per_scene: int,
+              accept_rate: float, job_seed: int, split: str, sid: str) -> tuple[list, list, list, list]:
+    """Index rows of every problem (experts and directions alternating) and, per accepted one,
+    its problem id, scene row and random target pose."""
     rows, pids, scene_rows, targets = [], [], [], []
     for srow, si in enumerate(scene_indices):
-        stype = SCENE_TYPES[int(si) % len(SCENE_TYPES)]
-        ptype = PROBLEM_TYPES[int(si) % 2]
         for k in range(problems_per_scene):
-            expert = ("global", "hybrid")[k % 2]
-            direction = ("forward", "backward")[(k // 2) % 2]
-            pair = k // 4
+            expert, direction, pair = ("global", "hybrid")[k % 2], ("forward", "backward")[(k // 2) % 2], k // 4
             pid = problem_id(job_seed, int(si), pair, direction, expert)
             accepted = bool(rng.random() < accept_rate)
             codes = [] if accepted else [str(rng.choice(["env_collision", "no_plan", "timeout", "miss_position"]))]
@@ -80,11 +102,11 @@ def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes:
             if accepted:
                 pids.append(pid)
                 scene_rows.append(srow)
-                targets.append(np.concatenate([rng.uniform(-0.8, 0.8, 3), quats(())]))
+                targets.append(np.concatenate([rng.uniform(-0.8, 0.8, 3), _quats(rng, ())]))
             rows.append({
-                "problem_id": pid, "scene_id": int(arrays["scene_id"][srow]), "scene_index": int(si),
-                "pair_index": pair, "scene_type": stype, "problem_type": ptype, "expert": expert,
-                "direction": direction, "split": split, "accepted": accepted, "error_codes": codes,
+                "problem_id": pid, "scene_id": int(scene_ids[srow]), "scene_index": int(si), "pair_index": pair,
+                "scene_type": SCENE_TYPES[int(si) % len(SCENE_TYPES)], "problem_type": PROBLEM_TYPES[int(si) % 2],
+                "expert": expert, "direction": direction, "split": split, "accepted": accepted, "error_codes": codes,
                 "shard": sid, "row": row, "scene_row": srow, "seed": job_seed,
                 "plan_time_s": float(rng.uniform(0.5, 20)), "total_time_s": float(rng.uniform(1, 30)),
                 "ee_path_length_m": float(rng.uniform(0.2, 2.0)), "ee_rotation_deg": float(rng.uniform(0, 180)),
@@ -92,14 +114,7 @@ def synthetic_shard(seed: int, number: int, *, split: str = "train", num_scenes:
                 "final_position_error_m": float(rng.exponential(0.01)),
                 "final_rotation_error_deg": float(rng.exponential(5.0)), "max_jerk": float(rng.uniform(0, 0.2)),
             })
-    n = len(pids)
-    arrays["trajectories"] = random_walk(rng, n)
-    arrays["problem_id"] = np.array(pids, dtype=np.int64)
-    arrays["scene_row"] = np.array(scene_rows, dtype=np.int32)
-    arrays["target_pose"] = np.array(targets, dtype=np.float32).reshape(n, 7)
-    arrays.update(_synthetic_volumes(np.random.default_rng([seed, number, 1]), arrays["scene_row"], s, max_volumes))
-    return ShardData(shard_id=sid, split=split, arrays=arrays, index=rows_to_table(rows),
-                     info={"synthetic_seed": seed, "scene_indices": [int(scene_indices[0]), int(scene_indices[-1]) + 1] if s else []})
+    return rows, pids, scene_rows, targets
 
 
 def _synthetic_volumes(rng: np.random.Generator, scene_row: np.ndarray, num_scenes: int,

@@ -203,7 +203,7 @@ def test_stored_volumes_match_the_scenes(dataset):
         # one scene per shard rebuilt from its seed: the same volume boxes
         srow, si = idx[0]["scene_row"], idx[0]["scene_index"]
         head, arrays = state.build_scene(si)
-        assert head["num_volumes"] == nvol[srow]
+        assert arrays["num_volumes"] == nvol[srow]
         np.testing.assert_allclose(shard.read("volume_centers")[srow, :nvol[srow]], arrays["volume_centers"], atol=1e-6)
         vols = shard.volume_arrays()
         traj = shard.read("trajectories")

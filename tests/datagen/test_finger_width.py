@@ -76,10 +76,11 @@ def test_solver_plans_with_the_job_width():
     assert head["ok"], head
     pair = state.pairs[0]
     header, arrays = state.solve(0, pair.pair_index, "global", False)
+    trajectories = {o.direction: o.trajectory for o in state.outcomes}
     scene = state.expert("global")._last_scene
     assert scene.finger_width == 0.04 and scene.checker.finger_width == 0.04
     for o in header["outcomes"]:
         if o["accepted"]:
             problem = dataclasses.replace(pair, finger_width=0.04).problem(o["direction"])
             assert problem.finger_width == 0.04
-            assert verify(arrays[o["direction"]], problem, symmetric_grasp=True) == ()  # as the expert judged it
+            assert verify(trajectories[o["direction"]], problem, symmetric_grasp=True) == ()  # as the expert judged it

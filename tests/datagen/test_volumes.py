@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from datagen.validate import format_report, validate_dataset
-from datagen.volumes import encode_goal_volumes
+from schemas.volumes import encode_goal_volumes
 from robot.constants import NEUTRAL_CONFIG
 from robot.kinematics import eef_pose
 from robot.primitives import Cuboid
@@ -31,20 +31,22 @@ def _line(a, b, n=50):
 
 def test_encode_goal_volumes_of_a_real_cubby_scene():
     from datagen.config import demo_config
-    from datagen.solver import _State
+    from datagen.solver import GOAL_PREFIX, _State
+    from schemas.records import SceneRecord
 
     state = _State(demo_config().to_dict())
     head, arrays = state.build_scene(1)  # demo scene 1: a cubby task scene
     assert head["ok"] and head["scene_type"] == "cubby"
+    scene = SceneRecord.from_arrays(arrays)
     pair = state.pairs[0]
-    n = head["num_volumes"]
-    assert n == len(arrays["volume_centers"]) >= 2
+    n = int(scene.num_volumes)
+    assert n == len(scene.volume_centers) >= 2
     for k, d in enumerate(("forward", "backward")):
         goal = pair.problem(d).goal
-        g = int(arrays["goal_volume"][0, k])
+        g = int(arrays[GOAL_PREFIX + "goal_volume"][0, k])
         assert g >= 0
-        np.testing.assert_array_equal(arrays["volume_centers"][g], goal.volume.center)
-        negs = np.flatnonzero(arrays["negative_volumes"][0, k])
+        np.testing.assert_allclose(scene.volume_centers[g], goal.volume.center, atol=1e-6)  # float32 record
+        negs = np.flatnonzero(arrays[GOAL_PREFIX + "negative_volumes"][0, k])
         assert len(negs) == len(goal.negative_volumes) == n - 1 and g not in negs
         # the target position lies in its own volume and in none of the others
         from experts.verify import points_in_cuboid

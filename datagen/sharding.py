@@ -46,7 +46,7 @@ def scene_split(job_seed: int, scene_index: int, fractions: Sequence[float]) -> 
 
 
 @dataclass(frozen=True)
-class ShardPlan:
+class ShardAssignment:
     """One shard of the job: its id, split and scene indices (ascending)."""
 
     shard_id: str
@@ -54,7 +54,7 @@ class ShardPlan:
     scene_indices: tuple[int, ...]
 
 
-def plan_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scenes_per_shard: int) -> list[ShardPlan]:
+def assign_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scenes_per_shard: int) -> list[ShardAssignment]:
     """Every shard of a job, in a stable order (by first scene index)."""
     by_split: dict[str, list[int]] = {s: [] for s in SPLITS}
     for i in range(int(num_scenes)):
@@ -62,7 +62,7 @@ def plan_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scen
     plans = []
     for split, indices in by_split.items():
         for k in range(0, len(indices), scenes_per_shard):
-            plans.append(ShardPlan(shard_id(split, k // scenes_per_shard), split,
+            plans.append(ShardAssignment(shard_id(split, k // scenes_per_shard), split,
                                    tuple(indices[k:k + scenes_per_shard])))
     return sorted(plans, key=lambda p: p.scene_indices[0])
 
@@ -78,10 +78,10 @@ def scene_mix_entry(entries: Sequence[tuple[str, str]], scene_index: int) -> tup
     return entries[int(scene_index) % len(entries)]
 
 
-def job_plan(config) -> list[ShardPlan]:
+def job_shards(config) -> list[ShardAssignment]:
     """The shards of a datagen.config.JobConfig."""
     s = config.split
-    return plan_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard)
+    return assign_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard)
 
 
 #: Tasks per solver actor below which scenes are split into pair ranges (the tail balance).

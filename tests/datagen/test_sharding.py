@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from datagen.plan import expert_rng, plan_shards, scene_split, split_uniform
+from datagen.sharding import expert_rng, assign_shards, scene_split, split_uniform
 
 
 def test_split_is_stable_and_follows_fractions():
@@ -22,7 +22,7 @@ def test_split_is_stable_and_follows_fractions():
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 300), per=st.integers(1, 40))
 def test_every_scene_in_exactly_one_split_pure_shard(seed, n, per):
-    plans = plan_shards(seed, n, (0.7, 0.2, 0.1), per)
+    plans = assign_shards(seed, n, (0.7, 0.2, 0.1), per)
     scenes = [i for p in plans for i in p.scene_indices]
     assert sorted(scenes) == list(range(n))
     for p in plans:
@@ -30,7 +30,7 @@ def test_every_scene_in_exactly_one_split_pure_shard(seed, n, per):
         assert all(scene_split(seed, i, (0.7, 0.2, 0.1)) == p.split for i in p.scene_indices)
     assert len({p.shard_id for p in plans}) == len(plans)
     # growing the job appends: full shards of the smaller job keep their scenes
-    bigger = {p.shard_id: p.scene_indices for p in plan_shards(seed, n + 50, (0.7, 0.2, 0.1), per)}
+    bigger = {p.shard_id: p.scene_indices for p in assign_shards(seed, n + 50, (0.7, 0.2, 0.1), per)}
     for p in plans:
         if len(p.scene_indices) == per:
             assert bigger[p.shard_id] == p.scene_indices
@@ -47,7 +47,7 @@ def test_expert_rng_depends_on_every_part():
 @pytest.mark.parametrize("scenes,pairs,workers", [(1, 49, 2), (3, 49, 16), (100, 1, 2), (16_700, 49, 2560),
                                                   (2, 4, 64), (7, 5, 3), (1, 1, 8)])
 def test_task_sizing_covers_every_pair_once_and_feeds_every_worker(scenes, pairs, workers):
-    from datagen.plan import TASKS_PER_WORKER, pairs_per_task, work_items
+    from datagen.sharding import TASKS_PER_WORKER, pairs_per_task, work_items
 
     per = pairs_per_task(scenes, pairs, workers)
     assert 1 <= per <= pairs

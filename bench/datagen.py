@@ -83,6 +83,31 @@ def bench_e2e(args, out: Path) -> dict:
 PAPER_PROBLEMS = 3_270_000
 
 
+def _tree_cpu_s(root: int, seen: dict[int, float]) -> None:
+    """Update `seen` (pid -> CPU seconds, user + system) with every live process under `root`
+    (from /proc; a process that ended since the last call keeps its last reading)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    parent, cpu = {}, {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(d)] = int(fields[1])
+        cpu[int(d)] = (int(fields[11]) + int(fields[12])) / tick
+    tree, frontier = {root}, [root]
+    while frontier:
+        kids = [p for p, pp in parent.items() if pp in frontier and p not in tree]
+        tree.update(kids)
+        frontier = kids
+    for p in tree:
+        if p in cpu:
+            seen[p] = max(seen.get(p, 0.0), cpu[p])
+
+
 def _committed(out: Path) -> int:
     try:
         return len(json.loads((out / "manifest.json").read_text())["shards"])
@@ -90,10 +115,32 @@ def _committed(out: Path) -> int:
         return 0
 
 
-def bench_job(args, kind: str, size: int, out: Path) -> dict:
-    """One `mpigen generate` job of `size` problems with the `kind` ("default" | "paper") config."""
+def _run_generate(config: Path, out: Path, summary_path: Path) -> tuple[float, float, dict]:
+    """Run `mpigen generate --config CONFIG` as a user does; returns (wall s, s to the first commit,
+    {pid: CPU s} of its process tree)."""
     import subprocess
 
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--no-progress",
+                             "--summary-json", str(summary_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first, cpu, last_cpu_poll = None, {}, 0.0
+    while proc.poll() is None:
+        if first is None and _committed(out) >= 1:
+            first = time.monotonic() - t0
+        if time.monotonic() - last_cpu_poll > 0.5:
+            _tree_cpu_s(proc.pid, cpu)
+            last_cpu_poll = time.monotonic()
+        time.sleep(0.05)
+    wall = time.monotonic() - t0
+    output = proc.stdout.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"generate failed (rc {proc.returncode}):\n{output[-3000:]}")
+    return wall, wall if first is None else first, cpu
+
+
+def bench_job(args, kind: str, size: int, out: Path) -> dict:
+    """One `mpigen generate` job of `size` problems with the `kind` ("default" | "paper") config."""
     import yaml
 
     from schemas.reader import open_dataset
@@ -113,26 +160,15 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     config = out.parent / f"{out.name}.yaml"
     config.write_text(yaml.safe_dump(job))
+    summary_path = out.parent / f"{out.name}.summary.json"
     load0 = os.getloadavg()
-    t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    first = None
-    while proc.poll() is None:
-        if first is None and _committed(out) >= 1:
-            first = time.monotonic() - t0
-        time.sleep(0.05)
-    wall = time.monotonic() - t0
-    output = proc.stdout.read()
-    if proc.returncode != 0:
-        raise RuntimeError(f"generate failed (rc {proc.returncode}):\n{output[-3000:]}")
-    if first is None:
-        first = wall
+    wall, first, cpu = _run_generate(config, out, summary_path)
     index = open_dataset(out).read_index(columns=["accepted", "expert", "total_time_s"])
     acc = np.asarray(index["accepted"].to_pylist(), bool)
     expert = np.asarray(index["expert"].to_pylist())
     solve = np.nan_to_num(index["total_time_s"].to_numpy(zero_copy_only=False).astype(float))
     core_h = wall * args.cpus / 3600.0
+    cpu_h = sum(cpu.values()) / 3600.0
     per_expert = {}
     for e in sorted(set(expert)):
         m = expert == e
@@ -141,7 +177,8 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         own = acc[m].sum() / max(1e-12, solve[m].sum() / 3600.0)
         per_expert[e] = {"problems": int(m.sum()), "accepted": int(acc[m].sum()),
                          "accepted_per_core_hour_e2e": float(e2e), "accepted_per_core_hour_experts_own": float(own),
-                         "e2e_over_own": float(e2e / own) if own else float("nan")}
+                         "e2e_over_own": float(e2e / own) if own else float("nan"),
+                         "accepted_per_cpu_hour_e2e": float(acc[m].sum() / max(1e-12, cpu_h * share))}
     core_s_per_problem = wall * args.cpus / max(1, index.num_rows)
     proj_core_h = PAPER_PROBLEMS * core_s_per_problem / 3600.0
     return {
@@ -150,6 +187,10 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         "accepted_per_core_hour_e2e": float(acc.sum() / core_h),
         "accepted_per_core_hour_experts_own": float(acc.sum() / max(1e-12, solve.sum() / 3600.0)),
         "solve_share_of_core_time": float(solve.sum() / (wall * args.cpus)),
+        # CPU time of the whole process tree (driver, Ray, actors, solver children; /proc every 0.5 s):
+        # under load, wall x cores counts other users' time, CPU time does not
+        "cpu_s": sum(cpu.values()), "accepted_per_cpu_hour_e2e": float(acc.sum() / max(1e-12, cpu_h)),
+        "phases": json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {},
         "per_expert": per_expert,
         "projection_3.27M": {"core_hours": proj_core_h, "nodes": args.nodes, "cores_per_node": args.cores,
                              "wall_hours": proj_core_h / (args.nodes * args.cores)},
@@ -241,6 +282,18 @@ def markdown(results: dict) -> str:
                 f"{f(g, 'accepted_per_core_hour_experts_own')} / {f(h, 'accepted_per_core_hour_experts_own')} | "
                 f"{r(g)} / {r(h)} | {p['core_hours']:,.0f}, {p['wall_hours']:.1f} h on {p['nodes']} x {p['cores_per_node']} | "
                 f"{j['load_avg_before'][0]:.1f} → {j['load_avg_after'][0]:.1f} |")
+        lines.append("")
+        lines += ["| job | accepted / CPU-hour e2e (all; global / hybrid) | CPU s | phases (s): ray start, actors ready, "
+                  "scene builds, solves, assemble, write, index, tail idle |", "|---|---|---|---|"]
+        for j in results["jobs"]:
+            pe, ph = j["per_expert"], j.get("phases", {})
+            g, h = pe.get("global", {}), pe.get("hybrid", {})
+            c = lambda d: f"{d['accepted_per_cpu_hour_e2e']:,.0f}" if d else "—"  # noqa: E731
+            names = ("ray_start_s", "all_actors_ready_s", "scene_build_s", "solve_s", "assemble_s", "write_s",
+                     "index_s", "tail_idle_s")
+            lines.append(f"| {j['config']} {j['num_problems_requested']} | {j['accepted_per_cpu_hour_e2e']:,.0f}; "
+                         f"{c(g)} / {c(h)} | {j['cpu_s']:.0f} | "
+                         + ", ".join(f"{ph[n]:.1f}" if n in ph else "—" for n in names) + " |")
         lines.append("")
     lines += ["| measurement | value |", "|---|---|"]
     e = results.get("e2e")

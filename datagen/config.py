@@ -206,6 +206,9 @@ class JobConfig:
             {"endpoint_url": "http://127.0.0.1:9000"} for an S3-compatible server; credentials are
             better left to the environment (AWS_ACCESS_KEY_ID, ..., AWS_ENDPOINT_URL).
         scenes_per_shard: scenes per shard (shards hold one split each).
+        first_shard_scenes: scenes of the first shard of each split (at most scenes_per_shard), so
+            the first commit comes after a scene's problems, not a whole shard's; 0: every shard
+            scenes_per_shard (the layout of datasets begun before this field, which --resume keeps).
         problem_timeout_s: hard wall-clock limit per problem [s]; the two directions of a pair are
             solved together and get 2x; a cut problem is recorded as `timeout`.
         scene_timeout_s: hard limit for building one scene and its candidates [s].
@@ -229,6 +232,7 @@ class JobConfig:
     output: str = DEFAULT_OUTPUT
     storage_options: Mapping[str, Any] = field(default_factory=dict)
     scenes_per_shard: int = 16
+    first_shard_scenes: int = 1
     problem_timeout_s: float = 60.0
     scene_timeout_s: float = 300.0
     expert_configs: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
@@ -251,6 +255,7 @@ class JobConfig:
             raise _fail("output", f"must be a non-empty path or URL, got {self.output!r}")
         object.__setattr__(self, "storage_options", _mapping("storage_options", self.storage_options))
         _int("scenes_per_shard", self.scenes_per_shard, 1, hi=MAX_SCENES_PER_SHARD)
+        _int("first_shard_scenes", self.first_shard_scenes, 0, hi=MAX_SCENES_PER_SHARD)
         _float("problem_timeout_s", self.problem_timeout_s, 0.0, MAX_TIMEOUT_S, strict_lo=True)
         _float("scene_timeout_s", self.scene_timeout_s, 0.0, MAX_TIMEOUT_S, strict_lo=True)
         object.__setattr__(self, "finger_width", _float("finger_width", self.finger_width, 0.0, 0.04))
@@ -315,6 +320,8 @@ class JobConfig:
             "split": dataclasses.asdict(self.split), "ray": dataclasses.asdict(self.ray),
             "debug_hang_problem_ids": list(self.debug_hang_problem_ids),
         }
+        if self.first_shard_scenes:  # 0 (the older layout) is left out: manifests of earlier datasets match
+            d["first_shard_scenes"] = self.first_shard_scenes
         if self.finger_width != 0.025:  # default jobs keep the manifests (and --resume) of older versions
             d["finger_width"] = self.finger_width
         if self.storage_options:  # only when set (a runtime field, like output)

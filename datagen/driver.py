@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import deque
+import dataclasses
 from dataclasses import dataclass, field
 
 from schemas.writer import DatasetWriter
@@ -45,9 +46,18 @@ class JobSummary:
     scene_rebuilds: int = 0  # scene builds redone on a fresh solver process after it died
     task_retries: int = 0  # tasks redone on another solver actor after theirs died
     wall_s: float = 0.0
-    first_commit_s: float | None = None  # seconds from the first task submitted to the first commit
+    first_commit_s: float | None = None  # seconds from run_job's start to the first commit
     dashboard_url: str | None = None
     removed: list[str] = field(default_factory=list)
+    #: where the wall time went (seconds; see docs/benchmarks.md): setup_s (writer, sharding),
+    #: ray_start_s, first_actor_ready_s / all_actors_ready_s (after the pool was created), the
+    #: actors' scene_build_s / solve_s (summed over actors), the driver's assemble_s, write_s
+    #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry)
+    phases: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """The summary as JSON values (`mpigen generate --summary-json`)."""
+        return dataclasses.asdict(self)
 
 
 class _Progress:
@@ -100,6 +110,7 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.monotonic()
     if resume:
+        config = _dataset_layout(config, log)
         uncommit_damaged_shards(config, log)  # a committed shard failing its checksums is regenerated
     shards = job_shards(config)
     writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume,
@@ -112,20 +123,43 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         log(f"removed {len(summary.removed)} uncommitted leftovers of an earlier run")
     if summary.shards_skipped:
         log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
+    summary.phases["setup_s"] = time.monotonic() - t0
     if todo:
+        t_ray = time.monotonic()
         ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
+        summary.phases["ray_start_s"] = time.monotonic() - t_ray
         summary.dashboard_url = url
         if url:
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, progress, log)
+            _run_tasks(ray, config, todo, writer, summary, progress, log, t0)
         finally:
             shutdown_ray(ray)
     writer.start()
+    t_index = time.monotonic()
     writer.write_index()
+    summary.phases["index_s"] = time.monotonic() - t_index
     summary.wall_s = time.monotonic() - t0
     return summary
+
+
+def _dataset_layout(config: JobConfig, log) -> JobConfig:
+    """`config` with the shard layout of the dataset it resumes: a dataset begun before
+    `first_shard_scenes` existed (its manifest's job lacks it) keeps first_shard_scenes = 0, so
+    --resume redoes exactly its missing shards; otherwise `config` unchanged."""
+    from schemas.layout import MANIFEST_PATH
+    from schemas.manifest import Manifest
+    from schemas.storage import Location
+
+    loc = Location(config.output, dict(config.storage_options) or None)
+    if not config.first_shard_scenes or not loc.exists(MANIFEST_PATH):
+        return config
+    manifest = Manifest.loads(loc.read_bytes(MANIFEST_PATH), where=loc.path(MANIFEST_PATH))
+    if not manifest.shards or "first_shard_scenes" in manifest.job:
+        return config
+    log("resuming a dataset begun before first_shard_scenes: keeping its layout (first_shard_scenes = 0)")
+    return config.replace(first_shard_scenes=0)
 
 
 def _num_workers(ray, config: JobConfig) -> int:
@@ -161,6 +195,8 @@ class _ActorPool:
         self.load = [0] * size
         self.pings: dict = {}  # ObjectRef of an actor's first call -> its slot
         self.replaced = 0
+        self.t0 = time.monotonic()
+        self.ready_at: list[float | None] = [None] * size  # seconds after creation each slot was first ready
         for i in range(size):
             self._create(i)
 
@@ -182,6 +218,8 @@ class _ActorPool:
         try:
             self.ray.get(ref)
             self.ready[i] = True
+            if self.ready_at[i] is None:
+                self.ready_at[i] = time.monotonic() - self.t0
         except self.ray.exceptions.RayError:
             self.replace(i, self.actors[i])
 
@@ -261,10 +299,16 @@ def _retry(ray, exc: Exception, work: _Work, pool: _ActorPool, task: tuple, conf
     work.queue.appendleft((shard, items, tries + 1))
 
 
+def _add_phase(summary: JobSummary, name: str, seconds: float) -> None:
+    summary.phases[name] = summary.phases.get(name, 0.0) + float(seconds)
+
+
 def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
     """File a task's item results under their shard and count them."""
     problems = accepted = 0
     for r in item_results:
+        _add_phase(summary, "scene_build_s", r.build_s)
+        _add_phase(summary, "solve_s", r.solve_s)
         work.parts[shard_id].setdefault(r.scene_index, []).append(r)
         work.pending[shard_id].discard((r.scene_index, r.pair_lo))
         problems += len(r.rows)
@@ -285,9 +329,14 @@ def _commit_if_complete(work: _Work, shard_id: str, job: dict, writer: DatasetWr
     """Write and commit shard `shard_id` once its last work item is back."""
     if work.pending[shard_id]:
         return
+    t_assemble = time.monotonic()
     results = {i: merge_scene_parts(ps, job) for i, ps in work.parts.pop(shard_id).items()}
     summary.failed_scenes += sum(1 for r in results.values() if not r.ok)
-    writer.write_shard(assemble_shard(work.by_id[shard_id], results))
+    data = assemble_shard(work.by_id[shard_id], results)
+    t_write = time.monotonic()
+    writer.write_shard(data)
+    _add_phase(summary, "assemble_s", t_write - t_assemble)
+    _add_phase(summary, "write_s", time.monotonic() - t_write)
     if summary.first_commit_s is None:
         summary.first_commit_s = time.monotonic() - t0
     summary.shards_written += 1
@@ -295,7 +344,7 @@ def _commit_if_complete(work: _Work, shard_id: str, job: dict, writer: DatasetWr
 
 
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
-               progress: bool, log=None) -> None:
+               progress: bool, log=None, t0: float | None = None) -> None:
     """Run the todo shards' work items on a pool of warm solver actors and commit each shard as its
     last work item arrives.
 
@@ -316,7 +365,8 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     work = _queue_work(config, todo, workers)
     done_before = sum(s.num_problems for s in writer.manifest.shards)
     bar = _Progress(max(config.total_scenes * config.problems_per_scene, done_before), done_before, progress)
-    t0 = time.monotonic()
+    t0 = time.monotonic() if t0 is None else t0
+    dry_at: dict[int, float] = {}  # actor slot -> when it last went idle with the queue empty
     try:
         while work.queue or work.in_flight:
             _submit(work, pool, max_in_flight, depth)
@@ -336,8 +386,15 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
                 except ray.exceptions.RayError as exc:  # the actor died: the task goes to another
                     _retry(ray, exc, work, pool, task, config, summary, log)
                     continue
+                if not work.queue and pool.load[a] == 0:
+                    dry_at[a] = time.monotonic()
                 _record(work, shard.shard_id, item_results, summary, bar, log)
                 _commit_if_complete(work, shard.shard_id, job, writer, summary, t0)
+        end = time.monotonic()
+        summary.phases["tail_idle_s"] = sum(end - t for t in dry_at.values())
     finally:
+        ready = [t for t in pool.ready_at if t is not None]
+        if ready:
+            summary.phases["first_actor_ready_s"], summary.phases["all_actors_ready_s"] = min(ready), max(ready)
         bar.close()
         pool.close()

@@ -33,6 +33,8 @@ class ItemResult:
         trajectories: one record per accepted row, in row order.
         timeouts, crashes, scene_rebuilds: hard timeouts, solver deaths and scene rebuilds on a
             fresh child.
+        build_s, solve_s: wall seconds the actor waited for scene builds and for solves (phase
+            timings of the job summary; not part of the dataset).
     """
 
     scene_index: int
@@ -48,6 +50,8 @@ class ItemResult:
     timeouts: int = 0
     crashes: int = 0
     scene_rebuilds: int = 0
+    build_s: float = 0.0
+    solve_s: float = 0.0
 
     @property
     def ok(self) -> bool:

@@ -6,8 +6,9 @@ config and seed agree row by row.
 
 - split(scene)   = the first split whose cumulative fraction exceeds u(scene), with
                    u = BLAKE2b("mpigen-split-v1", scene_id) / 2**64 (uniform in [0, 1));
-- shard(scene)   = `<split>-<k>` where k = (rank of the scene among the job's scenes of its split,
-                   in scene-index order) // scenes_per_shard;
+- shard(scene)   = `<split>-<k>`: the job's scenes of each split, in scene-index order, cut into
+                   shards of scenes_per_shard scenes, except that the first shard of each split
+                   holds only first_shard_scenes (when > 0: a first commit within seconds);
 - expert rng     = SeedSequence([job_seed, scene_index, pair_index, EXPERT_CODES[expert]]);
 - scene rng      = SeedSequence([job_seed, scene_index]) (scenes.generate.scene_rng).
 """
@@ -54,17 +55,30 @@ class ShardAssignment:
     scene_indices: tuple[int, ...]
 
 
-def assign_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scenes_per_shard: int) -> list[ShardAssignment]:
-    """Every shard of a job, in a stable order (by first scene index)."""
+def shard_bounds(num: int, scenes_per_shard: int, first_shard_scenes: int = 0) -> list[tuple[int, int]]:
+    """[lo, hi) positions of a split's `num` scenes per shard: a first shard of
+    min(first_shard_scenes, scenes_per_shard) scenes when first_shard_scenes > 0, then
+    scenes_per_shard each (the last one may be smaller)."""
+    first = min(int(first_shard_scenes), int(scenes_per_shard)) if first_shard_scenes > 0 else int(scenes_per_shard)
+    bounds, lo = [], 0
+    while lo < num:
+        hi = min(num, lo + (first if not bounds else int(scenes_per_shard)))
+        bounds.append((lo, hi))
+        lo = hi
+    return bounds
+
+
+def assign_shards(job_seed: int, num_scenes: int, fractions: Sequence[float], scenes_per_shard: int,
+                  first_shard_scenes: int = 0) -> list[ShardAssignment]:
+    """Every shard of a job, in a stable order (by first scene index); see shard_bounds."""
     by_split: dict[str, list[int]] = {s: [] for s in SPLITS}
     for i in range(int(num_scenes)):
         by_split[scene_split(job_seed, i, fractions)].append(i)
-    plans = []
+    shards = []
     for split, indices in by_split.items():
-        for k in range(0, len(indices), scenes_per_shard):
-            plans.append(ShardAssignment(shard_id(split, k // scenes_per_shard), split,
-                                   tuple(indices[k:k + scenes_per_shard])))
-    return sorted(plans, key=lambda p: p.scene_indices[0])
+        for k, (lo, hi) in enumerate(shard_bounds(len(indices), scenes_per_shard, first_shard_scenes)):
+            shards.append(ShardAssignment(shard_id(split, k), split, tuple(indices[lo:hi])))
+    return sorted(shards, key=lambda p: p.scene_indices[0])
 
 
 def expert_rng(job_seed: int, scene_index: int, pair_index: int, expert: str) -> np.random.Generator:
@@ -81,7 +95,8 @@ def scene_mix_entry(entries: Sequence[tuple[str, str]], scene_index: int) -> tup
 def job_shards(config) -> list[ShardAssignment]:
     """The shards of a datagen.config.JobConfig."""
     s = config.split
-    return assign_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard)
+    return assign_shards(config.seed, config.total_scenes, (s.train, s.val, s.test), config.scenes_per_shard,
+                         config.first_shard_scenes)
 
 
 #: Tasks per solver actor below which scenes are split into pair ranges (the tail balance).

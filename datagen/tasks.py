@@ -184,6 +184,16 @@ def _build_scene(sp: SolverProcess, config: dict, result: ItemResult, debug_kill
     scene_index = result.scene_index
     if sp.scene is not None and sp.scene[0] == scene_index and sp.proc is not None:
         return sp.scene[1], sp.scene[2]
+    t0 = time.monotonic()
+    try:
+        return _build_attempts(sp, config, result, debug_kill)
+    finally:
+        result.build_s += time.monotonic() - t0
+
+
+def _build_attempts(sp: SolverProcess, config: dict, result: ItemResult, debug_kill: set[int]) -> tuple[dict, dict] | None:
+    """_build_scene's attempts on fresh children (see there)."""
+    scene_index = result.scene_index
     for attempt in range(SCENE_BUILD_ATTEMPTS):
         if attempt == 0 and scene_index in debug_kill:
             sp.debug_kill_next_start = True  # the replacement child dies too, while starting
@@ -235,21 +245,25 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         rebuilt = _build_scene(sp, config, rebuild, debug_kill)
         result.crashes += rebuild.crashes
         result.scene_rebuilds += rebuild.scene_rebuilds
+        result.build_s += rebuild.build_s
         if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
             code = "timeout" if rebuild.reason == "scene_timeout" else "worker_crash"
             result.timeouts += code == "timeout"
             result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
             return
+    t_solve = time.monotonic()
     try:
         answer, arrays = sp.request({"op": "solve", "scene_index": scene_index, "pair_index": pair_index,
                                      "expert": expert, "hang": hang}, 2.0 * float(config["problem_timeout_s"]))
     except (FrameTimeout, FrameEOF) as exc:
+        result.solve_s += time.monotonic() - t_solve
         sp.kill()
         code = "timeout" if isinstance(exc, FrameTimeout) else "worker_crash"
         result.timeouts += code == "timeout"
         result.crashes += code == "worker_crash"
         result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
         return
+    result.solve_s += time.monotonic() - t_solve
     for outcome in answer["outcomes"]:
         d = outcome["direction"]
         result.rows.append(outcome_row(config, scene_index, pair_index, expert, d, scene, outcome))

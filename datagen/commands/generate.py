@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default: an in-process local Ray on 127.0.0.1")
     parser.add_argument("--resume", action="store_true", help="continue a killed job on the same --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--summary-json", metavar="FILE",
+                        help="also write the job summary (counts, first commit, phase timings) as JSON to FILE")
 
 
 def _is_demo(args: argparse.Namespace) -> bool:
@@ -69,5 +71,10 @@ def run(args: argparse.Namespace) -> int:
           f"{summary.problems} problems, {summary.accepted} accepted, {summary.timeouts} timeouts, "
           f"{summary.crashes} solver crashes, {summary.failed_scenes} failed scenes in {summary.wall_s:.1f} s "
           f"-> {summary.output}")
+    if args.summary_json:
+        import json
+        from pathlib import Path
+
+        Path(args.summary_json).write_text(json.dumps(summary.to_json(), indent=1))
     print(format_report(dataset_stats(config.output, dict(config.storage_options) or None)))
     return 0

@@ -21,6 +21,31 @@ def test_defaults_and_round_trip():
     assert "ray" not in content and "output" not in content and content["total_scenes"] == cfg.total_scenes
 
 
+def test_first_shard_scenes_in_the_manifest_only_when_set():
+    assert JobConfig().first_shard_scenes == 1 and JobConfig().to_dict()["first_shard_scenes"] == 1
+    assert "first_shard_scenes" not in JobConfig(first_shard_scenes=0).to_dict(content_only=True)
+
+
+def test_resume_keeps_the_layout_of_a_dataset_begun_before_first_shard_scenes(tmp_path):
+    """A manifest whose job lacks first_shard_scenes (written before it) resumes with 0: the shards
+    it committed keep their scenes, so --resume redoes exactly the missing ones."""
+    from datagen.driver import _dataset_layout
+    from schemas.synthetic import synthetic_shard
+    from schemas.writer import DatasetWriter
+
+    old = JobConfig(num_scenes=12, scenes_per_shard=4, first_shard_scenes=0, output=str(tmp_path / "old"))
+    writer = DatasetWriter(old.output, job=old.to_dict(content_only=True))
+    writer.start()
+    writer.write_shard(synthetic_shard(0, 0))
+    resumed = _dataset_layout(old.replace(first_shard_scenes=1), log=lambda m: None)
+    assert resumed.first_shard_scenes == 0 and resumed.to_dict(content_only=True) == old.to_dict(content_only=True)
+    new = JobConfig(num_scenes=12, scenes_per_shard=4, output=str(tmp_path / "new"))
+    writer = DatasetWriter(new.output, job=new.to_dict(content_only=True))
+    writer.start()
+    writer.write_shard(synthetic_shard(0, 0))
+    assert _dataset_layout(new, log=lambda m: None) == new
+
+
 def test_demo_yaml_equals_builtin_demo():
     cfg = load_job_config(str(REPO / "configs" / "demo.yaml"))
     assert cfg.to_dict(content_only=True) == demo_config().to_dict(content_only=True)
@@ -41,6 +66,7 @@ def test_demo_yaml_equals_builtin_demo():
     ({"num_problems": None, "num_scenes": None}, "num_problems"),
     ({"nmu_problems": 3}, "nmu_problems"),
     ({"debug_hang_problem_ids": ["a"]}, "debug_hang_problem_ids"),
+    ({"first_shard_scenes": -1}, "first_shard_scenes"),
 ])
 def test_malformed_field_is_named(values, field):
     with pytest.raises(JobConfigError, match=rf"job config field {field}\b"):

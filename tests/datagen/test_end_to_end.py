@@ -35,9 +35,27 @@ def dataset(tmp_path_factory):
     (tmp / "job.yaml").write_text(yaml.safe_dump(JOB))
     out = tmp / "ds"
     r = subprocess.run([sys.executable, "-m", "mpigen", "generate", "--config", str(tmp / "job.yaml"),
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--out", str(out), "--summary-json", str(tmp / "summary.json")],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     return out, r
+
+
+def test_summary_json_has_the_counts_first_commit_and_phases(dataset):
+    out, _ = dataset
+    summary = json.loads((out.parent / "summary.json").read_text())
+    index = pq.read_table(out / "index.parquet")
+    assert summary["problems"] == index.num_rows and summary["accepted"] == sum(index["accepted"].to_pylist())
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert summary["shards_written"] == len(manifest["shards"]) > 1
+    # first_shard_scenes = 1: each split's first shard holds one scene
+    firsts = [e for e in manifest["shards"] if e["id"].endswith("-000000")]
+    assert firsts and all(e["num_scenes"] <= 1 for e in firsts) and any(e["num_scenes"] == 1 for e in firsts)
+    phases = summary["phases"]
+    for name in ("setup_s", "ray_start_s", "first_actor_ready_s", "all_actors_ready_s", "scene_build_s",
+                 "solve_s", "assemble_s", "write_s", "index_s", "tail_idle_s"):
+        assert phases[name] >= 0.0, name
+    assert phases["solve_s"] > 0 and 0 < summary["first_commit_s"] <= summary["wall_s"]
 
 
 def test_generate_every_scene_type_both_experts(dataset):

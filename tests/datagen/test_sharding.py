@@ -1,4 +1,4 @@
-"""The pure plan: scene split, shard assignment and seeds are functions of (seed, scene index)."""
+"""Job sharding: scene split, shard assignment and seeds are functions of (seed, scene index)."""
 
 from __future__ import annotations
 
@@ -34,6 +34,31 @@ def test_every_scene_in_exactly_one_split_pure_shard(seed, n, per):
     for p in plans:
         if len(p.scene_indices) == per:
             assert bigger[p.shard_id] == p.scene_indices
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 300), per=st.integers(1, 40), first=st.integers(0, 50))
+def test_small_first_shard_per_split_then_full_shards(seed, n, per, first):
+    fr = (0.7, 0.2, 0.1)
+    shards = assign_shards(seed, n, fr, per, first)
+    assert sorted(i for p in shards for i in p.scene_indices) == list(range(n))
+    for split in ("train", "val", "test"):
+        sizes = [len(p.scene_indices) for p in sorted((p for p in shards if p.split == split),
+                                                       key=lambda p: p.shard_id)]
+        expect = [i for i in range(n) if scene_split(seed, i, fr) == split]
+        want_first = min(first, per) if first else per
+        if sizes:
+            assert sizes[0] == min(want_first, len(expect)) and all(s == per for s in sizes[1:-1])
+    if first in (0, per) or first > per:
+        assert shards == assign_shards(seed, n, fr, per)  # 0 (and >= per): the layout without a small first shard
+
+
+def test_first_shard_bounds():
+    from datagen.sharding import shard_bounds
+
+    assert shard_bounds(10, 4, 1) == [(0, 1), (1, 5), (5, 9), (9, 10)]
+    assert shard_bounds(10, 4, 0) == [(0, 4), (4, 8), (8, 10)]
+    assert shard_bounds(0, 4, 1) == [] and shard_bounds(1, 4, 2) == [(0, 1)]
 
 
 def test_expert_rng_depends_on_every_part():

@@ -83,9 +83,10 @@ def bench_e2e(args, out: Path) -> dict:
 PAPER_PROBLEMS = 3_270_000
 
 
-def _tree_cpu_s(root: int, seen: dict[int, float]) -> None:
+def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None = None) -> None:
     """Update `seen` (pid -> CPU seconds, user + system) with every live process under `root`
-    (from /proc; a process that ended since the last call keeps its last reading)."""
+    (from /proc; a process that ended since the last call keeps its last reading), and `kinds`
+    (pid -> "solver" for datagen.solver children, "driver" for `root`, "ray" for the rest)."""
     tick = os.sysconf("SC_CLK_TCK")
     parent, cpu = {}, {}
     for d in os.listdir("/proc"):
@@ -106,6 +107,16 @@ def _tree_cpu_s(root: int, seen: dict[int, float]) -> None:
     for p in tree:
         if p in cpu:
             seen[p] = max(seen.get(p, 0.0), cpu[p])
+            if kinds is not None and p not in kinds:
+                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in _cmdline(p) else "ray"
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
 
 
 def _committed(out: Path) -> int:
@@ -115,28 +126,28 @@ def _committed(out: Path) -> int:
         return 0
 
 
-def _run_generate(config: Path, out: Path, summary_path: Path) -> tuple[float, float, dict]:
+def _run_generate(config: Path, out: Path, summary_path: Path) -> tuple[float, float, dict, dict]:
     """Run `mpigen generate --config CONFIG` as a user does; returns (wall s, s to the first commit,
-    {pid: CPU s} of its process tree)."""
+    {pid: CPU s} of its process tree, {pid: kind} (see _tree_cpu_s))."""
     import subprocess
 
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--no-progress",
                              "--summary-json", str(summary_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    first, cpu, last_cpu_poll = None, {}, 0.0
+    first, cpu, kinds, last_cpu_poll = None, {}, {}, 0.0
     while proc.poll() is None:
         if first is None and _committed(out) >= 1:
             first = time.monotonic() - t0
         if time.monotonic() - last_cpu_poll > 0.5:
-            _tree_cpu_s(proc.pid, cpu)
+            _tree_cpu_s(proc.pid, cpu, kinds)
             last_cpu_poll = time.monotonic()
         time.sleep(0.05)
     wall = time.monotonic() - t0
     output = proc.stdout.read()
     if proc.returncode != 0:
         raise RuntimeError(f"generate failed (rc {proc.returncode}):\n{output[-3000:]}")
-    return wall, wall if first is None else first, cpu
+    return wall, wall if first is None else first, cpu, kinds
 
 
 def bench_job(args, kind: str, size: int, out: Path) -> dict:
@@ -162,7 +173,8 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
     config.write_text(yaml.safe_dump(job))
     summary_path = out.parent / f"{out.name}.summary.json"
     load0 = os.getloadavg()
-    wall, first, cpu = _run_generate(config, out, summary_path)
+    wall, first, cpu, kinds = _run_generate(config, out, summary_path)
+    cpu_by_kind = {k: sum(v for p, v in cpu.items() if kinds.get(p) == k) for k in ("driver", "ray", "solver")}
     index = open_dataset(out).read_index(columns=["accepted", "expert", "total_time_s"])
     acc = np.asarray(index["accepted"].to_pylist(), bool)
     expert = np.asarray(index["expert"].to_pylist())
@@ -190,6 +202,9 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         # CPU time of the whole process tree (driver, Ray, actors, solver children; /proc every 0.5 s):
         # under load, wall x cores counts other users' time, CPU time does not
         "cpu_s": sum(cpu.values()), "accepted_per_cpu_hour_e2e": float(acc.sum() / max(1e-12, cpu_h)),
+        # driver (CLI + writer), ray (GCS, raylet, actor workers), solver (the children: warm-up,
+        # scene builds, solves); the solver share bounds the experts' share of the job's CPU time
+        "cpu_s_by_process": cpu_by_kind, "solver_cpu_share": cpu_by_kind["solver"] / max(1e-12, sum(cpu.values())),
         "phases": json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {},
         "per_expert": per_expert,
         "projection_3.27M": {"core_hours": proj_core_h, "nodes": args.nodes, "cores_per_node": args.cores,

@@ -21,6 +21,7 @@ import yaml
 from schemas.arrays import SCENE_ARRAYS, TRAJECTORY_ARRAYS
 from schemas.reader import open_dataset
 from tests.datagen.conftest import committed_shards, kill_after_commits
+from tests.datagen.dataset_diff import differences
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -71,6 +72,7 @@ def test_resumed_run_has_the_same_rows_and_trajectory_arrays(two_runs):
     assert any(r["accepted"] for r in rows_a), "nothing accepted: the comparison would be vacuous"
     assert {r["expert"] for r in rows_a if r["accepted"]} == {"global", "hybrid"}
     assert rows_a == rows_b  # same problem ids, outcomes, metrics, shards and order
+    assert differences(a, b) == []  # every array's bytes and every index column (per shard and index.parquet)
     da, db = open_dataset(a), open_dataset(b)
     assert sorted(e.id for e in da.shards()) == sorted(e.id for e in db.shards())
     assert 1 <= killed_at < len(da.shards()), "the driver finished before it was killed"

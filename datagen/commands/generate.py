@@ -12,7 +12,8 @@ import argparse
 from datagen.config import EXPERT_CHOICES
 
 #: The flags of `mpigen generate` (the cluster manifests are tested against these).
-FLAGS = ("--config", "--num-problems", "--expert", "--out", "--seed", "--address", "--resume", "--no-progress")
+FLAGS = ("--config", "--num-problems", "--expert", "--out", "--seed", "--address", "--resume", "--no-progress",
+         "--summary-json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

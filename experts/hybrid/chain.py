@@ -14,8 +14,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from robot.constants import DOF
-from robot.kinematics import EEF_INDEX, LINK_NAMES, fk
+from robot.constants import DOF, FINGER_WIDTH
+from robot.kinematics import EEF_INDEX, LINK_NAMES, check_finger_width, fk
 from robot.transforms import invert
 from robot.urdf import joints as urdf_joints
 
@@ -36,14 +36,19 @@ class Chain(NamedTuple):
     eef: int
 
 
-@lru_cache(maxsize=1)
-def chain_arrays() -> Chain:
-    """The chain of :data:`robot.kinematics.LINK_NAMES` (read-only arrays)."""
+def chain_arrays(finger_width: float = FINGER_WIDTH) -> Chain:
+    """The chain of :data:`robot.kinematics.LINK_NAMES` (read-only arrays), the finger frames
+    placed at `finger_width` [m] per finger (robot.kinematics.FINGER_WIDTH_RANGE)."""
+    return _chain_arrays(check_finger_width(finger_width))
+
+
+@lru_cache(maxsize=8)
+def _chain_arrays(finger_width: float) -> Chain:
     by_child = {j.child: j for j in urdf_joints()}
     n = len(LINK_NAMES)
     parents = np.full(n, -1, dtype=np.int64)
     joint_of = np.full(n, -1, dtype=np.int64)
-    frames0 = fk(np.zeros(DOF))
+    frames0 = fk(np.zeros(DOF), finger_width)
     origins = np.empty((n, 4, 4))
     origins[0] = np.eye(4)
     revolute = 0

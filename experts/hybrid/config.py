@@ -345,6 +345,21 @@ class HybridExpertConfig:
             sphere model, which is up to 27 mm fatter than the meshes, than a sphere margin allows,
             and verification still demands the mesh margin); None: verify.clearance_margin_m.
             Each sphere's requirement is capped at half its clearance at the two ends.
+        smoothing_mesh_fallback: when the smoothing finds no curve valid by the fabric's spheres
+            and the sphere certificate (the spheres, up to 27 mm fatter than the meshes, cannot
+            certify a departure from an end sitting in a pocket), smooth once more checking the
+            joint limits per configuration and certifying every checked polyline by verification's
+            own rule (experts.verify.certified_env at `verify.clearance_margin_m`: spheres first,
+            then the meshes). Measured: 13 of the 14 Hybrid env_collision failures of the fidelity
+            bench were such smoothing rejections of trajectories that verification accepts.
+        convergence_candidates: a rollout that stopped short of the target (settle stalled or its
+            step budget ran out) within `convergence_reach_m` and `convergence_reach_deg` is
+            finished by a straight joint segment to the IK solution nearest its end (robot.ik.ranked_ik,
+            at most `convergence_max_joint_rad` in every joint), free by the fabric's spheres or
+            certified like the smoothing fallback; up to this many candidates are tried (0: off).
+        convergence_reach_m: [m] ...
+        convergence_reach_deg: ... [deg] of the rollout's final error to the target.
+        convergence_max_joint_rad: [rad] the largest joint move of the segment.
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -365,6 +380,11 @@ class HybridExpertConfig:
     gripper_retreat_always: bool = True
     certify_smoothing: bool = True
     smoothing_margin_m: float | None = 0.0
+    smoothing_mesh_fallback: bool = True
+    convergence_candidates: int = 4
+    convergence_reach_m: float = 0.1
+    convergence_reach_deg: float = 90.0
+    convergence_max_joint_rad: float = 1.0
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
@@ -398,7 +418,13 @@ class HybridExpertConfig:
             raise ExpertConfigError(
                 f"HybridExpertConfig.posture_target must be one of {', '.join(POSTURE_TARGETS)}, got {self.posture_target!r}"
             )
-        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always"):
+        _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
+                  convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad)
+        if not (isinstance(self.convergence_candidates, int) and not isinstance(self.convergence_candidates, bool)
+                and self.convergence_candidates >= 0):
+            raise ExpertConfigError(f"HybridExpertConfig.convergence_candidates must be an integer >= 0, "
+                                    f"got {self.convergence_candidates!r}")
+        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):

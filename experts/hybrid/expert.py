@@ -50,9 +50,10 @@ from experts.hybrid.gripper import GripperChecker
 from experts.hybrid.se3_planner import plan_se3
 from experts.metrics import trajectory_metrics
 from experts.result import ExpertOutcome
-from experts.smoothing import smooth_path
+from experts.smoothing import interpolate_path, smooth_path
 from experts.verify import finger_width_of, target_pose_for, verify_report, within_limits
 from robot.constants import FINGER_WIDTH, NEUTRAL_CONFIG
+from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.transforms import matrix_to_pose7
 
@@ -134,6 +135,48 @@ class _Scene:
         if ok.any():
             ok[ok] = robot_clearance(self.fabric, q[ok]) > 0.0
         return ok
+
+
+def _free(scene: _Scene, q: np.ndarray) -> np.ndarray:
+    """Within the real limits and free by the fabric's spheres with the fingers at the scene's
+    `finger_width`, bool (B,) for configurations q (B, 7) [rad]."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    ok = within_limits(q)
+    if ok.any():
+        ok[ok] = robot_clearance(scene.fabric, q[ok], scene.finger_width) > 0.0
+    return ok
+
+
+def _rollout_codes(roll: FabricResult, tol) -> tuple[str, ...]:
+    """The failure codes of a rollout against verification's tolerances `tol` (VerifyConfig): ()
+    when it reached its last waypoint within them."""
+    if roll.status == COLLISION:
+        return (rc.ENV_COLLISION,)
+    if roll.status == DIVERGED:
+        return (rc.NO_PLAN,)
+    codes = []
+    if roll.position_error > tol.position_tolerance_m:
+        codes.append(rc.MISS_POSITION)
+    if np.degrees(roll.rotation_error) > tol.orientation_tolerance_deg:
+        codes.append(rc.MISS_ORIENTATION)
+    return tuple(codes)
+
+
+def _mesh_certify(scene: _Scene, problem, verify_config, sphere_cert):
+    """A polyline certificate (N, 7) -> bool: `sphere_cert` (or True without one), else
+    experts.verify.certified_env at `verify_config.clearance_margin_m` (the sphere stage, then the
+    meshes; the rule verification applies to the stored trajectory, capped by the polyline's ends).
+    It passes where the fat spheres cannot certify a departure from an end in a pocket."""
+    from experts.verify import certified_env
+
+    def certify(poly: np.ndarray) -> bool:
+        if sphere_cert is not None and sphere_cert(poly):
+            return True
+        cert = certified_env(poly, problem.obstacles, margin_m=verify_config.clearance_margin_m, spheres=scene.screen,
+                             get_ensemble=lambda: scene.ensemble, max_depth=verify_config.certify_max_depth)
+        return cert.code is None
+
+    return certify
 
 
 def _seed_ompl(seed: int) -> None:
@@ -314,30 +357,76 @@ class HybridExpert:
     def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings):
         """Rollout, smoothing and verification of one direction, with the fallback rollouts.
 
-        Each variant's outcome is final when accepted; otherwise the next variant runs. When all
-        fail, the first variant's failure is returned (the codes of the planned-path rollout).
+        Pass 1: each variant's outcome is final when accepted; otherwise the next variant runs.
+        Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
+        `convergence_candidates` is on): every variant again with the smoothing's fallback to
+        verification's certificate and the joint-space convergence of a rollout that stopped short;
+        of its accepted outcomes the one turning the hand least is kept. When all fail, the first
+        variant's failure of pass 1 is returned (the codes of the planned-path rollout).
         """
         t0 = time.perf_counter()
-        first = None
-        for waypoints_i, posture, nullspace in self._variants(problem, waypoints, waypoints[-1]):
-            out = self._follow_once(direction, problem, scene, waypoints_i, posture, plan_s, timings, deadline,
-                                    nullspace)
-            if out.accepted or rc.TIMEOUT in out.error_codes:
-                first = out if out.accepted or first is None else first
+        c = self.config
+        variants = self._variants(problem, waypoints, waypoints[-1])
+        passes = (False, True) if c.smoothing_mesh_fallback or c.convergence_candidates > 0 else (False,)
+        first = best = None
+        for rescue in passes:
+            for waypoints_i, posture, nullspace in variants:
+                out = self._follow_once(direction, problem, scene, waypoints_i, posture, plan_s, timings, deadline,
+                                        nullspace, rescue)
+                first = first or out
+                if rc.TIMEOUT in out.error_codes:
+                    break
+                if out.accepted and (best is None or out.metrics["ee_rotation_deg"] < best.metrics["ee_rotation_deg"]):
+                    best = out
+                if best is not None and not rescue:
+                    break
+            if best is not None or rc.TIMEOUT in out.error_codes:
                 break
-            first = first or out
         total = shared_s + time.perf_counter() - t0
-        if first.accepted:
-            return ExpertOutcome(direction, True, (), first.trajectory, plan_s, total, first.metrics,
-                                 target_pose=first.target_pose)
+        if best is not None:
+            return ExpertOutcome(direction, True, (), best.trajectory, plan_s, total, best.metrics,
+                                 target_pose=best.target_pose)
         return ExpertOutcome.failure(
             direction, first.error_codes, plan_time_s=plan_s, total_time_s=total, trajectory=first.trajectory,
             metrics=first.metrics,
         )
 
     def _follow_once(self, direction, problem, scene: _Scene, waypoints, posture, plan_s, timings, deadline,
-                     nullspace: bool = True):
-        """One rollout (given waypoints and posture configuration), smoothing and verification."""
+                     nullspace: bool = True, rescue: bool = False):
+        """One rollout (given waypoints and posture configuration), smoothing and verification.
+
+        With `rescue` (pass 2 of :meth:`_follow`), a rollout that stops short of the target (within
+        the `convergence_*` reach) is finished by :meth:`_converge`'s certified straight joint
+        segment to the IK solution nearest its end, and the smoothing may fall back to
+        verification's certificate (:meth:`_smooth`).
+        """
+        c = self.config
+        if time.perf_counter() >= deadline:
+            return ExpertOutcome.failure(direction, rc.TIMEOUT, plan_time_s=plan_s)
+        t = time.perf_counter()
+        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, posture,
+                                                  posture_nullspace=nullspace, finger_width=scene.finger_width)
+        timings.rollout.append(time.perf_counter() - t)
+        timings.fabric_steps.append(roll.steps)
+        timings.fabric_status.append(roll.status_name)
+        timings.fabric_errors.append((roll.position_error, float(np.degrees(roll.rotation_error)), roll.min_clearance))
+        codes = _rollout_codes(roll, c.verify)
+        path = roll.path
+        if rescue and codes and roll.status not in (COLLISION, DIVERGED):
+            path = self._converge(scene, problem, roll, waypoints[-1])
+            codes = () if path is not None else codes
+        if codes:
+            # the rollout did not reach the target (its last waypoint): no need to smooth and verify
+            return ExpertOutcome.failure(direction, codes, plan_time_s=plan_s)
+        return self._smooth_and_verify(direction, problem, scene, path, plan_s, timings, deadline, rescue)
+
+    def _smooth_and_verify(self, direction, problem, scene: _Scene, path, plan_s, timings, deadline,
+                           fallback: bool = False):
+        """Smoothing of the dense joint path (T, 7) to 50 steps and verification of the result.
+
+        The smoother's check is the fabric's env spheres only: when the spline through few knots
+        cuts a corner into a self (or mesh) collision, retry with twice the knots, closer to the path.
+        """
         c = self.config
 
         def fail(codes, traj=None, metrics=None):
@@ -345,44 +434,18 @@ class HybridExpert:
 
         if time.perf_counter() >= deadline:
             return fail(rc.TIMEOUT)
-        t = time.perf_counter()
-        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, posture,
-                                                  posture_nullspace=nullspace)
-        timings.rollout.append(time.perf_counter() - t)
-        timings.fabric_steps.append(roll.steps)
-        timings.fabric_status.append(roll.status_name)
-        timings.fabric_errors.append((roll.position_error, float(np.degrees(roll.rotation_error)), roll.min_clearance))
-        if roll.status == COLLISION:
-            return fail(rc.ENV_COLLISION)
-        if roll.status == DIVERGED:
-            return fail(rc.NO_PLAN)
-        tol = c.verify
-        if roll.position_error > tol.position_tolerance_m or np.degrees(roll.rotation_error) > tol.orientation_tolerance_deg:
-            # the rollout did not reach the target (its last waypoint): no need to smooth and verify
-            codes = []
-            if roll.position_error > tol.position_tolerance_m:
-                codes.append(rc.MISS_POSITION)
-            if np.degrees(roll.rotation_error) > tol.orientation_tolerance_deg:
-                codes.append(rc.MISS_ORIENTATION)
-            return fail(tuple(codes))
-        if time.perf_counter() >= deadline:
-            return fail(rc.TIMEOUT)
-        # the smoother's check is the fabric's env spheres only: when the spline through few knots
-        # cuts a corner into a self (or mesh) collision, retry with twice the knots, closer to the rollout
         first = None
         points = c.smoothing_points
-        for attempt in range(1 + c.smoothing_refinements):
+        for _ in range(1 + c.smoothing_refinements):
             t = time.perf_counter()
-            knots = _knots(roll.path, points)
-            smoothed = smooth_path(knots, is_valid=scene.is_valid, config=c.smoothing,
-                                   certify=scene.certify_fn(knots[[0, -1]]))
+            smoothed = self._smooth(scene, problem, _knots(path, points), fallback)
             timings.smoothing.append(time.perf_counter() - t)
             traj = smoothed.trajectory
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
             report = verify_report(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp)
+                                   ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp)
             codes = list(report.codes)
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
@@ -395,15 +458,56 @@ class HybridExpert:
             if not codes:
                 return ExpertOutcome(direction, True, (), traj, plan_s, 0.0, metrics, target_pose=matrix_to_pose7(reached))
             first = first or fail(rc.sort_codes(codes), traj, metrics)
-            if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= roll.path.shape[0]:
+            if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= path.shape[0]:
                 break
             points *= 2
         return first
 
+    def _converge(self, scene: _Scene, problem, roll: FabricResult, target: np.ndarray) -> np.ndarray | None:
+        """The rollout's path (T, 7) extended by a straight joint segment from its last configuration
+        to an IK solution of `target` (4, 4) (with `symmetric_grasp`, of either twin), or None.
+
+        Only for a rollout that ended within `convergence_reach_m` / `convergence_reach_deg` of the
+        target; the candidates are robot.ik.ranked_ik's solutions nearest the rollout's end (posture
+        metric), at most `convergence_max_joint_rad` away in every joint, the first
+        `convergence_candidates` tried in order; a segment is taken when it is free by the fabric's
+        spheres at every `smoothing.collision_resolution_rad` step or, failing that, certified by
+        verification's rule (:func:`_mesh_certify`). Smoothing and verification follow as for
+        every rollout.
+        """
+        c = self.config
+        if (c.convergence_candidates == 0 or roll.position_error > c.convergence_reach_m
+                or np.degrees(roll.rotation_error) > c.convergence_reach_deg):
+            return None
+        end = roll.path[-1]
+        poses = np.stack([target, flip(target)]) if c.symmetric_grasp else target[None]
+        sols, _ = ranked_ik(poses, end)
+        sols = sols[np.abs(sols - end).max(axis=1) <= c.convergence_max_joint_rad][: c.convergence_candidates]
+        mesh = _mesh_certify(scene, problem, c.verify, None)
+        for q in sols:
+            seg = interpolate_path(np.stack([end, q]), c.smoothing.collision_resolution_rad)
+            if bool(np.all(_free(scene, seg))) or (bool(np.all(within_limits(seg))) and mesh(seg)):
+                return np.concatenate([roll.path, seg[1:]])
+        return None
+
+    def _smooth(self, scene: _Scene, problem, knots: np.ndarray, fallback: bool = False):
+        """smooth_path of `knots` (K, 7) with the fabric's spheres and the sphere certificate; when
+        that finds no valid curve, `fallback` is asked and `smoothing_mesh_fallback` is on, once more with verification's
+        own certificate (:func:`_mesh_certify`: spheres, then the meshes at the verification margin)
+        and only the joint limits per configuration."""
+        c = self.config
+        ends = knots[[0, -1]]
+        sphere_cert = scene.certify_fn(ends)
+        smoothed = smooth_path(knots, is_valid=lambda q: _free(scene, q), config=c.smoothing, certify=sphere_cert)
+        if smoothed.valid or not (fallback and c.smoothing_mesh_fallback):
+            return smoothed
+        return smooth_path(knots, is_valid=within_limits, config=c.smoothing,
+                           certify=_mesh_certify(scene, problem, c.verify, sphere_cert))
+
     @staticmethod
     def _start_code(problem, scene: _Scene) -> str | None:
         start = np.asarray(problem.start_config, dtype=np.float64)
-        if start.shape != (7,) or not np.all(np.isfinite(start)) or not scene.is_valid(start[None])[0]:
+        if start.shape != (7,) or not np.all(np.isfinite(start)) or not _free(scene, start[None])[0]:
             return rc.START_INVALID
         return None
 

@@ -54,8 +54,8 @@ from experts.hybrid.leaves import (
     transform_point,
 )
 from experts.hybrid.obstacles import PackedObstacles, pack_obstacles
-from robot.constants import REAL_JOINT_LIMITS, data_path
-from robot.kinematics import LINK_NAMES
+from robot.constants import FINGER_WIDTH, REAL_JOINT_LIMITS, data_path
+from robot.kinematics import LINK_NAMES, check_finger_width
 
 #: Rollout status codes (FabricResult.status).
 CONVERGED = 0
@@ -231,10 +231,14 @@ class FabricController:
             :class:`robot.primitives.Obstacles`).
         config: gains and tolerances.
         spheres: robot collision spheres (default: the committed model).
+        finger_width: opening of each finger [m] (robot.kinematics.FINGER_WIDTH_RANGE) the finger
+            spheres sit at; a rollout or :func:`robot_clearance` may override it per call.
     """
 
-    def __init__(self, obstacles, config: FabricConfig | None = None, spheres: RobotSpheres | None = None):
+    def __init__(self, obstacles, config: FabricConfig | None = None, spheres: RobotSpheres | None = None,
+                 finger_width: float = FINGER_WIDTH):
         self.config = config if config is not None else FabricConfig()
+        self.finger_width = check_finger_width(finger_width)
         self.spheres = spheres if spheres is not None else load_robot_spheres()
         self.obstacles: PackedObstacles = pack_obstacles(obstacles)
         self.self_pairs = self_barrier_pairs(self.spheres) if self.config.self_barrier_gain > 0 else (
@@ -257,6 +261,7 @@ class FabricController:
         posture_config: np.ndarray | None = None,
         qd0: np.ndarray | None = None,
         posture_nullspace: bool | None = None,
+        finger_width: float | None = None,
     ) -> FabricResult:
         """Follow waypoints (N, 4, 4) `T_gripper_in_base` from q0 (7,) and settle on the last one.
 
@@ -267,7 +272,7 @@ class FabricController:
         False makes it a plain attractor leaf, a conservative potential whose minimum agrees with
         the hand attractor's when FK(posture_config) is the last waypoint). `qd0` (7,) [rad/s] sets
         the initial joint velocity (default: `initial_speed` along the first acceleration, as the
-        reference).
+        reference). `finger_width` [m] places the finger spheres (default: the controller's).
 
         Per waypoint: step until every hand point is within `lookahead` of it (several waypoints may
         pass in one step) or `waypoint_timeout_s` passed; on the last one, step until the position
@@ -294,9 +299,10 @@ class FabricController:
             gains = gains._replace(posture_nullspace=bool(posture_nullspace))
         has_qd0 = qd0 is not None
         qd_init = np.array(qd0 if has_qd0 else np.zeros(7), dtype=np.float64, copy=True).reshape(7)
+        chain = chain_arrays(self.finger_width if finger_width is None else finger_width)
         steps, status = _rollout(
             q0, qd_init, has_qd0, points, goal_rot, self.hand_offsets, posture, has_posture,
-            self.spheres, self.obstacles, chain_arrays(), lo, hi, self.self_pairs[0], self.self_pairs[1],
+            self.spheres, self.obstacles, chain, lo, hi, self.self_pairs[0], self.self_pairs[1],
             gains, max_steps, out, stats,
         )
         return FabricResult(
@@ -531,13 +537,14 @@ def _rollout(  # pragma: no cover - compiled
     return step, status
 
 
-def robot_clearance(controller: FabricController, q: np.ndarray) -> np.ndarray:
+def robot_clearance(controller: FabricController, q: np.ndarray, finger_width: float | None = None) -> np.ndarray:
     """Smallest sphere-obstacle distance (signed distance − radius) [m] per configuration (B,).
 
-    Uses the controller's spheres and obstacles (the fabric's own collision model).
+    Uses the controller's spheres and obstacles (the fabric's own collision model), the finger
+    spheres at `finger_width` [m] (default: the controller's).
     """
     qb = np.array(np.asarray(q, dtype=np.float64).reshape(-1, 7), copy=True)  # writable: one numba specialisation
-    ch = chain_arrays()
+    ch = chain_arrays(controller.finger_width if finger_width is None else finger_width)
     sp = controller.spheres
     ob = controller.obstacles
     out = np.empty(qb.shape[0])

@@ -179,6 +179,21 @@ def _mesh_certify(scene: _Scene, problem, verify_config, sphere_cert):
     return certify
 
 
+def _nearest_solutions(q: np.ndarray, poses: np.ndarray, newton_steps: int = 30) -> np.ndarray:
+    """IK solutions (M, 7) [rad] of poses (P, 4, 4) near the configuration q (7,), nearest first by the
+    largest joint difference: the damped least-squares descents from q onto each pose
+    (robot.ik_refine.newton_refine, kept when within the limits and on the pose to 1e-5 m / rad),
+    then every closed-form solution over robot.ik.ranked_ik's q7 sweep."""
+    from robot.ik_refine import newton_refine, pose_error
+
+    local = newton_refine(np.repeat(q[None], poses.shape[0], axis=0), poses, steps=newton_steps)
+    dp, dr = pose_error(local, poses)
+    local = local[(dp < 1e-5) & (dr < 1e-5) & within_limits(local)]
+    sols, _ = ranked_ik(poses, q)
+    sols = np.concatenate([local, sols[np.argsort(np.abs(sols - q).max(axis=1), kind="stable")]])
+    return sols
+
+
 def _seed_ompl(seed: int) -> None:
     """ompl.util.RNG.setSeed, silencing the error OMPL logs once sampling has started (it applies anyway)."""
     from ompl import util as ou
@@ -412,9 +427,10 @@ class HybridExpert:
         timings.fabric_errors.append((roll.position_error, float(np.degrees(roll.rotation_error)), roll.min_clearance))
         codes = _rollout_codes(roll, c.verify)
         path = roll.path
-        if rescue and codes and roll.status not in (COLLISION, DIVERGED):
-            path = self._converge(scene, problem, roll, waypoints[-1])
-            codes = () if path is not None else codes
+        if rescue and roll.status not in (COLLISION, DIVERGED):
+            # finish on the target itself (a miss, or a settle 5 mm off that leaves the goal volume)
+            done = self._converge(scene, problem, roll, waypoints[-1])
+            path, codes = (path, codes) if done is None else (done, ())
         if codes:
             # the rollout did not reach the target (its last waypoint): no need to smooth and verify
             return ExpertOutcome.failure(direction, codes, plan_time_s=plan_s)
@@ -481,7 +497,7 @@ class HybridExpert:
             return None
         end = roll.path[-1]
         poses = np.stack([target, flip(target)]) if c.symmetric_grasp else target[None]
-        sols, _ = ranked_ik(poses, end)
+        sols = _nearest_solutions(end, poses)
         sols = sols[np.abs(sols - end).max(axis=1) <= c.convergence_max_joint_rad][: c.convergence_candidates]
         mesh = _mesh_certify(scene, problem, c.verify, None)
         for q in sols:

@@ -25,6 +25,7 @@ difference.
     .venv/bin/python bench/fidelity.py                         # 200 directions per expert
     .venv/bin/python bench/fidelity.py --trajectories 40       # fewer (a loaded machine)
     .venv/bin/python bench/fidelity.py --retiming min_jerk     # the old retiming, for comparison
+    .venv/bin/python bench/fidelity.py --expert hybrid --clearance-margin 0.005  # one expert, a 5 mm margin
 
 Writes bench/results/fidelity.json (or --out; `--records FILE` adds every attempt with its metrics
 as JSON lines) and prints a markdown table. Single process; the
@@ -101,7 +102,9 @@ class PybulletFK:
         return path, float(np.degrees(np.arccos(cos)).sum())
 
 
-def _expert_configs(job, retiming: str | None) -> dict:
+def _expert_configs(job, retiming: str | None, clearance_margin_m: float | None = None) -> dict:
+    """The job's expert configs, with the retiming and verification's clearance margin [m] overridden
+    when given."""
     import dataclasses
 
     out = {}
@@ -109,6 +112,8 @@ def _expert_configs(job, retiming: str | None) -> dict:
         cfg = job.expert_config(name)
         if retiming is not None:
             cfg = dataclasses.replace(cfg, smoothing=dataclasses.replace(cfg.smoothing, retiming=retiming))
+        if clearance_margin_m is not None:
+            cfg = dataclasses.replace(cfg, verify=dataclasses.replace(cfg.verify, clearance_margin_m=clearance_margin_m))
         out[name] = cfg
     return out
 
@@ -124,7 +129,7 @@ def collect(args) -> tuple[list[dict], dict]:
     job = load_job_config(str(args.config))
     sc = job.scenes
     mix, scene_configs, cand = sc.problem_mix(), sc.scene_configs(), sc.candidate_config()
-    configs = _expert_configs(job, args.retiming)
+    configs = _expert_configs(job, args.retiming, args.clearance_margin)
     experts = {n: get_expert(n, configs[n]) for n in args.experts}
     for e in experts.values():
         if hasattr(e, "warmup"):
@@ -168,7 +173,8 @@ def collect(args) -> tuple[list[dict], dict]:
             print(f"scene {scene_index}: " + ", ".join(f"{n} {attempted[n]}" for n in args.experts),
                   file=sys.stderr, flush=True)
     info = {"scenes": scene_index, "rejected_scenes": rejected_scenes, "elapsed_s": time.perf_counter() - t_start,
-            "retiming": {n: configs[n].smoothing.retiming for n in args.experts}}
+            "retiming": {n: configs[n].smoothing.retiming for n in args.experts},
+            "clearance_margin_m": {n: configs[n].verify.clearance_margin_m for n in args.experts}}
     return records, info
 
 
@@ -295,6 +301,7 @@ def markdown(result: dict) -> str:
     lines.append("")
     lines.append(f"seed {result['seed']}, {result['info']['scenes']} scenes ({result['info']['rejected_scenes']} "
                  f"rejected), {result['pairs_per_scene']} pairs a scene, retiming {result['info']['retiming']}, "
+                 f"clearance margin {result['info'].get('clearance_margin_m')} m, "
                  f"load average {la['start'][0]:.2f} at start / {la['end'][0]:.2f} at end (1 min), "
                  f"{result['info']['elapsed_s']:.0f} s")
     return "\n".join(lines)
@@ -308,6 +315,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs-per-scene", type=int, default=2, help="start/target pairs a scene (each solved both ways)")
     ap.add_argument("--expert", choices=("global", "hybrid", "both"), default="both")
     ap.add_argument("--retiming", choices=("toppra", "min_jerk"), default=None, help="override the configs' retiming")
+    ap.add_argument("--clearance-margin", type=float, default=None,
+                    help="override verification's clearance_margin_m [m] for both experts (e.g. 0.005)")
     ap.add_argument("--out", type=Path, default=_HERE / "results" / "fidelity.json")
     ap.add_argument("--records", type=Path, default=None, help="also write every attempt (JSON lines) here")
     ap.add_argument("--progress", action="store_true", help="a line per scene on stderr")

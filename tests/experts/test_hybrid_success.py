@@ -87,3 +87,56 @@ def test_rescue_config_validation():
                 {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}):
         with pytest.raises(ExpertConfigError, match=next(iter(bad))):
             HybridExpertConfig(**bad)
+
+
+# Problems of job seed 4711 (configs/paper.yaml's mix; bench/fidelity.py's held-out seed is 424242)
+# that the Hybrid expert failed before its rescue pass: (scene index, pair index, direction, the
+# codes without the rescue).
+RESCUED = [
+    (25, 1, "backward", {"miss_position", "miss_orientation"}),  # dresser: every rollout stops short
+    (26, 1, "forward", {"env_collision"}),  # dresser: the fat spheres reject every smoothing
+]
+
+
+@pytest.fixture(scope="module")
+def paper_job():
+    from pathlib import Path
+
+    from datagen.config import load_job_config
+
+    return load_job_config(str(Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"))
+
+
+def _paper_pair(job, scene_index: int, pair_index: int):
+    from scenes.generate import build_problems
+
+    sc = job.scenes
+    scene, _, pairs = build_problems(4711, scene_index, sc.problem_mix(), sc.scene_configs(), sc.candidates_per_set, 2,
+                                     candidate_config=sc.candidate_config())
+    return scene, next(p for p in pairs if p.pair_index == pair_index)
+
+
+@pytest.mark.parametrize("scene_index, pair_index, direction, old_codes", RESCUED)
+def test_rescue_solves_dresser_problems_the_expert_failed(paper_job, scene_index, pair_index, direction, old_codes):
+    import dataclasses
+
+    from datagen.plan import expert_rng
+
+    scene, pair = _paper_pair(paper_job, scene_index, pair_index)
+    assert scene.scene_type == "dresser"
+    cfg = paper_job.expert_config("hybrid")
+    which = 0 if direction == "forward" else 1
+    outcomes = {}
+    for rescue in (False, True):
+        c = cfg if rescue else dataclasses.replace(cfg, smoothing_mesh_fallback=False, convergence_candidates=0)
+        expert = HybridExpert(c)
+        outcomes[rescue] = expert.solve_pair(pair, expert_rng(4711, scene_index, pair_index, "hybrid"))[which]
+    assert not outcomes[False].accepted and set(outcomes[False].error_codes) == old_codes
+    out = outcomes[True]
+    assert out.accepted, out.error_codes
+    problem = pair.problem(direction)
+    assert verify(out.trajectory, problem, config=cfg.verify, symmetric_grasp=cfg.symmetric_grasp) == ()
+    assert out.metrics["ee_rotation_deg"] < 270.0
+    # deterministic: the same problem and seed give the same trajectory, bit for bit
+    again = HybridExpert(cfg).solve_pair(pair, expert_rng(4711, scene_index, pair_index, "hybrid"))[which]
+    assert again.accepted and np.array_equal(again.trajectory, out.trajectory)

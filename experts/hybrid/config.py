@@ -294,6 +294,27 @@ class FabricConfig:
             raise ExpertConfigError(f"FabricConfig.dt must be <= 0.05 s for explicit integration, got {self.dt!r}")
 
 
+def _nested_configs(config: "HybridExpertConfig") -> None:
+    """Turn the nested configs given as mappings of their fields into their dataclasses (in place)."""
+    for name, cls in (
+        ("planner", SE3PlannerConfig),
+        ("fabric", FabricConfig),
+        ("smoothing", SmoothingConfig),
+        ("verify", VerifyConfig),
+    ):
+        value = getattr(config, name)
+        if isinstance(value, Mapping):
+            try:
+                value = cls(**dict(value))
+            except TypeError as exc:
+                raise ExpertConfigError(f"HybridExpertConfig.{name}: {exc}") from None
+            object.__setattr__(config, name, value)
+        if not isinstance(value, cls):
+            raise ExpertConfigError(
+                f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
+            )
+
+
 @dataclass(frozen=True)
 class HybridExpertConfig:
     """The whole Hybrid solve (registered config of the ``hybrid`` expert).
@@ -360,6 +381,9 @@ class HybridExpertConfig:
         convergence_reach_m: [m] ...
         convergence_reach_deg: ... [deg] of the rollout's final error to the target.
         convergence_max_joint_rad: [rad] the largest joint move of the segment.
+        replans: when both passes over the variants accepted nothing, plan this direction again
+            (a fresh SE(3) plan, OMPL seeded from a child of the solve's rng) and follow it, up to
+            this many times (0: off).
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -385,31 +409,14 @@ class HybridExpertConfig:
     convergence_reach_m: float = 0.1
     convergence_reach_deg: float = 90.0
     convergence_max_joint_rad: float = 1.0
+    replans: int = 2
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_margin_m must be in [0, 0.1] or None, got {self.smoothing_margin_m!r}")
-
-        for name, cls in (
-            ("planner", SE3PlannerConfig),
-            ("fabric", FabricConfig),
-            ("smoothing", SmoothingConfig),
-            ("verify", VerifyConfig),
-        ):
-            value = getattr(self, name)
-            if isinstance(value, Mapping):
-                try:
-                    value = cls(**dict(value))
-                except TypeError as exc:
-                    raise ExpertConfigError(f"HybridExpertConfig.{name}: {exc}") from None
-                object.__setattr__(self, name, value)
-            if not isinstance(value, cls):
-                raise ExpertConfigError(
-                    f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
-                )
-        _positive("HybridExpertConfig", time_limit_s=self.time_limit_s)
+        _nested_configs(self)
         _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m, gripper_retreat_m=self.gripper_retreat_m)
-        _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m)
+        _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m, time_limit_s=self.time_limit_s)
         if not 0 < self.planner_margin_budget_share <= 1:
             raise ExpertConfigError(
                 f"HybridExpertConfig.planner_margin_budget_share must be in (0, 1], got {self.planner_margin_budget_share!r}"
@@ -420,10 +427,10 @@ class HybridExpertConfig:
             )
         _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
                   convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad)
-        if not (isinstance(self.convergence_candidates, int) and not isinstance(self.convergence_candidates, bool)
-                and self.convergence_candidates >= 0):
-            raise ExpertConfigError(f"HybridExpertConfig.convergence_candidates must be an integer >= 0, "
-                                    f"got {self.convergence_candidates!r}")
+        for name in ("convergence_candidates", "replans"):
+            n = getattr(self, name)
+            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
+                raise ExpertConfigError(f"HybridExpertConfig.{name} must be an integer >= 0, got {n!r}")
         for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")

@@ -369,17 +369,45 @@ class HybridExpert:
             return None
         return np.concatenate([a[:-1], mid, b[::-1][1:]])
 
-    def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings):
-        """Rollout, smoothing and verification of one direction, with the fallback rollouts.
+    def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings,
+                rng: np.random.Generator | None = None):
+        """Rollout, smoothing and verification of one direction: :meth:`_follow_plan` on the given
+        SE(3) plan and, while it accepted nothing (and did not time out), on up to `replans` fresh
+        plans of this direction (OMPL seeded from a child of `rng`, `rng.spawn`, which leaves the
+        stream of `rng` itself untouched). When all fail, the first variant's failure on the given
+        plan is returned (the codes of the planned-path rollout)."""
+        t0 = time.perf_counter()
+        best, first, timed_out = self._follow_plan(direction, problem, scene, waypoints, plan_s, timings, deadline)
+        child = rng.spawn(1)[0] if rng is not None and self.config.replans > 0 else None
+        for _ in range(self.config.replans if best is None and not timed_out else 0):
+            start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
+            fresh, plan_r, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(child))
+            timings.plan += plan_r
+            if fresh is None:
+                if hit:
+                    break
+                continue
+            best, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline)
+            if best is not None or timed_out:
+                break
+        total = shared_s + time.perf_counter() - t0
+        if best is not None:
+            return ExpertOutcome(direction, True, (), best.trajectory, plan_s, total, best.metrics,
+                                 target_pose=best.target_pose)
+        return ExpertOutcome.failure(
+            direction, first.error_codes, plan_time_s=plan_s, total_time_s=total, trajectory=first.trajectory,
+            metrics=first.metrics,
+        )
+
+    def _follow_plan(self, direction, problem, scene: _Scene, waypoints, plan_s, timings, deadline):
+        """The fallback rollouts of one SE(3) plan: (accepted outcome or None, first outcome, timed out).
 
         Pass 1: each variant's outcome is final when accepted; otherwise the next variant runs.
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
-        of its accepted outcomes the one turning the hand least is kept. When all fail, the first
-        variant's failure of pass 1 is returned (the codes of the planned-path rollout).
+        of its accepted outcomes the one turning the hand least is kept.
         """
-        t0 = time.perf_counter()
         c = self.config
         variants = self._variants(problem, waypoints, waypoints[-1])
         passes = (False, True) if c.smoothing_mesh_fallback or c.convergence_candidates > 0 else (False,)
@@ -390,21 +418,14 @@ class HybridExpert:
                                         nullspace, rescue)
                 first = first or out
                 if rc.TIMEOUT in out.error_codes:
-                    break
+                    return best, first, True
                 if out.accepted and (best is None or out.metrics["ee_rotation_deg"] < best.metrics["ee_rotation_deg"]):
                     best = out
                 if best is not None and not rescue:
                     break
-            if best is not None or rc.TIMEOUT in out.error_codes:
+            if best is not None:
                 break
-        total = shared_s + time.perf_counter() - t0
-        if best is not None:
-            return ExpertOutcome(direction, True, (), best.trajectory, plan_s, total, best.metrics,
-                                 target_pose=best.target_pose)
-        return ExpertOutcome.failure(
-            direction, first.error_codes, plan_time_s=plan_s, total_time_s=total, trajectory=first.trajectory,
-            metrics=first.metrics,
-        )
+        return best, first, False
 
     def _follow_once(self, direction, problem, scene: _Scene, waypoints, posture, plan_s, timings, deadline,
                      nullspace: bool = True, rescue: bool = False):
@@ -570,12 +591,30 @@ class HybridExpert:
         if waypoints is None:
             code = rc.TIMEOUT if hit else rc.NO_PLAN
             return ExpertOutcome.failure(direction, code, plan_time_s=plan_s, total_time_s=time.perf_counter() - t0)
-        return self._follow(direction, problem, scene, waypoints, plan_s, time.perf_counter() - t0, deadline, timings)
+        return self._follow(direction, problem, scene, waypoints, plan_s, time.perf_counter() - t0, deadline, timings,
+                            rng)
 
     def solve_pair(self, pair, rng: np.random.Generator | None = None) -> tuple[ExpertOutcome, ExpertOutcome]:
         """Forward and backward outcomes of a ProblemPair (one SE(3) plan, see the module docstring)."""
         forward, backward, _ = self.solve_pair_with_timings(pair, rng)
         return forward, backward
+
+    def _reversed_plan(self, fwd, bwd, waypoints: np.ndarray, fwd_goal: np.ndarray) -> np.ndarray | None:
+        """The backward direction's waypoints (N, 4, 4) from the forward plan reversed, or None (plan it
+        on its own: `reuse_plan_backward` off, or the directions disagree on the twin)."""
+        if not self.config.reuse_plan_backward:
+            return None
+        fwd_flipped = not np.allclose(fwd_goal, self._requested_pose(fwd))
+        bwd_goal = self._goal_pose(bwd)
+        if fwd_flipped != (not np.allclose(bwd_goal, self._requested_pose(bwd))):
+            return None
+        back_waypoints = waypoints[::-1].copy()
+        if fwd_flipped:
+            # both directions go to twins: the reversed path flipped starts at the backward start's
+            # own hand pose and ends at the start pose's twin
+            back_waypoints = flip(back_waypoints)
+        back_waypoints[-1] = bwd_goal
+        return back_waypoints
 
     def solve_pair_with_timings(self, pair, rng: np.random.Generator | None = None):
         """:meth:`solve_pair` plus the :class:`StageTimings` of the solve."""
@@ -609,20 +648,9 @@ class HybridExpert:
                 ExpertOutcome.failure("backward", code, plan_time_s=plan_s, total_time_s=half),
                 timings,
             )
-        back_waypoints = None
-        if self.config.reuse_plan_backward:
-            fwd_flipped = not np.allclose(fwd_goal, self._requested_pose(fwd))
-            bwd_goal = self._goal_pose(bwd)
-            if fwd_flipped == (not np.allclose(bwd_goal, self._requested_pose(bwd))):
-                back_waypoints = waypoints[::-1].copy()
-                if fwd_flipped:
-                    # both directions go to twins: the reversed path flipped starts at the backward
-                    # start's own hand pose and ends at the start pose's twin
-                    back_waypoints = flip(back_waypoints)
-                back_waypoints[-1] = bwd_goal
-            # else the directions disagree on the twin: the backward direction is planned on its own
+        back_waypoints = self._reversed_plan(fwd, bwd, waypoints, fwd_goal)
         shared = (time.perf_counter() - t0) / 2
-        out_f = self._follow("forward", fwd, scene, waypoints, plan_s, shared, deadline, timings)
+        out_f = self._follow("forward", fwd, scene, waypoints, plan_s, shared, deadline, timings, rng)
         if back_waypoints is None:
             t1 = time.perf_counter()
             start_pose = eef_pose(np.asarray(bwd.start_config, dtype=np.float64))
@@ -637,5 +665,5 @@ class HybridExpert:
             shared_b = shared + time.perf_counter() - t1
         else:
             shared_b = shared
-        out_b = self._follow("backward", bwd, scene, back_waypoints, plan_s, shared_b, deadline, timings)
+        out_b = self._follow("backward", bwd, scene, back_waypoints, plan_s, shared_b, deadline, timings, rng)
         return out_f, out_b, timings

@@ -305,15 +305,9 @@ class FabricController:
             self.spheres, self.obstacles, chain, lo, hi, self.self_pairs[0], self.self_pairs[1],
             gains, max_steps, out, stats,
         )
-        return FabricResult(
-            path=out[: steps + 1].copy(),
-            status=int(status),
-            steps=int(steps),
-            min_clearance=float(stats[0]),
-            max_speed=float(stats[1]),
-            position_error=float(stats[2]),
-            rotation_error=float(stats[3]),
-        )
+        return FabricResult(path=out[: steps + 1].copy(), status=int(status), steps=int(steps),
+                            min_clearance=float(stats[0]), max_speed=float(stats[1]),
+                            position_error=float(stats[2]), rotation_error=float(stats[3]))
 
 
 # ---- the compiled kernel -----------------------------------------------------------------------
@@ -529,10 +523,7 @@ def _rollout(  # pragma: no cover - compiled
         max_speed = max(max_speed, _clamp_state(q, qd, lo, hi, g.speed_limit))
         step += 1
         out[step] = q
-        if wp == n_wp - 1:
-            settle_time += g.dt
-        else:
-            wp_time += g.dt
+        settle_time, wp_time = (settle_time + g.dt, wp_time) if wp == n_wp - 1 else (settle_time, wp_time + g.dt)
     stats[0], stats[1], stats[2], stats[3] = min_clear, max_speed, pos_err, rot_err
     return step, status
 

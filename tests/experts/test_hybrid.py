@@ -172,9 +172,9 @@ def test_fallback_rollout_reaches_the_target_when_the_waypoints_mislead():
     deadline = __import__("time").perf_counter() + 30.0
     results = {}
     for fallbacks in (0, 3):
-        # the rescue pass (mesh-certified smoothing, joint-space convergence) off: the variants alone
+        # the rescue pass (mesh-certified smoothing, joint-space convergence) and replans off: the variants alone
         expert = HybridExpert(HybridExpertConfig(fallback_rollouts=fallbacks, smoothing_mesh_fallback=False,
-                                                 convergence_candidates=0))
+                                                 convergence_candidates=0, replans=0))
         expert.warmup()
         timings = StageTimings()
         scene = expert._scene(problem.obstacles)

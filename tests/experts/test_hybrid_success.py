@@ -84,7 +84,7 @@ def test_rescue_config_validation():
     from experts.exceptions import ExpertConfigError
 
     for bad in ({"convergence_candidates": -1}, {"convergence_candidates": 1.5}, {"convergence_reach_m": 0},
-                {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}):
+                {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}, {"replans": -1}):
         with pytest.raises(ExpertConfigError, match=next(iter(bad))):
             HybridExpertConfig(**bad)
 
@@ -128,7 +128,8 @@ def test_rescue_solves_dresser_problems_the_expert_failed(paper_job, scene_index
     which = 0 if direction == "forward" else 1
     outcomes = {}
     for rescue in (False, True):
-        c = cfg if rescue else dataclasses.replace(cfg, smoothing_mesh_fallback=False, convergence_candidates=0)
+        c = cfg if rescue else dataclasses.replace(cfg, smoothing_mesh_fallback=False, convergence_candidates=0,
+                                                   replans=0)
         expert = HybridExpert(c)
         outcomes[rescue] = expert.solve_pair(pair, expert_rng(4711, scene_index, pair_index, "hybrid"))[which]
     assert not outcomes[False].accepted and set(outcomes[False].error_codes) == old_codes

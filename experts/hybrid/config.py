@@ -384,6 +384,9 @@ class HybridExpertConfig:
         replans: when both passes over the variants accepted nothing, plan this direction again
             (a fresh SE(3) plan, OMPL seeded from a child of the solve's rng) and follow it, up to
             this many times (0: off).
+        rescue_max_rotation_deg: an outcome of the rescue pass or of a replan whose hand turns more
+            than this [deg] in all (robot hand rotation travelled) is not kept (measured on 1,000
+            directions without the cap: 18 of 968 accepted turned > 270°, mean hand rotation 112°).
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -410,6 +413,7 @@ class HybridExpertConfig:
     convergence_reach_deg: float = 90.0
     convergence_max_joint_rad: float = 1.0
     replans: int = 2
+    rescue_max_rotation_deg: float = 270.0
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
@@ -426,7 +430,8 @@ class HybridExpertConfig:
                 f"HybridExpertConfig.posture_target must be one of {', '.join(POSTURE_TARGETS)}, got {self.posture_target!r}"
             )
         _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
-                  convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad)
+                  convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad,
+                  rescue_max_rotation_deg=self.rescue_max_rotation_deg)
         for name in ("convergence_candidates", "replans"):
             n = getattr(self, name)
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):

@@ -394,7 +394,8 @@ class HybridExpert:
                 if hit:
                     break
                 continue
-            best, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline)
+            best, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline,
+                                                   fresh_plan=True)
             if best is not None or timed_out:
                 break
         total = shared_s + time.perf_counter() - t0
@@ -406,14 +407,16 @@ class HybridExpert:
             metrics=first.metrics,
         )
 
-    def _follow_plan(self, direction, problem, scene: _Scene, waypoints, plan_s, timings, deadline):
+    def _follow_plan(self, direction, problem, scene: _Scene, waypoints, plan_s, timings, deadline,
+                     fresh_plan: bool = False):
         """The fallback rollouts of one SE(3) plan: (accepted outcome or None, first outcome, timed out).
 
         Pass 1: each variant's outcome is final when accepted; otherwise the next variant runs.
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
-        of its accepted outcomes the one turning the hand least is kept.
+        of its accepted outcomes the one turning the hand least is kept. An outcome of pass 2 or of a
+        `fresh_plan` (a replan) that turns the hand more than `rescue_max_rotation_deg` is not kept.
         """
         c = self.config
         variants = self._variants(problem, waypoints, waypoints[-1])
@@ -426,7 +429,10 @@ class HybridExpert:
                 first = first or out
                 if rc.TIMEOUT in out.error_codes:
                     return best, first, True
-                if out.accepted and (best is None or out.metrics["ee_rotation_deg"] < best.metrics["ee_rotation_deg"]):
+                rot = out.metrics.get("ee_rotation_deg", np.inf) if out.accepted else np.inf
+                if (rescue or fresh_plan) and rot > c.rescue_max_rotation_deg:
+                    continue  # the rescue keeps no spin
+                if out.accepted and (best is None or rot < best.metrics["ee_rotation_deg"]):
                     best = out
                 if best is not None and not rescue:
                     break

@@ -84,7 +84,8 @@ def test_rescue_config_validation():
     from experts.exceptions import ExpertConfigError
 
     for bad in ({"convergence_candidates": -1}, {"convergence_candidates": 1.5}, {"convergence_reach_m": 0},
-                {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}, {"replans": -1}):
+                {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}, {"replans": -1},
+                {"rescue_max_rotation_deg": 0}):
         with pytest.raises(ExpertConfigError, match=next(iter(bad))):
             HybridExpertConfig(**bad)
 

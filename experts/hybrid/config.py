@@ -294,6 +294,27 @@ class FabricConfig:
             raise ExpertConfigError(f"FabricConfig.dt must be <= 0.05 s for explicit integration, got {self.dt!r}")
 
 
+def _nested_configs(config: "HybridExpertConfig") -> None:
+    """Turn the nested configs given as mappings of their fields into their dataclasses (in place)."""
+    for name, cls in (
+        ("planner", SE3PlannerConfig),
+        ("fabric", FabricConfig),
+        ("smoothing", SmoothingConfig),
+        ("verify", VerifyConfig),
+    ):
+        value = getattr(config, name)
+        if isinstance(value, Mapping):
+            try:
+                value = cls(**dict(value))
+            except TypeError as exc:
+                raise ExpertConfigError(f"HybridExpertConfig.{name}: {exc}") from None
+            object.__setattr__(config, name, value)
+        if not isinstance(value, cls):
+            raise ExpertConfigError(
+                f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
+            )
+
+
 @dataclass(frozen=True)
 class HybridExpertConfig:
     """The whole Hybrid solve (registered config of the ``hybrid`` expert).
@@ -345,6 +366,27 @@ class HybridExpertConfig:
             sphere model, which is up to 27 mm fatter than the meshes, than a sphere margin allows,
             and verification still demands the mesh margin); None: verify.clearance_margin_m.
             Each sphere's requirement is capped at half its clearance at the two ends.
+        smoothing_mesh_fallback: when the smoothing finds no curve valid by the fabric's spheres
+            and the sphere certificate (the spheres, up to 27 mm fatter than the meshes, cannot
+            certify a departure from an end sitting in a pocket), smooth once more checking the
+            joint limits per configuration and certifying every checked polyline by verification's
+            own rule (experts.verify.certified_env at `verify.clearance_margin_m`: spheres first,
+            then the meshes). Measured: 13 of the 14 Hybrid env_collision failures of the fidelity
+            bench were such smoothing rejections of trajectories that verification accepts.
+        convergence_candidates: a rollout that stopped short of the target (settle stalled or its
+            step budget ran out) within `convergence_reach_m` and `convergence_reach_deg` is
+            finished by a straight joint segment to the IK solution nearest its end (robot.ik.ranked_ik,
+            at most `convergence_max_joint_rad` in every joint), free by the fabric's spheres or
+            certified like the smoothing fallback; up to this many candidates are tried (0: off).
+        convergence_reach_m: [m] ...
+        convergence_reach_deg: ... [deg] of the rollout's final error to the target.
+        convergence_max_joint_rad: [rad] the largest joint move of the segment.
+        replans: when both passes over the variants accepted nothing, plan this direction again
+            (a fresh SE(3) plan, OMPL seeded from a child of the solve's rng) and follow it, up to
+            this many times (0: off).
+        rescue_max_rotation_deg: an outcome of the rescue pass or of a replan whose hand turns more
+            than this [deg] in all (robot hand rotation travelled) is not kept (measured on 1,000
+            directions without the cap: 18 of 968 accepted turned > 270°, mean hand rotation 112°).
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -365,31 +407,20 @@ class HybridExpertConfig:
     gripper_retreat_always: bool = True
     certify_smoothing: bool = True
     smoothing_margin_m: float | None = 0.0
+    smoothing_mesh_fallback: bool = True
+    convergence_candidates: int = 4
+    convergence_reach_m: float = 0.1
+    convergence_reach_deg: float = 90.0
+    convergence_max_joint_rad: float = 1.0
+    replans: int = 2
+    rescue_max_rotation_deg: float = 270.0
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
             raise ExpertConfigError(f"HybridExpertConfig.smoothing_margin_m must be in [0, 0.1] or None, got {self.smoothing_margin_m!r}")
-
-        for name, cls in (
-            ("planner", SE3PlannerConfig),
-            ("fabric", FabricConfig),
-            ("smoothing", SmoothingConfig),
-            ("verify", VerifyConfig),
-        ):
-            value = getattr(self, name)
-            if isinstance(value, Mapping):
-                try:
-                    value = cls(**dict(value))
-                except TypeError as exc:
-                    raise ExpertConfigError(f"HybridExpertConfig.{name}: {exc}") from None
-                object.__setattr__(self, name, value)
-            if not isinstance(value, cls):
-                raise ExpertConfigError(
-                    f"HybridExpertConfig.{name} must be a {cls.__name__} or a mapping, got {type(value).__name__}"
-                )
-        _positive("HybridExpertConfig", time_limit_s=self.time_limit_s)
+        _nested_configs(self)
         _non_negative("HybridExpertConfig", planner_margin_m=self.planner_margin_m, gripper_retreat_m=self.gripper_retreat_m)
-        _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m)
+        _positive("HybridExpertConfig", planner_margin_taper_m=self.planner_margin_taper_m, time_limit_s=self.time_limit_s)
         if not 0 < self.planner_margin_budget_share <= 1:
             raise ExpertConfigError(
                 f"HybridExpertConfig.planner_margin_budget_share must be in (0, 1], got {self.planner_margin_budget_share!r}"
@@ -398,7 +429,14 @@ class HybridExpertConfig:
             raise ExpertConfigError(
                 f"HybridExpertConfig.posture_target must be one of {', '.join(POSTURE_TARGETS)}, got {self.posture_target!r}"
             )
-        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always"):
+        _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
+                  convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad,
+                  rescue_max_rotation_deg=self.rescue_max_rotation_deg)
+        for name in ("convergence_candidates", "replans"):
+            n = getattr(self, name)
+            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
+                raise ExpertConfigError(f"HybridExpertConfig.{name} must be an integer >= 0, got {n!r}")
+        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from experts.hybrid.chain import point_jacobian_into
+from robot.collision._kernels import box_sdf, cylinder_sdf
 
 #: Distances below this are clamped when they divide [m].
 MIN_DISTANCE = 1e-4
@@ -40,87 +41,45 @@ def transform_point(t, local, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _to_local(p, center, rot):  # pragma: no cover - compiled
+    """The point p (3,) in the frame of a primitive (centre (3,), `R_prim_in_base` (3, 3)): R^T (p - c)."""
+    d0 = p[0] - center[0]
+    d1 = p[1] - center[1]
+    d2 = p[2] - center[2]
+    return (rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2,
+            rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2,
+            rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2)
+
+
+@njit(cache=True, inline="always")
+def _to_base(rot, g0, g1, g2, grad):  # pragma: no cover - compiled
+    """grad (3,) = R g: a direction from the primitive's frame back to the base frame."""
+    for a in range(3):
+        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * g2
+
+
+@njit(cache=True, inline="always")
 def box_distance(p, center, rot, half, grad):  # pragma: no cover - compiled
     """Signed distance from p (3,) to a box (centre (3,), `R_box_in_base` (3, 3), half sides (3,)).
 
     Writes the unit gradient (base frame) into grad (3,); returns the distance [m] (< 0 inside).
-    No allocation: this runs for every sphere-obstacle pair of every fabric step.
+    The distance itself is the sphere checker's (robot.collision._kernels.box_sdf), so the fabric and
+    the checkers agree to the bit. No allocation: this runs for every sphere-obstacle pair of every
+    fabric step.
     """
-    d0 = p[0] - center[0]
-    d1 = p[1] - center[1]
-    d2 = p[2] - center[2]
-    l0 = rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2
-    l1 = rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2
-    l2 = rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2
-    s0 = 1.0 if l0 >= 0 else -1.0
-    s1 = 1.0 if l1 >= 0 else -1.0
-    s2 = 1.0 if l2 >= 0 else -1.0
-    qx = abs(l0) - half[0]
-    qy = abs(l1) - half[1]
-    qz = abs(l2) - half[2]
-    g0 = 0.0
-    g1 = 0.0
-    g2 = 0.0
-    mx = max(qx, max(qy, qz))
-    if mx > 0.0:
-        ox = max(qx, 0.0)
-        oy = max(qy, 0.0)
-        oz = max(qz, 0.0)
-        d = np.sqrt(ox * ox + oy * oy + oz * oz)
-        g0 = s0 * ox / d
-        g1 = s1 * oy / d
-        g2 = s2 * oz / d
-    else:
-        d = mx
-        if qx >= qy and qx >= qz:
-            g0 = s0
-        elif qy >= qz:
-            g1 = s1
-        else:
-            g2 = s2
-    for a in range(3):
-        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * g2
+    l0, l1, l2 = _to_local(p, center, rot)
+    d, g0, g1, g2 = box_sdf(l0, l1, l2, half[0], half[1], half[2], True)
+    _to_base(rot, g0, g1, g2, grad)
     return d
 
 
 @njit(cache=True, inline="always")
 def cylinder_distance(p, center, rot, radius, half_height, grad):  # pragma: no cover - compiled
-    """Signed distance from p (3,) to a cylinder (axis = local z); unit gradient into grad (3,)."""
-    d0 = p[0] - center[0]
-    d1 = p[1] - center[1]
-    d2 = p[2] - center[2]
-    l0 = rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2
-    l1 = rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2
-    l2 = rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2
-    rho = np.sqrt(l0 * l0 + l1 * l1)
-    if rho > 1e-12:
-        ux = l0 / rho
-        uy = l1 / rho
-    else:
-        ux = 1.0
-        uy = 0.0
-    qr = rho - radius
-    qz = abs(l2) - half_height
-    sz = 1.0 if l2 >= 0 else -1.0
-    gr = 0.0
-    gz = 0.0
-    if qr > 0.0 or qz > 0.0:
-        orr = max(qr, 0.0)
-        oz = max(qz, 0.0)
-        d = np.sqrt(orr * orr + oz * oz)
-        gr = orr / d
-        gz = sz * oz / d
-    else:
-        if qr >= qz:
-            d = qr
-            gr = 1.0
-        else:
-            d = qz
-            gz = sz
-    g0 = gr * ux
-    g1 = gr * uy
-    for a in range(3):
-        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * gz
+    """Signed distance from p (3,) to a cylinder (axis = local z, robot.collision._kernels.cylinder_sdf);
+    unit gradient (base frame) into grad (3,)."""
+    l0, l1, l2 = _to_local(p, center, rot)
+    d, g0, g1, g2 = cylinder_sdf(l0, l1, l2, radius, half_height, True)
+    _to_base(rot, g0, g1, g2, grad)
     return d
 
 

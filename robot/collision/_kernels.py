@@ -78,12 +78,15 @@ def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_l
 
 
 @njit(cache=True, fastmath=False)
-def _box_sdf(lx, ly, lz, size, want_grad):
-    """Signed distance of a point in the box's frame to a box of half-sides `size`, and its gradient
-    in that frame (zeros without `want_grad`): (d, gx, gy, gz)."""
-    qx = abs(lx) - size[0]
-    qy = abs(ly) - size[1]
-    qz = abs(lz) - size[2]
+def box_sdf(lx, ly, lz, hx, hy, hz, want_grad):
+    """Signed distance [m] of a point (lx, ly, lz) in the box's frame to a box of half-sides (hx, hy, hz)
+    (< 0 inside), and its unit gradient in that frame (zeros without `want_grad`): (d, gx, gy, gz).
+
+    The one box distance of the code base: the sphere checker (:func:`_prim_sdf`) and the Hybrid
+    fabric's barriers (experts.hybrid.leaves.box_distance) both call it. No allocation."""
+    qx = abs(lx) - hx
+    qy = abs(ly) - hy
+    qz = abs(lz) - hz
     ox = max(qx, 0.0)
     oy = max(qy, 0.0)
     oz = max(qz, 0.0)
@@ -108,12 +111,13 @@ def _box_sdf(lx, ly, lz, size, want_grad):
 
 
 @njit(cache=True, fastmath=False)
-def _cylinder_sdf(lx, ly, lz, size, want_grad):
-    """Signed distance of a point in the cylinder's frame (axis z, radius size[0], half height
-    size[1]) and its gradient in that frame (zeros without `want_grad`): (d, gx, gy, gz)."""
+def cylinder_sdf(lx, ly, lz, radius, half_height, want_grad):
+    """Signed distance [m] of a point in the cylinder's frame (axis local z) to a cylinder of `radius`
+    and `half_height` [m], and its unit gradient in that frame (zeros without `want_grad`):
+    (d, gx, gy, gz). Shared like :func:`box_sdf`. No allocation."""
     rho = np.sqrt(lx * lx + ly * ly)
-    dr = rho - size[0]
-    dh = abs(lz) - size[1]
+    dr = rho - radius
+    dh = abs(lz) - half_height
     ox = max(dr, 0.0)
     oz = max(dh, 0.0)
     outside = np.sqrt(ox * ox + oz * oz)
@@ -153,9 +157,9 @@ def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
     ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
     lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
     if kind == PRIM_BOX:
-        d, gx, gy, gz = _box_sdf(lx, ly, lz, size, want_grad)
+        d, gx, gy, gz = box_sdf(lx, ly, lz, size[0], size[1], size[2], want_grad)
     else:
-        d, gx, gy, gz = _cylinder_sdf(lx, ly, lz, size, want_grad)
+        d, gx, gy, gz = cylinder_sdf(lx, ly, lz, size[0], size[1], want_grad)
     if want_grad:
         # back to the base frame: R g
         out_grad[0] = rot[0, 0] * gx + rot[0, 1] * gy + rot[0, 2] * gz

@@ -64,7 +64,7 @@ class _Scene:
     :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``), each built once."""
 
     #: Mesh clearance [m] the planning checker demands of configurations where only finger spheres
-    #: touch (off the paper's opening, ``mesh_fingers``), tapered to 0 within 0.1 rad of a solve's
+    #: touch (off the paper's opening, ``mesh_fingers``), tapered to 0 within 0.2 rad of a solve's
     #: start and goals. The planner and the smoothing check configurations 3° apart, over which a
     #: finger pad moves centimetres: with 2 mm (the SphereChecker default) 16 of 197 open-finger
     #: problems clipped a finger between checks (env_collision / low_clearance, bench/plan.py);
@@ -73,7 +73,7 @@ class _Scene:
     #: ``checks.spheres``; within ENDPOINT_RADIUS_RAD of one accepted in the solve, the clearance
     #: tapers to 0 as it does at the given start and goals.
     FINGER_CLEARANCE_M = 0.01
-    ENDPOINT_RADIUS_RAD = 0.1
+    ENDPOINT_RADIUS_RAD = 0.2
 
     def __init__(self, checks: SceneCheckers, checker) -> None:
         self.checks = checks
@@ -412,7 +412,8 @@ class GlobalExpert:
         deadline = t0 + self.config.time_limit_s
         scene = self._scene(problem.obstacles, finger_width_of(problem))
         if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
-            scene.checker.taper_clearance_near(np.vstack([np.reshape(problem.start_config, (1, 7)), goal_configs_of(problem)]))
+            scene.checker.taper_clearance_near(np.vstack([np.reshape(problem.start_config, (1, 7)), goal_configs_of(problem)]),
+                                                _Scene.ENDPOINT_RADIUS_RAD)
         code = self._start_code(problem, scene)
         goals = None
         if code is None:
@@ -502,7 +503,8 @@ class GlobalExpert:
         forward, backward = pair.problem("forward"), pair.problem("backward")
         scene = self._scene(forward.obstacles, finger_width_of(forward))
         if scene.checker.mesh_fingers:  # open grasps may sit < 2 mm from their object (robot.collision.spheres)
-            scene.checker.taper_clearance_near(np.vstack([np.reshape(forward.start_config, (1, 7)), goal_configs_of(forward)]))
+            scene.checker.taper_clearance_near(np.vstack([np.reshape(forward.start_config, (1, 7)), goal_configs_of(forward)]),
+                                                _Scene.ENDPOINT_RADIUS_RAD)
         code = self._start_code(forward, scene)
         goals = None
         if code is None:

@@ -1,6 +1,6 @@
 """The Global expert's planning checks with the fingers open (issue 13): 10 mm of mesh clearance at
 finger-only contacts away from a solve's endpoints (configurations 3° apart let a finger pad move
-centimetres between checks), 2 mm at the endpoints, tapered within 0.1 rad of them; unchanged at 0.025."""
+centimetres between checks), 2 mm at the endpoints, tapered within _Scene.ENDPOINT_RADIUS_RAD (0.2 rad) of them; unchanged at 0.025."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ def test_open_fingers_need_10mm_away_from_endpoints_and_2mm_at_them():
     obs = plate_5mm_outside_open_finger()
     expert = GlobalExpert()
     scene = expert._scene(obs, 0.04)
+    assert _Scene.ENDPOINT_RADIUS_RAD == 0.2
     assert scene.checker.mesh_fingers and scene.checker.mesh_fingers_clearance_m == _Scene.FINGER_CLEARANCE_M == 0.01
     near = Q.copy()
     near[6] += 0.005  # 0.5 mm of pad motion: required 0.5 mm of the 10 mm, tapered
@@ -36,9 +37,9 @@ def test_open_fingers_need_10mm_away_from_endpoints_and_2mm_at_them():
     assert not scene.is_valid(Q)[0]  # 5.5 mm < 10 mm, no endpoint yet
     assert scene.checks.spheres.mesh_fingers_clearance_m == 0.002 and not scene.checks.spheres.in_collision(Q)
     assert scene.strictly_valid(Q[None])[0]  # an endpoint: 2 mm suffice
-    assert scene.is_valid(Q)[0] and scene.is_valid(near)[0]  # now within 0.1 rad of an endpoint
+    assert scene.is_valid(Q)[0] and scene.is_valid(near)[0]  # now within 0.2 rad of an endpoint
     nearish = Q.copy()
-    nearish[6] += 0.09  # within 0.1 rad, but 9 mm of the 10 mm required: refused (a flat 2 mm would pass)
+    nearish[6] += 0.12  # within 0.2 rad, but 6 mm of the 10 mm required: refused (a flat 2 mm would pass)
     assert scene.checks.spheres.in_collision(nearish) == scene.checks.spheres.in_collision(Q) == False  # noqa: E712
     assert not scene.is_valid(nearish)[0]
     assert expert._scene(obs, 0.04) is scene  # the next solve on this scene forgets the endpoints

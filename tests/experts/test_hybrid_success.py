@@ -121,7 +121,7 @@ def _paper_pair(job, scene_index: int, pair_index: int):
 def test_rescue_solves_dresser_problems_the_expert_failed(paper_job, scene_index, pair_index, direction, old_codes):
     import dataclasses
 
-    from datagen.plan import expert_rng
+    from datagen.sharding import expert_rng
 
     scene, pair = _paper_pair(paper_job, scene_index, pair_index)
     assert scene.scene_type == "dresser"

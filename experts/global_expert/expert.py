@@ -89,7 +89,7 @@ class _Scene:
         """The planning checker's twin whose clearance tapers at this solve's accepted endpoints."""
         return self.checks.get("planning:endpoints", lambda: type(self.checker)(
             self.obstacles, finger_width=self.finger_width, mesh_fingers=True,
-            mesh_fingers_clearance_m=self.FINGER_CLEARANCE_M))
+            mesh_fingers_clearance_m=self.FINGER_CLEARANCE_M, ensemble_factory=lambda: self.checks.ensemble))
 
     def _add_ends(self, q: np.ndarray) -> None:
         """Register accepted endpoints (K, 7): the clearance tapers at them too."""
@@ -197,7 +197,8 @@ class GlobalExpert:
         # grasps sit a few mm from the object; robot.collision.spheres) with _Scene.FINGER_CLEARANCE_M
         # of clearance away from the ends; the default path is unchanged
         opened = checks.finger_width != FINGER_WIDTH
-        kw = {"mesh_fingers": True, "mesh_fingers_clearance_m": _Scene.FINGER_CLEARANCE_M} if opened else {"mesh_fingers": False}
+        kw = ({"mesh_fingers": True, "mesh_fingers_clearance_m": _Scene.FINGER_CLEARANCE_M,
+               "ensemble_factory": lambda: checks.ensemble} if opened else {"mesh_fingers": False})
         checker = checks.get(f"planning:{self.config.checker}", lambda: getattr(importlib.import_module(module), cls)(
             obstacles, finger_width=checks.finger_width, **kw))
         self._last_scene = _Scene(checks, checker)

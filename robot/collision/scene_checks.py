@@ -70,7 +70,8 @@ class SceneCheckers:
         from robot.collision.spheres import SphereChecker
 
         w = self.finger_width
-        return self.get("spheres", lambda: SphereChecker(self.obstacles, finger_width=w, mesh_fingers=w != FINGER_WIDTH))
+        return self.get("spheres", lambda: SphereChecker(self.obstacles, finger_width=w, mesh_fingers=w != FINGER_WIDTH,
+                                                         ensemble_factory=lambda: self.ensemble))
 
     @property
     def screen(self):

@@ -178,12 +178,16 @@ class SphereChecker:
         mesh_fingers_clearance_m: with mesh_fingers, such a configuration is free only if the
             meshes are free and pybullet's mesh distance is at least this [m] (default 2 mm: the
             50-step output is checked along its chords, a curve checked at zero slack clips them).
+        ensemble_factory: with mesh_fingers, a zero-argument callable returning the scene's
+            CollisionEnsemble (same obstacles and finger width), called on first need, so that one
+            ensemble per scene serves every checker (robot.collision.scene_checks.SceneCheckers);
+            None builds a private one.
     """
 
     def __init__(self, obstacles: Obstacles, model: SphereModel | None = None,
                  self_collision_ignore: frozenset = SELF_COLLISION_IGNORE, *,
                  finger_width: float = FINGER_WIDTH, mesh_fingers: bool = False,
-                 mesh_fingers_clearance_m: float = 0.002):
+                 mesh_fingers_clearance_m: float = 0.002, ensemble_factory=None):
         if not isinstance(obstacles, Obstacles):
             raise TypeError(f"obstacles must be robot.primitives.Obstacles, got {type(obstacles).__name__}")
         self.obstacles = obstacles
@@ -194,6 +198,7 @@ class SphereChecker:
         self.mesh_fingers_clearance_m = float(mesh_fingers_clearance_m)
         self._taper = None
         self._mesh = None
+        self._mesh_factory = ensemble_factory
         self._chain = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
@@ -272,7 +277,8 @@ class SphereChecker:
             if self._mesh is None:
                 from robot.collision.ensemble import CollisionEnsemble
 
-                self._mesh = CollisionEnsemble(self.obstacles, finger_width=self.finger_width)
+                make = self._mesh_factory or (lambda: CollisionEnsemble(self.obstacles, finger_width=self.finger_width))
+                self._mesh = make()
             sub = qb[idx[only]]
             gap = np.full(len(sub), self.mesh_fingers_clearance_m)
             if self._taper is not None:

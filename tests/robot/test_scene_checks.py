@@ -81,3 +81,27 @@ def test_candidates_and_both_experts_share_the_one_cache():
     hybrid = HybridExpert()._scene(OBS)
     assert hybrid._ensemble is None and hybrid.ensemble is hybrid._ensemble
     assert hybrid.gripper_exact is hybrid.gripper_exact and hybrid.screen is hybrid.checks.screen
+
+
+def test_open_fingers_decide_on_the_one_scene_ensemble():
+    """At 0.04 finger-only contacts go to the meshes: the planning sphere checkers (the cache's and
+    the Global expert's two) use the scene's one CollisionEnsemble instead of building their own."""
+    from experts.global_expert.expert import GlobalExpert
+    from robot.constants import NEUTRAL_CONFIG
+    from robot.kinematics import fk, link_index
+    from robot.transforms import matrix_to_quat
+
+    q = np.asarray(NEUTRAL_CONFIG)
+    t_hand = fk(q)[link_index("panda_hand")]
+    centre = t_hand[:3, :3] @ np.array([0.0, 0.071, 0.09]) + t_hand[:3, 3]
+    plate = Obstacles.from_primitives(
+        [Cuboid(center=centre, dims=np.array([0.02, 0.002, 0.02]), quat=matrix_to_quat(t_hand[:3, :3]))])
+    checks = SceneCheckers(plate, 0.04)
+    assert not checks.spheres.in_collision(q)  # only a finger sphere touches: decided by the meshes
+    assert checks.peek("ensemble") is not None and checks.spheres._mesh is checks.peek("ensemble")
+    scene = GlobalExpert()._scene(plate, 0.04)
+    scene.is_valid(q)
+    scene.strictly_valid(q[None])
+    scene.is_valid(q)
+    ens = scene.checks.peek("ensemble")
+    assert ens is not None and scene.checker._mesh is ens and scene._ends_checker()._mesh is ens

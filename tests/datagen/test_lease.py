@@ -161,9 +161,14 @@ def test_object_store_lease_loses_to_a_racing_takeover():
     thief = LeaseOwner(token="thief", host="h2", boot_id="", pid=7, pid_start=None, started_at=time.time(),
                        heartbeat_at=time.time())
     fs.pipe_file(f"/lease-race-{os.getpid()}/ds/{LEASE_PATH}", thief.dumps())
-    with pytest.raises(KeyboardInterrupt):
-        time.sleep(3)  # the heartbeat interrupts the main thread
-    assert lease.lost
+    interrupted = False
+    try:  # the heartbeat interrupts the main thread; short sleeps let the interrupt land at once
+        deadline = time.monotonic() + 20  # (a fixed 3 s sleep failed once on a loaded CI machine)
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        interrupted = True
+    assert interrupted and lease.lost
     lease.release()
     assert LeaseOwner.loads(fs.cat_file(f"/lease-race-{os.getpid()}/ds/{LEASE_PATH}")).token == "thief"
 

@@ -37,6 +37,7 @@ import errno
 import functools
 import json
 import os
+import signal
 import socket
 import sys
 import threading
@@ -170,6 +171,7 @@ class WriterLease:
         self._fd = fd
         self._created = created  # folders this lease created (deepest first), removed if left empty
         self._stop = threading.Event()
+        self._sigint = _arm_sigint()
         self._thread = threading.Thread(target=self._beat, name="mpigen-lease-heartbeat", daemon=True)
         self._thread.start()
 
@@ -245,6 +247,7 @@ class WriterLease:
             return
         self._stop.set()
         self._thread.join(timeout=30)
+        _disarm_sigint(self._sigint)
         if self._fd is not None:
             try:
                 os.remove(self.location.path(LEASE_PATH))
@@ -404,3 +407,23 @@ def holds_writer_lease(run):
             lease.release()
 
     return wrapper
+
+
+def _arm_sigint():
+    """A lost lease stops the job by interrupting the main thread (`_thread.interrupt_main`), which
+    does nothing while SIGINT is ignored or default — as in a driver started with `nohup … &` (a
+    non-interactive shell's background jobs ignore SIGINT). Install Python's handler for the lease's
+    lifetime then (main thread only); returns the handler to restore, or None if nothing changed."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    old = signal.getsignal(signal.SIGINT)
+    if callable(old):
+        return None
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    return old
+
+
+def _disarm_sigint(old) -> None:
+    """Restore the SIGINT disposition `_arm_sigint` replaced (main thread only)."""
+    if old is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, old)

@@ -151,26 +151,39 @@ def test_object_store_lease_memory_fs():
     assert "no heartbeat" in said[0]
 
 
-def test_object_store_lease_loses_to_a_racing_takeover():
-    """Every heartbeat reads the lease back: a holder whose object now names another token stops."""
-    url = f"memory://lease-race-{os.getpid()}/ds"
+@pytest.mark.parametrize("sigint", ["python", "ignored"])
+def test_object_store_lease_loses_to_a_racing_takeover(sigint):
+    """Every heartbeat reads the lease back: a holder whose object now names another token stops —
+    also when the process started with SIGINT ignored (`nohup mpigen generate … &`)."""
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler if sigint == "python" else signal.SIG_IGN)
+    try:
+        _lose_to_a_racing_takeover(f"memory://lease-race-{os.getpid()}-{sigint}/ds")
+        assert signal.getsignal(signal.SIGINT) == (signal.default_int_handler if sigint == "python" else signal.SIG_IGN)
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def _lose_to_a_racing_takeover(url: str) -> None:
     lease = WriterLease.acquire(url, heartbeat_s=0.2, ttl_s=5)
     import fsspec
 
     fs = fsspec.filesystem("memory")
     thief = LeaseOwner(token="thief", host="h2", boot_id="", pid=7, pid_start=None, started_at=time.time(),
                        heartbeat_at=time.time())
-    fs.pipe_file(f"/lease-race-{os.getpid()}/ds/{LEASE_PATH}", thief.dumps())
+    fs.pipe_file(f"/{url[len('memory://'):]}/{LEASE_PATH}", thief.dumps())
     interrupted = False
     try:  # the heartbeat interrupts the main thread; short sleeps let the interrupt land at once
-        deadline = time.monotonic() + 20  # (a fixed 3 s sleep failed once on a loaded CI machine)
+        deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             time.sleep(0.05)
     except KeyboardInterrupt:
         interrupted = True
     assert interrupted and lease.lost
     lease.release()
-    assert LeaseOwner.loads(fs.cat_file(f"/lease-race-{os.getpid()}/ds/{LEASE_PATH}")).token == "thief"
+    assert LeaseOwner.loads(fs.cat_file(f"/{url[len('memory://'):]}/{LEASE_PATH}")).token == "thief"
 
 
 @pytest.fixture()

@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.local_ray import process_cmdline
+
 # this file is named like the package it measures: keep bench/ off the import path
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
 
@@ -108,15 +110,8 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
         if p in cpu:
             seen[p] = max(seen.get(p, 0.0), cpu[p])
             if kinds is not None and p not in kinds:
-                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in _cmdline(p) else "ray"
+                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in process_cmdline(p) else "ray"
 
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
 
 
 def _committed(out: Path) -> int:

@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from core.local_ray import process_cmdline
+
 # run as a script, sys.path[0] is bench/, whose datagen.py would shadow the datagen package
 _BENCH = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _BENCH]
@@ -106,19 +108,12 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
-def _cmd(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
 
 def _kill_matching(proc: subprocess.Popen, match, timeout=300) -> int:
     """SIGKILL the first descendants of `proc` whose command line matches; returns how many."""
     deadline = time.monotonic() + timeout
     while proc.poll() is None and time.monotonic() < deadline:
-        victims = [p for p in _descendants(proc.pid) if match(_cmd(p))]
+        victims = [p for p in _descendants(proc.pid) if match(process_cmdline(p))]
         if victims:
             for p in victims:
                 try:

@@ -47,6 +47,15 @@ def start_local_ray(ray, *, num_cpus: int | None, include_dashboard: bool = Fals
 
 
 # ----------------------------------------------------------------------------- reaper
+def process_cmdline(pid: int) -> str:
+    """The command line of `pid` from /proc (arguments joined by spaces); "" if it is gone."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
 def _start_time(pid: int) -> int | None:
     """Start time of `pid` in clock ticks since boot (/proc/<pid>/stat field 22); None if gone."""
     try:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from core.local_ray import process_cmdline
+
 BIN = Path(sys.executable).parent
 
 
@@ -85,13 +87,6 @@ def descendants(pid: int) -> list[int]:
     return out
 
 
-def cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
 
 @dataclass
 class Cluster:
@@ -103,7 +98,7 @@ class Cluster:
     def worker_node_task_pids(self) -> list[int]:
         """Ray worker processes (titles 'ray::...') of the second node, and their solver children."""
         return [p for p in descendants(self.worker.pid)
-                if cmdline(p).startswith("ray::") or "datagen.solver" in cmdline(p)]
+                if process_cmdline(p).startswith("ray::") or "datagen.solver" in process_cmdline(p)]
 
 
 def _alive_nodes(address: str) -> int:

@@ -31,6 +31,7 @@ import numpy as np
 from robot.constants import FINGER_WIDTH
 from robot.kinematics import EEF_INDEX, LINK_NAMES, check_finger_width, fk
 from robot.transforms import quat_to_matrix
+from training.sampling import _splitmix64
 
 __all__ = [
     "NUM_ROBOT_POINTS",
@@ -128,6 +129,60 @@ class FaceTable:
         w = count[:, of_face] * np.divide(area, face_prim_area, out=np.zeros_like(area), where=face_prim_area > 0)
         return w / w.sum(1, keepdims=True)
 
+    def _structure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-primitive face layout (cached): face0 (P,) first face, nface (P,) faces, prim_area
+        (S, P) [m²], thresholds (S, P, max(nface) - 1) uint64 of the face choice within a
+        primitive: face t is taken by a 32-bit uniform r with thresholds[t - 1] ≤ r < thresholds[t]
+        (⌊cumulative area share × 2^32⌋; 2^32 past the primitive's last face)."""
+        cached = self.__dict__.get("_struct")
+        if cached is not None:
+            return cached
+        prim = self.primitive if self.primitive is not None else np.arange(self.num_faces)
+        face0 = np.flatnonzero(np.concatenate([[True], prim[1:] != prim[:-1]])).astype(np.int64)
+        nface = np.diff(np.append(face0, self.num_faces)).astype(np.int64)
+        prim_area = np.add.reduceat(self.area, face0, axis=1) if self.num_faces else np.zeros((len(self.area), 0))
+        m = int(nface.max(initial=1))
+        slot = face0[:, None] + np.arange(m)[None, :]  # (P, m) faces of each primitive, padded
+        valid = np.arange(m)[None, :] < nface[:, None]
+        a = np.where(valid, self.area[:, np.minimum(slot, self.num_faces - 1)], 0.0)  # (S, P, m)
+        cum = np.cumsum(a, axis=2)[..., :-1] / np.maximum(prim_area, 1e-300)[..., None]
+        thresholds = np.floor(np.minimum(cum, 1.0) * 2.0**32).astype(np.uint64)
+        thresholds[np.broadcast_to(~valid[None, :, 1:], thresholds.shape)] = np.uint64(1 << 32)
+        cached = (face0, nface, prim_area, np.ascontiguousarray(thresholds))
+        object.__setattr__(self, "_struct", cached)
+        return cached
+
+    def primitive_counts(self, scene: np.ndarray, n: int, rng: np.random.Generator,
+                         allocation: str = "reference") -> np.ndarray:
+        """Points (B, P) int64 of each primitive in each sample's `n` obstacle points (Σ = n).
+
+        "area": one multinomial with the primitives' area shares (each point uniform on the whole
+        surface). "reference": the multivariate hypergeometric counts of a uniform n-subset of
+        the union of c_p = ⌊A_p / Σ A · n⌋ + REFERENCE_EXTRA_POINTS points per primitive — exactly
+        the counts the reference gets by drawing all Σ c_p points and keeping n of them without
+        replacement — drawn primitive by primitive (k_p ~ Hypergeometric(c_p, rest − c_p, n − Σ k)).
+
+        Raises:
+            ValueError: unknown allocation, or a scene with no obstacle surface.
+        """
+        if allocation not in OBSTACLE_ALLOCATIONS:
+            raise ValueError(f"allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {allocation!r}")
+        scene = np.asarray(scene, dtype=np.int64)
+        area = self._structure()[2][scene]  # (B, P)
+        total = area.sum(1, keepdims=True)
+        if np.any(total <= 0):
+            raise ValueError(f"scene rows {scene[total[:, 0] <= 0].tolist()} have no obstacle surface")
+        if allocation == "area":
+            return rng.multinomial(n, area / total)
+        union = np.where(area > 0, np.floor(area / total * n) + REFERENCE_EXTRA_POINTS, 0.0).astype(np.int64)
+        counts = np.zeros_like(union)
+        rest, left = union.sum(1), np.full(len(scene), int(n), np.int64)
+        for p in np.flatnonzero(union.any(0)):
+            counts[:, p] = rng.hypergeometric(union[:, p], rest - union[:, p], left)
+            rest -= union[:, p]
+            left -= counts[:, p]
+        return counts
+
     @property
     def planes(self) -> np.ndarray:
         """(12, S·F) float32: the parameters plane by plane (cached)."""
@@ -210,56 +265,106 @@ class FaceTable:
         out: np.ndarray | None = None,
         fast: bool | None = None,
         allocation: str = "area",
+        label: float = OBSTACLE_LABEL,
     ) -> np.ndarray:
-        """``n`` surface points per sample, shared among faces by `allocation` (:meth:`weights`).
+        """``n`` surface points per sample, shared among primitives by `allocation`
+        (:meth:`primitive_counts`), each uniform on its primitive's surface (face by area, then
+        uniform on the face).
 
         Args:
             scene: (B,) scene rows of this table.
             n: points per sample.
-            rng: random generator.
-            out: optional (B, n, 3) float32 array (may be a strided view) to write into.
-            fast: use the compiled kernel (default: when numba is importable); both paths draw
+            rng: random generator (the primitive counts and one 64-bit key per sample).
+            out: optional (B, n, 3) float32 array (may be a strided view) to write into, or
+                (B, n, 4): the 4th column is set to `label`.
+            fast: use the compiled kernel (default: when numba is importable); both paths use
                 the same random numbers and give the same points.
             allocation: "area" (exactly area-weighted) or "reference" (per primitive
-                int(area share × n) + 500, then n from their union).
+                int(area share × n) + 500, then n from their union without replacement).
+            label: the 4th column's value when `out` has one.
 
         Returns:
-            (B, n, 3) float32 points [m], laid out face by face.
+            (B, n, 3) float32 points [m] (or `out`), laid out primitive by primitive.
 
         Raises:
             ValueError: a scene has no obstacle surface at all.
         """
         scene = np.asarray(scene, dtype=np.int64)
-        b, f = scene.shape[0], self.num_faces
-        counts = rng.multinomial(n, self.weights(scene, n, allocation)).ravel()  # (B·F,)
-        rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
-        uv = rng.random((2, b * n), dtype=np.float32)
+        counts = self.primitive_counts(scene, n, rng, allocation)  # (B, P)
+        keys = rng.integers(0, 2**64, size=(len(scene), 3), dtype=np.uint64)  # face, point, retry streams
         if out is None:
-            out = np.empty((b, n, 3), np.float32)
+            out = np.empty((len(scene), n, 3), np.float32)
+        face0, nface, _, thresholds = self._structure()
         kernels = _kernels(fast)
         if kernels is not None:
-            kernels.face_points(self.planes, self.kind.reshape(-1), rows, counts, uv, f, n, out)
+            kernels.obstacle_points(self.planes, self.kind.reshape(-1), face0, nface, thresholds, scene, counts,
+                                    keys, self.num_faces, np.float32(label), out)
             return out
-        # Face parameters of every sample's faces as 12 planes, each repeated by its count: points
-        # come out face by face, sample by sample (sequential memory traffic, no random gather).
-        planes = np.take(self.planes, rows, axis=1)  # (12, B·F) small
-        prm = [np.repeat(planes[i], counts) for i in range(12)]  # 12 × (B·n,)
-        kind = np.repeat(self.kind.reshape(-1)[rows], counts)
-        gamma = uv[0] - np.float32(0.5)  # used by the cylinder side only (n = 0 elsewhere)
-        alpha = gamma.copy()
-        beta = uv[1] - np.float32(0.5)
-        curved = np.flatnonzero(kind != _RECT)
-        if curved.size:
-            theta = uv[1, curved] * np.float32(2 * np.pi)
-            rho = np.where(kind[curved] == _DISC, np.sqrt(uv[0, curved]), np.float32(1.0))
-            alpha[curved] = rho * np.cos(theta)
-            beta[curved] = rho * np.sin(theta)
+        rows = self._point_faces(scene, counts, keys[:, 0], n)
+        alpha, beta, gamma = _face_coordinates(self.kind.reshape(-1)[rows], keys[:, 1:], n)
+        prm = np.take(self.planes, rows, axis=1)  # (12, B·n)
         for k in range(3):
             x = prm[k] + alpha * prm[3 + k]
             x += beta * prm[6 + k]
             x += gamma * prm[9 + k]
-            out[..., k] = x.reshape(b, n)
+            out[..., k] = x.reshape(len(scene), n)
+        if out.shape[-1] > 3:
+            out[..., 3] = label
         return out
+
+    def _point_faces(self, scene: np.ndarray, counts: np.ndarray, face_keys: np.ndarray, n: int) -> np.ndarray:
+        """(B·n,) face rows (of :attr:`planes`) of the points in output order (sample, primitive,
+        face): the numpy twin of the kernel's face choice (point i of a sample in primitive order
+        takes half i & 1 of output i // 2 of its face stream, the low half first)."""
+        b, p = counts.shape
+        face0, nface, _, thresholds = self._structure()
+        m = thresholds.shape[2] + 1
+        prim = np.repeat(np.tile(np.arange(p), b), counts.ravel())  # (B·n,) in primitive order
+        sample = np.repeat(np.arange(b), n)
+        halves = splitmix_stream(face_keys, (n + 1) // 2)
+        r = np.stack([halves & np.uint64(0xFFFFFFFF), halves >> np.uint64(32)], axis=2).reshape(b, -1)[:, :n].ravel()
+        face = (r[:, None] >= thresholds[scene[sample], prim]).sum(1)
+        per_face = np.bincount((sample * p + prim) * m + face, minlength=b * p * m)  # (B·P·m,) in output order
+        slots = np.arange(b * p * m)
+        s_of, p_of, f_of = slots // (p * m), (slots // m) % p, slots % m
+        return np.repeat(scene[s_of] * self.num_faces + face0[p_of] + f_of, per_face)
+
+
+def _splitmix_at(keys: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Output `index` of each key's SplitMix64 stream, mix(key + (index + 1)·φ), elementwise (uint64)."""
+    with np.errstate(over="ignore"):
+        return _splitmix64(np.asarray(keys, np.uint64) + np.uint64(0x9E3779B97F4A7C15) * np.asarray(index, np.uint64))
+
+
+def _centred20(a: np.ndarray) -> np.ndarray:
+    """20-bit integers -> the odd grid points (2a + 1 − 2^20) / 2^20 in (−1, 1), float32 (exact)."""
+    return (a.astype(np.int64) * 2 + 1 - (1 << 20)).astype(np.float32) * np.float32(2.0**-20)
+
+
+def _face_coordinates(kind: np.ndarray, keys: np.ndarray, n: int):
+    """(α, β, γ) float32 (B·n,) of points on faces of `kind` (B·n,) in output order (the numpy
+    twin of the kernel; bit layout in the module docstring). keys (B, 2): point, retry streams."""
+    b = len(keys)
+    x = splitmix_stream(keys[:, 0], n).ravel()
+    alpha = (x >> np.uint64(40)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+    beta = ((x >> np.uint64(16)) & np.uint64(0xFFFFFF)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+    gamma = np.zeros(b * n, np.float32)
+    todo = np.flatnonzero(kind != _RECT)
+    j = (todo % max(n, 1)).astype(np.uint64)
+    bits, k = x[todo], 0
+    while todo.size:  # rejection rounds: (X, Y) uniform in the unit disc
+        xx, yy = _centred20(bits >> np.uint64(44)), _centred20((bits >> np.uint64(24)) & np.uint64(0xFFFFF))
+        ok = xx * xx + yy * yy < np.float32(1.0)
+        done = todo[ok]
+        alpha[done], beta[done] = xx[ok], yy[ok]
+        gamma[done] = (bits[ok] & np.uint64(0xFFFFFF)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+        todo, j, k = todo[~ok], j[~ok], k + 1
+        bits = _splitmix_at(keys[todo // max(n, 1), 1], j * np.uint64(1 << 20) + np.uint64(k))
+    side = np.flatnonzero(kind == _SIDE)
+    rho = np.sqrt(alpha[side] * alpha[side] + beta[side] * beta[side])
+    alpha[side], beta[side] = alpha[side] / rho, beta[side] / rho
+    gamma[kind == _DISC] = 0.0
+    return alpha, beta, gamma
 
 
 def _kernels(fast: bool | None):
@@ -350,10 +455,12 @@ class PointCloudSampler:
         )
 
     def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None) -> np.ndarray:
-        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32.
+        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32
+        (or `out`, (B, num_robot, 3 or 4): a 4th column gets ROBOT_LABEL).
 
-        Link k's share of the points is drawn (with replacement) from its pool; one uniform per
-        point picks the pool row.
+        Link k's share of the points is drawn (with replacement, uniformly) from its pool: point i
+        of a sample takes row ⌊(x_i >> 32) · pool size / 2^32⌋ for x_i the i-th output of the
+        sample's key stream (one key per sample from `rng`, :func:`splitmix_stream`).
         """
         if frames is None:
             frames = fk(q, self.finger_width)
@@ -361,16 +468,21 @@ class PointCloudSampler:
         b = frames.shape[0]
         if out is None:
             out = np.empty((b, self.num_robot, 3), np.float32)
-        u = rng.random((b, self.num_robot), dtype=np.float32)
+        keys = rng.integers(0, 2**64, size=b, dtype=np.uint64)
+        return self._link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
+                                 self._seg_count, keys, frames, ROBOT_LABEL, out)
+
+    def _link_points(self, pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, out):
+        """Pool rows moved by their segment's frame (the layout of ``_kernels.link_points``)."""
         kernels = _kernels(self.fast)
         if kernels is not None:
-            kernels.link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
-                                self._seg_count, u, frames, out)
+            kernels.link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames,
+                                np.float32(label), out)
             return out
-        for s, (k, pool, m) in enumerate(self._links):
-            lo = int(self._seg_out[s])
-            size = len(pool)
-            idx = np.minimum((u[:, lo : lo + m].astype(np.float64) * size).astype(np.int64), size - 1)
+        bits = splitmix_stream(keys, out.shape[1]) >> np.uint64(32)  # (B, N)
+        for s in range(len(seg_start)):
+            lo, m, k = int(seg_out[s]), int(seg_count[s]), int(seg_frame[s])
+            idx = ((bits[:, lo : lo + m] * np.uint64(seg_size[s])) >> np.uint64(32)).astype(np.int64) + seg_start[s]
             pts = np.take(pool, idx, axis=0)  # (B, m, 3)
             r = frames[:, k, :3, :]  # (B, 3, 4)
             for c in range(3):
@@ -379,18 +491,22 @@ class PointCloudSampler:
                 v += pts[..., 2] * r[:, c, 2, None]
                 v += r[:, c, 3, None]
                 out[:, lo : lo + m, c] = v
+        if out.shape[-1] > 3:
+            out[..., 3] = label
         return out
 
     def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
-        """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32."""
-        t = np.asarray(target_frames, np.float32)
+        """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32 (or `out`,
+        (B, num_target, 3 or 4): a 4th column gets TARGET_LABEL); each point a uniform row of the
+        gripper pool, drawn as the robot's (one key per sample from `rng`)."""
+        t = np.ascontiguousarray(np.asarray(target_frames, np.float32)[:, None])  # (B, 1, 4, 4)
         b = t.shape[0]
         if out is None:
             out = np.empty((b, self.num_target, 3), np.float32)
-        pts = self._target[rng.integers(0, len(self._target), size=(b, self.num_target))]
-        np.matmul(pts, t[:, :3, :3].transpose(0, 2, 1), out=out)
-        out += t[:, None, :3, 3]
-        return out
+        keys = rng.integers(0, 2**64, size=b, dtype=np.uint64)
+        one = np.zeros(1, np.int64)
+        return self._link_points(self._target, one, np.array([len(self._target)], np.int64), one, one,
+                                 np.array([self.num_target], np.int64), keys, t, TARGET_LABEL, out)
 
     def sample(
         self,
@@ -414,11 +530,20 @@ class PointCloudSampler:
         nr, no = self.num_robot, self.num_obstacle
         if out is None:
             out = np.empty((b, self.num_points, 4), np.float32)
-        out[..., 3] = self.labels()
-        self.robot(q, rng, out=out[:, :nr, :3])
-        faces.sample(scene, no, rng, out=out[:, nr : nr + no, :3], fast=self.fast, allocation=self.obstacle_allocation)
-        self.target(target_frames, rng, out=out[:, nr + no :, :3])
+        # each part writes its xyz and label columns in one pass
+        self.robot(q, rng, out=out[:, :nr])
+        faces.sample(scene, no, rng, out=out[:, nr : nr + no], fast=self.fast, allocation=self.obstacle_allocation)
+        self.target(target_frames, rng, out=out[:, nr + no :])
         return out
+
+
+def splitmix_stream(keys: np.ndarray, count: int) -> np.ndarray:
+    """(B, count) uint64: outputs 0..count-1 of SplitMix64 seeded with each key (output i =
+    mix(key + (i + 1)·0x9E3779B97F4A7C15)), the per-point random bits of the point clouds (the
+    compiled kernels compute the same numbers inline)."""
+    keys = np.asarray(keys, np.uint64)
+    with np.errstate(over="ignore"):
+        return _splitmix64(keys[:, None] + np.uint64(0x9E3779B97F4A7C15) * np.arange(count, dtype=np.uint64)[None, :])
 
 
 def _largest_remainder(share: np.ndarray, total: int) -> np.ndarray:

@@ -73,22 +73,22 @@ def _face_histogram(hist, th, m1, cnt, kf, i, fx):  # pragma: no cover - compile
 
 
 @njit(cache=True, nogil=True)
-def obstacle_points(planes, kind, face0, nface, thresholds, scene, counts, keys, f, label, out):  # pragma: no cover
+def obstacle_points(planes, kind, face0, nface, thresholds, scene, counts, keys, f, label, rows, out):  # pragma: no cover
     """Points on the primitives' surfaces, primitive by primitive, face by face.
 
     planes (12, S·F) float32 face parameters (c, a, b, n) of row s·F + face; kind (S·F,) int8
     (0 rectangle, 1 disc, 2 cylinder side); face0 (P,), nface (P,) int64: first face and face
     count of primitive p; thresholds (S, P, m - 1) uint64: a 32-bit r picks face
     Σ_t [r ≥ thresholds[s, p, t]]; scene (B,) int64; counts (B, P) int64 points per primitive
-    (Σ = n); keys (B, 3) uint64 (face, point and retry streams); out (B, n, 3 or 4) float32 (may
-    be strided; a 4th column gets `label`).
+    (Σ = n); keys (B, 3) uint64 (face, point and retry streams); rows (B,) int64: sample b is
+    written to out[rows[b]]; out (R, n, 3 or 4) float32 (may be strided; a 4th column gets `label`).
     """
     with_label = out.shape[2] > 3
     m1 = thresholds.shape[2]
     hist = np.zeros(m1 + 1, np.int64)
     th = np.empty(max(m1, 1), np.uint64)
-    for b in range(out.shape[0]):
-        s, kf, ku, kr = scene[b], keys[b, 0], keys[b, 1], keys[b, 2]
+    for b in range(scene.shape[0]):
+        s, kf, ku, kr, ob = scene[b], keys[b, 0], keys[b, 1], keys[b, 2], rows[b]
         i, j, fx = 0, 0, np.uint64(0)
         for p in range(counts.shape[1]):
             if counts[b, p] == 0:
@@ -117,23 +117,24 @@ def obstacle_points(planes, kind, face0, nface, thresholds, scene, counts, keys,
                         else:
                             rho = np.float32(np.sqrt(alpha * alpha + beta * beta))
                             alpha, beta = alpha / rho, beta / rho
-                    out[b, j, 0] = ((c0 + alpha * a0) + beta * b0) + gamma * n0
-                    out[b, j, 1] = ((c1 + alpha * a1) + beta * b1) + gamma * n1
-                    out[b, j, 2] = ((c2 + alpha * a2) + beta * b2) + gamma * n2
+                    out[ob, j, 0] = ((c0 + alpha * a0) + beta * b0) + gamma * n0
+                    out[ob, j, 1] = ((c1 + alpha * a1) + beta * b1) + gamma * n1
+                    out[ob, j, 2] = ((c2 + alpha * a2) + beta * b2) + gamma * n2
                     if with_label:
-                        out[b, j, 3] = label
+                        out[ob, j, 3] = label
                     j += 1
 
 
 @njit(cache=True, nogil=True)
-def link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, out):  # pragma: no cover
+def link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, rows, out):  # pragma: no cover
     """pool (P, 3) float32 grouped by segment; per segment s: rows [seg_start, +seg_size) of the
     pool, frame index seg_frame, output columns [seg_out, +seg_count); keys (B,) uint64: output
     column i takes pool row seg_start + ⌊(x_i >> 32) · seg_size / 2^32⌋ for x_i = output i of the
-    key's stream; frames (B, L, 4, 4) float32; out (B, N, 3 or 4) (4th column: `label`)."""
+    key's stream; frames (B, L, 4, 4) float32; rows (B,) int64: sample b is written to
+    out[rows[b]]; out (R, N, 3 or 4) (4th column: `label`)."""
     with_label = out.shape[2] > 3
-    for b in range(out.shape[0]):
-        key = keys[b]
+    for b in range(keys.shape[0]):
+        key, ob = keys[b], rows[b]
         for s in range(seg_start.shape[0]):
             k = seg_frame[s]
             r00, r01, r02, t0 = frames[b, k, 0, 0], frames[b, k, 0, 1], frames[b, k, 0, 2], frames[b, k, 0, 3]
@@ -144,8 +145,8 @@ def link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, 
                 x = _mix(key + np.uint64(i + 1) * _GOLDEN)
                 q = np.int64(((x >> np.uint64(32)) * size) >> np.uint64(32)) + seg_start[s]
                 px, py, pz = pool[q, 0], pool[q, 1], pool[q, 2]
-                out[b, i, 0] = ((r00 * px + r01 * py) + r02 * pz) + t0
-                out[b, i, 1] = ((r10 * px + r11 * py) + r12 * pz) + t1
-                out[b, i, 2] = ((r20 * px + r21 * py) + r22 * pz) + t2
+                out[ob, i, 0] = ((r00 * px + r01 * py) + r02 * pz) + t0
+                out[ob, i, 1] = ((r10 * px + r11 * py) + r12 * pz) + t1
+                out[ob, i, 2] = ((r20 * px + r21 * py) + r22 * pz) + t2
                 if with_label:
-                    out[b, i, 3] = label
+                    out[ob, i, 3] = label

@@ -266,6 +266,7 @@ class FaceTable:
         fast: bool | None = None,
         allocation: str = "area",
         label: float = OBSTACLE_LABEL,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """``n`` surface points per sample, shared among primitives by `allocation`
         (:meth:`primitive_counts`), each uniform on its primitive's surface (face by area, then
@@ -282,6 +283,8 @@ class FaceTable:
             allocation: "area" (exactly area-weighted) or "reference" (per primitive
                 int(area share × n) + 500, then n from their union without replacement).
             label: the 4th column's value when `out` has one.
+            rows: optional (B,) rows of `out` (then required) that the samples go to (default
+                0..B-1): a chunk's clouds can be written straight into their final order.
 
         Returns:
             (B, n, 3) float32 points [m] (or `out`), laid out primitive by primitive.
@@ -292,24 +295,24 @@ class FaceTable:
         scene = np.asarray(scene, dtype=np.int64)
         counts = self.primitive_counts(scene, n, rng, allocation)  # (B, P)
         keys = rng.integers(0, 2**64, size=(len(scene), 3), dtype=np.uint64)  # face, point, retry streams
-        if out is None:
-            out = np.empty((len(scene), n, 3), np.float32)
+        out, rows = _destination(out, rows, len(scene), n)
         face0, nface, _, thresholds = self._structure()
         kernels = _kernels(fast)
         if kernels is not None:
             kernels.obstacle_points(self.planes, self.kind.reshape(-1), face0, nface, thresholds, scene, counts,
-                                    keys, self.num_faces, np.float32(label), out)
+                                    keys, self.num_faces, np.float32(label), rows, out)
             return out
-        rows = self._point_faces(scene, counts, keys[:, 0], n)
-        alpha, beta, gamma = _face_coordinates(self.kind.reshape(-1)[rows], keys[:, 1:], n)
-        prm = np.take(self.planes, rows, axis=1)  # (12, B·n)
+        faces = self._point_faces(scene, counts, keys[:, 0], n)
+        alpha, beta, gamma = _face_coordinates(self.kind.reshape(-1)[faces], keys[:, 1:], n)
+        prm = np.take(self.planes, faces, axis=1)  # (12, B·n)
+        got = np.empty((len(scene), n, out.shape[-1]), np.float32)
         for k in range(3):
             x = prm[k] + alpha * prm[3 + k]
             x += beta * prm[6 + k]
             x += gamma * prm[9 + k]
-            out[..., k] = x.reshape(len(scene), n)
-        if out.shape[-1] > 3:
-            out[..., 3] = label
+            got[..., k] = x.reshape(len(scene), n)
+        got[..., 3:] = label
+        out[rows] = got
         return out
 
     def _point_faces(self, scene: np.ndarray, counts: np.ndarray, face_keys: np.ndarray, n: int) -> np.ndarray:
@@ -328,6 +331,18 @@ class FaceTable:
         slots = np.arange(b * p * m)
         s_of, p_of, f_of = slots // (p * m), (slots // m) % p, slots % m
         return np.repeat(scene[s_of] * self.num_faces + face0[p_of] + f_of, per_face)
+
+
+def _destination(out: np.ndarray | None, rows: np.ndarray | None, b: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(out, rows): a fresh (B, n, 3) array and 0..B-1 by default; `rows` need an `out`."""
+    if out is None:
+        if rows is not None:
+            raise ValueError("rows need an out array to write into")
+        out = np.empty((b, n, 3), np.float32)
+    rows = np.arange(b, dtype=np.int64) if rows is None else np.asarray(rows, np.int64)
+    if rows.shape != (b,) or out.shape[1] != n or out.shape[2] not in (3, 4):
+        raise ValueError(f"out must be (R, {n}, 3 or 4) with rows (B={b},), got {out.shape} and {rows.shape}")
+    return out, rows
 
 
 def _splitmix_at(keys: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -454,9 +469,11 @@ class PointCloudSampler:
             ]
         )
 
-    def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None) -> np.ndarray:
+    def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None,
+              rows: np.ndarray | None = None) -> np.ndarray:
         """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32
-        (or `out`, (B, num_robot, 3 or 4): a 4th column gets ROBOT_LABEL).
+        (or `out`, (R, num_robot, 3 or 4): a 4th column gets ROBOT_LABEL; sample b goes to row
+        rows[b], default b).
 
         Link k's share of the points is drawn (with replacement, uniformly) from its pool: point i
         of a sample takes row ⌊(x_i >> 32) · pool size / 2^32⌋ for x_i the i-th output of the
@@ -465,20 +482,19 @@ class PointCloudSampler:
         if frames is None:
             frames = fk(q, self.finger_width)
         frames = np.ascontiguousarray(frames, dtype=np.float32)
-        b = frames.shape[0]
-        if out is None:
-            out = np.empty((b, self.num_robot, 3), np.float32)
-        keys = rng.integers(0, 2**64, size=b, dtype=np.uint64)
+        out, rows = _destination(out, rows, frames.shape[0], self.num_robot)
+        keys = rng.integers(0, 2**64, size=frames.shape[0], dtype=np.uint64)
         return self._link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
-                                 self._seg_count, keys, frames, ROBOT_LABEL, out)
+                                 self._seg_count, keys, frames, ROBOT_LABEL, rows, out)
 
-    def _link_points(self, pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, out):
+    def _link_points(self, pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, rows, out):
         """Pool rows moved by their segment's frame (the layout of ``_kernels.link_points``)."""
         kernels = _kernels(self.fast)
         if kernels is not None:
             kernels.link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames,
-                                np.float32(label), out)
+                                np.float32(label), rows, out)
             return out
+        got = np.empty((len(keys), out.shape[1], out.shape[2]), np.float32)
         bits = splitmix_stream(keys, out.shape[1]) >> np.uint64(32)  # (B, N)
         for s in range(len(seg_start)):
             lo, m, k = int(seg_out[s]), int(seg_count[s]), int(seg_frame[s])
@@ -490,23 +506,22 @@ class PointCloudSampler:
                 v += pts[..., 1] * r[:, c, 1, None]
                 v += pts[..., 2] * r[:, c, 2, None]
                 v += r[:, c, 3, None]
-                out[:, lo : lo + m, c] = v
-        if out.shape[-1] > 3:
-            out[..., 3] = label
+                got[:, lo : lo + m, c] = v
+        got[..., 3:] = label
+        out[rows] = got
         return out
 
-    def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+    def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None,
+               rows: np.ndarray | None = None) -> np.ndarray:
         """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32 (or `out`,
-        (B, num_target, 3 or 4): a 4th column gets TARGET_LABEL); each point a uniform row of the
-        gripper pool, drawn as the robot's (one key per sample from `rng`)."""
+        (R, num_target, 3 or 4): a 4th column gets TARGET_LABEL; sample b goes to row rows[b]);
+        each point a uniform row of the gripper pool, drawn as the robot's (one key per sample)."""
         t = np.ascontiguousarray(np.asarray(target_frames, np.float32)[:, None])  # (B, 1, 4, 4)
-        b = t.shape[0]
-        if out is None:
-            out = np.empty((b, self.num_target, 3), np.float32)
-        keys = rng.integers(0, 2**64, size=b, dtype=np.uint64)
+        out, rows = _destination(out, rows, t.shape[0], self.num_target)
+        keys = rng.integers(0, 2**64, size=t.shape[0], dtype=np.uint64)
         one = np.zeros(1, np.int64)
         return self._link_points(self._target, one, np.array([len(self._target)], np.int64), one, one,
-                                 np.array([self.num_target], np.int64), keys, t, TARGET_LABEL, out)
+                                 np.array([self.num_target], np.int64), keys, t, TARGET_LABEL, rows, out)
 
     def sample(
         self,
@@ -516,6 +531,7 @@ class PointCloudSampler:
         scene: np.ndarray,
         rng: np.random.Generator,
         out: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """Whole clouds (B, num_points, 4) float32 for configurations q (B, 7) [rad].
 
@@ -524,16 +540,19 @@ class PointCloudSampler:
             target_frames: (B, 4, 4) T_right_gripper_in_base of each sample's target.
             faces: the shard's face table; ``scene`` (B,) indexes its scenes.
             rng: random generator (all randomness of the points).
-            out: optional (B, num_points, 4) float32 array to fill.
+            out: optional (R, num_points, 4) float32 array to fill.
+            rows: optional (B,) rows of `out` (then required) the samples go to, default 0..B-1.
         """
-        b = q.shape[0]
         nr, no = self.num_robot, self.num_obstacle
         if out is None:
-            out = np.empty((b, self.num_points, 4), np.float32)
-        # each part writes its xyz and label columns in one pass
-        self.robot(q, rng, out=out[:, :nr])
-        faces.sample(scene, no, rng, out=out[:, nr : nr + no], fast=self.fast, allocation=self.obstacle_allocation)
-        self.target(target_frames, rng, out=out[:, nr + no :])
+            if rows is not None:
+                raise ValueError("rows need an out array to write into")
+            out = np.empty((q.shape[0], self.num_points, 4), np.float32)
+        # each part writes its xyz and label columns in one pass, straight into rows[b]
+        self.robot(q, rng, out=out[:, :nr], rows=rows)
+        faces.sample(scene, no, rng, out=out[:, nr : nr + no], fast=self.fast, allocation=self.obstacle_allocation,
+                     rows=rows)
+        self.target(target_frames, rng, out=out[:, nr + no :], rows=rows)
         return out
 
 

@@ -439,18 +439,16 @@ class TrajectoryStream(IterableDataset):
         Returns:
             dict of arrays with a leading K axis (the item keys).
         """
-        arrays, order = self._build_grouped(shard, row, t, rng)
-        inverse = np.empty_like(order)
-        inverse[order] = np.arange(order.size)
-        return {k: v[inverse] for k, v in arrays.items()}
+        return self._build(shard, row, t, rng)
 
-    def _build_grouped(self, shard, row, t, rng) -> tuple[dict, np.ndarray]:
-        """Build samples grouped by shard (each shard's samples contiguous, written in place).
+    def _build(self, shard, row, t, rng) -> dict:
+        """Build K samples shard by shard (one sampler call per shard, in shard order), each
+        written straight to its row of the given order (no permutation afterwards).
 
         Returns:
-            (arrays in the grouped order, order) where grouped position i holds sample order[i].
+            dict of (K, ...) arrays, row i = sample i of (shard, row, t).
         """
-        order = np.argsort(shard, kind="stable")
+        order = np.argsort(shard, kind="stable")  # grouped position g holds sample order[g]
         shard, row, t = shard[order], row[order], t[order]
         k = shard.shape[0]
         out = {
@@ -458,30 +456,31 @@ class TrajectoryStream(IterableDataset):
             "supervision": np.empty((k, 7), np.float32),
             "target_pose": np.empty((k, 7), np.float32),
             "problem_id": np.empty(k, np.int64),
-            "timestep": t.astype(np.int64),
+            "timestep": np.empty(k, np.int64),
             "point_cloud": np.empty((k, self.sampler.num_points, 4), np.float32),
         }
         last = self.timesteps - 1
         bounds = np.flatnonzero(np.diff(shard)) + 1
         for lo, hi in zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [k]])):
             data = self._shard(int(shard[lo]))
-            r, ts = row[lo:hi], t[lo:hi]
+            r, ts, dest = row[lo:hi], t[lo:hi], order[lo:hi]
             q = data.trajectories[r, ts].astype(np.float64)
             q_next = data.trajectories[r, np.minimum(ts + 1, last)].astype(np.float64)
             pid = data.problem_id[r]
             noisy = np.clip(q + sampling.noise(self.seed, pid, ts, self.noise_std), _LO, _HI)
-            out["configuration"][lo:hi] = normalize_np(noisy)
-            out["supervision"][lo:hi] = normalize_np(q_next)
-            out["target_pose"][lo:hi] = data.target_pose[r]
-            out["problem_id"][lo:hi] = pid
+            out["configuration"][dest] = normalize_np(noisy)
+            out["supervision"][dest] = normalize_np(q_next)
+            out["target_pose"][dest] = data.target_pose[r]
+            out["problem_id"][dest] = pid
+            out["timestep"][dest] = ts
             scene = data.scene_row[r]
-            self.sampler.sample(noisy, data.target_frames[r], data.faces, scene, rng, out=out["point_cloud"][lo:hi])
+            self.sampler.sample(noisy, data.target_frames[r], data.faces, scene, rng, out=out["point_cloud"], rows=dest)
             for name in PRIMITIVE_KEYS:
                 v = data.primitives[name]
                 if name not in out:
                     out[name] = np.empty((k, *v.shape[1:]), np.float32)
-                out[name][lo:hi] = v[scene]
-        return out, order
+                out[name][dest] = v[scene]
+        return out
 
     def _chunks(self, world: sampling.World):
         """(blocks, epoch-order indices) chunks this (rank, worker) serves, in order."""
@@ -505,25 +504,22 @@ class TrajectoryStream(IterableDataset):
             )
             shard, row, t = sampling.locate(pos, self.shard_trajectories * self.timesteps, order, self.timesteps)
             rng = np.random.default_rng([0x706F696E, self.seed, self.epoch, self.offset, int(group[0])])
-            arrays, grouped = self._build_grouped(shard, row, t, rng)
-            tensors = {k: torch.from_numpy(v) for k, v in arrays.items()}
-            where = np.empty_like(grouped)
-            where[grouped] = np.arange(grouped.size)  # epoch order -> grouped position
-            if self.batched:
-                if in_worker and (pool is None or not pool.fits(tensors)):
-                    pool = _SlotPool(tensors, self.batch_size)
-                for lo in range(0, where.size, self.batch_size):
-                    sel = torch.from_numpy(where[lo : lo + self.batch_size])
-                    slot = pool.acquire() if pool is not None else None
-                    if slot is None:
-                        batch = _packed_empty(tensors, sel.numel(), shared=in_worker)
-                    else:
-                        batch = pool.views(slot, sel.numel())
-                    for k, v in tensors.items():
-                        torch.index_select(v, 0, sel, out=batch[k])
-                    self._yielded += sel.numel()
-                    yield batch if slot is None else _SlotBatch(pool, slot, sel.numel())
+            tensors = {k: torch.from_numpy(v) for k, v in self._build(shard, row, t, rng).items()}  # epoch order
+            if not self.batched:
+                for j in range(idx.size):
+                    self._yielded += 1
+                    yield {k: v[j] for k, v in tensors.items()}
                 continue
-            for j in where.tolist():
-                self._yielded += 1
-                yield {k: v[j] for k, v in tensors.items()}
+            if in_worker and (pool is None or not pool.fits(tensors)):
+                pool = _SlotPool(tensors, self.batch_size)
+            for lo in range(0, idx.size, self.batch_size):
+                n = min(self.batch_size, idx.size - lo)
+                self._yielded += n
+                if not in_worker:  # in-process: the batch is a view of the chunk's rows (no copy)
+                    yield {k: v[lo : lo + n] for k, v in tensors.items()}
+                    continue
+                slot = pool.acquire()
+                batch = _packed_empty(tensors, n, shared=True) if slot is None else pool.views(slot, n)
+                for k, v in tensors.items():
+                    batch[k].copy_(v[lo : lo + n])
+                yield batch if slot is None else _SlotBatch(pool, slot, n)

@@ -11,7 +11,9 @@ process as training would (--no-touch: not read),
 for the compiled (numba) and the numpy point-cloud paths, with the stream yielding items (collated
 by the DataLoader) or whole batches (``batched=True``, what the trainer uses). Writes bench/results/loader.json and prints a markdown table.
 
-    .venv/bin/python bench/loader.py [--samples 8192] [--batch-size 64] [--workers 2]
+    .venv/bin/python bench/loader.py [--samples 8192] [--batch-size 64] [--workers 2] [--allocation reference|area]
+
+The target figure (issue 10) is the first row: numba, batches, in-process, samples per CPU-second.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def _measure(stream, batch_size: int, workers: int, samples: int, touch: bool) -
     startup = time.perf_counter() - t_start
     pids = [w.pid for w in getattr(it, "_workers", [])]
     cpu0 = [_cpu_s(p) for p in pids]
+    load0 = os.getloadavg()[0]
     main0, n, t0 = time.process_time(), 0, time.perf_counter()
     for batch in it:
         if touch:  # read every value once, as a training step would
@@ -62,7 +65,8 @@ def _measure(stream, batch_size: int, workers: int, samples: int, touch: bool) -
     del it
     return {"samples_per_s": n / wall, "main_cpu_us_per_sample": 1e6 * main_cpu / n,
             "worker_cpu_us_per_sample": 1e6 * worker_cpu / n,
-            "samples_per_cpu_s": n / max(main_cpu + worker_cpu, 1e-9), "first_batches_s": startup}
+            "samples_per_cpu_s": n / max(main_cpu + worker_cpu, 1e-9), "first_batches_s": startup,
+            "load_avg_1min": [load0, os.getloadavg()[0]]}
 
 
 def _buffer_costs(nbytes: int, reps: int = 30) -> dict:
@@ -98,6 +102,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "loader.json"))
     parser.add_argument("--data", default=None, help="existing dataset to read (default: a synthetic one)")
     parser.add_argument("--no-touch", action="store_true", help="do not read the batches in the main process")
+    parser.add_argument("--allocation", default="reference", choices=("reference", "area"),
+                        help="obstacle-point allocation (training.pointcloud.OBSTACLE_ALLOCATIONS)")
     args = parser.parse_args(argv)
 
     import torch
@@ -115,7 +121,8 @@ def main(argv=None) -> int:
     rows = []
     for fast, batched in ((True, True), (True, False), (False, True)):
         for workers in (0, args.workers):
-            stream = TrajectoryStream(path, batch_size=args.batch_size, chunk=args.chunk, seed=1, batched=batched)
+            stream = TrajectoryStream(path, batch_size=args.batch_size, chunk=args.chunk, seed=1, batched=batched,
+                                      obstacle_allocation=args.allocation)
             stream.sampler.fast = fast
             got = _measure(stream, args.batch_size, workers, args.samples, not args.no_touch)
             rows.append({"path": "numba" if fast else "numpy", "yields": "batches" if batched else "items",
@@ -130,6 +137,7 @@ def main(argv=None) -> int:
         "torch": torch.__version__,
         "batch_size": args.batch_size,
         "chunk": args.chunk,
+        "obstacle_allocation": args.allocation,
         "points_per_sample": 6272,
         "rows": rows,
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -139,11 +147,12 @@ def main(argv=None) -> int:
         json.dump(result, f, indent=1)
     print(f"Loader throughput (fresh 6272-point samples, batch {args.batch_size}); {result['machine']}\n")
     print("| point path | stream yields | DataLoader workers | samples/s (wall) | main CPU µs/sample | "
-          "worker CPU µs/sample | samples per CPU-second | first batch of every worker [s] |")
-    print("|---|---|---|---|---|---|---|---|")
+          "worker CPU µs/sample | samples per CPU-second | first batch of every worker [s] | load (start, end) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['path']} | {r['yields']} | {r['workers']} | {r['samples_per_s']:.0f} | "
-              f"{r['main_cpu_us_per_sample']:.0f} | {r['worker_cpu_us_per_sample']:.0f} | {r['samples_per_cpu_s']:.0f} | {r['first_batches_s']:.2f} |")
+              f"{r['main_cpu_us_per_sample']:.0f} | {r['worker_cpu_us_per_sample']:.0f} | {r['samples_per_cpu_s']:.0f} | "
+              f"{r['first_batches_s']:.2f} | {r['load_avg_1min'][0]:.2f}, {r['load_avg_1min'][1]:.2f} |")
     print(f"\nOne {batch_bytes / 1e6:.1f} MB batch buffer, CPU ms to get and fill it: reused process memory "
           f"{buffers['reused_heap_ms']:.2f}, a fresh shared-memory segment (per worker batch) {buffers['fresh_shared_ms']:.2f}")
     print(f"\nwritten to {args.out}")

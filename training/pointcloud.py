@@ -1,24 +1,35 @@
-"""Fresh point clouds for whole batches of samples, vectorised (no per-point Python loops).
+"""Fresh point clouds for whole batches of samples (compiled kernels; a numpy twin gives the same points).
 
 A sample's cloud is ``[robot (2048) | obstacles (4096) | target (128)]`` × (x, y, z, label) float32,
 labels 0 / 1 / 2, in the robot base frame [m].
 
 * Robot points: a pool of link-local surface points (from :mod:`robot.surface`, area-weighted over
   the visual meshes) is split by link; each link gets a fixed share of the 2048 points in proportion
-  to its pool share (its surface area), drawn with replacement per sample, and moved by one batched
-  (B, n_link, 3) @ (B, 3, 3) product per link with the FK of the (noisy) configuration.
+  to its pool share (its surface area), drawn uniformly with replacement per sample, and moved with
+  the FK of the (noisy) configuration.
 * Target points: a pool of gripper points in the ``right_gripper`` frame, 128 drawn per sample and
   moved to the target pose (the stream's ``target_points``: FK of the trajectory's final
   configuration, as the reference, by default; or the stored target pose).
 * Obstacle points: every primitive is cut into planar or curved *faces* once per shard
   (:class:`FaceTable`: six rectangles per cuboid; two discs and a side per cylinder), each
-  ``p = c + α a + β b + γ n`` with (α, β, γ) from two uniforms. Per sample, face counts are one
-  multinomial draw over the scene's faces, points are laid out face by face with ``np.repeat``, and
-  all B × 4096 points are computed in a few array passes. The face weights follow the allocation
-  (:data:`OBSTACLE_ALLOCATIONS`): ``"reference"`` (default, the MπNets loader): primitive p gets
-  ``int(area_p / Σ area × 4096) + 500`` points, spread over its faces by area, and the 4096 are
-  drawn from the union of those (with replacement: the same expected count per primitive as the
-  reference's draw from the union), so small objects are seen; ``"area"``: exactly area-weighted.
+  ``p = c + α a + β b + γ n``. Per sample, the points of each primitive are counted first
+  (:meth:`FaceTable.primitive_counts`, by the allocation, :data:`OBSTACLE_ALLOCATIONS`):
+  ``"reference"`` (default, the MπNets loader): primitive p gets
+  c_p = ``int(area_p / Σ area × 4096) + 500`` points uniform on its surface and 4096 of their union
+  are kept uniformly without replacement — drawn as the multivariate hypergeometric counts of that
+  subset, then only the kept points (the same distribution), so small objects are seen;
+  ``"area"``: a multinomial over the primitives by area. Each point of a primitive then picks a face
+  by area and a uniform position on it.
+
+Random bits (identical in the kernels of :mod:`training._kernels` and the numpy twin): the
+generator draws the counts and 64-bit keys per sample and part; per-point bits are SplitMix64
+outputs of a key (:func:`splitmix_stream`, output i = mix(key + (i + 1)·φ)). Robot/target point i:
+pool row ⌊(x_i ≫ 32)·size / 2³²⌋. Obstacles (keys: face, point, retry): point i of a sample in
+primitive order takes face Σ_t [r_i ≥ ⌊cumulative area share_t · 2³²⌋] with r_i half i & 1 (low
+first) of face output i // 2; output point j (primitive by primitive, face by face) uses point
+output x_j: a rectangle α, β = (bits 40–63, 16–39)·2⁻²⁴ − ½; a disc or side (X, Y) = bits 44–63,
+24–43 on the odd grid (2a + 1 − 2²⁰)/2²⁰, rejected outside the unit disc (retry k: retry output
+j·2²⁰ + k); a disc takes (X, Y), a side (X, Y)/|(X, Y)| and γ = bits 0–23 · 2⁻²⁴ − ½.
 """
 
 from __future__ import annotations
@@ -105,11 +116,12 @@ class FaceTable:
     primitive: np.ndarray | None = None
 
     def weights(self, scene: np.ndarray, n: int, allocation: str = "reference") -> np.ndarray:
-        """Face probabilities (B, F) of the `n` points of each sample under an allocation.
+        """Expected face shares (B, F) of the `n` points of each sample under an allocation
+        (E[points on face f] / n; :meth:`sample` draws the counts by :meth:`primitive_counts`).
 
         "area": area / Σ area. "reference": primitive p (area A_p of S_p = Σ A) gets
         c_p = ⌊A_p / S_p · n⌋ + REFERENCE_EXTRA_POINTS points (0 for padding), spread over its faces
-        by area; the probabilities are those of one point drawn from the union, c_f / Σ c.
+        by area; a point kept from the union lies on face f with probability c_f / Σ c.
         """
         if allocation not in OBSTACLE_ALLOCATIONS:
             raise ValueError(f"allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {allocation!r}")

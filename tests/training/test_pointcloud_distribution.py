@@ -65,7 +65,7 @@ def test_reference_counts_per_primitive_match_the_two_stage_rule(fast):
         assert np.all((ratio > 0.75) & (ratio < 1.33)), ratio
     ratio = ours.var(0, ddof=1) / ref.var(0, ddof=1)
     assert np.all((ratio > 0.7) & (ratio < 1.43)), ratio
-    assert ours[:, 1].min() > 250  # the 5 cm cube: ≈ 376 of 4096 (area-weighted: ≈ 7)
+    assert ours[:, 1].min() > 300  # the 5 cm cube: ≈ 387 of 4096 (area-weighted: ≈ 30)
 
 
 def test_area_allocation_is_a_multinomial_over_primitives():

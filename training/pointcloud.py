@@ -172,7 +172,8 @@ class FaceTable:
         surface). "reference": the multivariate hypergeometric counts of a uniform n-subset of
         the union of c_p = ⌊A_p / Σ A · n⌋ + REFERENCE_EXTRA_POINTS points per primitive — exactly
         the counts the reference gets by drawing all Σ c_p points and keeping n of them without
-        replacement — drawn primitive by primitive (k_p ~ Hypergeometric(c_p, rest − c_p, n − Σ k)).
+        replacement — drawn by halving (:func:`_split_hypergeometric`: the points kept of a block of
+        primitives are hypergeometric, and given them the block's halves split the same way).
 
         Raises:
             ValueError: unknown allocation, or a scene with no obstacle surface.
@@ -187,13 +188,7 @@ class FaceTable:
         if allocation == "area":
             return rng.multinomial(n, area / total)
         union = np.where(area > 0, np.floor(area / total * n) + REFERENCE_EXTRA_POINTS, 0.0).astype(np.int64)
-        counts = np.zeros_like(union)
-        rest, left = union.sum(1), np.full(len(scene), int(n), np.int64)
-        for p in np.flatnonzero(union.any(0)):
-            counts[:, p] = rng.hypergeometric(union[:, p], rest - union[:, p], left)
-            rest -= union[:, p]
-            left -= counts[:, p]
-        return counts
+        return _split_hypergeometric(union, n, rng)
 
     @property
     def planes(self) -> np.ndarray:
@@ -343,6 +338,24 @@ class FaceTable:
         slots = np.arange(b * p * m)
         s_of, p_of, f_of = slots // (p * m), (slots // m) % p, slots % m
         return np.repeat(scene[s_of] * self.num_faces + face0[p_of] + f_of, per_face)
+
+
+def _split_hypergeometric(union: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Multivariate hypergeometric counts (B, P) of a uniform `n`-subset (without replacement) of
+    union[b, p] items of each kind p (Σ_p union ≥ n), in ⌈log₂ P⌉ vectorised draws: the kinds are
+    padded to a power of two and every block's kept count is split between its halves by
+    k_left ~ Hypergeometric(size_left, size_right, k_block) (exact: a uniform subset's count in a
+    block is hypergeometric, and given it the block's points are a uniform subset of the block)."""
+    b, p = union.shape
+    width = 1 << max(0, (p - 1).bit_length())
+    sizes = np.zeros((b, width), np.int64)
+    sizes[:, :p] = union
+    kept = np.full((b, 1), int(n), np.int64)
+    while kept.shape[1] < width:
+        halves = sizes.reshape(b, 2 * kept.shape[1], -1).sum(2)  # (B, 2G): sizes of the blocks' halves
+        left = rng.hypergeometric(halves[:, 0::2], halves[:, 1::2], kept)
+        kept = np.stack([left, kept - left], axis=2).reshape(b, -1)
+    return kept[:, :p]
 
 
 def _destination(out: np.ndarray | None, rows: np.ndarray | None, b: int, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -165,3 +165,16 @@ def test_points_are_a_pure_function_of_the_generator_state():
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a[:, :, :3], c[:, :, :3])
     np.testing.assert_array_equal(a[..., 3], np.broadcast_to(sampler.labels(), (8, 800)))
+
+
+def test_split_hypergeometric_bounds_and_padding():
+    from training.pointcloud import _split_hypergeometric
+
+    rng = np.random.default_rng(4)
+    assert np.all(_split_hypergeometric(np.array([[600], [5000]]), 512, rng) == 512)
+    union = np.array([[0, 700, 0, 510, 9000], [530, 0, 0, 0, 0]] * 50)
+    got = _split_hypergeometric(union, 530, rng)
+    assert got.shape == union.shape and np.all(got.sum(1) == 530)
+    assert np.all((got >= 0) & (got <= union)) and np.all(got[union == 0] == 0)
+    # the mean share of each kind is n · union / Σ union
+    np.testing.assert_allclose(got[::2].mean(0), 530 * union[0] / union[0].sum(), atol=6)

@@ -329,12 +329,14 @@ class FaceTable:
         b, p = counts.shape
         face0, nface, _, thresholds = self._structure()
         m = thresholds.shape[2] + 1
-        prim = np.repeat(np.tile(np.arange(p), b), counts.ravel())  # (B·n,) in primitive order
-        sample = np.repeat(np.arange(b), n)
+        slot = np.repeat(np.arange(b * p), counts.ravel())  # (B·n,) sample·P + primitive, in primitive order
         halves = splitmix_stream(face_keys, (n + 1) // 2)
         r = np.stack([halves & np.uint64(0xFFFFFFFF), halves >> np.uint64(32)], axis=2).reshape(b, -1)[:, :n].ravel()
-        face = (r[:, None] >= thresholds[scene[sample], prim]).sum(1)
-        per_face = np.bincount((sample * p + prim) * m + face, minlength=b * p * m)  # (B·P·m,) in output order
+        slot_th = thresholds[scene][:, :p].reshape(b * p, m - 1)
+        face = slot * m  # the point's (sample, primitive, face) slot, face added column by column
+        for t in range(m - 1):
+            face += r >= np.repeat(slot_th[:, t], counts.ravel())
+        per_face = np.bincount(face, minlength=b * p * m)  # (B·P·m,) in output order
         slots = np.arange(b * p * m)
         s_of, p_of, f_of = slots // (p * m), (slots // m) % p, slots % m
         return np.repeat(scene[s_of] * self.num_faces + face0[p_of] + f_of, per_face)

@@ -93,6 +93,21 @@ def _buffer_costs(nbytes: int, reps: int = 30) -> dict:
     return out
 
 
+def _print_table(result: dict) -> None:
+    """The result as a markdown table on stdout."""
+    buffers = result["batch_buffer"]
+    print(f"Loader throughput (fresh 6272-point samples, batch {result['batch_size']}); {result['machine']}\n")
+    print("| point path | stream yields | DataLoader workers | samples/s (wall) | main CPU µs/sample | "
+          "worker CPU µs/sample | samples per CPU-second | first batch of every worker [s] | load (start, end) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in result["rows"]:
+        print(f"| {r['path']} | {r['yields']} | {r['workers']} | {r['samples_per_s']:.0f} | "
+              f"{r['main_cpu_us_per_sample']:.0f} | {r['worker_cpu_us_per_sample']:.0f} | {r['samples_per_cpu_s']:.0f} | "
+              f"{r['first_batches_s']:.2f} | {r['load_avg_1min'][0]:.2f}, {r['load_avg_1min'][1]:.2f} |")
+    print(f"\nOne {buffers['bytes'] / 1e6:.1f} MB batch buffer, CPU ms to get and fill it: reused process memory "
+          f"{buffers['reused_heap_ms']:.2f}, a fresh shared-memory segment (per worker batch) {buffers['fresh_shared_ms']:.2f}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=8192, help="samples timed per measurement")
@@ -145,16 +160,7 @@ def main(argv=None) -> int:
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(result, f, indent=1)
-    print(f"Loader throughput (fresh 6272-point samples, batch {args.batch_size}); {result['machine']}\n")
-    print("| point path | stream yields | DataLoader workers | samples/s (wall) | main CPU µs/sample | "
-          "worker CPU µs/sample | samples per CPU-second | first batch of every worker [s] | load (start, end) |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['path']} | {r['yields']} | {r['workers']} | {r['samples_per_s']:.0f} | "
-              f"{r['main_cpu_us_per_sample']:.0f} | {r['worker_cpu_us_per_sample']:.0f} | {r['samples_per_cpu_s']:.0f} | "
-              f"{r['first_batches_s']:.2f} | {r['load_avg_1min'][0]:.2f}, {r['load_avg_1min'][1]:.2f} |")
-    print(f"\nOne {batch_bytes / 1e6:.1f} MB batch buffer, CPU ms to get and fill it: reused process memory "
-          f"{buffers['reused_heap_ms']:.2f}, a fresh shared-memory segment (per worker batch) {buffers['fresh_shared_ms']:.2f}")
+    _print_table(result)
     print(f"\nwritten to {args.out}")
     if tmp is not None:
         tmp.cleanup()

@@ -366,9 +366,15 @@ def _destination(out: np.ndarray | None, rows: np.ndarray | None, b: int, n: int
         if rows is not None:
             raise ValueError("rows need an out array to write into")
         out = np.empty((b, n, 3), np.float32)
-    rows = np.arange(b, dtype=np.int64) if rows is None else np.asarray(rows, np.int64)
+    if rows is None:
+        if out.shape[0] != b:
+            raise ValueError(f"out has {out.shape[0]} rows for {b} samples (give rows= to scatter)")
+        rows = np.arange(b, dtype=np.int64)
+    rows = np.asarray(rows, np.int64)
     if rows.shape != (b,) or out.shape[1] != n or out.shape[2] not in (3, 4):
         raise ValueError(f"out must be (R, {n}, 3 or 4) with rows (B={b},), got {out.shape} and {rows.shape}")
+    if b and (rows.min() < 0 or rows.max() >= out.shape[0]):
+        raise ValueError(f"rows must lie in [0, {out.shape[0]})")
     return out, rows
 
 

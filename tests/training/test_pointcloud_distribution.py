@@ -178,3 +178,22 @@ def test_split_hypergeometric_bounds_and_padding():
     assert np.all((got >= 0) & (got <= union)) and np.all(got[union == 0] == 0)
     # the mean share of each kind is n · union / Σ union
     np.testing.assert_allclose(got[::2].mean(0), 530 * union[0] / union[0].sum(), atol=6)
+
+
+def test_rows_scatter_samples_into_their_rows():
+    table = _table(_CUBOIDS, _CYLINDERS)
+    local = np.random.default_rng(0).normal(size=(20, 3))
+    sampler = PointCloudSampler(num_robot=32, num_obstacle=64, num_target=8,
+                                robot_pool=(local, np.repeat([0, 3], 10)), target_pool=local[:5])
+    q, frames, scene = np.zeros((4, 7)), np.broadcast_to(np.eye(4), (4, 4, 4)), np.zeros(4, np.int64)
+    for fast in (True, False):
+        sampler.fast = fast
+        dense = sampler.sample(q, frames, table, scene, np.random.default_rng(3))
+        out = np.full((6, 104, 4), -1.0, np.float32)
+        sampler.sample(q, frames, table, scene, np.random.default_rng(3), out=out, rows=np.array([5, 0, 2, 3]))
+        np.testing.assert_array_equal(out[[5, 0, 2, 3]], dense)
+        assert np.all(out[[1, 4]] == -1.0)
+    with pytest.raises(ValueError, match="rows"):
+        table.sample(scene, 64, np.random.default_rng(0), out=np.empty((6, 64, 3), np.float32))
+    with pytest.raises(ValueError, match="rows"):
+        table.sample(scene, 64, np.random.default_rng(0), out=np.empty((4, 64, 3), np.float32), rows=np.array([0, 1, 2, 4]))

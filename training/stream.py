@@ -230,7 +230,8 @@ class TrajectoryStream(IterableDataset):
         max_cached_shards: shards kept in memory per worker.
         batched: yield whole batches (one per block of ``batch_size``, dict of (b, …) tensors) instead
             of items; use it with ``DataLoader(stream, batch_size=None)``. Same samples, no
-            per-item collation; in DataLoader workers the batches are built in shared memory.
+            per-item collation; in DataLoader workers the batches are built in shared memory,
+            in-process a batch is a view of its chunk's rows (no copy; it keeps the chunk alive).
 
     Each item is a dict of tensors: ``point_cloud`` (N, 4) float32, ``configuration`` (7,) and
     ``supervision`` (7,) float32 in [-1, 1], ``target_pose`` (7,), the padded primitive tensors

@@ -1,24 +1,35 @@
-"""Fresh point clouds for whole batches of samples, vectorised (no per-point Python loops).
+"""Fresh point clouds for whole batches of samples (compiled kernels; a numpy twin gives the same points).
 
 A sample's cloud is ``[robot (2048) | obstacles (4096) | target (128)]`` × (x, y, z, label) float32,
 labels 0 / 1 / 2, in the robot base frame [m].
 
 * Robot points: a pool of link-local surface points (from :mod:`robot.surface`, area-weighted over
   the visual meshes) is split by link; each link gets a fixed share of the 2048 points in proportion
-  to its pool share (its surface area), drawn with replacement per sample, and moved by one batched
-  (B, n_link, 3) @ (B, 3, 3) product per link with the FK of the (noisy) configuration.
+  to its pool share (its surface area), drawn uniformly with replacement per sample, and moved with
+  the FK of the (noisy) configuration.
 * Target points: a pool of gripper points in the ``right_gripper`` frame, 128 drawn per sample and
   moved to the target pose (the stream's ``target_points``: FK of the trajectory's final
   configuration, as the reference, by default; or the stored target pose).
 * Obstacle points: every primitive is cut into planar or curved *faces* once per shard
   (:class:`FaceTable`: six rectangles per cuboid; two discs and a side per cylinder), each
-  ``p = c + α a + β b + γ n`` with (α, β, γ) from two uniforms. Per sample, face counts are one
-  multinomial draw over the scene's faces, points are laid out face by face with ``np.repeat``, and
-  all B × 4096 points are computed in a few array passes. The face weights follow the allocation
-  (:data:`OBSTACLE_ALLOCATIONS`): ``"reference"`` (default, the MπNets loader): primitive p gets
-  ``int(area_p / Σ area × 4096) + 500`` points, spread over its faces by area, and the 4096 are
-  drawn from the union of those (with replacement: the same expected count per primitive as the
-  reference's draw from the union), so small objects are seen; ``"area"``: exactly area-weighted.
+  ``p = c + α a + β b + γ n``. Per sample, the points of each primitive are counted first
+  (:meth:`FaceTable.primitive_counts`, by the allocation, :data:`OBSTACLE_ALLOCATIONS`):
+  ``"reference"`` (default, the MπNets loader): primitive p gets
+  c_p = ``int(area_p / Σ area × 4096) + 500`` points uniform on its surface and 4096 of their union
+  are kept uniformly without replacement — drawn as the multivariate hypergeometric counts of that
+  subset, then only the kept points (the same distribution), so small objects are seen;
+  ``"area"``: a multinomial over the primitives by area. Each point of a primitive then picks a face
+  by area and a uniform position on it.
+
+Random bits (identical in the kernels of :mod:`training._kernels` and the numpy twin): the
+generator draws the counts and 64-bit keys per sample and part; per-point bits are SplitMix64
+outputs of a key (:func:`splitmix_stream`, output i = mix(key + (i + 1)·φ)). Robot/target point i:
+pool row ⌊(x_i ≫ 32)·size / 2³²⌋. Obstacles (keys: face, point, retry): point i of a sample in
+primitive order takes face Σ_t [r_i ≥ ⌊cumulative area share_t · 2³²⌋] with r_i half i & 1 (low
+first) of face output i // 2; output point j (primitive by primitive, face by face) uses point
+output x_j: a rectangle α, β = (bits 40–63, 16–39)·2⁻²⁴ − ½; a disc or side (X, Y) = bits 44–63,
+24–43 on the odd grid (2a + 1 − 2²⁰)/2²⁰, rejected outside the unit disc (retry k: retry output
+j·2²⁰ + k); a disc takes (X, Y), a side (X, Y)/|(X, Y)| and γ = bits 0–23 · 2⁻²⁴ − ½.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ import numpy as np
 from robot.constants import FINGER_WIDTH
 from robot.kinematics import EEF_INDEX, LINK_NAMES, check_finger_width, fk
 from robot.transforms import quat_to_matrix
+from training.sampling import _splitmix64
 
 __all__ = [
     "NUM_ROBOT_POINTS",
@@ -104,11 +116,12 @@ class FaceTable:
     primitive: np.ndarray | None = None
 
     def weights(self, scene: np.ndarray, n: int, allocation: str = "reference") -> np.ndarray:
-        """Face probabilities (B, F) of the `n` points of each sample under an allocation.
+        """Expected face shares (B, F) of the `n` points of each sample under an allocation
+        (E[points on face f] / n; :meth:`sample` draws the counts by :meth:`primitive_counts`).
 
         "area": area / Σ area. "reference": primitive p (area A_p of S_p = Σ A) gets
         c_p = ⌊A_p / S_p · n⌋ + REFERENCE_EXTRA_POINTS points (0 for padding), spread over its faces
-        by area; the probabilities are those of one point drawn from the union, c_f / Σ c.
+        by area; a point kept from the union lies on face f with probability c_f / Σ c.
         """
         if allocation not in OBSTACLE_ALLOCATIONS:
             raise ValueError(f"allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {allocation!r}")
@@ -127,6 +140,55 @@ class FaceTable:
         face_prim_area = prim_area[:, of_face]  # (B, F)
         w = count[:, of_face] * np.divide(area, face_prim_area, out=np.zeros_like(area), where=face_prim_area > 0)
         return w / w.sum(1, keepdims=True)
+
+    def _structure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per-primitive face layout (cached): face0 (P,) first face, nface (P,) faces, prim_area
+        (S, P) [m²], thresholds (S, P, max(nface) - 1) uint64 of the face choice within a
+        primitive: face t is taken by a 32-bit uniform r with thresholds[t - 1] ≤ r < thresholds[t]
+        (⌊cumulative area share × 2^32⌋; 2^32 past the primitive's last face)."""
+        cached = self.__dict__.get("_struct")
+        if cached is not None:
+            return cached
+        prim = self.primitive if self.primitive is not None else np.arange(self.num_faces)
+        face0 = np.flatnonzero(np.concatenate([[True], prim[1:] != prim[:-1]])).astype(np.int64)
+        nface = np.diff(np.append(face0, self.num_faces)).astype(np.int64)
+        prim_area = np.add.reduceat(self.area, face0, axis=1) if self.num_faces else np.zeros((len(self.area), 0))
+        m = int(nface.max(initial=1))
+        slot = face0[:, None] + np.arange(m)[None, :]  # (P, m) faces of each primitive, padded
+        valid = np.arange(m)[None, :] < nface[:, None]
+        a = np.where(valid, self.area[:, np.minimum(slot, self.num_faces - 1)], 0.0)  # (S, P, m)
+        cum = np.cumsum(a, axis=2)[..., :-1] / np.maximum(prim_area, 1e-300)[..., None]
+        thresholds = np.floor(np.minimum(cum, 1.0) * 2.0**32).astype(np.uint64)
+        thresholds[np.broadcast_to(~valid[None, :, 1:], thresholds.shape)] = np.uint64(1 << 32)
+        cached = (face0, nface, prim_area, np.ascontiguousarray(thresholds))
+        object.__setattr__(self, "_struct", cached)
+        return cached
+
+    def primitive_counts(self, scene: np.ndarray, n: int, rng: np.random.Generator,
+                         allocation: str = "reference") -> np.ndarray:
+        """Points (B, P) int64 of each primitive in each sample's `n` obstacle points (Σ = n).
+
+        "area": one multinomial with the primitives' area shares (each point uniform on the whole
+        surface). "reference": the multivariate hypergeometric counts of a uniform n-subset of
+        the union of c_p = ⌊A_p / Σ A · n⌋ + REFERENCE_EXTRA_POINTS points per primitive — exactly
+        the counts the reference gets by drawing all Σ c_p points and keeping n of them without
+        replacement — drawn by halving (:func:`_split_hypergeometric`: the points kept of a block of
+        primitives are hypergeometric, and given them the block's halves split the same way).
+
+        Raises:
+            ValueError: unknown allocation, or a scene with no obstacle surface.
+        """
+        if allocation not in OBSTACLE_ALLOCATIONS:
+            raise ValueError(f"allocation must be one of {', '.join(OBSTACLE_ALLOCATIONS)}, got {allocation!r}")
+        scene = np.asarray(scene, dtype=np.int64)
+        area = self._structure()[2][scene]  # (B, P)
+        total = area.sum(1, keepdims=True)
+        if np.any(total <= 0):
+            raise ValueError(f"scene rows {scene[total[:, 0] <= 0].tolist()} have no obstacle surface")
+        if allocation == "area":
+            return rng.multinomial(n, area / total)
+        union = np.where(area > 0, np.floor(area / total * n) + REFERENCE_EXTRA_POINTS, 0.0).astype(np.int64)
+        return _split_hypergeometric(union, n, rng)
 
     @property
     def planes(self) -> np.ndarray:
@@ -210,56 +272,147 @@ class FaceTable:
         out: np.ndarray | None = None,
         fast: bool | None = None,
         allocation: str = "area",
+        label: float = OBSTACLE_LABEL,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
-        """``n`` surface points per sample, shared among faces by `allocation` (:meth:`weights`).
+        """``n`` surface points per sample, shared among primitives by `allocation`
+        (:meth:`primitive_counts`), each uniform on its primitive's surface (face by area, then
+        uniform on the face).
 
         Args:
             scene: (B,) scene rows of this table.
             n: points per sample.
-            rng: random generator.
-            out: optional (B, n, 3) float32 array (may be a strided view) to write into.
-            fast: use the compiled kernel (default: when numba is importable); both paths draw
+            rng: random generator (the primitive counts and one 64-bit key per sample).
+            out: optional (B, n, 3) float32 array (may be a strided view) to write into, or
+                (B, n, 4): the 4th column is set to `label`.
+            fast: use the compiled kernel (default: when numba is importable); both paths use
                 the same random numbers and give the same points.
             allocation: "area" (exactly area-weighted) or "reference" (per primitive
-                int(area share × n) + 500, then n from their union).
+                int(area share × n) + 500, then n from their union without replacement).
+            label: the 4th column's value when `out` has one.
+            rows: optional (B,) rows of `out` (then required) that the samples go to (default
+                0..B-1): a chunk's clouds can be written straight into their final order.
 
         Returns:
-            (B, n, 3) float32 points [m], laid out face by face.
+            (B, n, 3) float32 points [m] (or `out`), laid out primitive by primitive.
 
         Raises:
             ValueError: a scene has no obstacle surface at all.
         """
         scene = np.asarray(scene, dtype=np.int64)
-        b, f = scene.shape[0], self.num_faces
-        counts = rng.multinomial(n, self.weights(scene, n, allocation)).ravel()  # (B·F,)
-        rows = (scene[:, None] * f + np.arange(f, dtype=np.int64)[None, :]).ravel()
-        uv = rng.random((2, b * n), dtype=np.float32)
-        if out is None:
-            out = np.empty((b, n, 3), np.float32)
+        counts = self.primitive_counts(scene, n, rng, allocation)  # (B, P)
+        keys = rng.integers(0, 2**64, size=(len(scene), 3), dtype=np.uint64)  # face, point, retry streams
+        out, rows = _destination(out, rows, len(scene), n)
+        face0, nface, _, thresholds = self._structure()
         kernels = _kernels(fast)
         if kernels is not None:
-            kernels.face_points(self.planes, self.kind.reshape(-1), rows, counts, uv, f, n, out)
+            kernels.obstacle_points(self.planes, self.kind.reshape(-1), face0, nface, thresholds, scene, counts,
+                                    keys, self.num_faces, np.float32(label), rows, out)
             return out
-        # Face parameters of every sample's faces as 12 planes, each repeated by its count: points
-        # come out face by face, sample by sample (sequential memory traffic, no random gather).
-        planes = np.take(self.planes, rows, axis=1)  # (12, B·F) small
-        prm = [np.repeat(planes[i], counts) for i in range(12)]  # 12 × (B·n,)
-        kind = np.repeat(self.kind.reshape(-1)[rows], counts)
-        gamma = uv[0] - np.float32(0.5)  # used by the cylinder side only (n = 0 elsewhere)
-        alpha = gamma.copy()
-        beta = uv[1] - np.float32(0.5)
-        curved = np.flatnonzero(kind != _RECT)
-        if curved.size:
-            theta = uv[1, curved] * np.float32(2 * np.pi)
-            rho = np.where(kind[curved] == _DISC, np.sqrt(uv[0, curved]), np.float32(1.0))
-            alpha[curved] = rho * np.cos(theta)
-            beta[curved] = rho * np.sin(theta)
+        faces = self._point_faces(scene, counts, keys[:, 0], n)
+        alpha, beta, gamma = _face_coordinates(self.kind.reshape(-1)[faces], keys[:, 1:], n)
+        prm = np.take(self.planes, faces, axis=1)  # (12, B·n)
+        got = np.empty((len(scene), n, out.shape[-1]), np.float32)
         for k in range(3):
             x = prm[k] + alpha * prm[3 + k]
             x += beta * prm[6 + k]
             x += gamma * prm[9 + k]
-            out[..., k] = x.reshape(b, n)
+            got[..., k] = x.reshape(len(scene), n)
+        got[..., 3:] = label
+        out[rows] = got
         return out
+
+    def _point_faces(self, scene: np.ndarray, counts: np.ndarray, face_keys: np.ndarray, n: int) -> np.ndarray:
+        """(B·n,) face rows (of :attr:`planes`) of the points in output order (sample, primitive,
+        face): the numpy twin of the kernel's face choice (point i of a sample in primitive order
+        takes half i & 1 of output i // 2 of its face stream, the low half first)."""
+        b, p = counts.shape
+        face0, nface, _, thresholds = self._structure()
+        m = thresholds.shape[2] + 1
+        slot = np.repeat(np.arange(b * p), counts.ravel())  # (B·n,) sample·P + primitive, in primitive order
+        halves = splitmix_stream(face_keys, (n + 1) // 2)
+        r = np.stack([halves & np.uint64(0xFFFFFFFF), halves >> np.uint64(32)], axis=2).reshape(b, -1)[:, :n].ravel()
+        slot_th = thresholds[scene][:, :p].reshape(b * p, m - 1)
+        face = slot * m  # the point's (sample, primitive, face) slot, face added column by column
+        for t in range(m - 1):
+            face += r >= np.repeat(slot_th[:, t], counts.ravel())
+        per_face = np.bincount(face, minlength=b * p * m)  # (B·P·m,) in output order
+        slots = np.arange(b * p * m)
+        s_of, p_of, f_of = slots // (p * m), (slots // m) % p, slots % m
+        return np.repeat(scene[s_of] * self.num_faces + face0[p_of] + f_of, per_face)
+
+
+def _split_hypergeometric(union: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Multivariate hypergeometric counts (B, P) of a uniform `n`-subset (without replacement) of
+    union[b, p] items of each kind p (Σ_p union ≥ n), in ⌈log₂ P⌉ vectorised draws: the kinds are
+    padded to a power of two and every block's kept count is split between its halves by
+    k_left ~ Hypergeometric(size_left, size_right, k_block) (exact: a uniform subset's count in a
+    block is hypergeometric, and given it the block's points are a uniform subset of the block)."""
+    b, p = union.shape
+    width = 1 << max(0, (p - 1).bit_length())
+    sizes = np.zeros((b, width), np.int64)
+    sizes[:, :p] = union
+    kept = np.full((b, 1), int(n), np.int64)
+    while kept.shape[1] < width:
+        halves = sizes.reshape(b, 2 * kept.shape[1], -1).sum(2)  # (B, 2G): sizes of the blocks' halves
+        left = rng.hypergeometric(halves[:, 0::2], halves[:, 1::2], kept)
+        kept = np.stack([left, kept - left], axis=2).reshape(b, -1)
+    return kept[:, :p]
+
+
+def _destination(out: np.ndarray | None, rows: np.ndarray | None, b: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(out, rows): a fresh (B, n, 3) array and 0..B-1 by default; `rows` need an `out`."""
+    if out is None:
+        if rows is not None:
+            raise ValueError("rows need an out array to write into")
+        out = np.empty((b, n, 3), np.float32)
+    if rows is None:
+        if out.shape[0] != b:
+            raise ValueError(f"out has {out.shape[0]} rows for {b} samples (give rows= to scatter)")
+        rows = np.arange(b, dtype=np.int64)
+    rows = np.asarray(rows, np.int64)
+    if rows.shape != (b,) or out.shape[1] != n or out.shape[2] not in (3, 4):
+        raise ValueError(f"out must be (R, {n}, 3 or 4) with rows (B={b},), got {out.shape} and {rows.shape}")
+    if b and (rows.min() < 0 or rows.max() >= out.shape[0]):
+        raise ValueError(f"rows must lie in [0, {out.shape[0]})")
+    return out, rows
+
+
+def _splitmix_at(keys: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Output `index` of each key's SplitMix64 stream, mix(key + (index + 1)·φ), elementwise (uint64)."""
+    with np.errstate(over="ignore"):
+        return _splitmix64(np.asarray(keys, np.uint64) + np.uint64(0x9E3779B97F4A7C15) * np.asarray(index, np.uint64))
+
+
+def _centred20(a: np.ndarray) -> np.ndarray:
+    """20-bit integers -> the odd grid points (2a + 1 − 2^20) / 2^20 in (−1, 1), float32 (exact)."""
+    return (a.astype(np.int64) * 2 + 1 - (1 << 20)).astype(np.float32) * np.float32(2.0**-20)
+
+
+def _face_coordinates(kind: np.ndarray, keys: np.ndarray, n: int):
+    """(α, β, γ) float32 (B·n,) of points on faces of `kind` (B·n,) in output order (the numpy
+    twin of the kernel; bit layout in the module docstring). keys (B, 2): point, retry streams."""
+    b = len(keys)
+    x = splitmix_stream(keys[:, 0], n).ravel()
+    alpha = (x >> np.uint64(40)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+    beta = ((x >> np.uint64(16)) & np.uint64(0xFFFFFF)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+    gamma = np.zeros(b * n, np.float32)
+    todo = np.flatnonzero(kind != _RECT)
+    j = (todo % max(n, 1)).astype(np.uint64)
+    bits, k = x[todo], 0
+    while todo.size:  # rejection rounds: (X, Y) uniform in the unit disc
+        xx, yy = _centred20(bits >> np.uint64(44)), _centred20((bits >> np.uint64(24)) & np.uint64(0xFFFFF))
+        ok = xx * xx + yy * yy < np.float32(1.0)
+        done = todo[ok]
+        alpha[done], beta[done] = xx[ok], yy[ok]
+        gamma[done] = (bits[ok] & np.uint64(0xFFFFFF)).astype(np.float32) * np.float32(2.0**-24) - np.float32(0.5)
+        todo, j, k = todo[~ok], j[~ok], k + 1
+        bits = _splitmix_at(keys[todo // max(n, 1), 1], j * np.uint64(1 << 20) + np.uint64(k))
+    side = np.flatnonzero(kind == _SIDE)
+    rho = np.sqrt(alpha[side] * alpha[side] + beta[side] * beta[side])
+    alpha[side], beta[side] = alpha[side] / rho, beta[side] / rho
+    gamma[kind == _DISC] = 0.0
+    return alpha, beta, gamma
 
 
 def _kernels(fast: bool | None):
@@ -349,28 +502,36 @@ class PointCloudSampler:
             ]
         )
 
-    def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None) -> np.ndarray:
-        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32.
+    def robot(self, q: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None, frames=None,
+              rows: np.ndarray | None = None) -> np.ndarray:
+        """Robot surface points at configurations q (B, 7) [rad] -> (B, num_robot, 3) float32
+        (or `out`, (R, num_robot, 3 or 4): a 4th column gets ROBOT_LABEL; sample b goes to row
+        rows[b], default b).
 
-        Link k's share of the points is drawn (with replacement) from its pool; one uniform per
-        point picks the pool row.
+        Link k's share of the points is drawn (with replacement, uniformly) from its pool: point i
+        of a sample takes row ⌊(x_i >> 32) · pool size / 2^32⌋ for x_i the i-th output of the
+        sample's key stream (one key per sample from `rng`, :func:`splitmix_stream`).
         """
         if frames is None:
             frames = fk(q, self.finger_width)
         frames = np.ascontiguousarray(frames, dtype=np.float32)
-        b = frames.shape[0]
-        if out is None:
-            out = np.empty((b, self.num_robot, 3), np.float32)
-        u = rng.random((b, self.num_robot), dtype=np.float32)
+        out, rows = _destination(out, rows, frames.shape[0], self.num_robot)
+        keys = rng.integers(0, 2**64, size=frames.shape[0], dtype=np.uint64)
+        return self._link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
+                                 self._seg_count, keys, frames, ROBOT_LABEL, rows, out)
+
+    def _link_points(self, pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames, label, rows, out):
+        """Pool rows moved by their segment's frame (the layout of ``_kernels.link_points``)."""
         kernels = _kernels(self.fast)
         if kernels is not None:
-            kernels.link_points(self._pool, self._seg_start, self._seg_size, self._seg_frame, self._seg_out,
-                                self._seg_count, u, frames, out)
+            kernels.link_points(pool, seg_start, seg_size, seg_frame, seg_out, seg_count, keys, frames,
+                                np.float32(label), rows, out)
             return out
-        for s, (k, pool, m) in enumerate(self._links):
-            lo = int(self._seg_out[s])
-            size = len(pool)
-            idx = np.minimum((u[:, lo : lo + m].astype(np.float64) * size).astype(np.int64), size - 1)
+        got = np.empty((len(keys), out.shape[1], out.shape[2]), np.float32)
+        bits = splitmix_stream(keys, out.shape[1]) >> np.uint64(32)  # (B, N)
+        for s in range(len(seg_start)):
+            lo, m, k = int(seg_out[s]), int(seg_count[s]), int(seg_frame[s])
+            idx = ((bits[:, lo : lo + m] * np.uint64(seg_size[s])) >> np.uint64(32)).astype(np.int64) + seg_start[s]
             pts = np.take(pool, idx, axis=0)  # (B, m, 3)
             r = frames[:, k, :3, :]  # (B, 3, 4)
             for c in range(3):
@@ -378,19 +539,22 @@ class PointCloudSampler:
                 v += pts[..., 1] * r[:, c, 1, None]
                 v += pts[..., 2] * r[:, c, 2, None]
                 v += r[:, c, 3, None]
-                out[:, lo : lo + m, c] = v
+                got[:, lo : lo + m, c] = v
+        got[..., 3:] = label
+        out[rows] = got
         return out
 
-    def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
-        """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32."""
-        t = np.asarray(target_frames, np.float32)
-        b = t.shape[0]
-        if out is None:
-            out = np.empty((b, self.num_target, 3), np.float32)
-        pts = self._target[rng.integers(0, len(self._target), size=(b, self.num_target))]
-        np.matmul(pts, t[:, :3, :3].transpose(0, 2, 1), out=out)
-        out += t[:, None, :3, 3]
-        return out
+    def target(self, target_frames: np.ndarray, rng: np.random.Generator, out: np.ndarray | None = None,
+               rows: np.ndarray | None = None) -> np.ndarray:
+        """Gripper points at right_gripper poses (B, 4, 4) -> (B, num_target, 3) float32 (or `out`,
+        (R, num_target, 3 or 4): a 4th column gets TARGET_LABEL; sample b goes to row rows[b]);
+        each point a uniform row of the gripper pool, drawn as the robot's (one key per sample)."""
+        t = np.ascontiguousarray(np.asarray(target_frames, np.float32)[:, None])  # (B, 1, 4, 4)
+        out, rows = _destination(out, rows, t.shape[0], self.num_target)
+        keys = rng.integers(0, 2**64, size=t.shape[0], dtype=np.uint64)
+        one = np.zeros(1, np.int64)
+        return self._link_points(self._target, one, np.array([len(self._target)], np.int64), one, one,
+                                 np.array([self.num_target], np.int64), keys, t, TARGET_LABEL, rows, out)
 
     def sample(
         self,
@@ -400,6 +564,7 @@ class PointCloudSampler:
         scene: np.ndarray,
         rng: np.random.Generator,
         out: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """Whole clouds (B, num_points, 4) float32 for configurations q (B, 7) [rad].
 
@@ -408,17 +573,29 @@ class PointCloudSampler:
             target_frames: (B, 4, 4) T_right_gripper_in_base of each sample's target.
             faces: the shard's face table; ``scene`` (B,) indexes its scenes.
             rng: random generator (all randomness of the points).
-            out: optional (B, num_points, 4) float32 array to fill.
+            out: optional (R, num_points, 4) float32 array to fill.
+            rows: optional (B,) rows of `out` (then required) the samples go to, default 0..B-1.
         """
-        b = q.shape[0]
         nr, no = self.num_robot, self.num_obstacle
         if out is None:
-            out = np.empty((b, self.num_points, 4), np.float32)
-        out[..., 3] = self.labels()
-        self.robot(q, rng, out=out[:, :nr, :3])
-        faces.sample(scene, no, rng, out=out[:, nr : nr + no, :3], fast=self.fast, allocation=self.obstacle_allocation)
-        self.target(target_frames, rng, out=out[:, nr + no :, :3])
+            if rows is not None:
+                raise ValueError("rows need an out array to write into")
+            out = np.empty((q.shape[0], self.num_points, 4), np.float32)
+        # each part writes its xyz and label columns in one pass, straight into rows[b]
+        self.robot(q, rng, out=out[:, :nr], rows=rows)
+        faces.sample(scene, no, rng, out=out[:, nr : nr + no], fast=self.fast, allocation=self.obstacle_allocation,
+                     rows=rows)
+        self.target(target_frames, rng, out=out[:, nr + no :], rows=rows)
         return out
+
+
+def splitmix_stream(keys: np.ndarray, count: int) -> np.ndarray:
+    """(B, count) uint64: outputs 0..count-1 of SplitMix64 seeded with each key (output i =
+    mix(key + (i + 1)·0x9E3779B97F4A7C15)), the per-point random bits of the point clouds (the
+    compiled kernels compute the same numbers inline)."""
+    keys = np.asarray(keys, np.uint64)
+    with np.errstate(over="ignore"):
+        return _splitmix64(keys[:, None] + np.uint64(0x9E3779B97F4A7C15) * np.arange(count, dtype=np.uint64)[None, :])
 
 
 def _largest_remainder(share: np.ndarray, total: int) -> np.ndarray:

@@ -387,6 +387,14 @@ class HybridExpertConfig:
         rescue_max_rotation_deg: an outcome of the rescue pass or of a replan whose hand turns more
             than this [deg] in all (robot hand rotation travelled) is not kept (measured on 1,000
             directions without the cap: 18 of 968 accepted turned > 270°, mean hand rotation 112°).
+        goal_posture_first: the first rollout follows the planned poses with the plain posture
+            attractor toward the goal's own configuration (a posture-rule solution, when it reaches
+            the pose planned to), the start-posture rollout second; False: the start posture first.
+            Measured on 200 directions of the fidelity bench (every variant run): the goal-posture
+            rollout is accepted in 157 against 128 and, where both are, turns the hand 86° against 94°.
+        rotation_retry_deg: when the first accepted rollout of pass 1 turns the hand more than this
+            [deg], the remaining variants run as well and the accepted one turning least is kept
+            (inf: the first accepted is kept).
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -414,6 +422,8 @@ class HybridExpertConfig:
     convergence_max_joint_rad: float = 1.0
     replans: int = 2
     rescue_max_rotation_deg: float = 270.0
+    goal_posture_first: bool = True
+    rotation_retry_deg: float = 150.0
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
@@ -431,12 +441,13 @@ class HybridExpertConfig:
             )
         _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
                   convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad,
-                  rescue_max_rotation_deg=self.rescue_max_rotation_deg)
+                  rescue_max_rotation_deg=self.rescue_max_rotation_deg, rotation_retry_deg=self.rotation_retry_deg)
         for name in ("convergence_candidates", "replans"):
             n = getattr(self, name)
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be an integer >= 0, got {n!r}")
-        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback"):
+        for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback",
+                     "goal_posture_first"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):

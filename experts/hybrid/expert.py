@@ -330,7 +330,9 @@ class HybridExpert:
         hand Jacobian's null space), then the planned poses and the target pose alone with a plain,
         constant-weight posture attractor toward the goal's own configuration (when it reaches the
         pose planned to: its minimum is the hand attractor's, a conservative potential), then the
-        target pose alone and the planned poses without posture."""
+        target pose alone and the planned poses without posture. With `goal_posture_first` (and a
+        goal configuration on the planned pose) the planned poses toward the goal's configuration
+        come first, before the start posture."""
         target = waypoints[-1:]
         posture = self._posture_config(problem)
         goal_config = getattr(problem.goal, "config", None)
@@ -338,7 +340,9 @@ class HybridExpert:
             goal_config = None  # it reaches the other twin
         variants = [(waypoints, posture, True)]
         if goal_config is not None:
-            variants += [(waypoints, goal_config, False), (target, goal_config, False)]
+            goal_first = [(waypoints, goal_config, False)]
+            variants = goal_first + variants if self.config.goal_posture_first else variants + goal_first
+            variants += [(target, goal_config, False)]
         variants += [(target, None, True)]
         if posture is not None:
             variants += [(waypoints, None, True)]  # only with fallback_rollouts = 4 (measured: no gain in cubby)
@@ -414,7 +418,9 @@ class HybridExpert:
                      fresh_plan: bool = False):
         """The fallback rollouts of one SE(3) plan: (accepted outcome or None, first outcome, timed out).
 
-        Pass 1: each variant's outcome is final when accepted; otherwise the next variant runs.
+        Pass 1: each variant's outcome is final when accepted and it turns the hand at most
+        `rotation_retry_deg`; otherwise the next variant runs, and of pass 1's accepted outcomes
+        the one turning the hand least is kept.
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
@@ -437,7 +443,7 @@ class HybridExpert:
                     continue  # the rescue keeps no spin
                 if out.accepted and (best is None or rot < best.metrics["ee_rotation_deg"]):
                     best = out
-                if best is not None and not rescue:
+                if best is not None and not rescue and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg:
                     break
             if best is not None:
                 break

@@ -85,16 +85,18 @@ def test_rescue_config_validation():
 
     for bad in ({"convergence_candidates": -1}, {"convergence_candidates": 1.5}, {"convergence_reach_m": 0},
                 {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}, {"replans": -1},
-                {"rescue_max_rotation_deg": 0}):
+                {"rescue_max_rotation_deg": 0}, {"rotation_retry_deg": 0}, {"rotation_retry_deg": -1.0},
+                {"goal_posture_first": 1}):
         with pytest.raises(ExpertConfigError, match=next(iter(bad))):
             HybridExpertConfig(**bad)
 
 
 # Problems of job seed 4711 (configs/paper.yaml's mix; bench/fidelity.py's held-out seed is 424242)
 # that the Hybrid expert failed before its rescue pass: (scene index, pair index, direction, the
-# codes without the rescue).
+# codes without the rescue: those of the first variant, the goal-posture rollout since
+# `goal_posture_first`; the start-posture one missed position and orientation).
 RESCUED = [
-    (25, 1, "backward", {"miss_position", "miss_orientation"}),  # dresser: every rollout stops short
+    (25, 1, "backward", {"miss_position"}),  # dresser: every rollout stops short
     (26, 1, "forward", {"env_collision"}),  # dresser: the fat spheres reject every smoothing
 ]
 

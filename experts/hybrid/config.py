@@ -395,6 +395,12 @@ class HybridExpertConfig:
         rotation_retry_deg: when the first accepted rollout of pass 1 turns the hand more than this
             [deg], the remaining variants run as well and the accepted one turning least is kept
             (inf: the first accepted is kept).
+        replan_rotation_deg: the `replans` also run when the outcome kept from the given plan turns
+            the hand more than this [deg] (not only when it accepted nothing), and the accepted
+            outcome turning least is kept (inf, the default: replans only for failures). Measured
+            at 150° on the fidelity bench's 200 directions: hand rotation 101 → 99°, 7 directions
+            changed, solve CPU time +55 % (load 7.4 against 3.9; the throughput floor is 10,000
+            accepted per core-hour and the default runs ≈ 11,000), so it stays off.
     """
 
     planner: SE3PlannerConfig = field(default_factory=SE3PlannerConfig)
@@ -424,6 +430,7 @@ class HybridExpertConfig:
     rescue_max_rotation_deg: float = 270.0
     goal_posture_first: bool = True
     rotation_retry_deg: float = 150.0
+    replan_rotation_deg: float = float("inf")
 
     def __post_init__(self) -> None:
         if self.smoothing_margin_m is not None and not 0 <= self.smoothing_margin_m <= 0.1:
@@ -441,7 +448,8 @@ class HybridExpertConfig:
             )
         _positive("HybridExpertConfig", convergence_reach_m=self.convergence_reach_m,
                   convergence_reach_deg=self.convergence_reach_deg, convergence_max_joint_rad=self.convergence_max_joint_rad,
-                  rescue_max_rotation_deg=self.rescue_max_rotation_deg, rotation_retry_deg=self.rotation_retry_deg)
+                  rescue_max_rotation_deg=self.rescue_max_rotation_deg, rotation_retry_deg=self.rotation_retry_deg,
+                  replan_rotation_deg=self.replan_rotation_deg)
         for name in ("convergence_candidates", "replans"):
             n = getattr(self, name)
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):

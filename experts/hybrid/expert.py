@@ -386,14 +386,20 @@ class HybridExpert:
     def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings,
                 rng: np.random.Generator | None = None):
         """Rollout, smoothing and verification of one direction: :meth:`_follow_plan` on the given
-        SE(3) plan and, while it accepted nothing (and did not time out), on up to `replans` fresh
-        plans of this direction (OMPL seeded from a child of `rng`, `rng.spawn`, which leaves the
-        stream of `rng` itself untouched). When all fail, the first variant's failure on the given
-        plan is returned (the codes of the planned-path rollout)."""
+        SE(3) plan and, while it accepted nothing or what it kept turns the hand more than
+        `replan_rotation_deg` (and did not time out), on up to `replans` fresh plans of this
+        direction (OMPL seeded from a child of `rng`, `rng.spawn`, which leaves the stream of `rng`
+        itself untouched); of the accepted outcomes the one turning the hand least is kept. When all
+        fail, the first variant's failure on the given plan is returned."""
+        c = self.config
         t0 = time.perf_counter()
         best, first, timed_out = self._follow_plan(direction, problem, scene, waypoints, plan_s, timings, deadline)
-        child = rng.spawn(1)[0] if rng is not None and self.config.replans > 0 else None
-        for _ in range(self.config.replans if best is None and not timed_out else 0):
+
+        def more(b) -> bool:
+            return b is None or b.metrics["ee_rotation_deg"] > c.replan_rotation_deg
+
+        child = rng.spawn(1)[0] if rng is not None and c.replans > 0 else None
+        for _ in range(c.replans if more(best) and not timed_out else 0):
             start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
             fresh, plan_r, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(child))
             timings.plan += plan_r
@@ -401,9 +407,11 @@ class HybridExpert:
                 if hit:
                     break
                 continue
-            best, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline,
-                                                   fresh_plan=True)
-            if best is not None or timed_out:
+            out, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline,
+                                                  fresh_plan=True)
+            if out is not None and (best is None or out.metrics["ee_rotation_deg"] < best.metrics["ee_rotation_deg"]):
+                best = out
+            if not more(best) or timed_out:
                 break
         total = shared_s + time.perf_counter() - t0
         if best is not None:

@@ -7,6 +7,8 @@
   4711 (configs/paper.yaml's mix; bench/fidelity.py's held-out seed is 424242) where the first
   accepted rollout turns the hand 215° and another accepted one 130°: before the retry the 215° one
   was stored.
+- `replan_rotation_deg` (off by default): fresh SE(3) plans also when the kept outcome turns the
+  hand more than it; the least-turning accepted outcome of all is kept.
 """
 
 from __future__ import annotations
@@ -81,3 +83,23 @@ def test_retry_keeps_the_rollout_turning_the_hand_least(paper_job):
             assert verify(out.trajectory, pair.problem("forward"), config=c.verify, symmetric_grasp=c.symmetric_grasp) == ()
     assert rot["old"] > 200.0 and rot["no_retry"] > 200.0, rot
     assert rot["default"] < cfg.rotation_retry_deg < rot["no_retry"], rot
+
+
+def test_replans_for_rotation_keep_the_least_turning_outcome(paper_job):
+    """Dresser scene 7, pair 1, backward (seed 4711): the given plan's only accepted rollout turns the
+    hand > 200°; with `replan_rotation_deg` = 150 a fresh plan's outcome under 150° is kept and
+    verifies (off by default: the default stores the spin-free but long turn)."""
+    from datagen.sharding import expert_rng
+
+    scene, pair = _paper_pair(paper_job, 7, 1)
+    assert scene.scene_type == "dresser"
+    cfg = paper_job.expert_config("hybrid")
+    outs = {}
+    for label, c in (("default", cfg), ("replan", dataclasses.replace(cfg, replan_rotation_deg=150.0))):
+        out = HybridExpert(c).solve_pair(pair, expert_rng(4711, 7, 1, "hybrid"))[1]
+        assert out.accepted, (label, out.error_codes)
+        outs[label] = out
+    assert outs["default"].metrics["ee_rotation_deg"] > 200.0
+    assert outs["replan"].metrics["ee_rotation_deg"] < 150.0
+    assert verify(outs["replan"].trajectory, pair.problem("backward"), config=cfg.verify,
+                  symmetric_grasp=cfg.symmetric_grasp) == ()

@@ -86,7 +86,7 @@ def test_rescue_config_validation():
     for bad in ({"convergence_candidates": -1}, {"convergence_candidates": 1.5}, {"convergence_reach_m": 0},
                 {"convergence_reach_deg": -1.0}, {"convergence_max_joint_rad": 0}, {"smoothing_mesh_fallback": 1}, {"replans": -1},
                 {"rescue_max_rotation_deg": 0}, {"rotation_retry_deg": 0}, {"rotation_retry_deg": -1.0},
-                {"goal_posture_first": 1}):
+                {"goal_posture_first": 1}, {"replan_rotation_deg": 0}):
         with pytest.raises(ExpertConfigError, match=next(iter(bad))):
             HybridExpertConfig(**bad)
 

@@ -23,12 +23,16 @@ T·Rz(π), experts.grasp) nearer the start's hand rotation when the goal is a ba
 candidates come with the twin the posture rule chose); verification judges the final pose
 against the nearer twin and the outcome's `target_pose` is the one reached.
 
-When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
+The rollout variants (:meth:`HybridExpert._variants`) start, for a goal with a configuration on the
+pose planned to, with the goal-posture attractor (`goal_posture_first`); when the first accepted
+one turns the hand more than `rotation_retry_deg`, the others run too and the least-turning
+accepted one is kept. When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
 rescue pass runs them again with a certified straight joint segment that finishes a rollout that
 stopped short of the target (IK nearest its end) and with the smoothing's fallback to
 verification's own certificate, then up to `replans` fresh SE(3) plans (docs/derivations.md §6).
 The first pass alone decides wherever it succeeds, so those trajectories are the same as without
-the rescue.
+the rescue. `replan_rotation_deg` (off by default) runs the replans also for an accepted outcome
+turning the hand more than it, keeping the least-turning one.
 
 `solve_pair` plans once and uses the SE(3) path forward and reversed (the floating-gripper problem is
 symmetric; when forward went to the flipped twin, the reversed path is flipped as well, so it starts

@@ -23,12 +23,16 @@ T·Rz(π), experts.grasp) nearer the start's hand rotation when the goal is a ba
 candidates come with the twin the posture rule chose); verification judges the final pose
 against the nearer twin and the outcome's `target_pose` is the one reached.
 
-When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
+The rollout variants (:meth:`HybridExpert._variants`) start, for a goal with a configuration on the
+pose planned to, with the goal-posture attractor (`goal_posture_first`); when the first accepted
+one turns the hand more than `rotation_retry_deg`, the others run too and the least-turning
+accepted one is kept. When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
 rescue pass runs them again with a certified straight joint segment that finishes a rollout that
 stopped short of the target (IK nearest its end) and with the smoothing's fallback to
 verification's own certificate, then up to `replans` fresh SE(3) plans (docs/derivations.md §6).
 The first pass alone decides wherever it succeeds, so those trajectories are the same as without
-the rescue.
+the rescue. `replan_rotation_deg` (off by default) runs the replans also for an accepted outcome
+turning the hand more than it, keeping the least-turning one.
 
 `solve_pair` plans once and uses the SE(3) path forward and reversed (the floating-gripper problem is
 symmetric; when forward went to the flipped twin, the reversed path is flipped as well, so it starts
@@ -330,7 +334,9 @@ class HybridExpert:
         hand Jacobian's null space), then the planned poses and the target pose alone with a plain,
         constant-weight posture attractor toward the goal's own configuration (when it reaches the
         pose planned to: its minimum is the hand attractor's, a conservative potential), then the
-        target pose alone and the planned poses without posture."""
+        target pose alone and the planned poses without posture. With `goal_posture_first` (and a
+        goal configuration on the planned pose) the planned poses toward the goal's configuration
+        come first, before the start posture."""
         target = waypoints[-1:]
         posture = self._posture_config(problem)
         goal_config = getattr(problem.goal, "config", None)
@@ -338,7 +344,9 @@ class HybridExpert:
             goal_config = None  # it reaches the other twin
         variants = [(waypoints, posture, True)]
         if goal_config is not None:
-            variants += [(waypoints, goal_config, False), (target, goal_config, False)]
+            goal_first = [(waypoints, goal_config, False)]
+            variants = goal_first + variants if self.config.goal_posture_first else variants + goal_first
+            variants += [(target, goal_config, False)]
         variants += [(target, None, True)]
         if posture is not None:
             variants += [(waypoints, None, True)]  # only with fallback_rollouts = 4 (measured: no gain in cubby)
@@ -382,14 +390,20 @@ class HybridExpert:
     def _follow(self, direction, problem, scene: _Scene, waypoints, plan_s, shared_s, deadline, timings: StageTimings,
                 rng: np.random.Generator | None = None):
         """Rollout, smoothing and verification of one direction: :meth:`_follow_plan` on the given
-        SE(3) plan and, while it accepted nothing (and did not time out), on up to `replans` fresh
-        plans of this direction (OMPL seeded from a child of `rng`, `rng.spawn`, which leaves the
-        stream of `rng` itself untouched). When all fail, the first variant's failure on the given
-        plan is returned (the codes of the planned-path rollout)."""
+        SE(3) plan and, while it accepted nothing or what it kept turns the hand more than
+        `replan_rotation_deg` (and did not time out), on up to `replans` fresh plans of this
+        direction (OMPL seeded from a child of `rng`, `rng.spawn`, which leaves the stream of `rng`
+        itself untouched); of the accepted outcomes the one turning the hand least is kept. When all
+        fail, the first variant's failure on the given plan is returned."""
+        c = self.config
         t0 = time.perf_counter()
         best, first, timed_out = self._follow_plan(direction, problem, scene, waypoints, plan_s, timings, deadline)
-        child = rng.spawn(1)[0] if rng is not None and self.config.replans > 0 else None
-        for _ in range(self.config.replans if best is None and not timed_out else 0):
+
+        def more(b) -> bool:
+            return b is None or b.metrics["ee_rotation_deg"] > c.replan_rotation_deg
+
+        child = rng.spawn(1)[0] if rng is not None and c.replans > 0 else None
+        for _ in range(c.replans if more(best) and not timed_out else 0):
             start_pose = eef_pose(np.asarray(problem.start_config, dtype=np.float64))
             fresh, plan_r, hit = self.plan(scene, start_pose, self._goal_pose(problem), deadline, _seed_of(child))
             timings.plan += plan_r
@@ -397,9 +411,11 @@ class HybridExpert:
                 if hit:
                     break
                 continue
-            best, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline,
-                                                   fresh_plan=True)
-            if best is not None or timed_out:
+            out, _, timed_out = self._follow_plan(direction, problem, scene, fresh, plan_s, timings, deadline,
+                                                  fresh_plan=True)
+            if out is not None and (best is None or out.metrics["ee_rotation_deg"] < best.metrics["ee_rotation_deg"]):
+                best = out
+            if not more(best) or timed_out:
                 break
         total = shared_s + time.perf_counter() - t0
         if best is not None:
@@ -414,7 +430,9 @@ class HybridExpert:
                      fresh_plan: bool = False):
         """The fallback rollouts of one SE(3) plan: (accepted outcome or None, first outcome, timed out).
 
-        Pass 1: each variant's outcome is final when accepted; otherwise the next variant runs.
+        Pass 1: each variant's outcome is final when accepted and it turns the hand at most
+        `rotation_retry_deg`; otherwise the next variant runs, and of pass 1's accepted outcomes
+        the one turning the hand least is kept.
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
@@ -437,7 +455,7 @@ class HybridExpert:
                     continue  # the rescue keeps no spin
                 if out.accepted and (best is None or rot < best.metrics["ee_rotation_deg"]):
                     best = out
-                if best is not None and not rescue:
+                if best is not None and not rescue and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg:
                     break
             if best is not None:
                 break

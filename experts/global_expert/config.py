@@ -37,6 +37,13 @@ class GlobalExpertConfig:
         ik_retries: IK solutions checked (nearest to the start first) for the goals of a pose goal.
         ik_q7_samples: evenly spaced q7 values whose IK branches are the candidates for those goals
             (the posture rule: ranked by robot.ik.posture_distance to the start).
+        spin_replan_deg: the spin rule: an accepted trajectory to a pose goal whose hand rotation
+            travelled exceeds this [deg] is planned again to the IK solutions that turn the hand
+            least along a straight joint segment (experts.global_expert.expert.GlobalExpert._despin);
+            the replan is kept when it is accepted and turns the hand less (360: never).
+        goal_rotation_slack_deg: the spin rule's goals: free IK solutions whose straight-segment
+            hand rotation from the start (robot.winding.line_hand_rotation) is within this [deg]
+            of the least among them.
         near_goals: for a goal given as a pose with a configuration (our scenes' candidates), this
             many extra IK solutions of the pose nearest to the start join the goal set (0: plan to
             the given configuration only). Configuration goals of `mpigen plan` files stay exact.
@@ -60,6 +67,14 @@ class GlobalExpertConfig:
             by `convergence_epsilon` for this many checks.
         retreat_after_iterations: iterations mode: the first attempt gives up after this many
             checks without a solution (0: retreat first).
+        plan_attempts: AIT* runs (fresh seeds) while none finds a path: the first may retreat first,
+            the later ones run the plain attempt and then the retreat fallback. On the paper mix
+            the retreat's search succeeds with some seeds and not with others: 6 of the 13
+            no_plan directions of 1,000 were planned with another seed (3 attempts; 2 left one).
+        backward_after_no_plan: solve_pair: when the forward plan fails, the backward direction is
+            still planned on its own (its goal set, IK solutions of the start pose nearest the
+            pair's goal configuration, is another problem); off: both directions record the
+            forward failure.
         bridge_backward: solve_pair: when the forward plan ends at another IK solution of the goal pose
             than the backward start, join the two by a straight joint-space segment when it is free
             and short (`bridge_max_joint_rad`, `bridge_max_rotation_deg`) and reuse the plan
@@ -106,6 +121,8 @@ class GlobalExpertConfig:
     ik_retries: int = 200
     ik_q7_samples: int = 64
     near_goals: int = 2
+    spin_replan_deg: float = 270.0
+    goal_rotation_slack_deg: float = 45.0
     retreat: bool = True
     retreat_after_s: float = 0.4
     retreat_clearance_m: float = 0.03
@@ -116,6 +133,8 @@ class GlobalExpertConfig:
     min_iterations: int = 0
     convergence_patience_iterations: int = 500
     retreat_after_iterations: int = 2000
+    plan_attempts: int = 3
+    backward_after_no_plan: bool = True
     bridge_backward: bool = True
     bridge_max_joint_rad: float = 0.5
     bridge_max_rotation_deg: float = 20.0
@@ -137,7 +156,8 @@ class GlobalExpertConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be positive, got {v!r}")
-        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad", "retreat_after_s", "retreat_first_clearance_m"):
+        for name in ("min_time_s", "convergence_epsilon", "bound_margin_rad", "retreat_after_s", "retreat_first_clearance_m",
+                     "goal_rotation_slack_deg", "spin_replan_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be >= 0, got {v!r}")
@@ -145,7 +165,7 @@ class GlobalExpertConfig:
             raise ExpertConfigError(
                 f"GlobalExpertConfig.time_limit_s ({self.time_limit_s!r}) must be >= planner_budget_s ({self.planner_budget_s!r})"
             )
-        for name in ("batch_size", "ik_goals", "ik_retries", "smoothing_attempts", "ik_q7_samples"):
+        for name in ("batch_size", "ik_goals", "ik_retries", "smoothing_attempts", "ik_q7_samples", "plan_attempts"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a positive integer, got {v!r}")
@@ -155,7 +175,7 @@ class GlobalExpertConfig:
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
-        for name in ("bridge_backward", "symmetric_grasp", "retreat", "certify_edges", "certify_smoothing", "certify_retry"):
+        for name in ("bridge_backward", "backward_after_no_plan", "symmetric_grasp", "retreat", "certify_edges", "certify_smoothing", "certify_retry"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.termination not in ("iterations", "time"):

@@ -50,12 +50,20 @@ from experts.grasp import twins
 from experts.verify import finger_width_of, goal_configs_of, target_pose_for, verify_report, within_limits
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
+from robot.winding import line_hand_rotation, min_hand_rotation
 from robot.transforms import matrix_to_pose7, rotation_angle
 from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH
 
 #: Verification codes the certified retry (GlobalExpertConfig.certify_retry) answers.
 _CLEARANCE_CODES = frozenset((rc.ENV_COLLISION, rc.LOW_CLEARANCE))
+
+
+def _hand_rotation_deg(traj: np.ndarray) -> float:
+    """Hand rotation travelled along a trajectory (N, 7) [deg]: the sum of the geodesic angles
+    between successive `right_gripper` rotations."""
+    rot = eef_pose(np.asarray(traj, dtype=np.float64))[:, :3, :3]
+    return float(np.degrees(rotation_angle(rot[:-1], rot[1:]).sum()))
 
 
 class _Scene:
@@ -141,10 +149,10 @@ class _Scene:
     def get_ensemble(self):
         return self.checks.ensemble
 
-    def strictly_valid(self, q: np.ndarray) -> np.ndarray:
+    def strictly_valid(self, q: np.ndarray, register: bool = True) -> np.ndarray:
         """Within limits, free by the planning checker (open fingers: or by ``checks.spheres``, 2 mm
         at finger contacts) and by the mesh ensemble ("any"); accepted rows become this solve's
-        endpoints (open fingers, see _near_end_rescue).
+        endpoints (open fingers, see _near_end_rescue) unless `register` is False.
 
         The mesh env check is implied by the sphere check (the spheres contain the link hulls); the
         mesh self check runs only where the self screen (mesh checkers' link pairs) flags a
@@ -165,7 +173,7 @@ class _Scene:
                 ens = self.get_ensemble()
                 bad = np.asarray(ens.env_collision(sub, mode="any"), dtype=bool) | np.asarray(ens.self_collision(sub), dtype=bool)
                 ok[idx[flagged][bad]] = False
-        if self.checker.mesh_fingers and ok.any():
+        if register and self.checker.mesh_fingers and ok.any():
             self._add_ends(q[ok])
         return ok
 
@@ -335,6 +343,8 @@ class GlobalExpert:
             retried = self._certified_retry(raw_path, scene, rng, deadline)
             if retried is not None:
                 smoothed, report = retried, self._verify(retried.trajectory, problem, scene)
+        if not report.codes and c.spin_replan_deg < 360 and time.perf_counter() < deadline:
+            smoothed, report = self._despin(raw_path[0], problem, scene, rng, deadline, smoothed, report)
         traj, codes = smoothed.trajectory, report.codes
         reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
         metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
@@ -345,6 +355,55 @@ class GlobalExpert:
             return fail(codes, traj, metrics)
         return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics,
                              target_pose=matrix_to_pose7(reached))
+
+    def _despin_goals(self, pose: np.ndarray, start: np.ndarray, scene: _Scene, measure) -> np.ndarray:
+        """Up to `ik_goals` free IK solutions (K, 7) of `pose` (and its twin) that turn the hand least
+        on the way from `start` by `measure` ((7,), (K, 7) -> (K,) [rad]: robot.winding's
+        min_hand_rotation or line_hand_rotation): within `goal_rotation_slack_deg` of the least among
+        the free solutions, nearest the start (posture rule) first, 0.2 rad apart."""
+        c = self.config
+        cand, _ = ranked_ik(twins(pose, c.symmetric_grasp), start, q7_samples=c.ik_q7_samples)
+        cand = cand[:c.ik_retries]
+        free = cand[scene.strictly_valid(cand, register=False)] if cand.shape[0] else cand
+        if free.shape[0] == 0:
+            return free
+        rot = measure(start, free)
+        found: list[np.ndarray] = []
+        for q in free[rot <= rot.min() + np.radians(c.goal_rotation_slack_deg)]:
+            if all(np.abs(q - f).max() > 0.2 for f in found):
+                found.append(q)
+            if len(found) >= c.ik_goals:
+                break
+        goals = np.array(found)
+        if scene.checker.mesh_fingers:
+            scene.strictly_valid(goals)  # registered as endpoints (open fingers)
+        return goals
+
+    def _despin(self, start: np.ndarray, problem, scene: _Scene, rng, deadline, smoothed, report):
+        """The spin rule: an accepted trajectory turning the hand more than `spin_replan_deg` is
+        planned again (AIT*, shortcut, smoothing, verification), once to the goals that wind the
+        hand the short way (robot.winding.min_hand_rotation) and once to those whose straight
+        joint segment turns it least (line_hand_rotation), both by :meth:`_despin_goals`; the
+        accepted trajectory that turns the hand least is kept. Pose goals only (configuration goals
+        stay exact). Returns (smoothed, report)."""
+        c = self.config
+        if not self._pose_goal_open(problem):
+            return smoothed, report
+        best = _hand_rotation_deg(smoothed.trajectory)
+        for measure in (min_hand_rotation, line_hand_rotation):
+            if best <= c.spin_replan_deg or time.perf_counter() >= deadline:
+                break
+            goals = self._despin_goals(problem.goal.pose, start, scene, measure)
+            plan = self._plan(start, goals, scene, rng, deadline, attempts=1) if goals.shape[0] else None
+            if plan is None or plan.path is None or time.perf_counter() >= deadline:
+                continue
+            other = self._shortcut_and_smooth(plan.path, scene, rng, deadline)
+            if other is None or _hand_rotation_deg(other.trajectory) >= best:
+                continue
+            other_report = self._verify(other.trajectory, problem, scene)
+            if not other_report.codes:
+                smoothed, report, best = other, other_report, _hand_rotation_deg(other.trajectory)
+        return smoothed, report
 
     def _verify(self, traj: np.ndarray, problem, scene: _Scene):
         c = self.config
@@ -427,7 +486,22 @@ class GlobalExpert:
             return ExpertOutcome.failure(direction, code, plan_time_s=plan.time_s, total_time_s=time.perf_counter() - t0)
         return self._finish(direction, plan.path, problem, scene, plan, time.perf_counter() - t0, deadline, rng)
 
-    def _plan(self, start, goals, scene, rng, deadline, certify: bool | None = None) -> PlanResult:
+    def _plan(self, start, goals, scene, rng, deadline, certify: bool | None = None,
+              attempts: int | None = None) -> PlanResult:
+        """:meth:`_plan_once`, again with a fresh seed (up to `attempts`, None: `plan_attempts`, in
+        all) while it finds no path before the deadline; later attempts never retreat first (the
+        plain attempt, then the retreat fallback). Time and iterations are summed over the attempts."""
+        plan = self._plan_once(start, goals, scene, rng, deadline, certify)
+        for _ in range((self.config.plan_attempts if attempts is None else attempts) - 1):
+            if plan.path is not None or plan.hit_deadline or time.perf_counter() >= deadline:
+                break
+            again = self._plan_once(start, goals, scene, rng, deadline, certify, retreat_first=False)
+            plan = dataclasses.replace(again, time_s=plan.time_s + again.time_s,
+                                       iterations=plan.iterations + again.iterations)
+        return plan
+
+    def _plan_once(self, start, goals, scene, rng, deadline, certify: bool | None = None,
+                   retreat_first: bool = True) -> PlanResult:
         """AIT* from start to any goal; on no solution after `retreat_after_s`, the retreat fallback.
 
         Fallback (start or goals with little clearance, deep in a pocket or drawer): the hand backs
@@ -443,7 +517,7 @@ class GlobalExpert:
         budget = c.max_iterations if by_iterations else c.planner_budget_s
         after = c.retreat_after_iterations if by_iterations else c.retreat_after_s
         give_up = after if c.retreat and after < budget else None
-        if give_up and c.retreat_first_clearance_m > 0:
+        if give_up and retreat_first and c.retreat_first_clearance_m > 0:
             # a start or goal deep in a pocket (clearance below the threshold): retreat first instead of
             # spending `after` on a plain attempt that rarely finds the narrow way out
             ends = np.vstack([start[None], np.asarray(goals, dtype=np.float64).reshape(-1, 7)])
@@ -529,10 +603,12 @@ class GlobalExpert:
         plan = self._plan(forward.start_config, goals, scene, rng, deadline)
         if plan.path is None:
             code = rc.TIMEOUT if plan.hit_deadline else rc.NO_PLAN
-            half = (time.perf_counter() - t0) / 2
-            return tuple(
-                ExpertOutcome.failure(d, code, plan_time_s=plan.time_s, total_time_s=half) for d in ("forward", "backward")
-            )
+            spent = time.perf_counter() - t0
+            fwd = ExpertOutcome.failure("forward", code, plan_time_s=plan.time_s, total_time_s=spent)
+            if code == rc.TIMEOUT or not self.config.backward_after_no_plan:
+                return fwd, ExpertOutcome.failure("backward", code, plan_time_s=plan.time_s, total_time_s=0.0)
+            # the backward goal set (IK solutions of the start pose nearest the goal) may be easier
+            return fwd, self.solve(backward, rng, direction="backward")
         reverse = plan.path[::-1].copy()
         b_start = np.asarray(backward.start_config, dtype=np.float64)
         reuse = np.abs(reverse[0] - b_start).max() <= 1e-6

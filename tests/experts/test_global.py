@@ -146,7 +146,7 @@ def test_blocked_goal_is_no_plan(termination):
     # planner budget so that the planner's own budget (0.5 s, or 2000 checks) is what ends the search
     # even on a loaded machine; a cap firing would be recorded as `timeout` instead.
     cfg = dataclasses.replace(with_budget(CONFIG, 0.5), termination=termination, max_iterations=2000,
-                              time_limit_s=120.0)
+                              time_limit_s=120.0, plan_attempts=1)
     out = get_expert("global", cfg).solve(problem, np.random.default_rng(0))
     assert out.error_codes == (rc.NO_PLAN,)
     if termination == "time":

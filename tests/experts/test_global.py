@@ -153,6 +153,45 @@ def test_blocked_goal_is_no_plan(termination):
         assert out.plan_time_s >= 0.45
 
 
+def test_backward_is_planned_on_its_own_when_the_forward_plan_fails():
+    """solve_pair: a forward no_plan no longer decides the backward direction (its goal set, IK
+    solutions of the start pose nearest the trapped goal, is another problem); here it is trapped too."""
+    goal = Q0
+    pair = ProblemPair(0, 0, 0, "tabletop", "neutral", Obstacles.from_primitives(_mold(goal)),
+                       _candidate(_q(Q0[0] - 1.5)), _candidate(goal))
+    cfg = dataclasses.replace(CONFIG, max_iterations=800, time_limit_s=120.0, plan_attempts=1)
+    calls = []
+    expert = get_expert("global", cfg)
+    solve = expert.solve
+    expert.solve = lambda problem, rng, direction="forward": calls.append(direction) or solve(problem, rng, direction)
+    fwd, bwd = expert.solve_pair(pair, np.random.default_rng(0))
+    assert fwd.error_codes == (rc.NO_PLAN,) and bwd.error_codes == (rc.NO_PLAN,)
+    assert calls == ["backward"] and bwd.plan_time_s > 0 and bwd.plan_time_s != fwd.plan_time_s
+    off = get_expert("global", dataclasses.replace(cfg, backward_after_no_plan=False))
+    assert [o.error_codes for o in off.solve_pair(pair, np.random.default_rng(0))] == [(rc.NO_PLAN,)] * 2
+
+
+def test_no_plan_is_tried_again_with_a_fresh_seed_and_no_retreat_first():
+    """plan_attempts: the first attempt retreats first (the trapped goal's clearance is below
+    retreat_first_clearance_m), the second runs the plain attempt (give-up budget) and then the
+    retreat fallback (each run draws its OMPL seed from the caller's rng)."""
+    goal = Q0
+    problem = PlanningProblem(start_config=_q(Q0[0] - 1.5), goal=_candidate(goal),
+                              obstacles=Obstacles.from_primitives(_mold(goal)))
+    runs = {}
+    for attempts in (1, 2):
+        cfg = dataclasses.replace(CONFIG, max_iterations=600, retreat_after_iterations=300, time_limit_s=120.0,
+                                  retreat_first_clearance_m=0.02, plan_attempts=attempts)
+        expert = get_expert("global", cfg)
+        calls, run = [], expert._run_planner
+        expert._run_planner = lambda *a, **k: calls.append(k.get("give_up_s")) or run(*a, **k)
+        out = expert.solve(problem, np.random.default_rng(0))
+        assert out.error_codes == (rc.NO_PLAN,)
+        runs[attempts] = calls
+    assert runs[1] == [None]  # retreat first: the retreat plan only
+    assert runs[2] == [None, 300, None]  # then plain (give-up 300 checks) + retreat
+
+
 def test_start_and_goal_invalid():
     pair = _wall_pair()
     bad = pair.start.config.copy()

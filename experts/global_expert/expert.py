@@ -15,8 +15,13 @@ goal configuration (the backward start), a free straight joint-space segment fro
 to that end is prepended to the reversed path (``bridge_backward``) when it is short (at most
 ``bridge_max_joint_rad`` on any joint and ``bridge_max_rotation_deg`` of hand rotation: a straight
 joint segment between two IK solutions of one pose can spin the hand in place); only when that
-segment is not free or too long, or the reversed path fails smoothing/verification, is the
-backward direction planned on its own.
+segment is not free or too long, or the reversed path fails smoothing/verification, or the forward
+plan failed (``backward_after_no_plan``), is the backward direction planned on its own.
+
+No path: the search runs again with a fresh seed, up to ``plan_attempts`` in all (later attempts
+never retreat first). Spins: an accepted trajectory turning the hand more than ``spin_replan_deg``
+is planned again to the IK solutions that turn it least (:meth:`GlobalExpert._despin`,
+robot.winding).
 
 Posture rule and symmetric grasps: pose goals get the collision-free IK solutions nearest the start
 in the weighted joint metric of :func:`robot.ik.posture_distance` over an even q7 sweep, of the

@@ -612,8 +612,7 @@ class GlobalExpert:
             fwd = ExpertOutcome.failure("forward", code, plan_time_s=plan.time_s, total_time_s=spent)
             if code == rc.TIMEOUT or not self.config.backward_after_no_plan:
                 return fwd, ExpertOutcome.failure("backward", code, plan_time_s=plan.time_s, total_time_s=0.0)
-            # the backward goal set (IK solutions of the start pose nearest the goal) may be easier
-            return fwd, self.solve(backward, rng, direction="backward")
+            return fwd, self.solve(backward, rng, direction="backward")  # its own goal set: another problem
         reverse = plan.path[::-1].copy()
         b_start = np.asarray(backward.start_config, dtype=np.float64)
         reuse = np.abs(reverse[0] - b_start).max() <= 1e-6

@@ -25,7 +25,7 @@ from datagen.assemble import assemble_shard, merge_scene_parts
 from datagen.config import JobConfig
 from datagen.exceptions import DatagenError
 from datagen.lease import holds_writer_lease
-from datagen.sharding import ShardAssignment, job_shards, pairs_per_task, work_items
+from datagen.sharding import ShardAssignment, job_shards, pairs_per_task, tail_pairs, work_items
 from datagen.repair import uncommit_damaged_shards
 from datagen.runtime import init_ray, shutdown_ray
 
@@ -45,6 +45,8 @@ class JobSummary:
     failed_scenes: int = 0
     scene_rebuilds: int = 0  # scene builds redone on a fresh solver process after it died
     task_retries: int = 0  # tasks redone on another solver actor after theirs died
+    task_splits: int = 0  # queued tasks cut in two as the queue drained (ray.split_tail)
+    startup_tasks: int = 0  # tasks the driver's start-up solver did (ray.startup_solver)
     wall_s: float = 0.0
     first_commit_s: float | None = None  # seconds from run_job's start to the first commit
     dashboard_url: str | None = None
@@ -52,7 +54,9 @@ class JobSummary:
     #: where the wall time went (seconds; see docs/benchmarks.md): setup_s (writer, sharding),
     #: ray_start_s, first_actor_ready_s / all_actors_ready_s (after the pool was created), the
     #: actors' scene_build_s / solve_s (summed over actors), the driver's assemble_s, write_s
-    #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry)
+    #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
+    #: startup_solve_s (the start-up solver's tasks, wall; its scene builds and solves are in
+    #: scene_build_s / solve_s too)
     phases: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -125,17 +129,25 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
     summary.phases["setup_s"] = time.monotonic() - t0
     if todo:
-        t_ray = time.monotonic()
-        ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
-        summary.phases["ray_start_s"] = time.monotonic() - t_ray
-        summary.dashboard_url = url
-        if url:
-            log(f"Ray dashboard: {url}")
+        from datagen.startup import start_startup_solver
+
+        # its child imports and warms up while Ray starts (local clusters only)
+        startup = start_startup_solver(config.to_dict(), address, config.ray.startup_solver)
         try:
-            writer.start()
-            _run_tasks(ray, config, todo, writer, summary, progress, log, t0)
+            t_ray = time.monotonic()
+            ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
+            summary.phases["ray_start_s"] = time.monotonic() - t_ray
+            summary.dashboard_url = url
+            if url:
+                log(f"Ray dashboard: {url}")
+            try:
+                writer.start()
+                _run_tasks(ray, config, todo, writer, summary, progress, log, t0, startup)
+            finally:
+                shutdown_ray(ray)
         finally:
-            shutdown_ray(ray)
+            if startup is not None:
+                startup.close()
     writer.start()
     t_index = time.monotonic()
     writer.write_index()
@@ -250,6 +262,35 @@ class _Work:
     parts: dict[str, dict[int, list]]
     in_flight: dict = field(default_factory=dict)
     by_id: dict[str, ShardAssignment] = field(default_factory=dict)
+    queued_pairs: int = 0  # pair positions of the queued tasks
+
+    def push(self, task: tuple, front: bool = False) -> None:
+        """Queue `task` = (shard, items, tries) last (or first)."""
+        (self.queue.appendleft if front else self.queue.append)(task)
+        self.queued_pairs += _task_pairs(task[1])
+
+    def take(self, limit: int | None = None) -> tuple:
+        """Pop the first queued task, cut to at most `limit` pairs (None: whole); the rest goes back
+        to the front of the queue, and a pair range cut in two adds its second half to the shard's
+        pending items. Returns (task, whether it was cut)."""
+        shard, items, tries = self.queue.popleft()
+        self.queued_pairs -= _task_pairs(items)
+        if limit is None or _task_pairs(items) <= limit:
+            return (shard, items, tries), False
+        head, rest = [], list(items)
+        while rest and _task_pairs(head) + _task_pairs(rest[:1]) <= limit:
+            head.append(rest.pop(0))
+        if not head:  # the first item alone is too big: cut its pair range
+            s, lo, hi = rest.pop(0)
+            head, rest = [(s, lo, lo + limit)], [(s, lo + limit, hi), *rest]
+            self.pending[shard.shard_id].add((s, lo + limit))
+        self.push((shard, tuple(rest), tries), front=True)
+        return (shard, tuple(head), tries), True
+
+
+def _task_pairs(items) -> int:
+    """Pair positions of a task's work items (scene, pair_lo, pair_hi)."""
+    return sum(int(hi) - int(lo) for _, lo, hi in items)
 
 
 def _queue_work(config: JobConfig, todo: list[ShardAssignment], workers: int) -> _Work:
@@ -264,17 +305,25 @@ def _queue_work(config: JobConfig, todo: list[ShardAssignment], workers: int) ->
         items = work_items(p.scene_indices, pps, min(per_task, pps))
         work.pending[p.shard_id] = {(it[0], it[1]) for it in items}
         for k in range(0, len(items), step):
-            work.queue.append((p, tuple(items[k:k + step]), 1))
+            work.push((p, tuple(tuple(it) for it in items[k:k + step]), 1))
     return work
 
 
-def _submit(work: _Work, pool: _ActorPool, max_in_flight: int, depth: int) -> None:
-    """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding."""
+def _limit(work: _Work, config: JobConfig, workers: int) -> int | None:
+    """Most pairs the next task may hold (ray.split_tail: datagen.sharding.tail_pairs; else None)."""
+    return tail_pairs(work.queued_pairs, workers) if config.ray.split_tail else None
+
+
+def _submit(work: _Work, pool: _ActorPool, max_in_flight: int, depth: int, config: JobConfig,
+            summary: JobSummary) -> None:
+    """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding (cut to
+    the tail rule's size, see _limit)."""
     while work.queue and len(work.in_flight) < max_in_flight:
         a = pool.pick(depth)
         if a is None:
             return
-        shard, items, tries = work.queue.popleft()
+        (shard, items, tries), cut = work.take(_limit(work, config, len(pool.actors)))
+        summary.task_splits += cut
         pool.load[a] += 1
         ref = pool.actors[a].solve.remote([tuple(it) for it in items])
         work.in_flight[ref] = (a, pool.actors[a], shard, items, tries)
@@ -296,7 +345,7 @@ def _retry(ray, exc: Exception, work: _Work, pool: _ActorPool, task: tuple, conf
     summary.task_retries += 1
     log(f"a solver actor died ({type(exc).__name__}); its task for scenes {sorted({it[0] for it in items})} "
         f"goes to another (try {tries + 1} of {config.ray.max_retries + 1})")
-    work.queue.appendleft((shard, items, tries + 1))
+    work.push((shard, items, tries + 1), front=True)
 
 
 def _add_phase(summary: JobSummary, name: str, seconds: float) -> None:
@@ -343,10 +392,79 @@ def _commit_if_complete(work: _Work, shard_id: str, job: dict, writer: DatasetWr
     del work.pending[shard_id]
 
 
+@dataclass
+class _Loop:
+    """What the driver's loop needs besides the work: the job, the pool, where results go."""
+
+    ray: object
+    config: JobConfig
+    job: dict
+    pool: _ActorPool
+    writer: DatasetWriter
+    summary: JobSummary
+    bar: _Progress
+    log: object
+    t0: float
+    dry_at: dict = field(default_factory=dict)  # actor slot -> when it last went idle with the queue empty
+
+
+def _collect(loop: _Loop, work: _Work, ref) -> None:
+    """File the result of an actor's task `ref` (or queue the task again if its actor died)."""
+    ray, pool, config = loop.ray, loop.pool, loop.config
+    task = work.in_flight.pop(ref)
+    a, actor, shard, items, tries = task
+    if pool.actors[a] is actor:
+        pool.load[a] -= 1
+    try:
+        item_results = ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        raise _task_error(ray, exc, list(items), shard.shard_id, config, tries) from exc
+    except ray.exceptions.RayError as exc:  # the actor died: the task goes to another
+        _retry(ray, exc, work, pool, task, config, loop.summary, loop.log)
+        return
+    if not work.queue and pool.load[a] == 0:
+        loop.dry_at[a] = time.monotonic()
+    _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
+    _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
+
+
+def _drive_startup(loop: _Loop, work: _Work, startup):
+    """Collect the start-up solver's finished task, give it the next one-pair task while some
+    solver actor is not ready yet, and close it once all are (or its child could not start).
+    Returns the start-up solver, or None once it is closed."""
+    from datagen.exceptions import SolverProcessError
+
+    if startup is None:
+        return None
+    try:
+        done = startup.poll()
+    except SolverProcessError:
+        done = None
+        work.push(startup.last_task, front=True)  # never done: queued again for an actor
+        startup.failed = True
+    if done is not None:
+        (shard, _, _), item_results = done
+        _add_phase(loop.summary, "startup_solve_s", startup.last_task_s)
+        loop.summary.startup_tasks += 1
+        _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
+        _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
+    if startup.busy:
+        return startup
+    if startup.failed or all(loop.pool.ready):
+        startup.close()
+        return None
+    if startup.idle and work.queue:
+        task, cut = work.take(1)
+        loop.summary.task_splits += cut
+        startup.submit(task)
+    return startup
+
+
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
-               progress: bool, log=None, t0: float | None = None) -> None:
-    """Run the todo shards' work items on a pool of warm solver actors and commit each shard as its
-    last work item arrives.
+               progress: bool, log=None, t0: float | None = None, startup=None) -> None:
+    """Run the todo shards' work items on a pool of warm solver actors (and, while they start, on
+    the driver's start-up solver, datagen.startup) and commit each shard as its last work item
+    arrives.
 
     Fault tolerance is the driver's: a task whose actor died (worker process, node, or its result
     object lost) goes back to the front of the queue for another actor, at most ray.max_retries
@@ -354,7 +472,6 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     """
     from datagen.tasks import SolverActor
 
-    log = log or (lambda msg: None)
     job = config.to_dict()
     workers = _num_workers(ray, config)
     actor_cls = ray.remote(SolverActor).options(num_cpus=config.ray.cpus_per_task, max_restarts=0,
@@ -365,33 +482,22 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     work = _queue_work(config, todo, workers)
     done_before = sum(s.num_problems for s in writer.manifest.shards)
     bar = _Progress(max(config.total_scenes * config.problems_per_scene, done_before), done_before, progress)
-    t0 = time.monotonic() if t0 is None else t0
-    dry_at: dict[int, float] = {}  # actor slot -> when it last went idle with the queue empty
+    loop = _Loop(ray, config, job, pool, writer, summary, bar, log or (lambda msg: None),
+                 time.monotonic() if t0 is None else t0)
     try:
-        while work.queue or work.in_flight:
-            _submit(work, pool, max_in_flight, depth)
-            ready, _ = ray.wait(list(work.in_flight) + list(pool.pings), num_returns=1, timeout=1.0)
+        while work.queue or work.in_flight or (startup is not None and startup.busy):
+            _submit(work, pool, max_in_flight, depth, config, summary)
+            startup = _drive_startup(loop, work, startup)
+            refs = list(work.in_flight) + list(pool.pings)
+            timeout = 0.05 if startup is not None else 1.0  # the start-up solver's results are polled
+            ready = ray.wait(refs, num_returns=1, timeout=timeout)[0] if refs else time.sleep(timeout) or []
             for ref in ready:
                 if ref in pool.pings:
                     pool.on_ping(ref)
-                    continue
-                task = work.in_flight.pop(ref)
-                a, actor, shard, items, tries = task
-                if pool.actors[a] is actor:
-                    pool.load[a] -= 1
-                try:
-                    item_results = ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    raise _task_error(ray, exc, list(items), shard.shard_id, config, tries) from exc
-                except ray.exceptions.RayError as exc:  # the actor died: the task goes to another
-                    _retry(ray, exc, work, pool, task, config, summary, log)
-                    continue
-                if not work.queue and pool.load[a] == 0:
-                    dry_at[a] = time.monotonic()
-                _record(work, shard.shard_id, item_results, summary, bar, log)
-                _commit_if_complete(work, shard.shard_id, job, writer, summary, t0)
+                else:
+                    _collect(loop, work, ref)
         end = time.monotonic()
-        summary.phases["tail_idle_s"] = sum(end - t for t in dry_at.values())
+        summary.phases["tail_idle_s"] = sum(end - t for t in loop.dry_at.values())
     finally:
         ready = [t for t in pool.ready_at if t is not None]
         if ready:

@@ -127,6 +127,26 @@ def pairs_per_task(num_scenes: int, pairs_per_scene: int, num_workers: int,
     return max(1, int(pairs_per_scene) // chunks)  # floor: at least `chunks` ranges a scene
 
 
+#: The tail rule: a task handed out holds at most 1 / (TAIL_SHARES x workers) of the pairs still queued.
+TAIL_SHARES = 2
+
+
+def tail_pairs(queued_pairs: int, num_workers: int, shares: int = TAIL_SHARES) -> int:
+    """Pairs the next task may hold so that no worker idles long at the end of a job.
+
+    Guided self-scheduling: ceil(queued_pairs / (shares x num_workers)), at least 1. While much
+    work is queued this exceeds any task (big jobs are never split); as the queue drains, the last
+    tasks shrink towards one pair, so the workers finish within about one pair's solve of each
+    other. `shares` = 2 as each actor holds a running and a queued task (driver max_in_flight).
+    The driver splits a queued task to this size (a scene's pair range in two; whole-scene tasks
+    by scenes first); the split never changes the dataset (scenes merge in pair order).
+
+    Returns:
+        Pairs, >= 1.
+    """
+    return max(1, -(-int(queued_pairs) // max(1, int(shares) * int(num_workers))))
+
+
 def work_items(scene_indices: Sequence[int], pairs_per_scene: int, pairs_per_task: int) -> list[tuple[int, int, int]]:
     """(scene_index, pair_lo, pair_hi) ranges covering every pair position of the scenes, in
     scene order then pair order (the order the driver merges them in)."""

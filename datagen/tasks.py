@@ -71,8 +71,16 @@ class SolverProcess:
         self.failed_starts = 0  # children that died or hung before answering `init`
         self.debug_kill_next_start = False  # TEST ONLY: SIGKILL the next child right after spawning it
         self.scene: tuple[int, dict, dict] | None = None  # (scene_index, header, arrays) the child holds
+        self.retired = False  # set by retire(): no new child may start
+
+    def retire(self) -> None:
+        """Start no child from now on: a request that needs one raises SolverProcessError (the
+        driver's StartupSolver stops this way while its thread may still be solving)."""
+        self.retired = True
 
     def _spawn(self) -> None:
+        if self.retired:
+            raise SolverProcessError("the solver process was retired: no new child starts")
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self.proc = subprocess.Popen(

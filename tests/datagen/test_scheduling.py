@@ -1,0 +1,135 @@
+"""Job scheduling for throughput (issue 11): the tail rule cuts queued tasks as the queue drains,
+the driver's start-up solver works while Ray and the solver actors start, and neither changes a
+byte of the dataset."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections import deque
+
+import numpy as np
+import pytest
+import yaml
+
+from core.local_ray import process_cmdline
+from datagen.config import JobConfig
+from datagen.sharding import ShardAssignment, tail_pairs, work_items
+
+
+def test_tail_pairs_leaves_big_queues_whole_and_shrinks_to_one_pair():
+    assert tail_pairs(10_000, 2) == 2_500  # far above any task: nothing is cut
+    assert tail_pairs(49, 2) == 13
+    assert tail_pairs(3, 2) == 1 and tail_pairs(0, 2) == 1 and tail_pairs(1, 64) == 1
+    sizes = [tail_pairs(q, 4) for q in range(200, 0, -1)]
+    assert sizes == sorted(sizes, reverse=True)  # never grows as the queue drains
+
+
+def _work(shard: ShardAssignment, pairs: int, per_task: int):
+    from datagen.driver import _Work
+
+    items = work_items(shard.scene_indices, pairs, per_task)
+    work = _Work(queue=deque(), pending={shard.shard_id: {(s, lo) for s, lo, _ in items}},
+                 parts={shard.shard_id: {}}, by_id={shard.shard_id: shard})
+    for it in items:
+        work.push((shard, (tuple(it),), 1))
+    return work, items
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cut_tasks_cover_every_pair_once_and_their_ranges_are_pending(seed):
+    """Tasks taken with shrinking limits (the tail rule, or any) cover every pair position exactly
+    once, in order, and the pending set names exactly the ranges handed out."""
+    rng = np.random.default_rng(seed)
+    shard = ShardAssignment("train-000000", "train", (3, 5, 8))
+    work, _ = _work(shard, pairs=49, per_task=int(rng.integers(1, 50)))
+    taken, cuts = [], 0
+    while work.queue:
+        limit = int(rng.choice([tail_pairs(work.queued_pairs, 2), int(rng.integers(1, 60))]))
+        (_, items, tries), cut = work.take(limit)
+        cuts += cut
+        assert tries == 1 and 1 <= sum(hi - lo for _, lo, hi in items) <= limit
+        taken += [tuple(it) for it in items]
+        assert work.queued_pairs == sum(hi - lo for _, its, _ in work.queue for _, lo, hi in its)
+    covered = sorted((s, k) for s, lo, hi in taken for k in range(lo, hi))
+    assert covered == [(s, k) for s in (3, 5, 8) for k in range(49)]
+    assert work.pending[shard.shard_id] == {(s, lo) for s, lo, _ in taken}
+    assert cuts > 0
+
+
+def test_whole_scene_tasks_are_cut_by_scenes_first():
+    from datagen.driver import _Work
+
+    shard = ShardAssignment("train-000000", "train", (0, 1, 2, 3))
+    items = tuple(work_items(shard.scene_indices, 3, 3))
+    work = _Work(queue=deque(), pending={shard.shard_id: {(s, lo) for s, lo, _ in items}}, parts={})
+    work.push((shard, items, 1))
+    (_, head, _), cut = work.take(7)
+    assert cut and head == items[:2] and work.queue[0][1] == items[2:] and work.queued_pairs == 6
+
+
+JOB = {
+    "num_scenes": 1, "experts": "both", "seed": 7, "scenes_per_shard": 1, "problem_timeout_s": 60.0,
+    "scenes": {"order": "round_robin", "candidates_per_set": 2, "max_pairs": 4},
+    "expert_configs": {"global": {"time_limit_s": 60.0}, "hybrid": {"time_limit_s": 60.0}},
+    "split": {"train": 1.0, "val": 0.0, "test": 0.0},
+}
+
+
+def _generate(tmp, name: str, ray: dict) -> dict:
+    config = tmp / f"{name}.yaml"
+    config.write_text(yaml.safe_dump(dict(JOB, ray={"include_dashboard": False, "num_cpus": 2, **ray})))
+    r = subprocess.run([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--out",
+                        str(tmp / name), "--no-progress", "--summary-json", str(tmp / f"{name}.json")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((tmp / f"{name}.json").read_text())
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_cut_tasks_and_the_startup_solver_give_the_same_dataset(tmp_path):
+    """One task a scene on the actors only, against the same scenes cut into pair ranges by the tail
+    rule and partly solved by the driver's start-up solver: every array and index column equal."""
+    from tests.datagen.dataset_diff import differences
+
+    on = _generate(tmp_path, "on", {"pairs_per_task": 4})
+    off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "startup_solver": False})
+    assert on["task_splits"] > 0 and on["startup_tasks"] > 0 and on["phases"]["startup_solve_s"] > 0
+    assert off["task_splits"] == 0 and off["startup_tasks"] == 0
+    assert on["problems"] == off["problems"] == 16
+    assert differences(tmp_path / "on", tmp_path / "off") == []
+
+
+def _solver_children() -> list[int]:
+    from tests.datagen.conftest import descendants
+
+    import os
+
+    return [p for p in descendants(os.getpid()) if "datagen.solver" in process_cmdline(p)]
+
+
+def test_startup_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
+    """close() while the child hangs in a solve (a C call that never returns): the child is killed,
+    no replacement starts, the thread ends, the unfinished task is dropped."""
+    from schemas.ids import problem_id
+
+    from datagen.startup import StartupSolver
+
+    job = JobConfig.from_mapping(dict(JOB, debug_hang_problem_ids=[
+        problem_id(7, 0, k, "forward", e) for k in range(4) for e in ("global", "hybrid")])).to_dict()
+    startup = StartupSolver(job)
+    deadline = time.monotonic() + 300
+    while not startup.idle:
+        assert not startup.failed and time.monotonic() < deadline
+        time.sleep(0.1)
+    shard = ShardAssignment("train-000000", "train", (0,))
+    startup.submit((shard, ((0, 0, 1),), 1))
+    time.sleep(3.0)  # the scene is built, the solve hangs
+    assert startup.busy and startup.poll() is None and len(_solver_children()) == 1
+    t0 = time.monotonic()
+    startup.close()
+    assert time.monotonic() - t0 < 30
+    assert _solver_children() == [] and startup.sp.proc is None and startup.tasks == 0

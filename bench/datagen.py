@@ -186,6 +186,8 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
                          "accepted_per_core_hour_e2e": float(e2e), "accepted_per_core_hour_experts_own": float(own),
                          "e2e_over_own": float(e2e / own) if own else float("nan"),
                          "accepted_per_cpu_hour_e2e": float(acc[m].sum() / max(1e-12, cpu_h * share))}
+    phases = json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {}
+    solve_cpu_s = float(phases.get("solve_cpu_s", float("nan")))
     core_s_per_problem = wall * args.cpus / max(1, index.num_rows)
     proj_core_h = PAPER_PROBLEMS * core_s_per_problem / 3600.0
     return {
@@ -200,7 +202,13 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         # driver (CLI + writer), ray (GCS, raylet, actor workers), solver (the children: warm-up,
         # scene builds, solves); the solver share bounds the experts' share of the job's CPU time
         "cpu_s_by_process": cpu_by_kind, "solver_cpu_share": cpu_by_kind["solver"] / max(1e-12, sum(cpu.values())),
-        "phases": json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {},
+        # the same comparison in CPU time (load-proof): the experts' own rate = accepted per CPU-hour
+        # of the solver children's solves (process_time around each solve_pair, as bench/experts.py
+        # counts CPU), e2e = accepted per CPU-hour of the whole process tree; their ratio is the
+        # solves' share of all the CPU the job used (idle cores do not count here, they do above)
+        "accepted_per_cpu_hour_experts_own": float(acc.sum() / max(1e-12, solve_cpu_s / 3600.0)),
+        "e2e_over_own_cpu": solve_cpu_s / max(1e-12, sum(cpu.values())),
+        "phases": phases,
         "per_expert": per_expert,
         "projection_3.27M": {"core_hours": proj_core_h, "nodes": args.nodes, "cores_per_node": args.cores,
                              "wall_hours": proj_core_h / (args.nodes * args.cores)},
@@ -293,16 +301,19 @@ def markdown(results: dict) -> str:
                 f"{r(g)} / {r(h)} | {p['core_hours']:,.0f}, {p['wall_hours']:.1f} h on {p['nodes']} x {p['cores_per_node']} | "
                 f"{j['load_avg_before'][0]:.1f} → {j['load_avg_after'][0]:.1f} |")
         lines.append("")
-        lines += ["| job | accepted / CPU-hour e2e (all; global / hybrid) | CPU s | phases (s): ray start, actors ready, "
-                  "scene builds, solves, assemble, write, index, tail idle |", "|---|---|---|---|"]
+        lines += ["| job | accepted / CPU-hour e2e (all; global / hybrid) | experts' own / CPU-hour | e2e / own (CPU) "
+                  "| CPU s | phases (s): ray start, actors ready, scene builds, solves, assemble, write, index, "
+                  "tail idle, start-up solver, shutdown |", "|---|---|---|---|---|---|"]
         for j in results["jobs"]:
             pe, ph = j["per_expert"], j.get("phases", {})
             g, h = pe.get("global", {}), pe.get("hybrid", {})
             c = lambda d: f"{d['accepted_per_cpu_hour_e2e']:,.0f}" if d else "—"  # noqa: E731
             names = ("ray_start_s", "all_actors_ready_s", "scene_build_s", "solve_s", "assemble_s", "write_s",
-                     "index_s", "tail_idle_s")
+                     "index_s", "tail_idle_s", "startup_solve_s", "shutdown_s")
+            own_cpu = j.get("accepted_per_cpu_hour_experts_own", float("nan"))
             lines.append(f"| {j['config']} {j['num_problems_requested']} | {j['accepted_per_cpu_hour_e2e']:,.0f}; "
-                         f"{c(g)} / {c(h)} | {j['cpu_s']:.0f} | "
+                         f"{c(g)} / {c(h)} | {own_cpu:,.0f} | {100 * j.get('e2e_over_own_cpu', float('nan')):.0f} % | "
+                         f"{j['cpu_s']:.0f} | "
                          + ", ".join(f"{ph[n]:.1f}" if n in ph else "—" for n in names) + " |")
         lines.append("")
     lines += ["| measurement | value |", "|---|---|"]

@@ -56,7 +56,8 @@ class JobSummary:
     #: actors' scene_build_s / solve_s (summed over actors), the driver's assemble_s, write_s
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
     #: startup_solve_s (the start-up solver's tasks, wall; its scene builds and solves are in
-    #: scene_build_s / solve_s too)
+    #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
+    #: seconds in scene builds / solves), shutdown_s (Ray's shutdown)
     phases: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -144,7 +145,9 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
                 writer.start()
                 _run_tasks(ray, config, todo, writer, summary, progress, log, t0, startup)
             finally:
+                t_down = time.monotonic()
                 shutdown_ray(ray)
+                summary.phases["shutdown_s"] = time.monotonic() - t_down
         finally:
             if startup is not None:
                 startup.close()
@@ -358,6 +361,8 @@ def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary,
     for r in item_results:
         _add_phase(summary, "scene_build_s", r.build_s)
         _add_phase(summary, "solve_s", r.solve_s)
+        _add_phase(summary, "scene_build_cpu_s", r.build_cpu_s)
+        _add_phase(summary, "solve_cpu_s", r.solve_cpu_s)
         work.parts[shard_id].setdefault(r.scene_index, []).append(r)
         work.pending[shard_id].discard((r.scene_index, r.pair_lo))
         problems += len(r.rows)

@@ -35,6 +35,8 @@ class ItemResult:
             fresh child.
         build_s, solve_s: wall seconds the actor waited for scene builds and for solves (phase
             timings of the job summary; not part of the dataset).
+        build_cpu_s, solve_cpu_s: CPU seconds the solver child spent on them (the same timings
+            in CPU time, which other users of the machine do not inflate).
     """
 
     scene_index: int
@@ -52,6 +54,8 @@ class ItemResult:
     scene_rebuilds: int = 0
     build_s: float = 0.0
     solve_s: float = 0.0
+    build_cpu_s: float = 0.0
+    solve_cpu_s: float = 0.0
 
     @property
     def ok(self) -> bool:

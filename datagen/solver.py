@@ -19,7 +19,9 @@ Requests (header "op"):
                                                           per (pair, direction) goal arrays, or ok false
   solve  {"scene_index": i, "pair_index": k, "expert": e, "hang": bool}
                                                        -> two outcomes (+ a TrajectoryRecord's
-                                                          arrays per accepted direction)
+                                                          arrays per accepted direction) and the
+                                                          solve's CPU seconds ("cpu_s"; scene
+                                                          answers carry their build's too)
 
 Records travel as plain named arrays (schemas.records: `to_arrays` / `from_arrays`), never pickled.
   exit   {}
@@ -112,7 +114,7 @@ class _State:
 
         cfg = self.config.scenes
         self.scene_index, self.pairs, self.goals = None, [], {}
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         try:
             scene, problem_type, pairs = build_problems(
                 self.config.seed, scene_index, self._problem_mix(scene_index), cfg.scene_configs(),
@@ -125,7 +127,7 @@ class _State:
         self.scene_index, self.pairs, self.goals = scene_index, pairs, goals
         header = {"ok": True, "scene_type": scene.scene_type, "problem_type": problem_type,
                   "num_pairs": len(pairs), "pair_indices": [p.pair_index for p in pairs],
-                  "time_s": time.perf_counter() - t0}
+                  "time_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0}
         return header, {**record.to_arrays(), **{GOAL_PREFIX + k: v for k, v in goals.items()}}
 
     def solve(self, scene_index: int, pair_index: int, expert: str, hang: bool) -> tuple[dict, dict]:
@@ -149,8 +151,9 @@ class _State:
         rng = expert_rng(self.config.seed, scene_index, pair_index, expert)
         if self.config.finger_width != pair.finger_width:
             pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
+        cpu0 = time.process_time()
         self.outcomes = self.expert(expert).solve_pair(pair, rng)
-        header = {"ok": True, "outcomes": []}
+        header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0}
         arrays = {}
         for o in self.outcomes:
             header["outcomes"].append({

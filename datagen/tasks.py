@@ -218,6 +218,7 @@ def _build_attempts(sp: SolverProcess, config: dict, result: ItemResult, debug_k
             result.scene_rebuilds += 1
             continue
         sp.scene = (scene_index, head, arrays)
+        result.build_cpu_s += float(head.get("cpu_s", 0.0))
         return head, arrays
     result.reason = "scene_crash"
     return None
@@ -254,6 +255,7 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         result.crashes += rebuild.crashes
         result.scene_rebuilds += rebuild.scene_rebuilds
         result.build_s += rebuild.build_s
+        result.build_cpu_s += rebuild.build_cpu_s
         if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
             code = "timeout" if rebuild.reason == "scene_timeout" else "worker_crash"
             result.timeouts += code == "timeout"
@@ -272,6 +274,7 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
         return
     result.solve_s += time.monotonic() - t_solve
+    result.solve_cpu_s += float(answer.get("cpu_s", 0.0))
     for outcome in answer["outcomes"]:
         d = outcome["direction"]
         result.rows.append(outcome_row(config, scene_index, pair_index, expert, d, scene, outcome))

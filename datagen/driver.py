@@ -130,33 +130,39 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
     summary.phases["setup_s"] = time.monotonic() - t0
     if todo:
-        from datagen.startup import start_startup_solver
-
-        # its child imports and warms up while Ray starts (local clusters only)
-        startup = start_startup_solver(config.to_dict(), address, config.ray.startup_solver)
-        try:
-            t_ray = time.monotonic()
-            ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
-            summary.phases["ray_start_s"] = time.monotonic() - t_ray
-            summary.dashboard_url = url
-            if url:
-                log(f"Ray dashboard: {url}")
-            try:
-                writer.start()
-                _run_tasks(ray, config, todo, writer, summary, progress, log, t0, startup)
-            finally:
-                t_down = time.monotonic()
-                shutdown_ray(ray)
-                summary.phases["shutdown_s"] = time.monotonic() - t_down
-        finally:
-            if startup is not None:
-                startup.close()
+        _run_on_ray(config, address, todo, writer, summary, progress, log, t0)
     writer.start()
     t_index = time.monotonic()
     writer.write_index()
     summary.phases["index_s"] = time.monotonic() - t_index
     summary.wall_s = time.monotonic() - t0
     return summary
+
+
+def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignment], writer: DatasetWriter,
+                summary: JobSummary, progress: bool, log, t0: float) -> None:
+    """Start (or join) Ray, run the todo shards' tasks, shut Ray down; the start-up solver's child
+    (local clusters only, datagen.startup) is spawned first, so it warms up while Ray starts."""
+    from datagen.startup import start_startup_solver
+
+    startup = start_startup_solver(config.to_dict(), address, config.ray.startup_solver)
+    try:
+        t_ray = time.monotonic()
+        ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
+        summary.phases["ray_start_s"] = time.monotonic() - t_ray
+        summary.dashboard_url = url
+        if url:
+            log(f"Ray dashboard: {url}")
+        try:
+            writer.start()
+            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, startup)
+        finally:
+            t_down = time.monotonic()
+            shutdown_ray(ray)
+            summary.phases["shutdown_s"] = time.monotonic() - t_down
+    finally:
+        if startup is not None:
+            startup.close()
 
 
 def _dataset_layout(config: JobConfig, log) -> JobConfig:
@@ -494,7 +500,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
             _submit(work, pool, max_in_flight, depth, config, summary)
             startup = _drive_startup(loop, work, startup)
             refs = list(work.in_flight) + list(pool.pings)
-            timeout = 0.05 if startup is not None else 1.0  # the start-up solver's results are polled
+            timeout = 0.1 if startup is not None else 1.0  # the start-up solver's results are polled
             ready = ray.wait(refs, num_returns=1, timeout=timeout)[0] if refs else time.sleep(timeout) or []
             for ref in ready:
                 if ref in pool.pings:

@@ -133,3 +133,21 @@ def test_startup_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
     startup.close()
     assert time.monotonic() - t0 < 30
     assert _solver_children() == [] and startup.sp.proc is None and startup.tasks == 0
+
+
+def test_startup_solver_only_on_an_in_process_local_cluster():
+    from datagen.startup import start_startup_solver
+
+    job = JobConfig.from_mapping(JOB).to_dict()
+    assert start_startup_solver(job, "127.0.0.1:6379", True) is None  # joining a cluster: never
+    assert start_startup_solver(job, "auto", True) is None
+    assert start_startup_solver(job, None, False) is None  # ray.startup_solver off
+    assert JobConfig.from_mapping(JOB).ray.startup_solver and JobConfig.from_mapping(JOB).ray.split_tail
+
+
+@pytest.mark.parametrize("field", ["split_tail", "startup_solver"])
+def test_scheduling_switches_must_be_booleans(field):
+    from datagen.config import JobConfigError
+
+    with pytest.raises(JobConfigError, match=f"ray.{field}: must be true or false"):
+        JobConfig.from_mapping(dict(JOB, ray={field: "yes"}))

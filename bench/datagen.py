@@ -303,13 +303,13 @@ def markdown(results: dict) -> str:
         lines.append("")
         lines += ["| job | accepted / CPU-hour e2e (all; global / hybrid) | experts' own / CPU-hour | e2e / own (CPU) "
                   "| CPU s | phases (s): ray start, actors ready, scene builds, solves, assemble, write, index, "
-                  "tail idle, start-up solver, shutdown |", "|---|---|---|---|---|---|"]
+                  "tail idle, local solver, shutdown |", "|---|---|---|---|---|---|"]
         for j in results["jobs"]:
             pe, ph = j["per_expert"], j.get("phases", {})
             g, h = pe.get("global", {}), pe.get("hybrid", {})
             c = lambda d: f"{d['accepted_per_cpu_hour_e2e']:,.0f}" if d else "—"  # noqa: E731
             names = ("ray_start_s", "all_actors_ready_s", "scene_build_s", "solve_s", "assemble_s", "write_s",
-                     "index_s", "tail_idle_s", "startup_solve_s", "shutdown_s")
+                     "index_s", "tail_idle_s", "local_solve_s", "shutdown_s")
             own_cpu = j.get("accepted_per_cpu_hour_experts_own", float("nan"))
             lines.append(f"| {j['config']} {j['num_problems_requested']} | {j['accepted_per_cpu_hour_e2e']:,.0f}; "
                          f"{c(g)} / {c(h)} | {own_cpu:,.0f} | {100 * j.get('e2e_over_own_cpu', float('nan')):.0f} % | "

@@ -180,10 +180,11 @@ class RayConfig:
     # split queued tasks as the queue drains (datagen.sharding.tail_pairs), so the solver actors
     # finish within about one pair of each other instead of idling behind the last long task
     split_tail: bool = True
-    # with an in-process local cluster (no --address): the driver's own solver child, started
-    # before Ray, solves one-pair tasks until every solver actor is ready (Ray's start-up and the
-    # actors' warm-up leave the cores half idle for seconds); off: the actors do all the work
-    startup_solver: bool = True
+    # with an in-process local cluster (no --address) of >= 2 workers: one of the workers is the
+    # driver's own solver child (datagen.local_solver), spawned before Ray so it warms up and solves
+    # while Ray and the solver actors start (the cores are half idle for seconds then); one actor
+    # fewer is started. Off: every worker is a Ray solver actor
+    local_solver: bool = True
 
     def __post_init__(self):
         _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True, hi=MAX_IN_FLIGHT)
@@ -193,7 +194,7 @@ class RayConfig:
         _int("ray.max_retries", self.max_retries, 0, hi=MAX_RETRIES)
         _int("ray.num_cpus", self.num_cpus, 1, allow_none=True, hi=MAX_CPUS)
         _float("ray.cpus_per_task", self.cpus_per_task, 0.0, hi=float(MAX_CPUS), strict_lo=True)
-        for name in ("include_dashboard", "split_tail", "startup_solver"):
+        for name in ("include_dashboard", "split_tail", "local_solver"):
             if not isinstance(getattr(self, name), bool):
                 raise _fail(f"ray.{name}", f"must be true or false, got {getattr(self, name)!r}")
 

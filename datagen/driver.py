@@ -46,7 +46,7 @@ class JobSummary:
     scene_rebuilds: int = 0  # scene builds redone on a fresh solver process after it died
     task_retries: int = 0  # tasks redone on another solver actor after theirs died
     task_splits: int = 0  # queued tasks cut in two as the queue drained (ray.split_tail)
-    startup_tasks: int = 0  # tasks the driver's start-up solver did (ray.startup_solver)
+    local_tasks: int = 0  # tasks the driver's local solver did (ray.local_solver)
     wall_s: float = 0.0
     first_commit_s: float | None = None  # seconds from run_job's start to the first commit
     dashboard_url: str | None = None
@@ -55,7 +55,7 @@ class JobSummary:
     #: ray_start_s, first_actor_ready_s / all_actors_ready_s (after the pool was created), the
     #: actors' scene_build_s / solve_s (summed over actors), the driver's assemble_s, write_s
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
-    #: startup_solve_s (the start-up solver's tasks, wall; its scene builds and solves are in
+    #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in
     #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
     #: seconds in scene builds / solves), shutdown_s (Ray's shutdown)
     phases: dict[str, float] = field(default_factory=dict)
@@ -141,11 +141,11 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
 
 def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignment], writer: DatasetWriter,
                 summary: JobSummary, progress: bool, log, t0: float) -> None:
-    """Start (or join) Ray, run the todo shards' tasks, shut Ray down; the start-up solver's child
-    (local clusters only, datagen.startup) is spawned first, so it warms up while Ray starts."""
-    from datagen.startup import start_startup_solver
+    """Start (or join) Ray, run the todo shards' tasks, shut Ray down; the local solver's child
+    (local clusters only, datagen.local_solver) is spawned first, so it warms up while Ray starts."""
+    from datagen.local_solver import start_local_solver
 
-    startup = start_startup_solver(config.to_dict(), address, config.ray.startup_solver)
+    local = start_local_solver(config, address)
     try:
         t_ray = time.monotonic()
         ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
@@ -155,14 +155,14 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, startup)
+            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, local)
         finally:
             t_down = time.monotonic()
             shutdown_ray(ray)
             summary.phases["shutdown_s"] = time.monotonic() - t_down
     finally:
-        if startup is not None:
-            startup.close()
+        if local is not None:
+            local.close()
 
 
 def _dataset_layout(config: JobConfig, log) -> JobConfig:
@@ -225,6 +225,12 @@ class _ActorPool:
         self.actors[i] = self.actor_cls.remote(self.job)
         self.ready[i] = False
         self.pings[self.actors[i].stats.remote()] = i
+
+    def grow(self) -> None:
+        """One more actor (the local solver's place, when its child could not start)."""
+        for lst, value in ((self.actors, None), (self.ready, False), (self.load, 0), (self.ready_at, None)):
+            lst.append(value)
+        self._create(len(self.actors) - 1)
 
     def replace(self, i: int, actor) -> None:
         """The actor in slot i died: kill it for good (no Ray restart) and start a fresh one."""
@@ -324,14 +330,14 @@ def _limit(work: _Work, config: JobConfig, workers: int) -> int | None:
 
 
 def _submit(work: _Work, pool: _ActorPool, max_in_flight: int, depth: int, config: JobConfig,
-            summary: JobSummary) -> None:
+            summary: JobSummary, solvers: int) -> None:
     """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding (cut to
-    the tail rule's size, see _limit)."""
+    the tail rule's size over `solvers` solver processes, see _limit)."""
     while work.queue and len(work.in_flight) < max_in_flight:
         a = pool.pick(depth)
         if a is None:
             return
-        (shard, items, tries), cut = work.take(_limit(work, config, len(pool.actors)))
+        (shard, items, tries), cut = work.take(_limit(work, config, solvers))
         summary.task_splits += cut
         pool.load[a] += 1
         ref = pool.actors[a].solve.remote([tuple(it) for it in items])
@@ -439,43 +445,47 @@ def _collect(loop: _Loop, work: _Work, ref) -> None:
     _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
 
 
-def _drive_startup(loop: _Loop, work: _Work, startup):
-    """Collect the start-up solver's finished task, give it the next one-pair task while some
-    solver actor is not ready yet, and close it once all are (or its child could not start).
-    Returns the start-up solver, or None once it is closed."""
+def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
+    """File the local solver's finished task and give it the next one (cut by the tail rule over
+    `solvers` solver processes). Its child could not start: its task is queued again for the
+    actors, it is closed and one more actor takes its place. Returns the local solver, or None once
+    it is closed."""
     from datagen.exceptions import SolverProcessError
 
-    if startup is None:
+    if local is None:
         return None
     try:
-        done = startup.poll()
+        done = local.poll()
     except SolverProcessError:
         done = None
-        work.push(startup.last_task, front=True)  # never done: queued again for an actor
-        startup.failed = True
+        work.push(local.last_task, front=True)  # never done: queued again for an actor
+        local.failed = True
     if done is not None:
         (shard, _, _), item_results = done
-        _add_phase(loop.summary, "startup_solve_s", startup.last_task_s)
-        loop.summary.startup_tasks += 1
+        _add_phase(loop.summary, "local_solve_s", local.last_task_s)
+        loop.summary.local_tasks += 1
         _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
         _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
-    if startup.busy:
-        return startup
-    if startup.failed or all(loop.pool.ready):
-        startup.close()
+    if local.busy:
+        return local
+    idle = local.idle  # (finds a failed warm-up too)
+    if local.failed:
+        local.close()
+        loop.pool.grow()
+        loop.log("the driver's local solver process did not start; a solver actor takes its place")
         return None
-    if startup.idle and work.queue:
-        task, cut = work.take(1)
+    if idle and work.queue:
+        task, cut = work.take(_limit(work, loop.config, solvers))
         loop.summary.task_splits += cut
-        startup.submit(task)
-    return startup
+        local.submit(task)
+    return local
 
 
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
-               progress: bool, log=None, t0: float | None = None, startup=None) -> None:
-    """Run the todo shards' work items on a pool of warm solver actors (and, while they start, on
-    the driver's start-up solver, datagen.startup) and commit each shard as its last work item
-    arrives.
+               progress: bool, log=None, t0: float | None = None, local=None) -> None:
+    """Run the todo shards' work items on a pool of warm solver actors (one of the workers being the
+    driver's local solver when given, datagen.local_solver) and commit each shard as its last work
+    item arrives.
 
     Fault tolerance is the driver's: a task whose actor died (worker process, node, or its result
     object lost) goes back to the front of the queue for another actor, at most ray.max_retries
@@ -485,9 +495,12 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
 
     job = config.to_dict()
     workers = _num_workers(ray, config)
+    if local is not None and workers < 2:  # the cluster came up smaller than planned
+        local.close()
+        local = None
     actor_cls = ray.remote(SolverActor).options(num_cpus=config.ray.cpus_per_task, max_restarts=0,
                                                 max_task_retries=0)
-    pool = _ActorPool(ray, actor_cls, job, workers)
+    pool = _ActorPool(ray, actor_cls, job, workers - (local is not None))
     max_in_flight = config.ray.max_in_flight or 2 * workers
     depth = max(1, -(-max_in_flight // workers))
     work = _queue_work(config, todo, workers)
@@ -496,11 +509,12 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     loop = _Loop(ray, config, job, pool, writer, summary, bar, log or (lambda msg: None),
                  time.monotonic() if t0 is None else t0)
     try:
-        while work.queue or work.in_flight or (startup is not None and startup.busy):
-            _submit(work, pool, max_in_flight, depth, config, summary)
-            startup = _drive_startup(loop, work, startup)
+        while work.queue or work.in_flight or (local is not None and local.busy):
+            solvers = len(pool.actors) + (local is not None)
+            _submit(work, pool, max_in_flight, depth, config, summary, solvers)
+            local = _drive_local(loop, work, local, solvers)
             refs = list(work.in_flight) + list(pool.pings)
-            timeout = 0.1 if startup is not None else 1.0  # the start-up solver's results are polled
+            timeout = 0.1 if local is not None else 1.0  # the local solver's results are polled
             ready = ray.wait(refs, num_returns=1, timeout=timeout)[0] if refs else time.sleep(timeout) or []
             for ref in ready:
                 if ref in pool.pings:
@@ -515,3 +529,5 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
             summary.phases["first_actor_ready_s"], summary.phases["all_actors_ready_s"] = min(ready), max(ready)
         bar.close()
         pool.close()
+        if local is not None:
+            local.close()

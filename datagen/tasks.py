@@ -75,7 +75,7 @@ class SolverProcess:
 
     def retire(self) -> None:
         """Start no child from now on: a request that needs one raises SolverProcessError (the
-        driver's StartupSolver stops this way while its thread may still be solving)."""
+        driver's LocalSolver stops this way while its thread may still be solving)."""
         self.retired = True
 
     def _spawn(self) -> None:

@@ -1,6 +1,6 @@
 """Job scheduling for throughput (issue 11): the tail rule cuts queued tasks as the queue drains,
-the driver's start-up solver works while Ray and the solver actors start, and neither changes a
-byte of the dataset."""
+the driver's local solver works from before Ray has started (in place of one solver actor), and
+neither changes a byte of the dataset."""
 
 from __future__ import annotations
 
@@ -90,15 +90,15 @@ def _generate(tmp, name: str, ray: dict) -> dict:
 
 @pytest.mark.ray
 @pytest.mark.slow
-def test_cut_tasks_and_the_startup_solver_give_the_same_dataset(tmp_path):
+def test_cut_tasks_and_the_local_solver_give_the_same_dataset(tmp_path):
     """One task a scene on the actors only, against the same scenes cut into pair ranges by the tail
-    rule and partly solved by the driver's start-up solver: every array and index column equal."""
+    rule and partly solved by the driver's local solver: every array and index column equal."""
     from tests.datagen.dataset_diff import differences
 
     on = _generate(tmp_path, "on", {"pairs_per_task": 4})
-    off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "startup_solver": False})
-    assert on["task_splits"] > 0 and on["startup_tasks"] > 0 and on["phases"]["startup_solve_s"] > 0
-    assert off["task_splits"] == 0 and off["startup_tasks"] == 0
+    off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "local_solver": False})
+    assert on["task_splits"] > 0 and on["local_tasks"] > 0 and on["phases"]["local_solve_s"] > 0
+    assert off["task_splits"] == 0 and off["local_tasks"] == 0
     assert on["problems"] == off["problems"] == 16
     assert differences(tmp_path / "on", tmp_path / "off") == []
 
@@ -111,16 +111,16 @@ def _solver_children() -> list[int]:
     return [p for p in descendants(os.getpid()) if "datagen.solver" in process_cmdline(p)]
 
 
-def test_startup_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
+def test_local_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
     """close() while the child hangs in a solve (a C call that never returns): the child is killed,
     no replacement starts, the thread ends, the unfinished task is dropped."""
     from schemas.ids import problem_id
 
-    from datagen.startup import StartupSolver
+    from datagen.local_solver import LocalSolver
 
     job = JobConfig.from_mapping(dict(JOB, debug_hang_problem_ids=[
         problem_id(7, 0, k, "forward", e) for k in range(4) for e in ("global", "hybrid")])).to_dict()
-    startup = StartupSolver(job)
+    startup = LocalSolver(job)
     deadline = time.monotonic() + 300
     while not startup.idle:
         assert not startup.failed and time.monotonic() < deadline
@@ -135,17 +135,22 @@ def test_startup_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
     assert _solver_children() == [] and startup.sp.proc is None and startup.tasks == 0
 
 
-def test_startup_solver_only_on_an_in_process_local_cluster():
-    from datagen.startup import start_startup_solver
+def test_local_solver_only_on_an_in_process_local_cluster_of_two_workers_or_more():
+    from datagen.local_solver import local_workers, start_local_solver
 
-    job = JobConfig.from_mapping(JOB).to_dict()
-    assert start_startup_solver(job, "127.0.0.1:6379", True) is None  # joining a cluster: never
-    assert start_startup_solver(job, "auto", True) is None
-    assert start_startup_solver(job, None, False) is None  # ray.startup_solver off
-    assert JobConfig.from_mapping(JOB).ray.startup_solver and JobConfig.from_mapping(JOB).ray.split_tail
+    def config(**ray):
+        return JobConfig.from_mapping(dict(JOB, ray=ray))
+
+    assert config().ray.local_solver and config().ray.split_tail  # both on by default
+    assert start_local_solver(config(num_cpus=2), "127.0.0.1:6379") is None  # joining a cluster: never
+    assert start_local_solver(config(num_cpus=2), "auto") is None
+    assert start_local_solver(config(num_cpus=2, local_solver=False), None) is None
+    assert start_local_solver(config(num_cpus=1), None) is None  # one worker: an actor
+    assert start_local_solver(config(num_cpus=8, num_workers=1), None) is None
+    assert local_workers(config(num_cpus=4)) == 4 and local_workers(config(num_cpus=4, cpus_per_task=2.0)) == 2
 
 
-@pytest.mark.parametrize("field", ["split_tail", "startup_solver"])
+@pytest.mark.parametrize("field", ["split_tail", "local_solver"])
 def test_scheduling_switches_must_be_booleans(field):
     from datagen.config import JobConfigError
 

@@ -1,18 +1,19 @@
-"""The driver's start-up solver: real work while Ray and the solver actors start.
+"""The driver's local solver: one of a local job's solver processes, working from the first seconds.
 
 An in-process local cluster takes seconds to start (GCS, raylet, agents, worker processes) and
 each solver actor then warms its solver child (imports, numba caches) before its first task; the
-cores are half idle all that time. `StartupSolver` spawns one datagen.solver child of the driver's
-own *before* `ray.init` (it imports and warms up while Ray starts) and solves small tasks on it,
-from a thread of the driver, until every solver actor is ready; then it finishes its task and
-stops, so it never competes with the actors for the cores.
+cores are half idle all that time. `LocalSolver` spawns one datagen.solver child of the driver's
+own *before* `ray.init` (it imports and warms up while Ray starts) and solves tasks on it from a
+thread of the driver, from the moment it is warm to the end of the job. It takes the place of one
+solver actor (the driver starts one actor fewer), so a job runs as many solver processes as
+before, and no extra warm-up is paid.
 
 It is a `datagen.tasks.SolverProcess` like the actors': the same hard per-problem timeout (SIGKILL
 of the child), the same crash handling, and results that are pure functions of (job config, work
 items), so the driver files them like an actor's and the dataset is the same whoever solved what.
 The child dies with the thread that spawned it (PR_SET_PDEATHSIG), so a killed driver leaves no
-solver behind. Only for local clusters (`ray.startup_solver`): a driver joining a cluster with
---address may run on a machine with no cores to spare.
+solver behind. Only for in-process local clusters of at least 2 workers (`ray.local_solver`): a
+driver joining a cluster with --address may run on a machine with no cores to spare.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from datagen.tasks import STARTUP_TIMEOUT_S, SolverProcess, WorkItem, solve_items
 
 
-class StartupSolver:
-    """One driver-owned solver child that works until the solver actors are ready.
+class LocalSolver:
+    """One driver-owned solver child that solves tasks like a solver actor.
 
     Args:
         job: JobConfig.to_dict() of the job.
@@ -40,7 +41,7 @@ class StartupSolver:
     def __init__(self, job: dict):
         self.job = job
         self.sp = SolverProcess(job)
-        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpigen-startup-solver")
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpigen-local-solver")
         self.future: Future = self.executor.submit(self._warm)
         self.task = None
         self.last_task = None
@@ -72,7 +73,7 @@ class StartupSolver:
     def submit(self, task: tuple) -> None:
         """Start solving `task` = (shard, items, tries) (only when `idle`)."""
         if not self.idle:
-            raise RuntimeError("Internal error: StartupSolver.submit while not idle")
+            raise RuntimeError("Internal error: LocalSolver.submit while not idle")
         self.task = task
         self._t_task = time.monotonic()
         self.future = self.executor.submit(solve_items, self.sp, self.job, [WorkItem(*map(int, it)) for it in task[1]])
@@ -108,11 +109,23 @@ class StartupSolver:
         self.sp.close()
 
 
-def start_startup_solver(job: dict, address: str | None, enabled: bool) -> StartupSolver | None:
-    """A StartupSolver for a job on an in-process local cluster (address None) when `enabled`."""
-    if address is not None or not enabled:
+def start_local_solver(config, address: str | None) -> LocalSolver | None:
+    """A LocalSolver for a datagen.config.JobConfig run on an in-process local cluster (address
+    None) with `ray.local_solver` on and at least 2 workers (`local_workers`); else None."""
+    if address is not None or not config.ray.local_solver or local_workers(config) < 2:
         return None
-    return StartupSolver(job)
+    return LocalSolver(config.to_dict())
 
 
-__all__ = ["StartupSolver", "start_startup_solver"]
+def local_workers(config) -> int:
+    """Solver processes of a job on an in-process local cluster: ray.num_workers, else the
+    cluster's CPUs (ray.num_cpus, else this machine's) / cpus_per_task, at least 1."""
+    import os
+
+    if config.ray.num_workers is not None:
+        return int(config.ray.num_workers)
+    cpus = config.ray.num_cpus if config.ray.num_cpus is not None else (os.cpu_count() or 1)
+    return max(1, int(cpus / config.ray.cpus_per_task))
+
+
+__all__ = ["LocalSolver", "local_workers", "start_local_solver"]

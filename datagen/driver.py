@@ -446,38 +446,31 @@ def _collect(loop: _Loop, work: _Work, ref) -> None:
 
 
 def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
-    """File the local solver's finished task and give it the next one (cut by the tail rule over
-    `solvers` solver processes). Its child could not start: its task is queued again for the
-    actors, it is closed and one more actor takes its place. Returns the local solver, or None once
+    """File the local solver's finished tasks and keep it holding two (cut by the tail rule over
+    `solvers` solver processes). Its child could not start: its tasks go back to the front of the
+    queue, it is closed and one more actor takes its place. Returns the local solver, or None once
     it is closed."""
-    from datagen.exceptions import SolverProcessError
-
     if local is None:
         return None
-    try:
-        done = local.poll()
-    except SolverProcessError:
-        done = None
-        work.push(local.last_task, front=True)  # never done: queued again for an actor
-        local.failed = True
-    if done is not None:
-        (shard, _, _), item_results = done
-        _add_phase(loop.summary, "local_solve_s", local.last_task_s)
+    done, back = local.collect()
+    for (shard, _, _), item_results, seconds in done:
+        _add_phase(loop.summary, "local_solve_s", seconds)
         loop.summary.local_tasks += 1
         _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
         _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
-    if local.busy:
-        return local
-    idle = local.idle  # (finds a failed warm-up too)
+    for task in reversed(back):  # never done: queued again, in their order, for the actors
+        work.push(task, front=True)
+    taking = local.can_take()  # (finds a failed warm-up too)
     if local.failed:
         local.close()
         loop.pool.grow()
         loop.log("the driver's local solver process did not start; a solver actor takes its place")
         return None
-    if idle and work.queue:
+    while taking and work.queue:
         task, cut = work.take(_limit(work, loop.config, solvers))
         loop.summary.task_splits += cut
         local.submit(task)
+        taking = local.can_take()
     return local
 
 
@@ -514,7 +507,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
             _submit(work, pool, max_in_flight, depth, config, summary, solvers)
             local = _drive_local(loop, work, local, solvers)
             refs = list(work.in_flight) + list(pool.pings)
-            timeout = 0.1 if local is not None else 1.0  # the local solver's results are polled
+            timeout = 0.2 if local is not None else 1.0  # the local solver's results are polled
             ready = ray.wait(refs, num_returns=1, timeout=timeout)[0] if refs else time.sleep(timeout) or []
             for ref in ready:
                 if ref in pool.pings:

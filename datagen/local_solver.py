@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import signal
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
+
+from datagen.exceptions import SolverProcessError
 
 from datagen.tasks import STARTUP_TIMEOUT_S, SolverProcess, WorkItem, solve_items
 
@@ -28,79 +31,88 @@ from datagen.tasks import STARTUP_TIMEOUT_S, SolverProcess, WorkItem, solve_item
 class LocalSolver:
     """One driver-owned solver child that solves tasks like a solver actor.
 
+    Like an actor it holds up to `depth` tasks (one solving, the next queued behind it in its
+    thread), so its child never waits for the driver's loop between tasks.
+
     Args:
         job: JobConfig.to_dict() of the job.
 
     Attributes:
-        task: the task it is solving (the driver's (shard, items, tries)), or None.
-        last_task, last_task_s: the task `poll` last returned (or that raised) and its wall seconds.
-        failed: its child could not be started (or warmed up): the driver closes it.
-        tasks: tasks it finished.
+        failed: its child could not be started (or warmed up): the driver closes it and gives its
+            tasks to the actors.
+        tasks: tasks it finished; solve_s: their wall seconds.
     """
 
     def __init__(self, job: dict):
         self.job = job
         self.sp = SolverProcess(job)
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpigen-local-solver")
-        self.future: Future = self.executor.submit(self._warm)
-        self.task = None
-        self.last_task = None
-        self.last_task_s = 0.0
+        self.warm: Future = self.executor.submit(self._warm)
+        self.out: deque = deque()  # (task, future) in submission order
         self.failed = False
         self.closed = False
         self.tasks = 0
-        self._t_task = 0.0
+        self.solve_s = 0.0
 
     def _warm(self) -> None:
         self.sp.start()
         self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
 
+    def _solve(self, items: list[WorkItem]) -> tuple[list, float]:
+        t0 = time.monotonic()
+        return solve_items(self.sp, self.job, items), time.monotonic() - t0
+
     @property
-    def idle(self) -> bool:
-        """Warm and free for a task (False while warming up or solving, once failed or closed)."""
-        if self.closed or self.failed or self.task is not None or not self.future.done():
+    def busy(self) -> bool:
+        """Holding tasks whose results the driver has not collected yet."""
+        return bool(self.out)
+
+    def can_take(self, depth: int = 2) -> bool:
+        """Warm, working and holding fewer than `depth` tasks (finds a failed warm-up too)."""
+        if self.closed or self.failed or len(self.out) >= depth or not self.warm.done():
             return False
-        if self.future.exception() is not None:  # the warm-up failed: no child
+        if self.warm.exception() is not None:
             self.failed = True
             return False
         return True
 
-    @property
-    def busy(self) -> bool:
-        """Solving a task whose result the driver has not collected yet."""
-        return self.task is not None
-
     def submit(self, task: tuple) -> None:
-        """Start solving `task` = (shard, items, tries) (only when `idle`)."""
-        if not self.idle:
-            raise RuntimeError("Internal error: LocalSolver.submit while not idle")
-        self.task = task
-        self._t_task = time.monotonic()
-        self.future = self.executor.submit(solve_items, self.sp, self.job, [WorkItem(*map(int, it)) for it in task[1]])
+        """Queue `task` = (shard, items, tries) behind the ones it holds (only when `can_take`)."""
+        if not self.can_take(depth=len(self.out) + 1):
+            raise RuntimeError("Internal error: LocalSolver.submit while it cannot take a task")
+        items = [WorkItem(*map(int, it)) for it in task[1]]
+        self.out.append((task, self.executor.submit(self._solve, items)))
 
-    def poll(self):
-        """(task, item results) once its task is done; None while solving or without a task.
-
-        Raises:
-            SolverProcessError: no child could be started for the task (`last_task` was not done:
-                the driver queues it again).
-        """
-        if self.task is None or not self.future.done():
-            return None
-        self.last_task, self.task = self.task, None
-        self.last_task_s = time.monotonic() - self._t_task
-        results = self.future.result()  # raises what solve_items raised
-        self.tasks += 1
-        return self.last_task, results
+    def collect(self) -> tuple[list[tuple[tuple, list, float]], list[tuple]]:
+        """(done, given_back): the finished tasks at the head of its queue as (task, item results,
+        wall s), in order; and, once its child could not start (`failed`), every task it held, not
+        done (the driver queues them again; the solver is closed)."""
+        done = []
+        while self.out and self.out[0][1].done():
+            task, future = self.out.popleft()
+            try:
+                results, seconds = future.result()
+            except SolverProcessError:
+                self.failed = True
+                back = [task, *(t for t, _ in self.out)]
+                self.out.clear()
+                self.close()
+                return done, back
+            self.tasks += 1
+            self.solve_s += seconds
+            done.append((task, results, seconds))
+        return done, []
 
     def close(self) -> None:
         """Stop: a clean exit of the child when idle; else SIGKILL it and let the thread finish
-        (no new child can start), dropping the unfinished task's result. Safe to call twice."""
+        (no new child can start), dropping unfinished tasks' results. Safe to call twice."""
         if self.closed:
             return
         self.closed = True
         self.sp.retire()
-        if not self.future.done():
+        for _, future in self.out:
+            future.cancel()  # the queued ones never start
+        if not self.warm.done() or any(not f.done() for _, f in self.out):
             # only signal from here: the thread reaps the child (and closes its pipes) itself
             proc = self.sp.proc
             if proc is not None:

@@ -120,19 +120,35 @@ def test_local_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
 
     job = JobConfig.from_mapping(dict(JOB, debug_hang_problem_ids=[
         problem_id(7, 0, k, "forward", e) for k in range(4) for e in ("global", "hybrid")])).to_dict()
-    startup = LocalSolver(job)
+    local = LocalSolver(job)
     deadline = time.monotonic() + 300
-    while not startup.idle:
-        assert not startup.failed and time.monotonic() < deadline
+    while not local.can_take():
+        assert not local.failed and time.monotonic() < deadline
         time.sleep(0.1)
     shard = ShardAssignment("train-000000", "train", (0,))
-    startup.submit((shard, ((0, 0, 1),), 1))
+    local.submit((shard, ((0, 0, 1),), 1))
+    local.submit((shard, ((0, 1, 2),), 1))  # queued behind the first in its thread
+    assert not local.can_take()  # two held
     time.sleep(3.0)  # the scene is built, the solve hangs
-    assert startup.busy and startup.poll() is None and len(_solver_children()) == 1
+    assert local.busy and local.collect() == ([], []) and len(_solver_children()) == 1
     t0 = time.monotonic()
-    startup.close()
+    local.close()
     assert time.monotonic() - t0 < 30
-    assert _solver_children() == [] and startup.sp.proc is None and startup.tasks == 0
+    assert _solver_children() == [] and local.sp.proc is None and local.tasks == 0
+
+
+def test_local_solver_whose_child_cannot_start_fails_and_is_closed():
+    """A child that exits before answering `init` (3 tries): the local solver reports failed, takes
+    no task and closes cleanly (the driver then gives its place to one more actor)."""
+    from datagen.local_solver import LocalSolver
+
+    job = JobConfig.from_mapping(JOB).to_dict()
+    job["experts"] = "nope"  # the child's own config check fails: it exits 1 before answering init
+    local = LocalSolver(job)
+    local.warm.exception(timeout=120)
+    assert not local.can_take() and local.failed and not local.busy
+    local.close()
+    assert _solver_children() == []
 
 
 def test_local_solver_only_on_an_in_process_local_cluster_of_two_workers_or_more():

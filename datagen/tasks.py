@@ -71,8 +71,16 @@ class SolverProcess:
         self.failed_starts = 0  # children that died or hung before answering `init`
         self.debug_kill_next_start = False  # TEST ONLY: SIGKILL the next child right after spawning it
         self.scene: tuple[int, dict, dict] | None = None  # (scene_index, header, arrays) the child holds
+        self.retired = False  # set by retire(): no new child may start
+
+    def retire(self) -> None:
+        """Start no child from now on: a request that needs one raises SolverProcessError (the
+        driver's LocalSolver stops this way while its thread may still be solving)."""
+        self.retired = True
 
     def _spawn(self) -> None:
+        if self.retired:
+            raise SolverProcessError("the solver process was retired: no new child starts")
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self.proc = subprocess.Popen(
@@ -210,6 +218,7 @@ def _build_attempts(sp: SolverProcess, config: dict, result: ItemResult, debug_k
             result.scene_rebuilds += 1
             continue
         sp.scene = (scene_index, head, arrays)
+        result.build_cpu_s += float(head.get("cpu_s", 0.0))
         return head, arrays
     result.reason = "scene_crash"
     return None
@@ -246,6 +255,7 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         result.crashes += rebuild.crashes
         result.scene_rebuilds += rebuild.scene_rebuilds
         result.build_s += rebuild.build_s
+        result.build_cpu_s += rebuild.build_cpu_s
         if rebuilt is None:  # no child could rebuild the scene: this (pair, expert) still gets rows
             code = "timeout" if rebuild.reason == "scene_timeout" else "worker_crash"
             result.timeouts += code == "timeout"
@@ -264,6 +274,7 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         result.rows.extend(failed_rows(config, scene_index, pair_index, expert, code, time.monotonic() - t0, scene))
         return
     result.solve_s += time.monotonic() - t_solve
+    result.solve_cpu_s += float(answer.get("cpu_s", 0.0))
     for outcome in answer["outcomes"]:
         d = outcome["direction"]
         result.rows.append(outcome_row(config, scene_index, pair_index, expert, d, scene, outcome))

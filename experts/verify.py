@@ -283,15 +283,22 @@ def verify_report(
         minimum clearance (NaN with ``certify=False``).
     """
     config = config or VerifyConfig()
+    checkers = dict(ensemble=ensemble, spheres=spheres, self_screen=self_screen, ensemble_factory=ensemble_factory)
+    return _report(trajectory, problem, config, checkers, symmetric_grasp)
+
+
+def _report(trajectory, problem, config: VerifyConfig, checkers: dict, symmetric_grasp: bool,
+            self_collides: bool = False) -> VerifyReport:
+    """The body of :func:`verify_report`; ``self_collides`` (certified self check only): the
+    trajectory is already known to be self-colliding (:func:`verify_batch`'s screen)."""
     traj = np.asarray(trajectory, dtype=np.float64)
     if traj.ndim != 2 or traj.shape[1] != 7:
         raise ValueError(f"trajectory must have shape (T, 7), got {traj.shape}")
     codes: list[str] = []
     if not np.all(within_limits(traj, config.limit_tolerance_rad)):
         codes.append(rc.JOINT_LIMIT)
-    checkers = dict(ensemble=ensemble, spheres=spheres, self_screen=self_screen, ensemble_factory=ensemble_factory)
     if config.certify:
-        collision, min_clearance = _certified_codes(traj, problem, config, **checkers)
+        collision, min_clearance = _certified_codes(traj, problem, config, **checkers, self_collides=self_collides)
     else:
         dense = interpolate_path(traj, config.collision_resolution_rad)
         collision = collision_codes(dense, problem.obstacles, screen_margin_m=config.screen_margin_m,
@@ -302,10 +309,95 @@ def verify_report(
     return VerifyReport(rc.sort_codes(codes), min_clearance)
 
 
+def verify_batch(
+    trajectories,
+    problems,
+    *,
+    config: VerifyConfig | None = None,
+    spheres=None,
+    self_screen=None,
+    ensemble_factory=None,
+    symmetric_grasp: bool = False,
+    contact_margin_m: float = 1e-6,
+) -> list[VerifyReport]:
+    """:func:`verify_report` of many trajectories of one scene: the same reports, far fewer mesh queries.
+
+    Every problem must have the same obstacles and finger width (one scene; the checkers are
+    shared). With the certified self check (the default) a batched screen runs first over every
+    waypoint of every trajectory (:func:`self_contact`): a trajectory with a waypoint whose sphere
+    gap *and* hull-hull distance are below ``-contact_margin_m`` fails the self certificate (its
+    sphere stage leaves the segments at that waypoint open, its mesh stage evaluates their ends,
+    that waypoint among them, and stops on the contact), so ``self_collision`` is recorded without
+    running it; every other trajectory, and everything else (limits, the environment certificate,
+    goal codes), goes through :func:`verify_report`'s own steps unchanged.
+
+    Args:
+        trajectories: sequence of (T_i, 7) [rad], T_i ≥ 1.
+        problems: one :class:`scenes.problem.PlanningProblem` per trajectory (shared obstacles).
+        spheres, self_screen, ensemble_factory: shared checkers as for :func:`verify_report`
+            (built once here when None).
+        contact_margin_m: depth [m] a contact must exceed to be decided by the screen (rounding
+            guard; shallower contacts go to the certificate).
+
+    Returns:
+        one :class:`VerifyReport` per trajectory, equal to ``verify_report(trajectory, problem, ...)``.
+    """
+    config = config or VerifyConfig()
+    if not problems:
+        return []
+    obstacles, fw = problems[0].obstacles, finger_width_of(problems[0])
+    if any(finger_width_of(p) != fw for p in problems):
+        raise ValueError("verify_batch: all problems must have the same finger width (one scene)")
+    if self_screen is None:
+        self_screen = self_screen_checker(obstacles, finger_width=fw)
+    if ensemble_factory is None:
+        from experts.certificate import lazy_ensemble
+
+        ensemble_factory = lazy_ensemble(obstacles, fw)
+    trajs = [np.atleast_2d(np.asarray(t, dtype=np.float64)) for t in trajectories]
+    known = np.zeros(len(trajs), dtype=bool)
+    if config.certify and config.certify_self:
+        known = self_contact(trajs, self_screen, ensemble_factory, contact_margin_m)
+    checkers = dict(ensemble=None, spheres=spheres, self_screen=self_screen, ensemble_factory=ensemble_factory)
+    return [_report(t, p, config, checkers, symmetric_grasp, bool(k)) for t, p, k in zip(trajs, problems, known)]
+
+
+def self_contact(trajectories, self_screen, get_ensemble, margin_m: float = 1e-6) -> np.ndarray:
+    """bool (N,): trajectory i has a waypoint with hull-hull self contact deeper than `margin_m`.
+
+    One sphere call over all waypoints (the self pairs of `self_screen`, a
+    :func:`self_screen_checker`), then one pybullet call (``get_ensemble().pybullet``) at each
+    trajectory's waypoint of deepest sphere overlap, for the trajectories whose overlap is deeper
+    than `margin_m`. The spheres contain the hulls, so a waypoint in hull contact overlaps its
+    spheres too.
+    """
+    from robot.collision.certify import self_mesh_distance_fn, self_sphere_distance_fn
+
+    lengths = np.array([len(t) for t in trajectories], dtype=np.int64)
+    out = np.zeros(len(lengths), dtype=bool)
+    if not len(lengths):
+        return out
+    q = np.concatenate(trajectories)
+    sfn, _ = self_sphere_distance_fn(self_screen)
+    gap = sfn(q).min(axis=1, initial=np.inf)  # (ΣT,)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    owner = np.repeat(np.arange(len(lengths)), lengths)
+    # per trajectory, its waypoint of smallest gap (lexsort: by trajectory, then gap; first of each)
+    order = np.lexsort((gap, owner))
+    deepest = order[starts]
+    cand = np.flatnonzero(gap[deepest] < -margin_m)
+    if cand.size:
+        mfn, _ = self_mesh_distance_fn(get_ensemble().pybullet)
+        hull = mfn(q[deepest[cand]]).min(axis=1, initial=np.inf)
+        out[cand] = hull < -margin_m
+    return out
+
+
 def _certified_codes(traj: np.ndarray, problem, config: VerifyConfig, *, ensemble, spheres, self_screen,
-                     ensemble_factory) -> tuple[tuple[str, ...], float]:
+                     ensemble_factory, self_collides: bool = False) -> tuple[tuple[str, ...], float]:
     """Collision codes and min clearance [m] of `traj` (T, 7) by the certificates
-    (experts.certificate): environment at the margin, self collision certified or sampled."""
+    (experts.certificate): environment at the margin, self collision certified or sampled
+    (``self_collides``: known to fail the self certificate, which is then skipped)."""
     fw = finger_width_of(problem)
     holder = [ensemble]
 
@@ -325,7 +417,9 @@ def _certified_codes(traj: np.ndarray, problem, config: VerifyConfig, *, ensembl
                          spheres=spheres if spheres is not None else self_screen, get_ensemble=get_ensemble,
                          max_depth=config.certify_max_depth)
     codes = [] if cert.code is None else [cert.code]
-    if config.certify_self:
+    if config.certify_self and self_collides:
+        codes.append(rc.SELF_COLLISION)
+    elif config.certify_self:
         code = certified_self(traj, self_screen, get_ensemble, max_depth=config.certify_max_depth)
         codes += [] if code is None else [code]
     else:

@@ -47,6 +47,7 @@ __all__ = [
     "ExpertReplay",
     "rollout",
     "evaluate_trajectory",
+    "evaluate_scene",
     "summarize",
     "evaluate_split",
     "load_split_problems",
@@ -305,8 +306,49 @@ def evaluate_trajectory(
         self_collision, joint_limit, high_jerk, right_volume, position_error_m, rotation_error_deg,
         smooth, steps, and the index's metric keys (:data:`experts.metrics.METRIC_KEYS`).
     """
-    from experts.metrics import is_smooth_paper, trajectory_metrics
     from experts.verify import verify
+
+    traj, target, problem = _problem(trajectory, target, checkers, volume, negative_volumes)
+    codes = verify(traj, problem, config=config.verify_config(), spheres=checkers.screen,
+                   self_screen=checkers.screen, ensemble_factory=checkers.ensemble)
+    return _row(traj, target, codes)
+
+
+def evaluate_scene(
+    trajectories: list[np.ndarray],
+    targets: np.ndarray,
+    checkers: SceneCheckers,
+    *,
+    volumes: list | None = None,
+    config: RolloutConfig = RolloutConfig(),
+) -> list[dict]:
+    """:func:`evaluate_trajectory` of many trajectories of one scene at once (the same rows).
+
+    Judged by :func:`experts.verify.verify_batch`: one batched self-collision screen over all
+    waypoints of all the trajectories (spheres, then pybullet at each one's deepest sphere overlap)
+    decides the self-colliding ones; everything else is ``verify``'s own steps.
+
+    Args:
+        trajectories: B arrays (T_b, 7) [rad], T_b ≥ 1.
+        targets: (B, 4, 4) T_target_in_base.
+        checkers: :class:`SceneCheckers` of the scene.
+        volumes: B pairs (volume or None, negative volumes) (default: none).
+        config: tolerances.
+
+    Returns:
+        B rows as :func:`evaluate_trajectory` returns them.
+    """
+    from experts.verify import verify_batch
+
+    volumes = volumes if volumes is not None else [(None, ())] * len(trajectories)
+    made = [_problem(t, g, checkers, v, n) for t, g, (v, n) in zip(trajectories, targets, volumes)]
+    reports = verify_batch([m[0] for m in made], [m[2] for m in made], config=config.verify_config(),
+                           spheres=checkers.screen, self_screen=checkers.screen, ensemble_factory=checkers.ensemble)
+    return [_row(m[0], m[1], r.codes) for m, r in zip(made, reports)]
+
+
+def _problem(trajectory, target, checkers: SceneCheckers, volume, negative_volumes):
+    """(trajectory (T, 7) float64, target (4, 4), the PlanningProblem it is judged as)."""
     from scenes.problem import Candidate, PlanningProblem
 
     traj = np.asarray(trajectory, np.float64)
@@ -314,9 +356,13 @@ def evaluate_trajectory(
         raise ValueError(f"trajectory must be (T, 7), got {traj.shape}")
     target = np.asarray(target, np.float64)
     goal = Candidate(config=traj[-1], pose=target, volume=volume, negative_volumes=tuple(negative_volumes))
-    problem = PlanningProblem(start_config=traj[0], goal=goal, obstacles=checkers.obstacles)
-    codes = verify(traj, problem, config=config.verify_config(), spheres=checkers.screen,
-                   self_screen=checkers.screen, ensemble_factory=checkers.ensemble)
+    return traj, target, PlanningProblem(start_config=traj[0], goal=goal, obstacles=checkers.obstacles)
+
+
+def _row(traj: np.ndarray, target: np.ndarray, codes: tuple) -> dict:
+    """A judged trajectory's row: its error codes, the flags, the paper's and the index's metrics."""
+    from experts.metrics import is_smooth_paper, trajectory_metrics
+
     # SPARC needs two speed samples: a shorter trajectory (e.g. stopped at once) holds its last pose
     full = traj if len(traj) >= 3 else np.concatenate([traj, np.repeat(traj[-1:], 3 - len(traj), axis=0)])
     metrics = trajectory_metrics(full, target)
@@ -440,24 +486,25 @@ def _policy_paths(policy, part: SplitProblems, batch_size: int, sampler, config:
 def _judge_part(part: SplitProblems, paths: list, checkers: SceneCheckers | None, config: RolloutConfig,
                 rows: list[dict]) -> SceneCheckers | None:
     """Append the :func:`evaluate_trajectory` row of every path of one shard to ``rows`` (in scene
-    order, switching the checkers per scene); returns the checkers (created on first need)."""
+    order, all paths of a scene judged at once by :func:`evaluate_scene`); returns the checkers
+    (created on first need, switched per scene)."""
     from schemas.reader import trajectory_volumes
 
-    current = None
-    for i in np.argsort(part.scene_row, kind="stable"):
-        if part.scene_row[i] != current:
-            current = part.scene_row[i]
-            obstacles = Obstacles.from_arrays(*(part.primitives[k][current] for k in PRIMITIVE_KEYS))
-            if checkers is None:
-                checkers = SceneCheckers(obstacles)
-            else:
-                checkers.set_obstacles(obstacles)
-        volume, negatives = trajectory_volumes(part.volumes, int(i))
-        row = evaluate_trajectory(paths[i], part.targets[i], checkers, volume=volume,
-                                  negative_volumes=negatives, config=config)
-        row["problem_id"] = int(part.problem_id[i])
-        row["shard"] = part.shard
-        rows.append(row)
+    order = np.argsort(part.scene_row, kind="stable")
+    cuts = np.flatnonzero(np.diff(part.scene_row[order])) + 1
+    for group in np.split(order, cuts):
+        scene = part.scene_row[group[0]]
+        obstacles = Obstacles.from_arrays(*(part.primitives[k][scene] for k in PRIMITIVE_KEYS))
+        if checkers is None:
+            checkers = SceneCheckers(obstacles)
+        else:
+            checkers.set_obstacles(obstacles)
+        volumes = [trajectory_volumes(part.volumes, int(i)) for i in group]
+        got = evaluate_scene([paths[i] for i in group], part.targets[group], checkers, volumes=volumes, config=config)
+        for i, row in zip(group, got):
+            row["problem_id"] = int(part.problem_id[i])
+            row["shard"] = part.shard
+            rows.append(row)
     return checkers
 
 

@@ -126,10 +126,14 @@ SIZES: dict[str, LearnSize] = {
         model="tiny", steps=700, batch_size=32, lr=1e-3, lr_schedule="cosine", eval_limit=96, curve_limit=32,
         curve_points=3,
         job=_tabletop_job(40, 4)),
+    # budget (docs/training.md, "The cpu size's budget"): generation ~15-20 min, 30 min of training
+    # (the cosine schedule spans the ~3,300 steps of 32 that 30 idle minutes fit; under load the
+    # wall-clock cap ends it earlier), evaluations ~25 min (300 untrained + 300 trained rollouts of
+    # <= 150 steps, 3 x 32 during training, the experts' and stand-still references)
     "cpu": LearnSize(
-        description="CPU, <= 90 min on 2 cores: tiny model, the paper's scene mix (both experts)",
-        model="tiny", steps=7000, batch_size=32, lr=1e-3, lr_schedule="cosine", eval_limit=400, curve_limit=64,
-        curve_points=5, job=_paper_mix_job(240, 4, 8)),
+        description="CPU, <= 90 min on 2 cores: tiny model, the paper's scene mix (both experts), 30 min of training",
+        model="tiny", steps=3300, batch_size=32, lr=1e-3, lr_schedule="cosine", minutes=30.0, eval_limit=300,
+        curve_limit=32, curve_points=3, job=_paper_mix_job(240, 4, 8)),
     "gpu": LearnSize(
         description="one GPU, <= 8 min in all on a 16-core machine: the paper's model, 2.5 min of training, AMP",
         model="mpinets", steps=100_000, batch_size=64, lr=4e-4, minutes=2.5, device="auto", amp=True, workers=None,
@@ -154,12 +158,28 @@ def generate(size: LearnSize, seed: int, out: str, log) -> str:
         yaml.safe_dump({**size.job, "seed": seed, "output": data}, f, sort_keys=False)
     cmd = [sys.executable, "-m", "mpigen", "generate", "--config", job, "--out", data, "--seed", str(seed), "--no-progress"]
     log("generating: " + " ".join(cmd))
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), os.getloadavg()
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"mpigen generate failed ({r.returncode}):\n{r.stderr[-3000:]}")
-    log(f"generated in {time.perf_counter() - t0:.1f} s: " + r.stdout.strip().splitlines()[0])
+    seconds = time.perf_counter() - t0
+    with open(os.path.join(out, f"generate-seed{seed}.json"), "w") as f:
+        json.dump({"generate_seconds": seconds, "generate_load_start": list(load0),
+                   "generate_load_end": list(os.getloadavg()), "command": cmd}, f, indent=1)
+    log(f"generated in {seconds:.1f} s: " + r.stdout.strip().splitlines()[0])
     return data
+
+
+def generation_record(data: str) -> dict:
+    """The wall time and load of the generation that wrote ``data`` (OUT/generate-seed<seed>.json
+    beside OUT/data-seed<seed>, written by :func:`generate`); empty for a dataset made elsewhere."""
+    name = os.path.basename(os.path.normpath(data))
+    path = os.path.join(os.path.dirname(os.path.normpath(data)), name.replace("data-", "generate-", 1) + ".json")
+    if not name.startswith("data-") or not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        rec = json.load(f)
+    return {k: rec[k] for k in ("generate_seconds", "generate_load_start", "generate_load_end")}
 
 
 def expert_attempts(path: str, split: str = "test") -> dict:
@@ -367,6 +387,7 @@ def train_and_evaluate(size: LearnSize, data: str, eval_problems, *, seed: int, 
         "test_problems": total, "train_samples": train_samples, "train_steps": summary["steps"],
         "train_seconds": train_seconds, "train_samples_per_s": sps, "epoch_samples": trainer.stream.num_samples,
         "final_loss": summary["final_loss"], "eval_seconds": trained["eval_seconds"],
+        "untrained_eval_seconds": untrained["eval_seconds"], "curve_eval_seconds": trainer.paused_s,
         "parameters": trainer.model.num_parameters(),
         **device_report(trainer, sps, loader_sps, monitor),
         "curve": curve.points,
@@ -564,7 +585,9 @@ def _references(eval_data: str, problems, log) -> tuple[dict, dict, dict]:
     expert["eval_seconds"] = time.perf_counter() - t0
     # the "stand still" reference: the start configuration as the whole trajectory (zero displacement)
     still_problems = [dataclasses.replace(p, trajectories=p.trajectories[:, :1]) for p in problems]
+    t0 = time.perf_counter()
     _, still = evaluate_split(eval_data, "test", problems=still_problems)
+    still["eval_seconds"] = time.perf_counter() - t0
     attempts = expert_attempts(eval_data)
     log(f"experts' stored trajectories on {expert['problems']} test problems: {_brief(expert)}; "
         f"acceptance on the {attempts['attempted']} attempted: {attempts['accepted_pct']:.1f} %")
@@ -651,7 +674,7 @@ def main(argv=None) -> int:
               "max_rollout_steps": size.max_steps, "steps": size.steps, "batch_size": size.batch_size, "lr": size.lr,
               "lr_schedule": size.lr_schedule, "noise_std": size.noise_std, "cloud_points": list(size.cloud_points),
               "minutes": size.minutes,
-              "data_seconds": data_seconds, "load_average_start": list(load_start)}
+              "data_seconds": data_seconds, **generation_record(datasets[0]), "load_average_start": list(load_start)}
     _report(args, size, out, datasets, results, (expert, still, attempts), common, t_wall)
     return 0
 
@@ -675,6 +698,7 @@ def _report(args, size: LearnSize, out: str, datasets: list[str], results: list[
         "expert_eval_seconds": expert["eval_seconds"],
         "standstill_position_error_cm_median": still["position_error_cm_median"],
         "standstill_env_collision_pct": still["env_collision_pct"],
+        "standstill_success_pct": still["success_pct"], "standstill_eval_seconds": still["eval_seconds"],
         "wall_seconds": time.perf_counter() - t_wall, "cpu_seconds": sum(u.ru_utime + u.ru_stime for u in usage),
         "load_average_end": list(os.getloadavg()), "cores": os.cpu_count(), "torch": torch.__version__, "plot": png,
     }

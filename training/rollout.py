@@ -11,15 +11,19 @@ stops once its ``right_gripper`` is within 1 cm and 15° of the target (``stop_a
 Judging (:func:`evaluate_trajectory`): the rolled-out trajectory goes through
 :func:`experts.verify.verify`, the very gate every expert trajectory passed before it was stored,
 so **success means "verify returns no error code"**, exactly the experts' acceptance:
-env / self collision on the polyline sampled at ≤ 3° per joint (sphere screening, then the
-pybullet + FCL meshes in ``mode="any"``, a collision if any mesh checker reports one: stricter than
-the paper's "only when the checkers agree"), joint limits, final position < 1 cm and orientation
+env / self collision certified over the continuous polyline (:mod:`experts.certificate`: spheres,
+then pybullet's hulls; the environment at the 2 mm margin, ``low_clearance`` below it: stricter than
+the paper's waypoint check "only when the checkers agree"), joint limits, final position < 1 cm and orientation
 < 15° from the stored ``target_pose``, the hand inside the goal's support volume and outside its
 negative volumes (read from the shard; none for a tabletop / neutral goal or a shard written before
 volumes were stored), and max jerk ≤ 0.15 rad. The per-trajectory metrics are
 :func:`experts.metrics.trajectory_metrics` (the index's columns) and the paper's "smooth"
 (:func:`experts.metrics.is_smooth_paper`). The collision checkers (:class:`SceneCheckers`) are built
-once and switched per scene; each trajectory's configurations are checked in one batched call.
+once and switched per scene. :func:`evaluate_split` judges all rollouts of a scene at once
+(:func:`evaluate_scene`, :func:`experts.verify.verify_batch`): one sphere call over every waypoint
+of every rollout, then pybullet at each rollout's deepest sphere overlap, decides the self-colliding
+ones (the certificate would stop on that contact too); the rest is ``verify``'s own steps, so the
+rows equal :func:`evaluate_trajectory`'s (tests/training/test_rollout_batch.py).
 
 The same evaluator scores the dataset's own (expert) trajectories (``policy=None``), and
 :class:`ExpertReplay` is a "policy" that replays the stored trajectories through the closed loop,

@@ -116,6 +116,9 @@ def test_generated_tabletop_dataset_end_to_end(tmp_path):
     assert line["expert_success_pct"] == 100.0 and line["test_problems"] >= 1
     data = out / "data-seed1"
     assert (data / "manifest.json").exists()
+    # the generation's wall time and load are kept beside the data and reported (also when reused)
+    assert line["generate_seconds"] > 0 and len(line["generate_load_start"]) == 3
+    assert (out / "generate-seed1.json").exists()
 
     spec = importlib.util.spec_from_file_location("rollout_tests", Path(__file__).with_name("test_rollout.py"))
     rollout_tests = importlib.util.module_from_spec(spec)
@@ -140,3 +143,18 @@ def test_device_report_on_cpu_with_workers(split_dataset, tmp_path, capsys):
     assert isinstance(line["workers_needed"], int) and line["workers_needed"] >= 1
     assert line["untrained_mean_steps"] <= 3 and line["mean_steps"] <= 3
     assert "GPU utilisation mean n/a (0 samples of %)" in text
+
+
+def test_generation_record_is_read_back_beside_its_dataset(tmp_path):
+    """generate() keeps OUT/generate-seed<seed>.json beside OUT/data-seed<seed>; a later run that
+    reuses the data reports that generation's time and load; a dataset made elsewhere has none."""
+    learn = _learn()
+    (tmp_path / "data-seed3").mkdir()
+    rec = {"generate_seconds": 12.5, "generate_load_start": [1.0, 2.0, 3.0], "generate_load_end": [4.0, 5.0, 6.0],
+           "command": ["mpigen", "generate"]}
+    (tmp_path / "generate-seed3.json").write_text(json.dumps(rec))
+    got = learn.generation_record(str(tmp_path / "data-seed3") + "/")
+    assert got == {k: rec[k] for k in ("generate_seconds", "generate_load_start", "generate_load_end")}
+    assert learn.generation_record(str(tmp_path / "data-seed4")) == {}
+    (tmp_path / "mine").mkdir()
+    assert learn.generation_record(str(tmp_path / "mine")) == {}

@@ -127,8 +127,8 @@ SIZES: dict[str, LearnSize] = {
         curve_points=3,
         job=_tabletop_job(40, 4)),
     # budget (docs/training.md, "The cpu size's budget"): generation ~15-20 min, 30 min of training
-    # (the cosine schedule spans the ~3,300 steps of 32 that 30 idle minutes fit; under load the
-    # wall-clock cap ends it earlier), evaluations ~25 min (300 untrained + 300 trained rollouts of
+    # (the cosine schedule decays over whichever binds first, the ~3,300 steps of 32 that 30 idle
+    # minutes fit or the 30 minutes: under load it still anneals to 0), evaluations ~25 min (300 untrained + 300 trained rollouts of
     # <= 150 steps, 3 x 32 during training, the experts' and stand-still references)
     "cpu": LearnSize(
         description="CPU, <= 90 min on 2 cores: tiny model, the paper's scene mix (both experts), 30 min of training",

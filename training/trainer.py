@@ -45,7 +45,8 @@ class TrainConfig:
     batch_size: int = 32
     # Adam learning rate (paper: 4e-4)
     lr: float = 4e-4
-    # learning-rate schedule by name (LR_SCHEDULES): "constant" (the paper's) or "cosine" (to 0 at `steps`)
+    # learning-rate schedule by name (LR_SCHEDULES): "constant" (the paper's) or "cosine" (to 0 at the end
+    # of the budget: `steps`, or `max_seconds` when that is set and binds first)
     lr_schedule: str = "constant"
     # registered policy size: "mpinets" (the paper's, 19 M parameters) or "tiny"
     model: str = "mpinets"
@@ -112,10 +113,12 @@ class TrainConfig:
         return cls(**d)
 
 
-#: Learning-rate factor per step, by name: f(step, total_steps) -> multiplier of TrainConfig.lr.
+#: Learning-rate factor by name: f(progress) -> multiplier of TrainConfig.lr, where progress in [0, 1]
+#: is the share of the run's budget spent (:meth:`Trainer.budget_progress`: steps / ``steps``, or the
+#: share of ``max_seconds`` when that is larger, so a time-capped run still decays to its end).
 LR_SCHEDULES = {
-    "constant": lambda step, total: 1.0,
-    "cosine": lambda step, total: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total)),
+    "constant": lambda progress: 1.0,
+    "cosine": lambda progress: 0.5 * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0))),
 }
 
 
@@ -181,6 +184,12 @@ class Trainer:
         # seconds spent outside training (a progress callback evaluating the model adds to it):
         # not counted against config.max_seconds
         self.paused_s = 0.0
+        # share of max_seconds spent by the current run() (rank 0's clock; 0 without a time budget)
+        self.time_progress = 0.0
+
+    def budget_progress(self) -> float:
+        """Share of the budget spent: max(step / steps, share of ``max_seconds`` spent) in [0, 1]."""
+        return min(1.0, max(self.step / self.config.steps, self.time_progress))
 
     # ------------------------------------------------------------------ persistence
     def save(self) -> str:
@@ -226,7 +235,7 @@ class Trainer:
             out = self.net(batch["point_cloud"], batch["configuration"])
         prediction = torch.clamp(batch["configuration"] + out.float(), -1.0, 1.0)
         losses = policy_losses(prediction, batch, self.robot_points, self.config.loss)
-        factor = LR_SCHEDULES[self.config.lr_schedule](self.step, self.config.steps)
+        factor = LR_SCHEDULES[self.config.lr_schedule](self.budget_progress())
         for group in self.optimizer.param_groups:
             group["lr"] = self.config.lr * factor
         self.optimizer.zero_grad(set_to_none=True)
@@ -240,15 +249,17 @@ class Trainer:
             values /= self.world_size
         return dict(zip(names, values.tolist()))
 
-    def _out_of_time(self, t_start: float) -> bool:
+    def _time_share(self, t_start: float) -> float:
+        """Share of ``max_seconds`` this run() has spent (0 without a budget); under DDP rank 0's
+        clock decides, so every rank uses the same learning rate and stops at the same step."""
         if self.config.max_seconds is None:
-            return False
-        late = time.perf_counter() - t_start - self.paused_s >= self.config.max_seconds
-        if self.world_size > 1:  # rank 0's clock decides, so every rank stops at the same step
-            flag = torch.tensor([float(late)], device=self.device if self.device.type == "cuda" else "cpu")
+            return 0.0
+        share = (time.perf_counter() - t_start - self.paused_s) / self.config.max_seconds
+        if self.world_size > 1:
+            flag = torch.tensor([share], device=self.device if self.device.type == "cuda" else "cpu")
             torch.distributed.broadcast(flag, src=0)
-            late = bool(flag.item())
-        return late
+            share = float(flag.item())
+        return share
 
     def _start_outputs(self):
         """Rank 0: create ``out``, write config.json and open metrics.csv (its writer; None elsewhere)."""
@@ -291,7 +302,8 @@ class Trainer:
                 raise FloatingPointError(f"loss became {losses['loss']} at step {self.step}")
             if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
                 self._checkpoint()
-            if self.step >= cfg.steps or self._out_of_time(t_start):
+            self.time_progress = self._time_share(t_start)
+            if self.step >= cfg.steps or self.time_progress >= 1.0:
                 return True, got_any
         return False, got_any
 
@@ -306,6 +318,7 @@ class Trainer:
         cfg = self.config
         writer = self._start_outputs()
         t_start = time.perf_counter()
+        self.time_progress = 0.0
         wall0 = self.history[-1]["wall_s"] if self.history else 0.0
         start_step = self.step
         stopped = self.step >= cfg.steps

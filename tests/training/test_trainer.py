@@ -99,3 +99,21 @@ def test_cli(tiny_dataset, tmp_path, capsys):
     assert err.count("\n") == 1 and "not an mpigen dataset" in err
     assert main(["train", tiny_dataset, "--steps", "0", "--out", str(tmp_path / "bad"), "--quiet"]) == 2
     assert not os.path.exists(tmp_path / "bad")
+
+
+def test_cosine_decays_over_the_time_budget_when_it_binds_first(tiny_dataset, tmp_path):
+    """A time-capped run (max_seconds binds long before `steps`) still anneals: its last learning
+    rate is near 0 and the rates fall monotonically; with only `steps` the schedule is step-based."""
+    cfg = TrainConfig(dataset=tiny_dataset, out=str(tmp_path / "t"), steps=1_000_000, lr=1e-3, lr_schedule="cosine",
+                      checkpoint_every=0, max_seconds=2.0, device="cpu", **SMALL)
+    trainer = Trainer(cfg)
+    summary = trainer.run()
+    lrs = [row["lr"] for row in trainer.history]
+    assert 3 <= summary["steps"] < 1_000_000
+    assert lrs[0] > 0.9e-3 and lrs[-1] < 0.1e-3  # the step-based cosine would still be at ~1e-3
+    assert all(b <= a + 1e-12 for a, b in zip(lrs, lrs[1:]))
+    steps_only = Trainer(TrainConfig(dataset=tiny_dataset, out=str(tmp_path / "s"), steps=4, lr=1e-3,
+                                     lr_schedule="cosine", checkpoint_every=0, device="cpu", **SMALL))
+    steps_only.run()
+    expected = [1e-3 * 0.5 * (1 + np.cos(np.pi * k / 4)) for k in range(4)]
+    assert np.allclose([row["lr"] for row in steps_only.history], expected)

@@ -13,22 +13,39 @@ build is needed and CPU and GPU give the same answer:
   max-pools over the neighbours. With ``npoint=None`` it groups all points (no centring).
 
 Shapes: xyz (B, N, 3) [m], features (B, C, N).
+
+On the CPU both run as compiled loops (:mod:`training._pointnet2_kernels`: the ball query stops at
+a centre's ``nsample``-th neighbour instead of computing all B·S·N distances; 3–10× faster); on
+other devices, or with ``compiled=False``, as the torch tensor code below. Both give the same indices
+(tests/training/test_model.py).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
+
+from training._pointnet2_kernels import ball_query_kernel, fps_kernel
 
 __all__ = ["farthest_point_sample", "ball_query", "gather_points", "SetAbstraction"]
 
 
-def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
+def _use_compiled(xyz: torch.Tensor, compiled: bool | None) -> bool:
+    return xyz.device.type == "cpu" if compiled is None else bool(compiled)
+
+
+def _as_f32(x: torch.Tensor):
+    return np.ascontiguousarray(x.detach().to("cpu", torch.float32).numpy())
+
+
+def farthest_point_sample(xyz: torch.Tensor, npoint: int, compiled: bool | None = None) -> torch.Tensor:
     """Indices of ``npoint`` farthest-point samples of each cloud.
 
     Args:
         xyz: (B, N, 3) points.
         npoint: number of points to pick, ≤ N.
+        compiled: the numba loop (None: on CPU tensors) or the torch code.
 
     Returns:
         (B, npoint) int64 indices; the first is always 0.
@@ -36,6 +53,8 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     b, n, _ = xyz.shape
     if npoint > n:
         raise ValueError(f"npoint {npoint} exceeds the {n} points of the cloud")
+    if _use_compiled(xyz, compiled):
+        return torch.from_numpy(fps_kernel(_as_f32(xyz), int(npoint))).to(xyz.device)
     # Planar layout: summing three (B, N) planes is ~10x faster than .sum(-1) over a size-3 axis.
     planes = xyz.detach().float().permute(2, 0, 1).contiguous()  # (3, B, N)
     out = torch.zeros(b, npoint, dtype=torch.long, device=xyz.device)
@@ -64,7 +83,8 @@ def gather_points(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 def ball_query(
-    xyz: torch.Tensor, centres: torch.Tensor, radius: float, nsample: int, chunk_elems: int = 1 << 24
+    xyz: torch.Tensor, centres: torch.Tensor, radius: float, nsample: int, chunk_elems: int = 1 << 24,
+    compiled: bool | None = None,
 ) -> torch.Tensor:
     """First ``nsample`` neighbours (in index order) within ``radius`` of each centre.
 
@@ -73,12 +93,16 @@ def ball_query(
         centres: (B, S, 3) query centres (normally a subset of ``xyz``).
         radius: ball radius [m]; a point counts when its squared distance is < radius².
         nsample: neighbours per centre.
-        chunk_elems: bound on B·S_chunk·N elements held at once (memory, not results).
+        chunk_elems: bound on B·S_chunk·N elements held at once (torch code; memory, not results).
+        compiled: the numba loop (None: on CPU tensors) or the torch code.
 
     Returns:
         (B, S, nsample) int64 indices into N, padded with the first neighbour found
         (index 0 if a centre had none, which cannot happen when centres are points of xyz).
     """
+    if _use_compiled(xyz, compiled):
+        idx = ball_query_kernel(_as_f32(xyz), _as_f32(centres), float(radius) * float(radius), int(nsample))
+        return torch.from_numpy(idx).to(xyz.device)
     b, n, _ = xyz.shape
     s = centres.shape[1]
     xyz = xyz.detach().float()

@@ -37,16 +37,36 @@ def _ball_reference(xyz: np.ndarray, centres: np.ndarray, r: float, k: int) -> n
     return out
 
 
-def test_fps_and_ball_query_match_a_brute_force_reference():
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "torch"])
+def test_fps_and_ball_query_match_a_brute_force_reference(compiled):
     rng = np.random.default_rng(0)
     xyz = rng.random((2, 300, 3)).astype(np.float32)
-    idx = farthest_point_sample(torch.from_numpy(xyz), 40)
+    idx = farthest_point_sample(torch.from_numpy(xyz), 40, compiled=compiled)
     for b in range(2):
         assert idx[b].tolist() == _fps_reference(xyz[b].astype(np.float64), 40)
     centres = xyz[:, idx[0].numpy()]
-    got = ball_query(torch.from_numpy(xyz), torch.from_numpy(centres), 0.15, 16, chunk_elems=3000)
+    got = ball_query(torch.from_numpy(xyz), torch.from_numpy(centres), 0.15, 16, chunk_elems=3000, compiled=compiled)
     for b in range(2):
         assert np.array_equal(got[b].numpy(), _ball_reference(xyz[b], centres[b], 0.15, 16))
+    # more neighbours asked than points exist, and a centre with none (padded with index 0)
+    far = np.full((2, 1, 3), 9.0, dtype=np.float32)
+    both = np.concatenate([centres[:, :3], far], axis=1)
+    got = ball_query(torch.from_numpy(xyz[:, :20]), torch.from_numpy(both), 0.5, 32, compiled=compiled)
+    for b in range(2):
+        assert np.array_equal(got[b].numpy(), _ball_reference(xyz[b, :20], both[b], 0.5, 32))
+
+
+def test_compiled_sampling_equals_the_torch_code_on_policy_sized_clouds():
+    """The CPU's numba loops and the torch code (GPUs) pick the same indices on clouds of the
+    policy's size (6,272 points, the paper's sa1 and the tiny model's radii)."""
+    gen = torch.Generator().manual_seed(3)
+    xyz = torch.rand(3, 6272, 3, generator=gen) * torch.tensor([1.2, 1.6, 0.9]) - 0.5
+    for npoint, radius, nsample in ((512, 0.05, 128), (64, 0.05, 16), (128, 0.3, 128)):
+        a = farthest_point_sample(xyz, npoint, compiled=True)
+        assert torch.equal(a, farthest_point_sample(xyz, npoint, compiled=False))
+        c = xyz[torch.arange(3)[:, None], a]
+        assert torch.equal(ball_query(xyz, c, radius, nsample, compiled=True),
+                           ball_query(xyz, c, radius, nsample, compiled=False))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

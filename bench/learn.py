@@ -127,12 +127,13 @@ SIZES: dict[str, LearnSize] = {
         curve_points=3,
         job=_tabletop_job(40, 4)),
     # budget (docs/training.md, "The cpu size's budget"): generation ~15-20 min, 30 min of training
-    # (the cosine schedule decays over whichever binds first, the ~3,300 steps of 32 that 30 idle
-    # minutes fit or the 30 minutes: under load it still anneals to 0), evaluations ~25 min (300 untrained + 300 trained rollouts of
-    # <= 150 steps, 3 x 32 during training, the experts' and stand-still references)
+    # (the cosine schedule decays over whichever binds first, 8,000 steps of 32 or the 30 minutes:
+    # ~0.22 s per step idle with the compiled PointNet++ sampling, so the clock binds and the rate
+    # still anneals to 0 under load), evaluations ~10-25 min (300 untrained + 300 trained rollouts
+    # of <= 150 steps, 3 x 32 during training, the experts' and stand-still references)
     "cpu": LearnSize(
         description="CPU, <= 90 min on 2 cores: tiny model, the paper's scene mix (both experts), 30 min of training",
-        model="tiny", steps=3300, batch_size=32, lr=1e-3, lr_schedule="cosine", minutes=30.0, eval_limit=300,
+        model="tiny", steps=8000, batch_size=32, lr=1e-3, lr_schedule="cosine", minutes=30.0, eval_limit=300,
         curve_limit=32, curve_points=3, job=_paper_mix_job(240, 4, 8)),
     "gpu": LearnSize(
         description="one GPU, <= 8 min in all on a 16-core machine: the paper's model, 2.5 min of training, AMP",

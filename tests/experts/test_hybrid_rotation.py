@@ -23,29 +23,11 @@ from experts.hybrid.expert import HybridExpert
 from experts.verify import verify
 
 
-@pytest.fixture(scope="module")
-def paper_job():
-    from pathlib import Path
-
-    from datagen.config import load_job_config
-
-    return load_job_config(str(Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"))
-
-
-def _paper_pair(job, scene_index: int, pair_index: int):
-    from scenes.generate import build_problems
-
-    sc = job.scenes
-    scene, _, pairs = build_problems(4711, scene_index, sc.problem_mix(), sc.scene_configs(), sc.candidates_per_set, 2,
-                                     candidate_config=sc.candidate_config())
-    return scene, next(p for p in pairs if p.pair_index == pair_index)
-
-
-def test_goal_posture_rollout_runs_first(paper_job):
+def test_goal_posture_rollout_runs_first(paper_job, paper_pair):
     """With a goal configuration on the planned pose, the goal-posture rollout (plain attractor)
     comes first; without `goal_posture_first` the start posture (null space) does; a goal pose
     without configuration keeps the start posture first."""
-    _, pair = _paper_pair(paper_job, 5, 0)
+    _, pair = paper_pair(5, 0)
     problem = pair.problem("forward")
     goal = np.asarray(problem.goal.pose)
     waypoints = np.stack([goal, goal])
@@ -64,13 +46,13 @@ def test_goal_posture_rollout_runs_first(paper_job):
     np.testing.assert_array_equal(variants[0][1], start)
 
 
-def test_retry_keeps_the_rollout_turning_the_hand_least(paper_job):
+def test_retry_keeps_the_rollout_turning_the_hand_least(paper_job, paper_pair):
     """Tabletop scene 5, pair 0, forward (seed 4711): the first accepted rollout (start posture; the
     goal-posture one misses) turns the hand > 200°; the retry finds an accepted one under 150° and
     keeps it. Without the retry (`rotation_retry_deg` = inf, the old rule) the spin is stored."""
     from datagen.sharding import expert_rng
 
-    scene, pair = _paper_pair(paper_job, 5, 0)
+    scene, pair = paper_pair(5, 0)
     assert scene.scene_type == "tabletop"
     cfg = paper_job.expert_config("hybrid")
     rot = {}
@@ -85,13 +67,13 @@ def test_retry_keeps_the_rollout_turning_the_hand_least(paper_job):
     assert rot["default"] < cfg.rotation_retry_deg < rot["no_retry"], rot
 
 
-def test_replans_for_rotation_keep_the_least_turning_outcome(paper_job):
+def test_replans_for_rotation_keep_the_least_turning_outcome(paper_job, paper_pair):
     """Dresser scene 7, pair 1, backward (seed 4711): the given plan's only accepted rollout turns the
     hand > 200°; with `replan_rotation_deg` = 150 a fresh plan's outcome under 150° is kept and
     verifies (off by default: the default stores the spin-free but long turn)."""
     from datagen.sharding import expert_rng
 
-    scene, pair = _paper_pair(paper_job, 7, 1)
+    scene, pair = paper_pair(7, 1)
     assert scene.scene_type == "dresser"
     cfg = paper_job.expert_config("hybrid")
     outs = {}

@@ -101,31 +101,13 @@ RESCUED = [
 ]
 
 
-@pytest.fixture(scope="module")
-def paper_job():
-    from pathlib import Path
-
-    from datagen.config import load_job_config
-
-    return load_job_config(str(Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"))
-
-
-def _paper_pair(job, scene_index: int, pair_index: int):
-    from scenes.generate import build_problems
-
-    sc = job.scenes
-    scene, _, pairs = build_problems(4711, scene_index, sc.problem_mix(), sc.scene_configs(), sc.candidates_per_set, 2,
-                                     candidate_config=sc.candidate_config())
-    return scene, next(p for p in pairs if p.pair_index == pair_index)
-
-
 @pytest.mark.parametrize("scene_index, pair_index, direction, old_codes", RESCUED)
-def test_rescue_solves_dresser_problems_the_expert_failed(paper_job, scene_index, pair_index, direction, old_codes):
+def test_rescue_solves_dresser_problems_the_expert_failed(paper_job, paper_pair, scene_index, pair_index, direction, old_codes):
     import dataclasses
 
     from datagen.sharding import expert_rng
 
-    scene, pair = _paper_pair(paper_job, scene_index, pair_index)
+    scene, pair = paper_pair(scene_index, pair_index)
     assert scene.scene_type == "dresser"
     cfg = paper_job.expert_config("hybrid")
     which = 0 if direction == "forward" else 1

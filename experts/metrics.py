@@ -147,6 +147,12 @@ def pose_errors(T_ee_in_base: np.ndarray, T_target_in_base: np.ndarray) -> tuple
     return pos, ang
 
 
+def hand_rotation_deg(rotations: np.ndarray) -> float:
+    """Hand rotation travelled [deg]: the sum of the geodesic angles between successive
+    orientations, `rotations` (T, 3, 3) (e.g. the `right_gripper` frames of a trajectory)."""
+    return float(np.degrees(rotation_angle(rotations[:-1], rotations[1:])).sum())
+
+
 def trajectory_metrics(
     trajectory: np.ndarray,
     target_pose: np.ndarray | None,
@@ -177,7 +183,7 @@ def trajectory_metrics(
     poses = eef_pose(traj) if ee_poses is None else np.asarray(ee_poses, dtype=np.float64)
     pos = poses[:, :3, 3]
     rot = poses[:, :3, :3]
-    travelled = float(np.degrees(rotation_angle(rot[:-1], rot[1:])).sum())
+    travelled = hand_rotation_deg(rot)
     direct = float(np.degrees(rotation_angle(rot[0], rot[-1])))
     out = {
         "ee_path_length_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()),

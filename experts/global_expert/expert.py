@@ -48,7 +48,7 @@ from experts import result as rc
 from experts.global_expert.config import PLANNING_CHECKERS, GlobalExpertConfig
 from experts.global_expert.ompl_joint import JointPlanner, PlanResult, segment_configs
 from experts.global_expert.retreat import retreat_path
-from experts.metrics import max_jerk, trajectory_metrics
+from experts.metrics import hand_rotation_deg, max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import interpolate_path, smooth_path
 from experts.grasp import twins
@@ -56,7 +56,7 @@ from experts.verify import finger_width_of, goal_configs_of, target_pose_for, ve
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.winding import line_hand_rotation, min_hand_rotation
-from robot.transforms import matrix_to_pose7, rotation_angle
+from robot.transforms import matrix_to_pose7
 from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH
 
@@ -67,8 +67,7 @@ _CLEARANCE_CODES = frozenset((rc.ENV_COLLISION, rc.LOW_CLEARANCE))
 def _hand_rotation_deg(traj: np.ndarray) -> float:
     """Hand rotation travelled along a trajectory (N, 7) [deg]: the sum of the geodesic angles
     between successive `right_gripper` rotations."""
-    rot = eef_pose(np.asarray(traj, dtype=np.float64))[:, :3, :3]
-    return float(np.degrees(rotation_angle(rot[:-1], rot[1:]).sum()))
+    return hand_rotation_deg(eef_pose(np.asarray(traj, dtype=np.float64))[:, :3, :3])
 
 
 class _Scene:
@@ -305,7 +304,7 @@ class GlobalExpert:
             return False
         seg = segment_configs(a, b, c.collision_resolution_rad)
         rot = eef_pose(np.vstack([a[None], seg]))[:, :3, :3]
-        if np.degrees(rotation_angle(rot[:-1], rot[1:]).sum()) > c.bridge_max_rotation_deg:
+        if hand_rotation_deg(rot) > c.bridge_max_rotation_deg:
             return False
         return bool(np.all(scene.is_valid(seg)))
 

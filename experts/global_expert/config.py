@@ -79,6 +79,12 @@ class GlobalExpertConfig:
             than the backward start, join the two by a straight joint-space segment when it is free
             and short (`bridge_max_joint_rad`, `bridge_max_rotation_deg`) and reuse the plan
             reversed (else the backward direction is planned on its own).
+        reverse_sibling: solve_pair: when one direction is accepted and the other failed (not by
+            timeout), the failed one is made from the accepted trajectory reversed in time (as it is
+            when it begins at the failed direction's start, else joined to it by a short free bridge
+            and smoothed again) and verified against its own problem
+            (GlobalExpert._from_sibling). On the paper mix (1,000 directions, seed 424242) it
+            recovers merged-cubby 189/0 forward (no_plan; its backward ends at the pair's start).
         bridge_max_joint_rad: longest bridge: max |Δq_j| over the joints [rad].
         bridge_max_rotation_deg: longest bridge: hand rotation travelled along it (FK at the
             planner's resolution) [deg]; a bridge between two IK solutions of one pose can spin the
@@ -136,6 +142,7 @@ class GlobalExpertConfig:
     plan_attempts: int = 3
     backward_after_no_plan: bool = True
     bridge_backward: bool = True
+    reverse_sibling: bool = True
     bridge_max_joint_rad: float = 0.5
     bridge_max_rotation_deg: float = 20.0
     symmetric_grasp: bool = True
@@ -175,7 +182,7 @@ class GlobalExpertConfig:
             raise ExpertConfigError(f"GlobalExpertConfig.near_goals must be >= 0, got {self.near_goals!r}")
         if not (isinstance(self.shortcut_rounds, int) and self.shortcut_rounds >= 0):
             raise ExpertConfigError(f"GlobalExpertConfig.shortcut_rounds must be >= 0, got {self.shortcut_rounds!r}")
-        for name in ("bridge_backward", "backward_after_no_plan", "symmetric_grasp", "retreat", "certify_edges", "certify_smoothing", "certify_retry"):
+        for name in ("bridge_backward", "reverse_sibling", "backward_after_no_plan", "symmetric_grasp", "retreat", "certify_edges", "certify_smoothing", "certify_retry"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.termination not in ("iterations", "time"):

@@ -16,7 +16,9 @@ to that end is prepended to the reversed path (``bridge_backward``) when it is s
 ``bridge_max_joint_rad`` on any joint and ``bridge_max_rotation_deg`` of hand rotation: a straight
 joint segment between two IK solutions of one pose can spin the hand in place); only when that
 segment is not free or too long, or the reversed path fails smoothing/verification, or the forward
-plan failed (``backward_after_no_plan``), is the backward direction planned on its own.
+plan failed (``backward_after_no_plan``), is the backward direction planned on its own. When
+one direction ends accepted and the other failed (not by timeout), the failed one is made from the
+accepted trajectory reversed in time (``reverse_sibling``, :meth:`GlobalExpert._from_sibling`).
 
 No path: the search runs again with a fresh seed, up to ``plan_attempts`` in all (later attempts
 never retreat first). Spins: an accepted trajectory turning the hand more than ``spin_replan_deg``
@@ -349,16 +351,56 @@ class GlobalExpert:
                 smoothed, report = retried, self._verify(retried.trajectory, problem, scene)
         if not report.codes and c.spin_replan_deg < 360 and time.perf_counter() < deadline:
             smoothed, report = self._despin(raw_path[0], problem, scene, rng, deadline, smoothed, report)
-        traj, codes = smoothed.trajectory, report.codes
-        reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
-        metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
-        metrics["min_clearance_m"] = report.min_clearance_m
+        out = self._outcome(direction, smoothed.trajectory, smoothed.duration_s, report, problem,
+                            plan.time_s, shared_s + time.perf_counter() - t0)
         if time.perf_counter() >= deadline:
-            return fail(rc.TIMEOUT, traj, metrics)
-        if codes:
-            return fail(codes, traj, metrics)
-        return ExpertOutcome(direction, True, (), traj, plan.time_s, shared_s + time.perf_counter() - t0, metrics,
+            return fail(rc.TIMEOUT, out.trajectory, out.metrics)
+        return out
+
+    def _outcome(self, direction, traj, duration_s, report, problem, plan_time_s, total_time_s) -> ExpertOutcome:
+        """The outcome of a verified trajectory: accepted when `report` has no codes, with the
+        index metrics and the twin of the target it reached."""
+        reached = target_pose_for(problem, traj[-1], self.config.symmetric_grasp)
+        metrics = trajectory_metrics(traj, reached, duration_s=duration_s)
+        metrics["min_clearance_m"] = report.min_clearance_m
+        if report.codes:
+            return ExpertOutcome.failure(direction, report.codes, plan_time_s=plan_time_s, total_time_s=total_time_s,
+                                         trajectory=traj, metrics=metrics)
+        return ExpertOutcome(direction, True, (), traj, plan_time_s, total_time_s, metrics,
                              target_pose=matrix_to_pose7(reached))
+
+    def _from_sibling(self, accepted: ExpertOutcome, problem, failed: ExpertOutcome, scene: _Scene, rng) -> ExpertOutcome:
+        """The reverse-sibling rule (``reverse_sibling``): a pair's failed direction made from its
+        accepted sibling's trajectory reversed in time, verified against the failed direction's own
+        problem; `failed` is returned when that does not give an accepted outcome.
+
+        The reversed trajectory is used as it is when it begins at the problem's start (a
+        velocity-, acceleration- and jerk-bounded trajectory reversed in time keeps those bounds;
+        its configurations are the sibling's, already verified free); when it begins at another IK
+        solution of the start pose, a short free bridge (:meth:`_bridge_free`) joins the start to
+        it and the whole is shortcut and smoothed again. The rescue gets what is left of the failed
+        direction's own `time_limit_s`; its time is added to the failed direction's.
+        """
+        t0 = time.perf_counter()
+        budget = self.config.time_limit_s - failed.total_time_s
+        if budget <= 0 or accepted.trajectory is None:
+            return failed
+        deadline = t0 + budget
+        start = np.asarray(problem.start_config, dtype=np.float64)
+        reverse = np.asarray(accepted.trajectory, dtype=np.float64)[::-1].copy()
+        duration = accepted.metrics.get("duration_s", float("nan"))
+        if np.abs(reverse[0] - start).max() > 1e-6:
+            if not self._bridge_free(start, reverse[0], scene):
+                return failed
+            smoothed = self._shortcut_and_smooth(np.vstack([start[None], reverse]), scene, rng, deadline)
+            if smoothed is None:
+                return failed
+            reverse, duration = smoothed.trajectory, smoothed.duration_s
+        report = self._verify(reverse, problem, scene)
+        spent = failed.total_time_s + time.perf_counter() - t0
+        if report.codes or time.perf_counter() >= deadline:
+            return dataclasses.replace(failed, total_time_s=spent)
+        return self._outcome(failed.direction, reverse, duration, report, problem, failed.plan_time_s, spent)
 
     def _despin_goals(self, pose: np.ndarray, start: np.ndarray, scene: _Scene, measure) -> np.ndarray:
         """Up to `ik_goals` free IK solutions (K, 7) of `pose` (and its twin) that turn the hand least
@@ -611,7 +653,8 @@ class GlobalExpert:
             fwd = ExpertOutcome.failure("forward", code, plan_time_s=plan.time_s, total_time_s=spent)
             if code == rc.TIMEOUT or not self.config.backward_after_no_plan:
                 return fwd, ExpertOutcome.failure("backward", code, plan_time_s=plan.time_s, total_time_s=0.0)
-            return fwd, self.solve(backward, rng, direction="backward")  # its own goal set: another problem
+            bwd = self.solve(backward, rng, direction="backward")  # its own goal set: another problem
+            return self._rescue_pair(fwd, bwd, forward, backward, scene, rng)
         reverse = plan.path[::-1].copy()
         b_start = np.asarray(backward.start_config, dtype=np.float64)
         reuse = np.abs(reverse[0] - b_start).max() <= 1e-6
@@ -634,6 +677,18 @@ class GlobalExpert:
         else:
             # the plan ended at another IK solution of the target: plan backward on its own
             bwd = self.solve(backward, rng, direction="backward")
+        return self._rescue_pair(fwd, bwd, forward, backward, scene, rng)
+
+    def _rescue_pair(self, fwd, bwd, forward, backward, scene: _Scene, rng):
+        """(fwd, bwd) with a failed direction made from its accepted sibling (:meth:`_from_sibling`)
+        when ``reverse_sibling`` is on and exactly one direction was accepted; a timeout stays one."""
+        if not self.config.reverse_sibling or fwd.accepted == bwd.accepted:
+            return fwd, bwd
+        if fwd.accepted:
+            if rc.TIMEOUT not in bwd.error_codes:
+                bwd = self._from_sibling(fwd, backward, bwd, scene, rng)
+        elif rc.TIMEOUT not in fwd.error_codes:
+            fwd = self._from_sibling(bwd, forward, fwd, scene, rng)
         return fwd, bwd
 
 

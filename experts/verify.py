@@ -102,6 +102,15 @@ def within_limits(q: np.ndarray, tol: float = LIMIT_TOLERANCE) -> np.ndarray:
 #: REAL_JOINT_LIMITS widened by LIMIT_TOLERANCE (the bounds within_limits tests by default; constants).
 _LOW = REAL_JOINT_LIMITS[:, 0] - LIMIT_TOLERANCE
 _HIGH = REAL_JOINT_LIMITS[:, 1] + LIMIT_TOLERANCE
+_LOW.flags.writeable = False
+_HIGH.flags.writeable = False
+
+
+def limit_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """The inclusive joint bounds (low (7,), high (7,)) [rad] that :func:`within_limits` tests by
+    default (REAL_JOINT_LIMITS ± LIMIT_TOLERANCE), read-only: for fused checks such as
+    robot.collision.spheres.SphereChecker.free."""
+    return _LOW, _HIGH
 
 
 def points_in_cuboid(points: np.ndarray, cuboid) -> np.ndarray:

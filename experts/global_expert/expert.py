@@ -52,7 +52,8 @@ from experts.metrics import hand_rotation_deg, max_jerk, trajectory_metrics
 from experts.result import ExpertOutcome
 from experts.smoothing import interpolate_path, smooth_path
 from experts.grasp import twins
-from experts.verify import finger_width_of, goal_configs_of, target_pose_for, verify_report, within_limits
+from experts.verify import (finger_width_of, goal_configs_of, limit_bounds, target_pose_for, verify_report,
+                            within_limits)
 from robot.ik import ranked_ik
 from robot.kinematics import eef_pose
 from robot.winding import line_hand_rotation, min_hand_rotation
@@ -144,6 +145,8 @@ class _Scene:
         """Within limits and free by the planning checker (open fingers: or near an accepted
         endpoint and free by ``checks.spheres``), bool (B,)."""
         q = np.atleast_2d(q)
+        if not self.checker.mesh_fingers:  # one fused kernel: limits + sphere FK + self/env tests
+            return self.checker.free(q, *limit_bounds())
         limits = within_limits(q)
         ok = limits.copy()
         if ok.any():
@@ -152,6 +155,15 @@ class _Scene:
 
     def get_ensemble(self):
         return self.checks.ensemble
+
+    def edge_check(self):
+        """The planners' edge test agreeing with :meth:`is_valid` ((N, 7), in_order -> index of an
+        invalid row or -1; the fused kernel of SphereChecker.first_invalid), or None with open
+        fingers (is_valid then has its endpoint rescue)."""
+        if self.checker.mesh_fingers:
+            return None
+        low, high = limit_bounds()
+        return lambda q, in_order: self.checker.first_invalid(q, low, high, in_order)
 
     def strictly_valid(self, q: np.ndarray, register: bool = True) -> np.ndarray:
         """Within limits, free by the planning checker (open fingers: or by ``checks.spheres``, 2 mm
@@ -227,6 +239,7 @@ class GlobalExpert:
             batch_size=c.batch_size,
             rewire_factor=c.rewire_factor,
             edge_certifier=self._certifier(scene) if certify else None,
+            edge_check=scene.edge_check(),
         )
 
     def _certifier(self, scene: _Scene):

@@ -3,7 +3,11 @@
 Per-state Python callbacks are slow, so a whole edge is checked in one call: the custom
 :class:`BatchMotionValidator` (an ``ompl.base.MotionValidator``) discretises the straight segment
 at ≤ `resolution_rad` per joint and hands every configuration to the batched validity function at
-once. Single sampled states still go through a ``StateValidityCheckerFn`` (one configuration each).
+once, or, given an `edge_check` (robot.collision.spheres.SphereChecker.first_invalid through the
+expert), to a fused kernel that stops at the first invalid configuration it meets, visiting them
+coarse to fine (the same True/False answer as the batched function; in order where OMPL asks for
+the last valid fraction). Single sampled states still go through a ``StateValidityCheckerFn`` (one
+configuration each).
 
 Termination (:meth:`JointPlanner.plan`), in one of two modes (`termination`):
  - ``"iterations"`` (deterministic): the work is counted in *termination checks*, the calls AIT*
@@ -39,6 +43,9 @@ from experts.termination import TERMINATION_MODES, Termination, TerminationRule
 from robot.constants import REAL_JOINT_LIMITS
 
 ValidityFn = Callable[[np.ndarray], np.ndarray]
+#: (N, 7) configurations along an edge [rad], in_order -> index of an invalid one or -1 when all are
+#: valid (in_order: the first invalid one; else any).
+EdgeCheckFn = Callable[[np.ndarray, bool], int]
 DOF = 7
 
 
@@ -49,8 +56,10 @@ def _ompl():
 
 
 def state_to_array(state) -> np.ndarray:
-    """(7,) float64 from an OMPL RealVectorStateSpace state."""
-    return np.array([state[i] for i in range(DOF)], dtype=np.float64)
+    """(7,) float64 from an OMPL RealVectorStateSpace state (the seven reads unrolled: each costs a
+    boost.python call, and this runs twice per AIT* edge)."""
+    g = state.__getitem__
+    return np.array((g(0), g(1), g(2), g(3), g(4), g(5), g(6)), dtype=np.float64)
 
 
 def segment_configs(a: np.ndarray, b: np.ndarray, resolution_rad: float) -> np.ndarray:
@@ -60,12 +69,15 @@ def segment_configs(a: np.ndarray, b: np.ndarray, resolution_rad: float) -> np.n
     return a + t * (b - a)
 
 
-def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certify=None):
+def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certify=None,
+                          edge_check: EdgeCheckFn | None = None):
     """A BatchMotionValidator instance (class built lazily so that importing this module needs no OMPL).
 
     With `certify` (a polyline test, (N, 7) -> bool: robot.collision.certify.SphereCertifier) an edge
     whose sampled configurations are valid must also be certified free over its whole motion, by the
-    rule verification uses (in its sphere form, with the planning margin).
+    rule verification uses (in its sphere form, with the planning margin). With `edge_check` the
+    sampled configurations are judged by it (stopping at an invalid one) instead of `is_valid`; it
+    must agree with `is_valid` row by row.
     """
     ob, _, _ = _ompl()
 
@@ -80,9 +92,16 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certi
         def checkMotion(self, s1, s2, *last_valid):  # noqa: N802 (OMPL's name)
             a, b = state_to_array(s1), state_to_array(s2)
             q = segment_configs(a, b, resolution_rad)
-            ok = np.asarray(is_valid(q), dtype=bool)
             self.edges_checked += 1
             self.configs_checked += q.shape[0]
+            if edge_check is not None:
+                bad = edge_check(q, bool(last_valid))
+                if bad < 0 and (certify is None or certify(np.vstack([a[None], q]))):
+                    return True
+                if last_valid:  # not certified: no prefix of the edge is known to be free
+                    _set_last_valid(last_valid, max(bad, 0) / q.shape[0])
+                return False
+            ok = np.asarray(is_valid(q), dtype=bool)
             # certify the polyline through the sampled configurations: short pieces, so one batched
             # distance call usually decides, and bisection runs only near obstacles
             if ok.all() and (certify is None or certify(np.vstack([a[None], q]))):
@@ -90,14 +109,18 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certi
             if ok.all():
                 ok[:] = False  # the edge is not certified: no prefix of it is known to be free
             if last_valid:  # (State*, double) pair: fraction of the last valid configuration
-                first_bad = int(np.argmin(ok))
-                try:
-                    last_valid[0].second = first_bad / q.shape[0]
-                except (AttributeError, TypeError):  # pragma: no cover - binding without the pair
-                    pass
+                _set_last_valid(last_valid, int(np.argmin(ok)) / q.shape[0])
             return False
 
     return BatchMotionValidator(si)
+
+
+def _set_last_valid(last_valid: tuple, fraction: float) -> None:
+    """Report the fraction of an edge known valid into OMPL's (State*, double) pair, if bound."""
+    try:
+        last_valid[0].second = fraction
+    except (AttributeError, TypeError):  # pragma: no cover - binding without the pair
+        pass
 
 
 def termination_rule(termination: str, *, budget_s, min_time_s, patience_s, epsilon, give_up_s, max_iterations,
@@ -164,6 +187,8 @@ class JointPlanner:
         rewire_factor: AIT*'s rewire factor.
         edge_certifier: a robot.collision.certify.SphereCertifier: edges must also be certified
             (its margin capped near the start and goals of each plan); None: sampled edges only.
+        edge_check: the edges' configurations judged by this (:data:`EdgeCheckFn`, stopping at an
+            invalid one; must agree with `is_valid`) instead of `is_valid`; None: `is_valid`.
     """
 
     def __init__(
@@ -175,8 +200,10 @@ class JointPlanner:
         batch_size: int = 100,
         rewire_factor: float = 1.1,
         edge_certifier=None,
+        edge_check: EdgeCheckFn | None = None,
     ) -> None:
         self.is_valid = is_valid
+        self.edge_check = edge_check
         self.edge_certifier = edge_certifier
         self.resolution_rad = float(resolution_rad)
         self.bound_margin_rad = float(bound_margin_rad)
@@ -200,13 +227,14 @@ class JointPlanner:
         is_valid = self.is_valid
 
         def valid_state(state) -> bool:
-            return bool(is_valid(state_to_array(state)[None])[0])
+            g = state.__getitem__
+            return bool(is_valid(np.array(((g(0), g(1), g(2), g(3), g(4), g(5), g(6)),), dtype=np.float64))[0])
 
         checker = ob.StateValidityCheckerFn(valid_state)
         si.setStateValidityChecker(checker)
         certify = None if self.edge_certifier is None else self.edge_certifier.with_ends(
             endpoints if ends is None else ends)
-        validator = make_motion_validator(si, is_valid, self.resolution_rad, certify)
+        validator = make_motion_validator(si, is_valid, self.resolution_rad, certify, self.edge_check)
         si.setMotionValidator(validator)
         si.setup()
         # keep the Python objects alive as long as the SpaceInformation

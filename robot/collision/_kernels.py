@@ -21,59 +21,62 @@ PRIM_BOX, PRIM_CYLINDER = 0, 1
 
 
 @njit(cache=True, fastmath=False)
-def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_link, sph_local):
-    """Sphere centres in the base frame for configurations q (B, 7) -> (B, S, 3).
+def _centres_row(q, b, parents, children, kinds, origins, shifts, sph_link, sph_local, frames, tmp, out):
+    """Sphere centres (S, 3) into `out` for row b of q (B, 7); frames (n_frames, 3, 4) and tmp (3, 4)
+    are scratch. Frames are kept as their top 3×4 block (rotation | translation)."""
+    for i in range(3):
+        for j in range(4):
+            frames[0, i, j] = 1.0 if i == j else 0.0
+    ji = 0
+    for k in range(parents.shape[0]):
+        p = parents[k]
+        c = children[k]
+        # tmp = frames[p] @ origins[k] (origins' last row is 0 0 0 1)
+        for i in range(3):
+            f0 = frames[p, i, 0]
+            f1 = frames[p, i, 1]
+            f2 = frames[p, i, 2]
+            for j in range(4):
+                tmp[i, j] = f0 * origins[k, 0, j] + f1 * origins[k, 1, j] + f2 * origins[k, 2, j]
+            tmp[i, 3] += frames[p, i, 3]
+        if kinds[k] == KIND_REVOLUTE:
+            cq = np.cos(q[b, ji])
+            sq = np.sin(q[b, ji])
+            ji += 1
+            for i in range(3):
+                x = tmp[i, 0]
+                y = tmp[i, 1]
+                frames[c, i, 0] = x * cq + y * sq
+                frames[c, i, 1] = -x * sq + y * cq
+                frames[c, i, 2] = tmp[i, 2]
+                frames[c, i, 3] = tmp[i, 3]
+        else:
+            for i in range(3):
+                for j in range(4):
+                    frames[c, i, j] = tmp[i, j]
+            if kinds[k] == KIND_PRISMATIC:
+                for i in range(3):
+                    frames[c, i, 3] += (
+                        tmp[i, 0] * shifts[k, 0] + tmp[i, 1] * shifts[k, 1] + tmp[i, 2] * shifts[k, 2]
+                    )
+    for s in range(sph_link.shape[0]):
+        l = sph_link[s]
+        x = sph_local[s, 0]
+        y = sph_local[s, 1]
+        z = sph_local[s, 2]
+        for i in range(3):
+            out[s, i] = frames[l, i, 0] * x + frames[l, i, 1] * y + frames[l, i, 2] * z + frames[l, i, 3]
 
-    Frames are kept as their top 3×4 block (rotation | translation).
-    """
+
+@njit(cache=True, fastmath=False)
+def sphere_centres(q, n_frames, parents, children, kinds, origins, shifts, sph_link, sph_local):
+    """Sphere centres in the base frame for configurations q (B, 7) -> (B, S, 3)."""
     b_n = q.shape[0]
-    s_n = sph_link.shape[0]
-    out = np.empty((b_n, s_n, 3))
+    out = np.empty((b_n, sph_link.shape[0], 3))
     frames = np.zeros((n_frames, 3, 4))
     tmp = np.zeros((3, 4))
     for b in range(b_n):
-        for i in range(3):
-            for j in range(4):
-                frames[0, i, j] = 1.0 if i == j else 0.0
-        ji = 0
-        for k in range(parents.shape[0]):
-            p = parents[k]
-            c = children[k]
-            # tmp = frames[p] @ origins[k] (origins' last row is 0 0 0 1)
-            for i in range(3):
-                f0 = frames[p, i, 0]
-                f1 = frames[p, i, 1]
-                f2 = frames[p, i, 2]
-                for j in range(4):
-                    tmp[i, j] = f0 * origins[k, 0, j] + f1 * origins[k, 1, j] + f2 * origins[k, 2, j]
-                tmp[i, 3] += frames[p, i, 3]
-            if kinds[k] == KIND_REVOLUTE:
-                cq = np.cos(q[b, ji])
-                sq = np.sin(q[b, ji])
-                ji += 1
-                for i in range(3):
-                    x = tmp[i, 0]
-                    y = tmp[i, 1]
-                    frames[c, i, 0] = x * cq + y * sq
-                    frames[c, i, 1] = -x * sq + y * cq
-                    frames[c, i, 2] = tmp[i, 2]
-                    frames[c, i, 3] = tmp[i, 3]
-            else:
-                for i in range(3):
-                    for j in range(4):
-                        frames[c, i, j] = tmp[i, j]
-                if kinds[k] == KIND_PRISMATIC:
-                    for i in range(3):
-                        frames[c, i, 3] += (
-                            tmp[i, 0] * shifts[k, 0] + tmp[i, 1] * shifts[k, 1] + tmp[i, 2] * shifts[k, 2]
-                        )
-        for s in range(s_n):
-            l = sph_link[s]
-            x = sph_local[s, 0]
-            y = sph_local[s, 1]
-            z = sph_local[s, 2]
-            for i in range(3):
-                out[b, s, i] = frames[l, i, 0] * x + frames[l, i, 1] * y + frames[l, i, 2] * z + frames[l, i, 3]
+        _centres_row(q, b, parents, children, kinds, origins, shifts, sph_link, sph_local, frames, tmp, out[b])
     return out
 
 
@@ -182,38 +185,47 @@ def _group_centre(centres, b, s0, s1):
     return mx * inv, my * inv, mz * inv
 
 @njit(cache=True, fastmath=False)
+def _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy):
+    """True where a sphere of one configuration's centres c (S, 3) penetrates a primitive (sdf < radius);
+    far link groups are culled by their bounding spheres. dummy (3,) is scratch."""
+    for g in range(group_bound.shape[0]):
+        s0 = group_start[g]
+        s1 = group_start[g + 1]
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        for s in range(s0, s1):
+            mx += c[s, 0]
+            my += c[s, 1]
+            mz += c[s, 2]
+        inv = 1.0 / (s1 - s0)
+        mx *= inv
+        my *= inv
+        mz *= inv
+        for p in range(pk.shape[0]):
+            ddx = mx - pc[p, 0]
+            ddy = my - pc[p, 1]
+            ddz = mz - pc[p, 2]
+            reach = group_bound[g] + pb[p]
+            if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
+                continue
+            # exact test of the group's bounding sphere (tight for large, flat primitives)
+            if _prim_sdf(mx, my, mz, pk[p], pc[p], pr[p], ps[p], dummy, False) >= group_bound[g]:
+                continue
+            for s in range(s0, s1):
+                if _prim_sdf(c[s, 0], c[s, 1], c[s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
+                    return True
+    return False
+
+
+@njit(cache=True, fastmath=False)
 def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
     """True per row of centres (B, S, 3) where a sphere penetrates a primitive (sdf < radius)."""
     b_n = centres.shape[0]
-    g_n = group_bound.shape[0]
-    p_n = pk.shape[0]
     out = np.zeros(b_n, dtype=np.bool_)
     dummy = np.zeros(3)
     for b in range(b_n):
-        hit = False
-        for g in range(g_n):
-            s0 = group_start[g]
-            s1 = group_start[g + 1]
-            mx, my, mz = _group_centre(centres, b, s0, s1)
-            for p in range(p_n):
-                ddx = mx - pc[p, 0]
-                ddy = my - pc[p, 1]
-                ddz = mz - pc[p, 2]
-                reach = group_bound[g] + pb[p]
-                if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
-                    continue
-                # exact test of the group's bounding sphere (tight for large, flat primitives)
-                if _prim_sdf(mx, my, mz, pk[p], pc[p], pr[p], ps[p], dummy, False) >= group_bound[g]:
-                    continue
-                for s in range(s0, s1):
-                    if _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
-                        hit = True
-                        break
-                if hit:
-                    break
-            if hit:
-                break
-        out[b] = hit
+        out[b] = _env_row(centres[b], radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy)
     return out
 
 
@@ -285,6 +297,39 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
 
 
 @njit(cache=True, fastmath=False)
+def _pairs_row(c, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, gm):
+    """True where a listed sphere pair of one configuration's centres c (S, 3) overlaps; gm (G, 3) scratch
+    (the group means). See :func:`pairs_overlap`."""
+    for g in range(group_bound.shape[0]):
+        s0 = group_start[g]
+        s1 = group_start[g + 1]
+        for i in range(3):
+            acc = 0.0
+            for s in range(s0, s1):
+                acc += c[s, i]
+            gm[g, i] = acc / (s1 - s0)
+    for k in range(gpair_a.shape[0]):
+        ga = gpair_a[k]
+        gb = gpair_b[k]
+        dx = gm[ga, 0] - gm[gb, 0]
+        dy = gm[ga, 1] - gm[gb, 1]
+        dz = gm[ga, 2] - gm[gb, 2]
+        rr = group_bound[ga] + group_bound[gb]
+        if dx * dx + dy * dy + dz * dz >= rr * rr:
+            continue
+        for m in range(pair_start[k], pair_start[k + 1]):
+            i = pair_a[m]
+            j = pair_b[m]
+            dx = c[i, 0] - c[j, 0]
+            dy = c[i, 1] - c[j, 1]
+            dz = c[i, 2] - c[j, 2]
+            rr = radii[i] + radii[j]
+            if dx * dx + dy * dy + dz * dz < rr * rr:
+                return True
+    return False
+
+
+@njit(cache=True, fastmath=False)
 def pairs_overlap(centres, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b):
     """True per row of centres (B, S, 3) where a listed sphere pair overlaps (distance < r_a + r_b).
 
@@ -292,42 +337,81 @@ def pairs_overlap(centres, radii, group_start, group_bound, gpair_a, gpair_b, pa
     to groups gpair_a[k], gpair_b[k]; a group pair whose bounding spheres are apart is skipped.
     """
     b_n = centres.shape[0]
-    g_n = group_bound.shape[0]
     out = np.zeros(b_n, dtype=np.bool_)
-    gm = np.zeros((g_n, 3))
+    gm = np.zeros((group_bound.shape[0], 3))
     for b in range(b_n):
-        for g in range(g_n):
-            s0 = group_start[g]
-            s1 = group_start[g + 1]
-            for i in range(3):
-                acc = 0.0
-                for s in range(s0, s1):
-                    acc += centres[b, s, i]
-                gm[g, i] = acc / (s1 - s0)
-        hit = False
-        for k in range(gpair_a.shape[0]):
-            ga = gpair_a[k]
-            gb = gpair_b[k]
-            dx = gm[ga, 0] - gm[gb, 0]
-            dy = gm[ga, 1] - gm[gb, 1]
-            dz = gm[ga, 2] - gm[gb, 2]
-            rr = group_bound[ga] + group_bound[gb]
-            if dx * dx + dy * dy + dz * dz >= rr * rr:
-                continue
-            for m in range(pair_start[k], pair_start[k + 1]):
-                i = pair_a[m]
-                j = pair_b[m]
-                dx = centres[b, i, 0] - centres[b, j, 0]
-                dy = centres[b, i, 1] - centres[b, j, 1]
-                dz = centres[b, i, 2] - centres[b, j, 2]
-                rr = radii[i] + radii[j]
-                if dx * dx + dy * dy + dz * dz < rr * rr:
-                    hit = True
-                    break
-            if hit:
-                break
-        out[b] = hit
+        out[b] = _pairs_row(centres[b], radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a,
+                            pair_b, gm)
     return out
+
+
+@njit(cache=True, fastmath=False)
+def _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii, group_start,
+              group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps, pb, frames, tmp, c, gm,
+              dummy):
+    """Row b of q (B, 7): every joint within [lo, hi] (NaN is outside), no listed sphere pair
+    overlapping (:func:`pairs_overlap`), no sphere penetrating a primitive (:func:`env_any`).
+    frames, tmp, c (S, 3), gm (G, 3), dummy (3,) are scratch."""
+    for j in range(q.shape[1]):
+        v = q[b, j]
+        if not (v >= lo[j] and v <= hi[j]):
+            return False
+    _centres_row(q, b, parents, children, kinds, origins, shifts, sph_link, sph_local, frames, tmp, c)
+    if _pairs_row(c, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, gm):
+        return False
+    return not _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy)
+
+
+@njit(cache=True, fastmath=False)
+def free_rows(q, lo, hi, n_frames, parents, children, kinds, origins, shifts, sph_link, sph_local, radii,
+              group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps, pb):
+    """Fused single-pass validity of configurations q (B, 7) [rad] -> bool (B,) (:func:`_row_free`):
+    the answers of the limits test and :func:`pairs_overlap` / :func:`env_any` on
+    :func:`sphere_centres`, without the (B, S, 3) centres array."""
+    b_n = q.shape[0]
+    out = np.zeros(b_n, dtype=np.bool_)
+    frames = np.zeros((n_frames, 3, 4))
+    tmp = np.zeros((3, 4))
+    c = np.empty((sph_link.shape[0], 3))
+    gm = np.zeros((group_bound.shape[0], 3))
+    dummy = np.zeros(3)
+    for b in range(b_n):
+        out[b] = _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii,
+                           group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps,
+                           pb, frames, tmp, c, gm, dummy)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def first_invalid(q, coarse_first, lo, hi, n_frames, parents, children, kinds, origins, shifts, sph_link,
+                  sph_local, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc,
+                  pr, ps, pb):
+    """Index of an invalid row of q (B, 7) by :func:`_row_free`, or -1 when every row is valid.
+
+    In order (`coarse_first` False) it is the first invalid row. With `coarse_first` the rows are
+    visited coarse to fine (every 2^k-th row for k descending: the edge's far end and middle first,
+    where a collision in the middle of a straight edge shows soonest) and the first one found is
+    returned, not necessarily the first in order; the -1 answer is the same either way."""
+    b_n = q.shape[0]
+    frames = np.zeros((n_frames, 3, 4))
+    tmp = np.zeros((3, 4))
+    c = np.empty((sph_link.shape[0], 3))
+    gm = np.zeros((group_bound.shape[0], 3))
+    dummy = np.zeros(3)
+    step = 1
+    if coarse_first:
+        while step * 2 <= b_n:
+            step *= 2
+    while step >= 1:
+        for b in range(step - 1, b_n, step):
+            if step * 2 <= b_n and coarse_first and (b + 1) % (2 * step) == 0:
+                continue  # visited at the coarser level
+            if not _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii,
+                             group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps,
+                             pb, frames, tmp, c, gm, dummy):
+                return b
+        step //= 2
+    return -1
 
 
 @njit(cache=True, fastmath=False)

@@ -204,18 +204,21 @@ class PybulletChecker:
     def _set(self, q: np.ndarray) -> None:
         import pybullet as p
 
-        if self._c.finger_at[0] != self.finger_width:
-            for j in self._c.finger_joints:
-                p.resetJointState(self.robot, j, self.finger_width, physicsClientId=self.client)
-            self._c.finger_at[0] = self.finger_width
-        for j, v in zip(self._c.arm_joints, q):
-            p.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+        c = self._c
+        robot, client, reset = c.robot, c.client, p.resetJointState
+        if c.finger_at[0] != self.finger_width:
+            for j in c.finger_joints:
+                reset(robot, j, self.finger_width, physicsClientId=client)
+            c.finger_at[0] = self.finger_width
+        for j, v in zip(c.arm_joints, q.tolist()):
+            reset(robot, j, v, physicsClientId=client)
 
     def _env_one(self) -> bool:
         import pybullet as p
 
+        robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
         for body in self._bodies:
-            pts = p.getClosestPoints(self.robot, body, 0.0, physicsClientId=self.client)
+            pts = closest(robot, body, 0.0, physicsClientId=client)
             if any(pt[8] < -MESH_MARGIN for pt in pts):
                 return True
         return False
@@ -223,8 +226,9 @@ class PybulletChecker:
     def _self_one(self) -> bool:
         import pybullet as p
 
+        robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
         for a, b in self._self_pairs:
-            pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
+            pts = closest(robot, robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=client)
             if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
                 return True
         return False
@@ -327,11 +331,12 @@ class PybulletChecker:
         out = np.full((len(qb), len(self.collision_link_rows)), float(max_distance))
         if bool(self._bodies):
             col = self._link_column
+            robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
             for i, qi in enumerate(qb):
                 self._set(qi)
                 row = out[i]
                 for body in self._bodies:
-                    for pt in p.getClosestPoints(self.robot, body, max_distance, physicsClientId=self.client):
+                    for pt in closest(robot, body, max_distance, physicsClientId=client):
                         c = col[pt[3]]
                         d = pt[8] + MESH_MARGIN
                         if d < row[c]:
@@ -349,12 +354,12 @@ class PybulletChecker:
 
         qb, _ = as_batch(q)
         out = np.full((len(qb), len(self._self_pairs)), float(max_distance))
+        robot, client, closest, pairs = self._c.robot, self._c.client, p.getClosestPoints, self._self_pairs
         for i, qi in enumerate(qb):
             self._set(qi)
             row = out[i]
-            for k, (a, b) in enumerate(self._self_pairs):
-                pts = p.getClosestPoints(self.robot, self.robot, max_distance, linkIndexA=a, linkIndexB=b,
-                                         physicsClientId=self.client)
+            for k, (a, b) in enumerate(pairs):
+                pts = closest(robot, robot, max_distance, linkIndexA=a, linkIndexB=b, physicsClientId=client)
                 if pts:
                     row[k] = min(min(pt[8] for pt in pts) + 2 * MESH_MARGIN, max_distance)
         return out

@@ -200,6 +200,7 @@ class SphereChecker:
         self._mesh = None
         self._mesh_factory = ensemble_factory
         self._chain = None
+        self._fused = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all = np.arange(len(self.model), dtype=np.int64)
@@ -331,6 +332,48 @@ class SphereChecker:
             cf = np.ascontiguousarray(c[free])
             out[free] = self._finger_refine(qb[free], cf, K.env_any(cf, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
+
+    def _fused_args(self) -> tuple:
+        """The chain, sphere and primitive arrays of the fused kernels (``_kernels.free_rows``), built once."""
+        if self._fused is None:
+            if self._chain is None:
+                self._chain = _chain_arrays(self.finger_width)
+            self._fused = (len(LINK_NAMES), *self._chain, self.model.link, self.model.centers_local,
+                           self.model.radii, *self._groups, *self._pairs, *self._prims)
+        return self._fused
+
+    def free(self, q: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Within [low, high] per joint and not :meth:`in_collision`, bool (B,), for q (B, 7) [rad].
+
+        One fused kernel per call without mesh_fingers (limits, FK of the sphere centres, the self
+        and env tests, early exits; ``_kernels.free_rows``): what the planners' validity callbacks
+        need, a single state costing a few µs instead of the ~30 µs of the limits test plus
+        :meth:`in_collision`. No input validation (q float64 (B, 7) or (7,)); NaN rows read False.
+
+        Args:
+            low, high: joint bounds (7,) [rad], inclusive.
+        """
+        qb = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
+        if self.mesh_fingers:
+            ok = ((qb >= low) & (qb <= high)).all(axis=1)
+            if ok.any():
+                ok[ok] = ~self.in_collision(qb[ok])
+            return ok
+        return K.free_rows(qb, low, high, *self._fused_args())
+
+    def first_invalid(self, q: np.ndarray, low: np.ndarray, high: np.ndarray, in_order: bool = True) -> int:
+        """Index of a row of q (B, 7) [rad] that :meth:`free` refuses, or -1 when all are free.
+
+        For an edge's configurations: checking stops at the first refused one. `in_order`: that
+        is the first refused row; otherwise rows are visited coarse to fine (the middle of a
+        straight edge first, ``_kernels.first_invalid``) and the one found is returned, which need
+        not be the first (the -1 answer is the same).
+        """
+        qb = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
+        if self.mesh_fingers:
+            ok = self.free(qb, low, high)
+            return -1 if ok.all() else int(np.argmin(ok))
+        return int(K.first_invalid(qb, not in_order, low, high, *self._fused_args()))
 
     def min_distance(self, q: np.ndarray) -> np.ndarray:
         """Smallest sdf(centre) − radius over all spheres [m], (B,); negative = penetration; +inf if no obstacles."""

@@ -58,6 +58,31 @@ def _bvh(vertices: np.ndarray, faces: np.ndarray):
     return model
 
 
+@lru_cache(maxsize=4)
+def _robot_objects(self_collision_ignore: frozenset):
+    """The robot side of an FclChecker, for link pairs outside `self_collision_ignore`: ((LINK_NAMES
+    index, CollisionObject) per link mesh, their DynamicAABBTreeCollisionManager, the self-tested
+    CollisionObject pairs, their link-name pairs). Shared by the checkers of one process (their
+    queries set every link's transform first; single-threaded use)."""
+    import fcl
+
+    links = []
+    for link, v, f in link_meshes():
+        links.append((LINK_NAMES.index(link), fcl.CollisionObject(_bvh(v, f), fcl.Transform())))
+    manager = fcl.DynamicAABBTreeCollisionManager()
+    manager.registerObjects([o for _, o in links])
+    manager.setup()
+    # (the manager's self-collide callback hands back fresh wrappers that cannot be told apart,
+    # so self collision walks the listed pairs directly)
+    names = [LINK_NAMES[i] for i, _ in links]
+    pairs = [
+        (i, j) for i in range(len(names)) for j in range(i + 1, len(names))
+        if frozenset((names[i], names[j])) not in self_collision_ignore
+    ]
+    return (tuple(links), manager, tuple((links[i][1], links[j][1]) for i, j in pairs),
+            tuple((names[i], names[j]) for i, j in pairs))
+
+
 def _transform(t: np.ndarray):
     import fcl
 
@@ -81,22 +106,9 @@ class FclChecker:
 
         self.finger_width = check_finger_width(finger_width)
         self._fcl = fcl
-        self._links = []  # (LINK_NAMES index, CollisionObject)
-        for link, v, f in link_meshes():
-            obj = fcl.CollisionObject(_bvh(v, f), fcl.Transform())
-            self._links.append((LINK_NAMES.index(link), obj))
-        self._robot = fcl.DynamicAABBTreeCollisionManager()
-        self._robot.registerObjects([o for _, o in self._links])
-        self._robot.setup()
-        # (the manager's self-collide callback hands back fresh wrappers that cannot be told apart,
-        # so self collision walks the listed pairs directly)
-        names = [LINK_NAMES[i] for i, _ in self._links]
-        pairs = [
-            (i, j) for i in range(len(names)) for j in range(i + 1, len(names))
-            if frozenset((names[i], names[j])) not in self_collision_ignore
-        ]
-        self._self_pairs = tuple((self._links[i][1], self._links[j][1]) for i, j in pairs)
-        self._self_pair_names = tuple((names[i], names[j]) for i, j in pairs)
+        # the link objects, their manager and the self pairs, built once per process: every query
+        # places the links first, so checkers of several scenes share them (~35 ms per scene saved)
+        self._links, self._robot, self._self_pairs, self._self_pair_names = _robot_objects(frozenset(self_collision_ignore))
         self._env = None
         self.obstacles = Obstacles()
         self.set_obstacles(obstacles if obstacles is not None else Obstacles())

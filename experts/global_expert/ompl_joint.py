@@ -311,7 +311,10 @@ class JointPlanner:
         for g in goal_states:
             goal.addState(g)
         pdef.setGoal(goal)
-        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        # no objective set: AIT*'s setup makes its default, the same PathLengthOptimizationObjective,
+        # in C++. One made here is a boost.python wrapper whose every virtual call (AIT* makes
+        # millions: motionCost, combineCosts, isCostBetterThan, ...) looks its name up on the Python
+        # object: that was ~60 % of the planner's time, for the same paths bit for bit.
         planner = og.AITstar(si)
         planner.setBatchSize(self.batch_size)
         planner.setRewireFactor(self.rewire_factor)

@@ -59,15 +59,31 @@ def lazy_ensemble(obstacles, finger_width: float | None = None) -> Callable[[], 
 def _two_stage(traj, sfn, sreach, req_spheres, mfn, mreach, req_mesh, max_depth: int):
     """(certified, smallest mesh distance seen, mesh configurations checked) of the polyline `traj`:
     spheres (3 halvings, open segments kept), then the meshes on what is left."""
-    from robot.collision.certify import certify_polyline, certify_segments
+    from robot.collision.certify import certify_polyline
 
     if traj.shape[0] == 1:
         return True, np.inf, 0
     stage1 = certify_polyline(traj, sfn, sreach, req_spheres, max_depth=3, stop_on_violation=False)
     if stage1.certified:
         return True, np.inf, 0
-    stage2 = certify_segments(stage1.open_a, stage1.open_b, mfn, mreach, req_mesh, max_depth=max_depth)
-    return stage2.certified, stage2.min_checked_m, stage2.num_checked
+    stage2, checked = _mesh_stage(stage1.open_a, stage1.open_b, mfn, mreach, req_mesh, max_depth)
+    return stage2.certified, stage2.min_checked_m, checked
+
+
+def _mesh_stage(open_a: np.ndarray, open_b: np.ndarray, mfn, mreach, required, max_depth: int):
+    """(certify_segments of the open segments (U, 7) → (U, 7) by the mesh distances `mfn`,
+    configurations sent to `mfn`). Each distinct end is measured once: the open segments of a
+    polyline are mostly consecutive and share their ends, so this halves the pybullet queries (the
+    same distances, so the same certificate)."""
+    from robot.collision.certify import certify_segments
+
+    n = open_a.shape[0]
+    ends, inverse = np.unique(np.concatenate([open_a, open_b]), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    d = mfn(ends)
+    cert = certify_segments(open_a, open_b, mfn, mreach, required, da=d[inverse[:n]], db=d[inverse[n:]],
+                            max_depth=max_depth)
+    return cert, ends.shape[0] + cert.num_checked
 
 
 def _probe(traj, sfn, mfn, probe: int):
@@ -152,11 +168,11 @@ def certified_self(traj: np.ndarray, self_screen, get_ensemble: Callable[[], obj
             return None
         mfn, _ = self_mesh_distance_fn(get_ensemble().pybullet)
         return None if np.all(mfn(traj) >= 0) else rc.SELF_COLLISION
-    from robot.collision.certify import certify_polyline, certify_segments
+    from robot.collision.certify import certify_polyline
 
     stage1 = certify_polyline(traj, sfn, sreach, 0.0, max_depth=3, stop_on_violation=False)
     if stage1.certified:
         return None
     mfn, mreach = self_mesh_distance_fn(get_ensemble().pybullet)
-    stage2 = certify_segments(stage1.open_a, stage1.open_b, mfn, mreach, 0.0, max_depth=max_depth)
+    stage2, _ = _mesh_stage(stage1.open_a, stage1.open_b, mfn, mreach, 0.0, max_depth)
     return None if stage2.certified else rc.SELF_COLLISION

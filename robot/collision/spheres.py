@@ -165,6 +165,46 @@ def _groups(model: SphereModel, idx: np.ndarray):
     return np.array(starts, dtype=np.int64), np.array(bounds)
 
 
+@lru_cache(maxsize=16)
+def _self_tables(model: SphereModel, self_collision_ignore: frozenset):
+    """(all sphere indices (S,), link groups (start (G+1,), bound (G,)), the self-tested sphere pairs
+    grouped by link pair (ga, gb, pair start, pa, pb), for the kernels' link-level culling) of a model
+    and ignore set: obstacle-independent, so built once per process and shared by every scene's
+    checkers (never written)."""
+    idx = np.arange(len(model), dtype=np.int64)
+    groups = _groups(model, idx)
+    names = model.link_names
+    starts = groups[0]
+    ga, gb, pstart, pa, pb = [], [], [0], [], []
+    for g1 in range(len(starts) - 1):
+        for g2 in range(g1 + 1, len(starts) - 1):
+            n1, n2 = names[starts[g1]], names[starts[g2]]
+            if frozenset((n1, n2)) in self_collision_ignore:
+                continue
+            ga.append(g1)
+            gb.append(g2)
+            for i in range(starts[g1], starts[g1 + 1]):
+                for j in range(starts[g2], starts[g2 + 1]):
+                    pa.append(i)
+                    pb.append(j)
+            pstart.append(len(pa))
+    pairs = (np.array(ga, dtype=np.int64), np.array(gb, dtype=np.int64), np.array(pstart, dtype=np.int64),
+             np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64))
+    return idx, groups, pairs
+
+
+@lru_cache(maxsize=16)
+def _grip_tables(model: SphereModel, finger_width: float):
+    """(gripper sphere indices (G,), their centres (G, 3) in the right_gripper frame with the fingers
+    at `finger_width` [m], their link groups) of a model, shared like :func:`_self_tables`."""
+    grip = model.indices(GRIPPER_LINKS)
+    frames = fk(np.zeros(7), finger_width)
+    t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
+    t = t_base_in_grip @ frames[model.link[grip]]
+    local = np.einsum("sij,sj->si", t[:, :3, :3], model.centers_local[grip]) + t[:, :3, 3]
+    return grip, local, _groups(model, grip)
+
+
 class SphereChecker:
     """Batched collision checks of the sphere model against a scene's obstacles.
 
@@ -203,35 +243,9 @@ class SphereChecker:
         self._fused = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
-        self._all = np.arange(len(self.model), dtype=np.int64)
-        self._groups = _groups(self.model, self._all)
-        # self-collision sphere pairs, grouped by link pair (for the kernel's link-level culling)
-        names = self.model.link_names
-        starts = self._groups[0]
-        ga, gb, pstart, pa, pb = [], [], [0], [], []
-        for g1 in range(len(starts) - 1):
-            for g2 in range(g1 + 1, len(starts) - 1):
-                n1, n2 = names[starts[g1]], names[starts[g2]]
-                if frozenset((n1, n2)) in self_collision_ignore:
-                    continue
-                ga.append(g1)
-                gb.append(g2)
-                for i in range(starts[g1], starts[g1 + 1]):
-                    for j in range(starts[g2], starts[g2 + 1]):
-                        pa.append(i)
-                        pb.append(j)
-                pstart.append(len(pa))
-        self._pairs = (
-            np.array(ga, dtype=np.int64), np.array(gb, dtype=np.int64), np.array(pstart, dtype=np.int64),
-            np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64),
-        )
+        self._all, self._groups, self._pairs = _self_tables(self.model, frozenset(self_collision_ignore))
         # the gripper's spheres, rigidly expressed in the right_gripper frame
-        self._grip = self.model.indices(GRIPPER_LINKS)
-        frames = fk(np.zeros(7), self.finger_width)
-        t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
-        t = t_base_in_grip @ frames[self.model.link[self._grip]]
-        self._grip_local = np.einsum("sij,sj->si", t[:, :3, :3], self.model.centers_local[self._grip]) + t[:, :3, 3]
-        self._grip_groups = _groups(self.model, self._grip)
+        self._grip, self._grip_local, self._grip_groups = _grip_tables(self.model, self.finger_width)
 
     @property
     def radii(self) -> np.ndarray:

@@ -63,6 +63,11 @@ class _Client:
     finger_joints: tuple[int, ...]  # pybullet joint indices of the two prismatic finger joints
     finger_at: list  # [current finger joint position [m]] of the shared robot (mutable, one entry)
 
+    @property
+    def arm_joint_list(self) -> list[int]:
+        """arm_joints as the list pybullet's multi-joint calls take."""
+        return list(self.arm_joints)
+
 
 @lru_cache(maxsize=None)
 def _client_for(pid: int) -> _Client:
@@ -205,13 +210,13 @@ class PybulletChecker:
         import pybullet as p
 
         c = self._c
-        robot, client, reset = c.robot, c.client, p.resetJointState
         if c.finger_at[0] != self.finger_width:
             for j in c.finger_joints:
-                reset(robot, j, self.finger_width, physicsClientId=client)
+                p.resetJointState(c.robot, j, self.finger_width, physicsClientId=c.client)
             c.finger_at[0] = self.finger_width
-        for j, v in zip(c.arm_joints, q.tolist()):
-            reset(robot, j, v, physicsClientId=client)
+        # one call for the seven arm joints (the same state as seven resetJointState calls, each of
+        # which costs about as much as the whole batch)
+        p.resetJointStatesMultiDof(c.robot, c.arm_joint_list, [[v] for v in q.tolist()], physicsClientId=c.client)
 
     def _env_one(self) -> bool:
         import pybullet as p

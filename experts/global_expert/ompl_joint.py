@@ -7,7 +7,7 @@ once, or, given an `edge_check` (robot.collision.spheres.SphereChecker.first_inv
 expert), to a fused kernel that stops at the first invalid configuration it meets, visiting them
 coarse to fine (the same True/False answer as the batched function; in order where OMPL asks for
 the last valid fraction). Single sampled states still go through a ``StateValidityCheckerFn`` (one
-configuration each).
+configuration each, to `edge_check` too when given).
 
 Termination (:meth:`JointPlanner.plan`), in one of two modes (`termination`):
  - ``"iterations"`` (deterministic): the work is counted in *termination checks*, the calls AIT*
@@ -187,8 +187,9 @@ class JointPlanner:
         rewire_factor: AIT*'s rewire factor.
         edge_certifier: a robot.collision.certify.SphereCertifier: edges must also be certified
             (its margin capped near the start and goals of each plan); None: sampled edges only.
-        edge_check: the edges' configurations judged by this (:data:`EdgeCheckFn`, stopping at an
-            invalid one; must agree with `is_valid`) instead of `is_valid`; None: `is_valid`.
+        edge_check: the edges' configurations, and the single sampled states, judged by this
+            (:data:`EdgeCheckFn`, stopping at an invalid one; must agree with `is_valid` row by row)
+            instead of `is_valid`; None: `is_valid`.
     """
 
     def __init__(
@@ -224,11 +225,13 @@ class JointPlanner:
             bounds.setHigh(i, float(hi[i]))
         space.setBounds(bounds)
         si = ob.SpaceInformation(space)
-        is_valid = self.is_valid
+        is_valid, edge_check = self.is_valid, self.edge_check
 
         def valid_state(state) -> bool:
             g = state.__getitem__
-            return bool(is_valid(np.array(((g(0), g(1), g(2), g(3), g(4), g(5), g(6)),), dtype=np.float64))[0])
+            q = np.array(((g(0), g(1), g(2), g(3), g(4), g(5), g(6)),), dtype=np.float64)
+            # the edge check agrees with is_valid row by row, with one layer less per call
+            return edge_check(q, True) < 0 if edge_check is not None else bool(is_valid(q)[0])
 
         checker = ob.StateValidityCheckerFn(valid_state)
         si.setStateValidityChecker(checker)

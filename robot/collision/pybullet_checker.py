@@ -63,6 +63,11 @@ class _Client:
     finger_joints: tuple[int, ...]  # pybullet joint indices of the two prismatic finger joints
     finger_at: list  # [current finger joint position [m]] of the shared robot (mutable, one entry)
 
+    @property
+    def arm_joint_list(self) -> list[int]:
+        """arm_joints as the list pybullet's multi-joint calls take."""
+        return list(self.arm_joints)
+
 
 @lru_cache(maxsize=None)
 def _client_for(pid: int) -> _Client:
@@ -204,18 +209,21 @@ class PybulletChecker:
     def _set(self, q: np.ndarray) -> None:
         import pybullet as p
 
-        if self._c.finger_at[0] != self.finger_width:
-            for j in self._c.finger_joints:
-                p.resetJointState(self.robot, j, self.finger_width, physicsClientId=self.client)
-            self._c.finger_at[0] = self.finger_width
-        for j, v in zip(self._c.arm_joints, q):
-            p.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+        c = self._c
+        if c.finger_at[0] != self.finger_width:
+            for j in c.finger_joints:
+                p.resetJointState(c.robot, j, self.finger_width, physicsClientId=c.client)
+            c.finger_at[0] = self.finger_width
+        # one call for the seven arm joints (the same state as seven resetJointState calls, each of
+        # which costs about as much as the whole batch)
+        p.resetJointStatesMultiDof(c.robot, c.arm_joint_list, [[v] for v in q.tolist()], physicsClientId=c.client)
 
     def _env_one(self) -> bool:
         import pybullet as p
 
+        robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
         for body in self._bodies:
-            pts = p.getClosestPoints(self.robot, body, 0.0, physicsClientId=self.client)
+            pts = closest(robot, body, 0.0, physicsClientId=client)
             if any(pt[8] < -MESH_MARGIN for pt in pts):
                 return True
         return False
@@ -223,8 +231,9 @@ class PybulletChecker:
     def _self_one(self) -> bool:
         import pybullet as p
 
+        robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
         for a, b in self._self_pairs:
-            pts = p.getClosestPoints(self.robot, self.robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=self.client)
+            pts = closest(robot, robot, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=client)
             if any(pt[8] < -2 * MESH_MARGIN for pt in pts):
                 return True
         return False
@@ -327,11 +336,12 @@ class PybulletChecker:
         out = np.full((len(qb), len(self.collision_link_rows)), float(max_distance))
         if bool(self._bodies):
             col = self._link_column
+            robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
             for i, qi in enumerate(qb):
                 self._set(qi)
                 row = out[i]
                 for body in self._bodies:
-                    for pt in p.getClosestPoints(self.robot, body, max_distance, physicsClientId=self.client):
+                    for pt in closest(robot, body, max_distance, physicsClientId=client):
                         c = col[pt[3]]
                         d = pt[8] + MESH_MARGIN
                         if d < row[c]:
@@ -349,12 +359,12 @@ class PybulletChecker:
 
         qb, _ = as_batch(q)
         out = np.full((len(qb), len(self._self_pairs)), float(max_distance))
+        robot, client, closest, pairs = self._c.robot, self._c.client, p.getClosestPoints, self._self_pairs
         for i, qi in enumerate(qb):
             self._set(qi)
             row = out[i]
-            for k, (a, b) in enumerate(self._self_pairs):
-                pts = p.getClosestPoints(self.robot, self.robot, max_distance, linkIndexA=a, linkIndexB=b,
-                                         physicsClientId=self.client)
+            for k, (a, b) in enumerate(pairs):
+                pts = closest(robot, robot, max_distance, linkIndexA=a, linkIndexB=b, physicsClientId=client)
                 if pts:
                     row[k] = min(min(pt[8] for pt in pts) + 2 * MESH_MARGIN, max_distance)
         return out

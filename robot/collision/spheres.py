@@ -165,6 +165,46 @@ def _groups(model: SphereModel, idx: np.ndarray):
     return np.array(starts, dtype=np.int64), np.array(bounds)
 
 
+@lru_cache(maxsize=16)
+def _self_tables(model: SphereModel, self_collision_ignore: frozenset):
+    """(all sphere indices (S,), link groups (start (G+1,), bound (G,)), the self-tested sphere pairs
+    grouped by link pair (ga, gb, pair start, pa, pb), for the kernels' link-level culling) of a model
+    and ignore set: obstacle-independent, so built once per process and shared by every scene's
+    checkers (never written)."""
+    idx = np.arange(len(model), dtype=np.int64)
+    groups = _groups(model, idx)
+    names = model.link_names
+    starts = groups[0]
+    ga, gb, pstart, pa, pb = [], [], [0], [], []
+    for g1 in range(len(starts) - 1):
+        for g2 in range(g1 + 1, len(starts) - 1):
+            n1, n2 = names[starts[g1]], names[starts[g2]]
+            if frozenset((n1, n2)) in self_collision_ignore:
+                continue
+            ga.append(g1)
+            gb.append(g2)
+            for i in range(starts[g1], starts[g1 + 1]):
+                for j in range(starts[g2], starts[g2 + 1]):
+                    pa.append(i)
+                    pb.append(j)
+            pstart.append(len(pa))
+    pairs = (np.array(ga, dtype=np.int64), np.array(gb, dtype=np.int64), np.array(pstart, dtype=np.int64),
+             np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64))
+    return idx, groups, pairs
+
+
+@lru_cache(maxsize=16)
+def _grip_tables(model: SphereModel, finger_width: float):
+    """(gripper sphere indices (G,), their centres (G, 3) in the right_gripper frame with the fingers
+    at `finger_width` [m], their link groups) of a model, shared like :func:`_self_tables`."""
+    grip = model.indices(GRIPPER_LINKS)
+    frames = fk(np.zeros(7), finger_width)
+    t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
+    t = t_base_in_grip @ frames[model.link[grip]]
+    local = np.einsum("sij,sj->si", t[:, :3, :3], model.centers_local[grip]) + t[:, :3, 3]
+    return grip, local, _groups(model, grip)
+
+
 class SphereChecker:
     """Batched collision checks of the sphere model against a scene's obstacles.
 
@@ -200,37 +240,12 @@ class SphereChecker:
         self._mesh = None
         self._mesh_factory = ensemble_factory
         self._chain = None
+        self._fused = None
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
-        self._all = np.arange(len(self.model), dtype=np.int64)
-        self._groups = _groups(self.model, self._all)
-        # self-collision sphere pairs, grouped by link pair (for the kernel's link-level culling)
-        names = self.model.link_names
-        starts = self._groups[0]
-        ga, gb, pstart, pa, pb = [], [], [0], [], []
-        for g1 in range(len(starts) - 1):
-            for g2 in range(g1 + 1, len(starts) - 1):
-                n1, n2 = names[starts[g1]], names[starts[g2]]
-                if frozenset((n1, n2)) in self_collision_ignore:
-                    continue
-                ga.append(g1)
-                gb.append(g2)
-                for i in range(starts[g1], starts[g1 + 1]):
-                    for j in range(starts[g2], starts[g2 + 1]):
-                        pa.append(i)
-                        pb.append(j)
-                pstart.append(len(pa))
-        self._pairs = (
-            np.array(ga, dtype=np.int64), np.array(gb, dtype=np.int64), np.array(pstart, dtype=np.int64),
-            np.array(pa, dtype=np.int64), np.array(pb, dtype=np.int64),
-        )
+        self._all, self._groups, self._pairs = _self_tables(self.model, frozenset(self_collision_ignore))
         # the gripper's spheres, rigidly expressed in the right_gripper frame
-        self._grip = self.model.indices(GRIPPER_LINKS)
-        frames = fk(np.zeros(7), self.finger_width)
-        t_base_in_grip = np.linalg.inv(frames[EEF_INDEX])
-        t = t_base_in_grip @ frames[self.model.link[self._grip]]
-        self._grip_local = np.einsum("sij,sj->si", t[:, :3, :3], self.model.centers_local[self._grip]) + t[:, :3, 3]
-        self._grip_groups = _groups(self.model, self._grip)
+        self._grip, self._grip_local, self._grip_groups = _grip_tables(self.model, self.finger_width)
 
     @property
     def radii(self) -> np.ndarray:
@@ -331,6 +346,48 @@ class SphereChecker:
             cf = np.ascontiguousarray(c[free])
             out[free] = self._finger_refine(qb[free], cf, K.env_any(cf, self.model.radii, *self._groups, *self._prims))
         return out[0] if single else out
+
+    def _fused_args(self) -> tuple:
+        """The chain, sphere and primitive arrays of the fused kernels (``_kernels.free_rows``), built once."""
+        if self._fused is None:
+            if self._chain is None:
+                self._chain = _chain_arrays(self.finger_width)
+            self._fused = (len(LINK_NAMES), *self._chain, self.model.link, self.model.centers_local,
+                           self.model.radii, *self._groups, *self._pairs, *self._prims)
+        return self._fused
+
+    def free(self, q: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Within [low, high] per joint and not :meth:`in_collision`, bool (B,), for q (B, 7) [rad].
+
+        One fused kernel per call without mesh_fingers (limits, FK of the sphere centres, the self
+        and env tests, early exits; ``_kernels.free_rows``): what the planners' validity callbacks
+        need, a single state costing a few µs instead of the ~30 µs of the limits test plus
+        :meth:`in_collision`. No input validation (q float64 (B, 7) or (7,)); NaN rows read False.
+
+        Args:
+            low, high: joint bounds (7,) [rad], inclusive.
+        """
+        qb = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
+        if self.mesh_fingers:
+            ok = ((qb >= low) & (qb <= high)).all(axis=1)
+            if ok.any():
+                ok[ok] = ~self.in_collision(qb[ok])
+            return ok
+        return K.free_rows(qb, low, high, *self._fused_args())
+
+    def first_invalid(self, q: np.ndarray, low: np.ndarray, high: np.ndarray, in_order: bool = True) -> int:
+        """Index of a row of q (B, 7) [rad] that :meth:`free` refuses, or -1 when all are free.
+
+        For an edge's configurations: checking stops at the first refused one. `in_order`: that
+        is the first refused row; otherwise rows are visited coarse to fine (the middle of a
+        straight edge first, ``_kernels.first_invalid``) and the one found is returned, which need
+        not be the first (the -1 answer is the same).
+        """
+        qb = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 7)
+        if self.mesh_fingers:
+            ok = self.free(qb, low, high)
+            return -1 if ok.all() else int(np.argmin(ok))
+        return int(K.first_invalid(qb, not in_order, low, high, *self._fused_args()))
 
     def min_distance(self, q: np.ndarray) -> np.ndarray:
         """Smallest sdf(centre) − radius over all spheres [m], (B,); negative = penetration; +inf if no obstacles."""

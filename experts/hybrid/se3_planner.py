@@ -173,7 +173,7 @@ def plan_se3_result(
     goal_pose = np.asarray(goal_pose, dtype=np.float64)
     if np.any(collision_fn(np.stack([start_pose, goal_pose]))):
         return SE3PlanResult(None)
-    ou.setLogLevel(ou.LOG_WARN)
+    ou.setLogLevel(ou.LOG_ERROR)  # AIT*'s setup warns that it defaults to path length (as meant)
     si, space, keep = _se3_space_information(ob, collision_fn, config)
     start = ob.State(space)
     goal = ob.State(space)
@@ -183,7 +183,9 @@ def plan_se3_result(
         return SE3PlanResult(None)
     pdef = ob.ProblemDefinition(si)
     pdef.setStartAndGoalStates(start, goal)
-    pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    # no objective set: AIT*'s setup makes its default PathLengthOptimizationObjective in C++ (one
+    # made here is a boost.python wrapper whose every virtual call AIT* makes looks its name up on
+    # the Python object; the same paths, see experts/global_expert/ompl_joint.py)
     planner = og.AITstar(si)
     planner.setBatchSize(int(config.batch_size))
     planner.setProblemDefinition(pdef)

@@ -66,6 +66,7 @@ class _State:
         self.experts = {}
         self.scene_index = None
         self.pairs = []
+        self.checkers = None  # the built scene's SceneCheckers (its candidates'), handed to the experts
         self.goals: dict[str, np.ndarray] = {}  # the built scene's per (pair, direction) goal arrays
         self.outcomes = ()  # the last solve's experts.Outcome list (tests compare with it)
 
@@ -110,13 +111,14 @@ class _State:
             `negative_volumes` (P, 2, V) (see `_goal_arrays`).
         """
         from scenes.exceptions import SceneRejected
-        from scenes.generate import build_problems
+        from scenes.generate import build_problems_with_checkers
 
         cfg = self.config.scenes
         self.scene_index, self.pairs, self.goals = None, [], {}
+        self.release_checkers()
         t0, cpu0 = time.perf_counter(), time.process_time()
         try:
-            scene, problem_type, pairs = build_problems(
+            scene, problem_type, pairs, self.checkers = build_problems_with_checkers(
                 self.config.seed, scene_index, self._problem_mix(scene_index), cfg.scene_configs(),
                 cfg.candidates_per_set, cfg.max_pairs, candidate_config=cfg.candidate_config(),
                 finger_width=self.config.finger_width)
@@ -129,6 +131,22 @@ class _State:
                   "num_pairs": len(pairs), "pair_indices": [p.pair_index for p in pairs],
                   "time_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0}
         return header, {**record.to_arrays(), **{GOAL_PREFIX + k: v for k, v in goals.items()}}
+
+    def release_checkers(self) -> None:
+        """Close the last scene's checkers (its mesh ensemble's pybullet bodies); safe to call twice."""
+        if self.checkers is not None:
+            self.checkers.close()
+            self.checkers = None
+
+    def _expert_for(self, name: str, pair):
+        """The expert `name`, handed the scene's checkers (built for its candidates: the sphere
+        model and mesh ensemble) through its `_scene(obstacles, finger_width, checks)` hook, so it
+        builds only what the candidates did not."""
+        e = self.expert(name)
+        hook = getattr(e, "_scene", None)
+        if hook is not None and self.checkers is not None and self.checkers.serves(pair.obstacles, pair.finger_width):
+            hook(pair.obstacles, pair.finger_width, checks=self.checkers)
+        return e
 
     def solve(self, scene_index: int, pair_index: int, expert: str, hang: bool) -> tuple[dict, dict]:
         """Run `expert` on one pair of the built scene (both directions).
@@ -152,7 +170,7 @@ class _State:
         if self.config.finger_width != pair.finger_width:
             pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
         cpu0 = time.process_time()
-        self.outcomes = self.expert(expert).solve_pair(pair, rng)
+        self.outcomes = self._expert_for(expert, pair).solve_pair(pair, rng)
         header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0}
         arrays = {}
         for o in self.outcomes:

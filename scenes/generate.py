@@ -4,7 +4,9 @@
 - :func:`make_pairs` — candidate sets and all their ordered pairs for one problem type.
 - :func:`build_problems` — the whole per-scene step of a job: rng from
   ``SeedSequence([job_seed, scene_index])``, (scene type, problem type) from the mix, scene and
-  pairs, with deterministic, bounded retries of rejected scenes.
+  pairs, with deterministic, bounded retries of rejected scenes;
+  :func:`build_problems_with_checkers` also hands back the candidates' open checkers (datagen's
+  solver gives them to the experts, so a scene's mesh ensemble is built once, not three times).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from scenes.config import (
     config_class,
 )
 from scenes.exceptions import CandidatesExhausted, SceneConfigError, SceneRejected
+from robot.collision.scene_checks import SceneCheckers
 from robot.constants import FINGER_WIDTH
 from scenes.problem import ProblemPair, Scene
 from scenes.registry import resolve
@@ -37,6 +40,7 @@ __all__ = [
     "generate_scene",
     "make_pairs",
     "build_problems",
+    "build_problems_with_checkers",
     "scene_rng",
 ]
 
@@ -187,36 +191,62 @@ def build_problems(
         SceneRejected: reason "attempts_exhausted" when every attempt was rejected; its
             ``attempts`` attribute lists the reasons.
     """
+    scene, problem_type, pairs, checkers = build_problems_with_checkers(
+        job_seed, scene_index, mix, configs, candidates_per_set, max_pairs, candidate_config, max_attempts,
+        finger_width=finger_width)
+    checkers.close()
+    return scene, problem_type, pairs
+
+
+def build_problems_with_checkers(
+    job_seed: int,
+    scene_index: int,
+    mix: ProblemMix | None = None,
+    configs: Mapping[str, SceneConfig] | None = None,
+    candidates_per_set: int = 7,
+    max_pairs: int | None = None,
+    candidate_config: CandidateConfig | None = None,
+    max_attempts: int = 20,
+    *,
+    finger_width: float = FINGER_WIDTH,
+) -> tuple[Scene, str, list[ProblemPair], SceneCheckers]:
+    """:func:`build_problems` (same arguments, same scene and pairs), plus the accepted scene's
+    :class:`~robot.collision.scene_checks.SceneCheckers`: the checkers its candidates were checked
+    with (sphere model, and the mesh ensemble when ``verify_with_ensemble``), still open, for the
+    experts to reuse on the pairs (they share ``scene.obstacles``; ``checkers.serves(pair.obstacles,
+    finger_width)``). The caller closes it (``checkers.close()``); rejected attempts' are closed here.
+    """
     mix = mix or ProblemMix()
     configs = dict(configs or {})
     for name in configs:
         check_scene_type(name)
     if isinstance(max_attempts, bool) or not isinstance(max_attempts, int) or max_attempts < 1:
         raise SceneConfigError(f"max_attempts must be an integer >= 1, got {max_attempts!r}")
+    cfg = candidate_config or CandidateConfig()
     rng = scene_rng(job_seed, scene_index)
     scene_type, problem_type = mix.draw(rng)
     config = configs.get(scene_type)
     reasons: list[str] = []
     for _ in range(max_attempts):
+        checks = None
         try:
             scene = generate_scene(scene_type, config, rng)
-            pairs = make_pairs(
-                scene,
-                problem_type,
-                rng,
-                candidates_per_set=candidates_per_set,
-                max_pairs=max_pairs,
-                job_seed=job_seed,
-                scene_index=scene_index,
-                candidate_config=candidate_config,
-                finger_width=finger_width,
-            )
+            checks = CandidateChecks(scene.obstacles, verify=cfg.verify_with_ensemble, finger_width=finger_width)
+            pairs = make_pairs(scene, problem_type, rng, candidates_per_set=candidates_per_set, max_pairs=max_pairs,
+                               job_seed=job_seed, scene_index=scene_index, candidate_config=cfg, checks=checks,
+                               finger_width=finger_width)
         except SceneRejected as exc:
+            if checks is not None:
+                checks.close()
             reasons.append(exc.reason)
             continue
+        except BaseException:
+            if checks is not None:
+                checks.close()
+            raise
         params = dict(scene.params)
         params["rejected_attempts"] = list(reasons)
-        return dataclasses.replace(scene, params=params), problem_type, pairs
+        return dataclasses.replace(scene, params=params), problem_type, pairs, checks.checkers
     raise _attempts_exhausted(scene_type, problem_type, reasons)
 
 

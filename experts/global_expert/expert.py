@@ -196,14 +196,17 @@ class GlobalExpert:
         self._last_scene: _Scene | None = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH) -> _Scene:
+    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH, checks: SceneCheckers | None = None) -> _Scene:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene
-        share their Obstacles): the mesh ensemble is built once per scene, not per pair."""
+        share their Obstacles): the mesh ensemble is built once per scene, not per pair. `checks`: a
+        SceneCheckers already built for this scene (datagen's solver hands the candidates' one, so
+        their sphere model and ensemble are not built again); used only if it serves the request."""
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
             last.begin_solve()
             return last
-        checks = SceneCheckers(obstacles, finger_width)
+        if checks is None or not checks.serves(obstacles, finger_width):
+            checks = SceneCheckers(obstacles, finger_width)
         module, cls = PLANNING_CHECKERS[self.config.checker].split(":")
         # at another opening than the paper's, finger-only sphere contacts go to the meshes (open
         # grasps sit a few mm from the object; robot.collision.spheres) with _Scene.FINGER_CLEARANCE_M

@@ -252,13 +252,17 @@ class HybridExpert:
         self._warm = False
         self._last_scene: _Scene | None = None
 
-    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH) -> _Scene:
+    def _scene(self, obstacles, finger_width: float = FINGER_WIDTH, checks: SceneCheckers | None = None) -> _Scene:
         """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
-        one scene share it): checkers, fabric and mesh ensemble are built once per scene."""
+        one scene share it): checkers, fabric and mesh ensemble are built once per scene. `checks`:
+        a SceneCheckers already built for this scene (datagen's solver hands the candidates' one);
+        used only if it serves the request."""
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
             return last
         self._last_scene = _Scene(obstacles, self.config, finger_width)
+        if checks is not None and checks.serves(obstacles, finger_width):
+            self._last_scene.checks = checks
         return self._last_scene
 
     def warmup(self) -> None:

@@ -15,7 +15,10 @@ local folder. Measured: wall time of the command, seconds from the command's sta
 committed shard (polling manifest.json), accepted trajectories per core-hour end to end (wall x
 cores) per expert (each expert's share of the wall by its share of the solve time), next to the
 experts' own rate on the same problems (accepted / summed solve time, as bench/experts.py counts
-it); and the 3.27 M job's core-hours and wall time on --nodes x --cores from the measured
+it; the solves reuse the checkers the scene's candidates built, so the CPU of building those is
+charged back to the experts' side, phase shared_checker_cpu_s: an expert alone builds its own;
+"uncharged" shows the ratio without it); the CPU of every process (driver, solver children, each
+kind of Ray process: `cpu_s_by_ray_process`); and the 3.27 M job's core-hours and wall time on --nodes x --cores from the measured
 per-problem core time. The load average is recorded with every figure: rerun on an idle machine.
 
 Results: bench/results/datagen.json (or --results; + a markdown table on stdout). Writes datasets
@@ -85,10 +88,27 @@ def bench_e2e(args, out: Path) -> dict:
 PAPER_PROBLEMS = 3_270_000
 
 
-def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None = None) -> None:
+#: (cmdline marker, kind) of the processes of a local job's Ray (first match wins; see ray_process_kind).
+RAY_PROCESS_KINDS = (
+    ("gcs_server", "gcs_server"), ("raylet/raylet", "raylet"), ("dashboard/dashboard.py", "dashboard"),
+    ("DashboardAgent", "dashboard_agent"), ("dashboard/agent.py", "dashboard_agent"),
+    ("RuntimeEnvAgent", "runtime_env_agent"), ("runtime_env/agent", "runtime_env_agent"),
+    ("log_monitor.py", "log_monitor"), ("autoscaler/_private/monitor.py", "autoscaler_monitor"),
+    ("core.local_ray", "reaper"), ("ray::", "worker"), ("default_worker.py", "worker"),
+)
+
+
+def ray_process_kind(cmdline: str) -> str:
+    """Which of a local Ray's processes `cmdline` is (RAY_PROCESS_KINDS; "other" if none)."""
+    return next((kind for marker, kind in RAY_PROCESS_KINDS if marker in cmdline), "other")
+
+
+def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None = None,
+                ray_kinds: dict[int, str] | None = None) -> None:
     """Update `seen` (pid -> CPU seconds, user + system) with every live process under `root`
-    (from /proc; a process that ended since the last call keeps its last reading), and `kinds`
-    (pid -> "solver" for datagen.solver children, "driver" for `root`, "ray" for the rest)."""
+    (from /proc; a process that ended since the last call keeps its last reading), `kinds`
+    (pid -> "solver" for datagen.solver children, "driver" for `root`, "ray" for the rest) and
+    `ray_kinds` (pid -> ray_process_kind of the "ray" ones)."""
     tick = os.sysconf("SC_CLK_TCK")
     parent, cpu = {}, {}
     for d in os.listdir("/proc"):
@@ -110,7 +130,10 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
         if p in cpu:
             seen[p] = max(seen.get(p, 0.0), cpu[p])
             if kinds is not None and p not in kinds:
-                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in process_cmdline(p) else "ray"
+                cmd = process_cmdline(p)
+                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in cmd else "ray"
+                if ray_kinds is not None and kinds[p] == "ray":
+                    ray_kinds[p] = ray_process_kind(cmd)
 
 
 
@@ -121,28 +144,28 @@ def _committed(out: Path) -> int:
         return 0
 
 
-def _run_generate(config: Path, out: Path, summary_path: Path) -> tuple[float, float, dict, dict]:
+def _run_generate(config: Path, out: Path, summary_path: Path) -> tuple[float, float, dict, dict, dict]:
     """Run `mpigen generate --config CONFIG` as a user does; returns (wall s, s to the first commit,
-    {pid: CPU s} of its process tree, {pid: kind} (see _tree_cpu_s))."""
+    {pid: CPU s} of its process tree, {pid: kind}, {pid: Ray process kind} (see _tree_cpu_s))."""
     import subprocess
 
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--no-progress",
                              "--summary-json", str(summary_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    first, cpu, kinds, last_cpu_poll = None, {}, {}, 0.0
+    first, cpu, kinds, ray_kinds, last_cpu_poll = None, {}, {}, {}, 0.0
     while proc.poll() is None:
         if first is None and _committed(out) >= 1:
             first = time.monotonic() - t0
         if time.monotonic() - last_cpu_poll > 0.5:
-            _tree_cpu_s(proc.pid, cpu, kinds)
+            _tree_cpu_s(proc.pid, cpu, kinds, ray_kinds)
             last_cpu_poll = time.monotonic()
         time.sleep(0.05)
     wall = time.monotonic() - t0
     output = proc.stdout.read()
     if proc.returncode != 0:
         raise RuntimeError(f"generate failed (rc {proc.returncode}):\n{output[-3000:]}")
-    return wall, wall if first is None else first, cpu, kinds
+    return wall, wall if first is None else first, cpu, kinds, ray_kinds
 
 
 def bench_job(args, kind: str, size: int, out: Path) -> dict:
@@ -168,8 +191,11 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
     config.write_text(yaml.safe_dump(job))
     summary_path = out.parent / f"{out.name}.summary.json"
     load0 = os.getloadavg()
-    wall, first, cpu, kinds = _run_generate(config, out, summary_path)
+    wall, first, cpu, kinds, ray_kinds = _run_generate(config, out, summary_path)
     cpu_by_kind = {k: sum(v for p, v in cpu.items() if kinds.get(p) == k) for k in ("driver", "ray", "solver")}
+    cpu_by_ray = {}
+    for p, k in ray_kinds.items():
+        cpu_by_ray[k] = cpu_by_ray.get(k, 0.0) + cpu.get(p, 0.0)
     index = open_dataset(out).read_index(columns=["accepted", "expert", "total_time_s"])
     acc = np.asarray(index["accepted"].to_pylist(), bool)
     expert = np.asarray(index["expert"].to_pylist())
@@ -181,33 +207,42 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         m = expert == e
         share = solve[m].sum() / max(1e-12, solve.sum())
         e2e = acc[m].sum() / max(1e-12, core_h * share)
-        own = acc[m].sum() / max(1e-12, solve[m].sum() / 3600.0)
+        own = acc[m].sum() / max(1e-12, solve[m].sum() * own_share / 3600.0)
         per_expert[e] = {"problems": int(m.sum()), "accepted": int(acc[m].sum()),
                          "accepted_per_core_hour_e2e": float(e2e), "accepted_per_core_hour_experts_own": float(own),
                          "e2e_over_own": float(e2e / own) if own else float("nan"),
                          "accepted_per_cpu_hour_e2e": float(acc[m].sum() / max(1e-12, cpu_h * share))}
     phases = json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {}
     solve_cpu_s = float(phases.get("solve_cpu_s", float("nan")))
+    # the experts alone build their scene's checkers; in the job they reuse the candidates' (datagen
+    # solver): "own" is charged that build CPU back (shared_checker_cpu_s), so it stays the rate of
+    # the experts on their own (bench/experts.py), not one that sharing inflates
+    shared_s = float(phases.get("shared_checker_cpu_s", 0.0))
+    own_share = (solve.sum() + shared_s) / max(1e-12, solve.sum())
     core_s_per_problem = wall * args.cpus / max(1, index.num_rows)
     proj_core_h = PAPER_PROBLEMS * core_s_per_problem / 3600.0
     return {
         "config": kind, "num_problems_requested": int(size), "problems": index.num_rows, "accepted": int(acc.sum()),
         "cores": args.cpus, "wall_s": wall, "first_commit_s": first,
         "accepted_per_core_hour_e2e": float(acc.sum() / core_h),
-        "accepted_per_core_hour_experts_own": float(acc.sum() / max(1e-12, solve.sum() / 3600.0)),
+        "accepted_per_core_hour_experts_own": float(acc.sum() / max(1e-12, solve.sum() * own_share / 3600.0)),
         "solve_share_of_core_time": float(solve.sum() / (wall * args.cpus)),
+        "shared_checker_cpu_s": shared_s,
         # CPU time of the whole process tree (driver, Ray, actors, solver children; /proc every 0.5 s):
         # under load, wall x cores counts other users' time, CPU time does not
         "cpu_s": sum(cpu.values()), "accepted_per_cpu_hour_e2e": float(acc.sum() / max(1e-12, cpu_h)),
         # driver (CLI + writer), ray (GCS, raylet, actor workers), solver (the children: warm-up,
         # scene builds, solves); the solver share bounds the experts' share of the job's CPU time
-        "cpu_s_by_process": cpu_by_kind, "solver_cpu_share": cpu_by_kind["solver"] / max(1e-12, sum(cpu.values())),
+        "cpu_s_by_process": cpu_by_kind, "cpu_s_by_ray_process": cpu_by_ray,
+        "ray_processes": {k: sum(1 for v in ray_kinds.values() if v == k) for k in sorted(set(ray_kinds.values()))},
+        "solver_cpu_share": cpu_by_kind["solver"] / max(1e-12, sum(cpu.values())),
         # the same comparison in CPU time (load-proof): the experts' own rate = accepted per CPU-hour
         # of the solver children's solves (process_time around each solve_pair, as bench/experts.py
         # counts CPU), e2e = accepted per CPU-hour of the whole process tree; their ratio is the
         # solves' share of all the CPU the job used (idle cores do not count here, they do above)
-        "accepted_per_cpu_hour_experts_own": float(acc.sum() / max(1e-12, solve_cpu_s / 3600.0)),
-        "e2e_over_own_cpu": solve_cpu_s / max(1e-12, sum(cpu.values())),
+        "accepted_per_cpu_hour_experts_own": float(acc.sum() / max(1e-12, (solve_cpu_s + shared_s) / 3600.0)),
+        "e2e_over_own_cpu": (solve_cpu_s + shared_s) / max(1e-12, sum(cpu.values())),
+        "e2e_over_own_cpu_uncharged": solve_cpu_s / max(1e-12, sum(cpu.values())),
         "phases": phases,
         "per_expert": per_expert,
         "projection_3.27M": {"core_hours": proj_core_h, "nodes": args.nodes, "cores_per_node": args.cores,
@@ -311,8 +346,10 @@ def markdown(results: dict) -> str:
             names = ("ray_start_s", "all_actors_ready_s", "scene_build_s", "solve_s", "assemble_s", "write_s",
                      "index_s", "tail_idle_s", "local_solve_s", "shutdown_s")
             own_cpu = j.get("accepted_per_cpu_hour_experts_own", float("nan"))
+            bare = j.get("e2e_over_own_cpu_uncharged")
             lines.append(f"| {j['config']} {j['num_problems_requested']} | {j['accepted_per_cpu_hour_e2e']:,.0f}; "
-                         f"{c(g)} / {c(h)} | {own_cpu:,.0f} | {100 * j.get('e2e_over_own_cpu', float('nan')):.0f} % | "
+                         f"{c(g)} / {c(h)} | {own_cpu:,.0f} | {100 * j.get('e2e_over_own_cpu', float('nan')):.0f} %"
+                         + (f" ({100 * bare:.0f} % uncharged)" if bare is not None else "") + " | "
                          f"{j['cpu_s']:.0f} | "
                          + ", ".join(f"{ph[n]:.1f}" if n in ph else "—" for n in names) + " |")
         lines.append("")

@@ -185,6 +185,11 @@ class RayConfig:
     # while Ray and the solver actors start (the cores are half idle for seconds then); one actor
     # fewer is started. Off: every worker is a Ray solver actor
     local_solver: bool = True
+    # an in-process local cluster without the dashboard starts only what a local job uses
+    # (datagen.runtime.lean_local_ray): no autoscaler monitor, no log monitor (log_to_driver is off),
+    # no workers prestarted beyond the actors', no metrics, task events or usage stats. Off (or with
+    # the dashboard, which shows them): Ray's defaults
+    lean_local: bool = True
 
     def __post_init__(self):
         _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True, hi=MAX_IN_FLIGHT)
@@ -194,7 +199,7 @@ class RayConfig:
         _int("ray.max_retries", self.max_retries, 0, hi=MAX_RETRIES)
         _int("ray.num_cpus", self.num_cpus, 1, allow_none=True, hi=MAX_CPUS)
         _float("ray.cpus_per_task", self.cpus_per_task, 0.0, hi=float(MAX_CPUS), strict_lo=True)
-        for name in ("include_dashboard", "split_tail", "local_solver"):
+        for name in ("include_dashboard", "split_tail", "local_solver", "lean_local"):
             if not isinstance(getattr(self, name), bool):
                 raise _fail(f"ray.{name}", f"must be true or false, got {getattr(self, name)!r}")
 

@@ -57,7 +57,8 @@ class JobSummary:
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
     #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in
     #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
-    #: seconds in scene builds / solves), shutdown_s (Ray's shutdown)
+    #: seconds in scene builds / solves), shared_checker_cpu_s (the build CPU of the candidates'
+    #: checkers the experts reused, datagen.solver), shutdown_s (Ray's shutdown)
     phases: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -375,6 +376,7 @@ def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary,
         _add_phase(summary, "solve_s", r.solve_s)
         _add_phase(summary, "scene_build_cpu_s", r.build_cpu_s)
         _add_phase(summary, "solve_cpu_s", r.solve_cpu_s)
+        _add_phase(summary, "shared_checker_cpu_s", r.shared_cpu_s)
         work.parts[shard_id].setdefault(r.scene_index, []).append(r)
         work.pending[shard_id].discard((r.scene_index, r.pair_lo))
         problems += len(r.rows)

@@ -37,6 +37,8 @@ class ItemResult:
             timings of the job summary; not part of the dataset).
         build_cpu_s, solve_cpu_s: CPU seconds the solver child spent on them (the same timings
             in CPU time, which other users of the machine do not inflate).
+        shared_cpu_s: CPU seconds the scene's candidates spent building checkers the experts then
+            reused (datagen.solver: what the experts alone would have spent on them).
     """
 
     scene_index: int
@@ -56,6 +58,7 @@ class ItemResult:
     solve_s: float = 0.0
     build_cpu_s: float = 0.0
     solve_cpu_s: float = 0.0
+    shared_cpu_s: float = 0.0
 
     @property
     def ok(self) -> bool:

@@ -24,8 +24,10 @@ in seconds with one line instead of Ray's endless reconnect loop.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
+from types import MappingProxyType
 
 from core.errors import UsageError
 from core.local_ray import LOOPBACK_ENV, shutdown_ray, start_local_ray  # noqa: F401 (re-exported)
@@ -34,6 +36,13 @@ from core.local_ray import LOOPBACK_ENV, shutdown_ray, start_local_ray  # noqa: 
 ADDRESS_PROBE_TRIES = 3
 #: Seconds per attempt (and between attempts).
 ADDRESS_PROBE_TIMEOUT_S = 1.0
+
+
+#: Ray system config of a lean local cluster (lean_local_ray): actors get their workers when they are
+#: created (the raylet prestarts one per CPU otherwise; with the driver's local solver one of them
+#: idles all job long), no metrics export, no task events (the state API's task table).
+LEAN_SYSTEM_CONFIG = MappingProxyType({"prestart_worker_first_driver": False, "enable_metrics_collection": False,
+                                       "task_events_report_interval_ms": 0})
 
 
 class RayAddressError(UsageError):
@@ -84,11 +93,38 @@ def check_address(address: str | None) -> None:
                           f"`ray start --head` or leave --address out for a local cluster")
 
 
+@contextlib.contextmanager
+def lean_local_ray(ray):
+    """While in force, `ray.init` starts a local head node without the autoscaler monitor
+    (`RayParams.no_monitor`: a local cluster of fixed size) and the log monitor
+    (`include_log_monitor`: it forwards worker output to the driver, which log_to_driver turns off). `ray.init` has no arguments for the two processes:
+    its RayParams class is wrapped for the duration (a no-op on a Ray without the fields). GCS,
+    raylet, the dashboard's API server and agents, object store and workers are Ray's own.
+    Pass LEAN_SYSTEM_CONFIG as `_system_config` with it. (Usage stats: `ray.init` already turns
+    them off for a cluster it starts, RAY_USAGE_STATS_ENABLED=0.)"""
+    import ray._private.parameter as parameter
+
+    base = parameter.RayParams
+
+    class LeanRayParams(base):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            if hasattr(self, "include_log_monitor") and hasattr(self, "no_monitor"):
+                self.include_log_monitor, self.no_monitor = False, True
+
+    parameter.RayParams = LeanRayParams
+    try:
+        yield
+    finally:
+        parameter.RayParams = base
+
+
 def init_ray(config, address: str | None):
     """Start or join Ray for a job.
 
     Args:
-        config: the datagen.config.JobConfig (its `ray` section: num_cpus, include_dashboard).
+        config: the datagen.config.JobConfig (its `ray` section: num_cpus, include_dashboard,
+            lean_local: without the dashboard, a lean local cluster, see lean_local_ray).
         address: None: an explicit in-process local cluster on 127.0.0.1; otherwise the cluster
             to join ('auto', 'host:port', 'ray://host:port').
 
@@ -109,6 +145,10 @@ def init_ray(config, address: str | None):
             raise RayAddressError(f"--address {address}: cannot join the Ray cluster: "
                                   f"{str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}"
                                   ) from None
+    elif config.ray.lean_local and not config.ray.include_dashboard:
+        with lean_local_ray(ray):
+            ctx = start_local_ray(ray, num_cpus=config.ray.num_cpus, include_dashboard=False,
+                                  _system_config=dict(LEAN_SYSTEM_CONFIG))
     else:
         ctx = start_local_ray(ray, num_cpus=config.ray.num_cpus, include_dashboard=config.ray.include_dashboard)
     url = getattr(ctx, "dashboard_url", None) or None

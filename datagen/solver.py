@@ -21,7 +21,9 @@ Requests (header "op"):
                                                        -> two outcomes (+ a TrajectoryRecord's
                                                           arrays per accepted direction) and the
                                                           solve's CPU seconds ("cpu_s"; scene
-                                                          answers carry their build's too)
+                                                          answers carry their build's too; and
+                                                          "shared_cpu_s": the build CPU of the
+                                                          candidates' checkers it reused)
 
 Records travel as plain named arrays (schemas.records: `to_arrays` / `from_arrays`), never pickled.
   exit   {}
@@ -67,6 +69,8 @@ class _State:
         self.scene_index = None
         self.pairs = []
         self.checkers = None  # the built scene's SceneCheckers (its candidates'), handed to the experts
+        self.handed: dict[str, float] = {}  # what the candidates built in it: name -> build CPU s
+        self.credited: dict[str, set] = {}  # per expert, the handed names it reused (see _shared_cpu_s)
         self.goals: dict[str, np.ndarray] = {}  # the built scene's per (pair, direction) goal arrays
         self.outcomes = ()  # the last solve's experts.Outcome list (tests compare with it)
 
@@ -122,6 +126,7 @@ class _State:
                 self.config.seed, scene_index, self._problem_mix(scene_index), cfg.scene_configs(),
                 cfg.candidates_per_set, cfg.max_pairs, candidate_config=cfg.candidate_config(),
                 finger_width=self.config.finger_width)
+            self.handed, self.credited = dict(self.checkers.build_cpu_s), {}
         except SceneRejected as exc:
             return {"ok": False, "reason": f"scene_rejected:{exc.reason}",
                     "scene_type": getattr(exc, "scene_type", None), "time_s": time.perf_counter() - t0}, {}
@@ -137,6 +142,19 @@ class _State:
         if self.checkers is not None:
             self.checkers.close()
             self.checkers = None
+
+    def _shared_cpu_s(self, expert: str, hits_before: dict[str, int]) -> float:
+        """CPU seconds the candidates spent building the objects `expert` reused in its last solve
+        (its `get` calls since `hits_before`), each counted once per (scene, expert): what the expert
+        alone would have spent building them (bench/experts.py's "own" rate pays it; a lower bound:
+        an object passed on without a `get` is not counted)."""
+        if self.checkers is None:
+            return 0.0
+        hits = self.checkers.hits
+        reused = {n for n in self.handed if hits.get(n, 0) > hits_before.get(n, 0)}
+        new = reused - self.credited.setdefault(expert, set())
+        self.credited[expert] |= new
+        return float(sum(self.handed[n] for n in new))
 
     def _expert_for(self, name: str, pair):
         """The expert `name`, handed the scene's checkers (built for its candidates: the sphere
@@ -169,9 +187,11 @@ class _State:
         rng = expert_rng(self.config.seed, scene_index, pair_index, expert)
         if self.config.finger_width != pair.finger_width:
             pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
+        hits = dict(self.checkers.hits) if self.checkers is not None else {}
         cpu0 = time.process_time()
         self.outcomes = self._expert_for(expert, pair).solve_pair(pair, rng)
-        header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0}
+        header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0,
+                  "shared_cpu_s": self._shared_cpu_s(expert, hits)}
         arrays = {}
         for o in self.outcomes:
             header["outcomes"].append({

@@ -275,6 +275,7 @@ def _solve_pair(sp: SolverProcess, config: dict, result: ItemResult, pair_index:
         return
     result.solve_s += time.monotonic() - t_solve
     result.solve_cpu_s += float(answer.get("cpu_s", 0.0))
+    result.shared_cpu_s += float(answer.get("shared_cpu_s", 0.0))
     for outcome in answer["outcomes"]:
         d = outcome["direction"]
         result.rows.append(outcome_row(config, scene_index, pair_index, expert, d, scene, outcome))

@@ -25,6 +25,7 @@ module level.
 
 from __future__ import annotations
 
+import time
 from typing import Any, Callable
 
 from robot.constants import FINGER_WIDTH
@@ -49,6 +50,10 @@ class SceneCheckers:
         self.obstacles = obstacles
         self.finger_width = check_finger_width(finger_width)
         self._built: dict[str, Any] = {}
+        #: per name, CPU seconds its build took (process time) and `get` calls for it (a caller
+        #: handed this cache can tell which objects it reused and what they cost their builder)
+        self.build_cpu_s: dict[str, float] = {}
+        self.hits: dict[str, int] = {}
 
     def serves(self, obstacles, finger_width: float) -> bool:
         """True if this cache is for the very `obstacles` object (identity, not equality) at `finger_width` [m]."""
@@ -56,8 +61,11 @@ class SceneCheckers:
 
     def get(self, name: str, build: Callable[[], Any]) -> Any:
         """The object cached under `name`, made by ``build()`` on the first call (later calls ignore `build`)."""
+        self.hits[name] = self.hits.get(name, 0) + 1
         if name not in self._built:
+            cpu0 = time.process_time()
             self._built[name] = build()
+            self.build_cpu_s[name] = time.process_time() - cpu0
         return self._built[name]
 
     def peek(self, name: str) -> Any | None:

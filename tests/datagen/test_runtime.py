@@ -21,14 +21,16 @@ import json, os, sys, time
 from datagen.config import JobConfig
 from datagen.runtime import init_ray
 
-ray, url = init_ray(JobConfig.from_mapping({"num_scenes": 1, "ray": {"num_cpus": 1}}), None)
+ray, url = init_ray(JobConfig.from_mapping({"num_scenes": 1, "ray": {"num_cpus": 1, **json.loads(sys.argv[1])}}), None)
 
 @ray.remote
 def where():
     return os.getpid()
 
 worker = ray.get(where.remote())
-print(json.dumps({"gcs": ray.get_runtime_context().gcs_address, "worker": worker, "url": url}), flush=True)
+import ray._private.parameter as parameter
+print(json.dumps({"gcs": ray.get_runtime_context().gcs_address, "worker": worker, "url": url,
+                  "params": parameter.RayParams.__name__}), flush=True)
 time.sleep(600)
 """
 
@@ -89,19 +91,41 @@ def _listening(pids: list[int]) -> list[tuple[str, int]]:
 LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
 
 
-def test_own_loopback_cluster_gone_after_driver_sigkill():
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+#: Processes a lean local cluster (datagen.runtime.lean_local_ray) does not start.
+LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py")
+
+
+@pytest.mark.parametrize("ray_section", [{}, {"include_dashboard": False}], ids=["default", "lean"])
+def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
+    """Own cluster on 127.0.0.1 only, gone at once after the driver's SIGKILL; without the dashboard
+    (ray.lean_local) it runs no autoscaler monitor and no log monitor, and init_ray puts Ray's
+    RayParams back."""
     import json
 
     env = dict(os.environ, RAY_ADDRESS="127.0.0.1:1")  # a plain ray.init() would try to join this
-    p = subprocess.Popen([sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                         text=True, env=env)
+    p = subprocess.Popen([sys.executable, "-c", DRIVER, json.dumps(ray_section)], stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True, env=env)
     try:
         line = p.stdout.readline()
         assert line, "the driver did not start its own cluster"
         info = json.loads(line)
         assert info["gcs"].startswith("127.0.0.1:") and info["gcs"] != "127.0.0.1:1"
+        assert info["params"] == "RayParams"
         time.sleep(2)  # agents up
         tree = _descendants(p.pid)
+        cmdlines = [_cmdline(q) for q in tree]
+        assert any("gcs_server" in c for c in cmdlines) and any("raylet" in c for c in cmdlines)
+        lean = ray_section.get("include_dashboard") is False
+        for name in LEAN_ABSENT:
+            assert any(name in c for c in cmdlines) != lean, (name, cmdlines)
         sockets = _listening(tree + [p.pid])
         assert sockets, "no listening socket found"
         wide = [(a, pid) for a, pid in sockets if a not in LOOPBACK]

@@ -166,7 +166,7 @@ def test_local_solver_only_on_an_in_process_local_cluster_of_two_workers_or_more
     assert local_workers(config(num_cpus=4)) == 4 and local_workers(config(num_cpus=4, cpus_per_task=2.0)) == 2
 
 
-@pytest.mark.parametrize("field", ["split_tail", "local_solver"])
+@pytest.mark.parametrize("field", ["split_tail", "local_solver", "lean_local"])
 def test_scheduling_switches_must_be_booleans(field):
     from datagen.config import JobConfigError
 

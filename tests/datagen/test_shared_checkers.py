@@ -63,11 +63,17 @@ def test_solver_builds_one_ensemble_per_scene_for_the_candidates_and_both_expert
     assert head["ok"], head
     assert len(built) == 1  # the candidates' checks
     pair = state.pairs[0]
+    shared = {}
     for expert in ("global", "hybrid"):
         header, _ = state.solve(0, pair.pair_index, expert, False)
         assert header["ok"]
         assert state.expert(expert)._last_scene.checks is state.checkers
+        shared[expert] = header["shared_cpu_s"]
     assert len(built) == 1, "an expert built the scene's mesh ensemble again"
+    # the Global expert checks its endpoints with the meshes: the ensemble's build is charged to it once
+    assert shared["global"] >= state.handed["ensemble"] > 0
+    again, _ = state.solve(0, pair.pair_index, "global", False)
+    assert again["shared_cpu_s"] == 0.0
     first = state.checkers
     head, _ = state.build_scene(1)
     assert first.peek("ensemble") is None  # the old scene's pybullet bodies were released

@@ -131,6 +131,8 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
             seen[p] = max(seen.get(p, 0.0), cpu[p])
             if kinds is not None and p not in kinds:
                 cmd = process_cmdline(p)
+                if not cmd and p != root:
+                    continue  # between fork and exec (or gone): classified at the next poll
                 kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in cmd else "ray"
                 if ray_kinds is not None and kinds[p] == "ray":
                     ray_kinds[p] = ray_process_kind(cmd)
@@ -202,6 +204,13 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
     solve = np.nan_to_num(index["total_time_s"].to_numpy(zero_copy_only=False).astype(float))
     core_h = wall * args.cpus / 3600.0
     cpu_h = sum(cpu.values()) / 3600.0
+    phases = json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {}
+    solve_cpu_s = float(phases.get("solve_cpu_s", float("nan")))
+    # the experts alone build their scene's checkers; in the job they reuse the candidates' (datagen
+    # solver): "own" is charged that build CPU back (shared_checker_cpu_s), so it stays the rate of
+    # the experts on their own (bench/experts.py), not one that sharing inflates
+    shared_s = float(phases.get("shared_checker_cpu_s", 0.0))
+    own_share = (solve.sum() + shared_s) / max(1e-12, solve.sum())
     per_expert = {}
     for e in sorted(set(expert)):
         m = expert == e
@@ -212,13 +221,6 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
                          "accepted_per_core_hour_e2e": float(e2e), "accepted_per_core_hour_experts_own": float(own),
                          "e2e_over_own": float(e2e / own) if own else float("nan"),
                          "accepted_per_cpu_hour_e2e": float(acc[m].sum() / max(1e-12, cpu_h * share))}
-    phases = json.loads(summary_path.read_text()).get("phases", {}) if summary_path.exists() else {}
-    solve_cpu_s = float(phases.get("solve_cpu_s", float("nan")))
-    # the experts alone build their scene's checkers; in the job they reuse the candidates' (datagen
-    # solver): "own" is charged that build CPU back (shared_checker_cpu_s), so it stays the rate of
-    # the experts on their own (bench/experts.py), not one that sharing inflates
-    shared_s = float(phases.get("shared_checker_cpu_s", 0.0))
-    own_share = (solve.sum() + shared_s) / max(1e-12, solve.sum())
     core_s_per_problem = wall * args.cpus / max(1, index.num_rows)
     proj_core_h = PAPER_PROBLEMS * core_s_per_problem / 3600.0
     return {

@@ -129,13 +129,16 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
     for p in tree:
         if p in cpu:
             seen[p] = max(seen.get(p, 0.0), cpu[p])
-            if kinds is not None and p not in kinds:
-                cmd = process_cmdline(p)
+            if kinds is not None:  # every poll, the last reading wins: a child caught between fork and exec
+                cmd = process_cmdline(p)  # shows its parent's command line (or none) for a moment
                 if not cmd and p != root:
-                    continue  # between fork and exec (or gone): classified at the next poll
+                    continue
                 kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in cmd else "ray"
-                if ray_kinds is not None and kinds[p] == "ray":
-                    ray_kinds[p] = ray_process_kind(cmd)
+                if ray_kinds is not None:
+                    if kinds[p] == "ray":
+                        ray_kinds[p] = ray_process_kind(cmd)
+                    else:
+                        ray_kinds.pop(p, None)
 
 
 

@@ -21,7 +21,9 @@ Requests (header "op"):
                                                        -> two outcomes (+ a TrajectoryRecord's
                                                           arrays per accepted direction) and the
                                                           solve's CPU seconds ("cpu_s"; scene
-                                                          answers carry their build's too)
+                                                          answers carry their build's too; and
+                                                          "shared_cpu_s": the build CPU of the
+                                                          candidates' checkers it reused)
 
 Records travel as plain named arrays (schemas.records: `to_arrays` / `from_arrays`), never pickled.
   exit   {}
@@ -66,6 +68,9 @@ class _State:
         self.experts = {}
         self.scene_index = None
         self.pairs = []
+        self.checkers = None  # the built scene's SceneCheckers (its candidates'), handed to the experts
+        self.handed: dict[str, float] = {}  # what the candidates built in it: name -> build CPU s
+        self.credited: dict[str, set] = {}  # per expert, the handed names it reused (see _shared_cpu_s)
         self.goals: dict[str, np.ndarray] = {}  # the built scene's per (pair, direction) goal arrays
         self.outcomes = ()  # the last solve's experts.Outcome list (tests compare with it)
 
@@ -110,16 +115,18 @@ class _State:
             `negative_volumes` (P, 2, V) (see `_goal_arrays`).
         """
         from scenes.exceptions import SceneRejected
-        from scenes.generate import build_problems
+        from scenes.generate import build_problems_with_checkers
 
         cfg = self.config.scenes
         self.scene_index, self.pairs, self.goals = None, [], {}
+        self.release_checkers()
         t0, cpu0 = time.perf_counter(), time.process_time()
         try:
-            scene, problem_type, pairs = build_problems(
+            scene, problem_type, pairs, self.checkers = build_problems_with_checkers(
                 self.config.seed, scene_index, self._problem_mix(scene_index), cfg.scene_configs(),
                 cfg.candidates_per_set, cfg.max_pairs, candidate_config=cfg.candidate_config(),
                 finger_width=self.config.finger_width)
+            self.handed, self.credited = dict(self.checkers.build_cpu_s), {}
         except SceneRejected as exc:
             return {"ok": False, "reason": f"scene_rejected:{exc.reason}",
                     "scene_type": getattr(exc, "scene_type", None), "time_s": time.perf_counter() - t0}, {}
@@ -129,6 +136,35 @@ class _State:
                   "num_pairs": len(pairs), "pair_indices": [p.pair_index for p in pairs],
                   "time_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0}
         return header, {**record.to_arrays(), **{GOAL_PREFIX + k: v for k, v in goals.items()}}
+
+    def release_checkers(self) -> None:
+        """Close the last scene's checkers (its mesh ensemble's pybullet bodies); safe to call twice."""
+        if self.checkers is not None:
+            self.checkers.close()
+            self.checkers = None
+
+    def _shared_cpu_s(self, expert: str, hits_before: dict[str, int]) -> float:
+        """CPU seconds the candidates spent building the objects `expert` reused in its last solve
+        (its `get` calls since `hits_before`), each counted once per (scene, expert): what the expert
+        alone would have spent building them (bench/experts.py's "own" rate pays it; a lower bound:
+        an object passed on without a `get` is not counted)."""
+        if self.checkers is None:
+            return 0.0
+        hits = self.checkers.hits
+        reused = {n for n in self.handed if hits.get(n, 0) > hits_before.get(n, 0)}
+        new = reused - self.credited.setdefault(expert, set())
+        self.credited[expert] |= new
+        return float(sum(self.handed[n] for n in new))
+
+    def _expert_for(self, name: str, pair):
+        """The expert `name`, handed the scene's checkers (built for its candidates: the sphere
+        model and mesh ensemble) through its `_scene(obstacles, finger_width, checks)` hook, so it
+        builds only what the candidates did not."""
+        e = self.expert(name)
+        hook = getattr(e, "_scene", None)
+        if hook is not None and self.checkers is not None and self.checkers.serves(pair.obstacles, pair.finger_width):
+            hook(pair.obstacles, pair.finger_width, checks=self.checkers)
+        return e
 
     def solve(self, scene_index: int, pair_index: int, expert: str, hang: bool) -> tuple[dict, dict]:
         """Run `expert` on one pair of the built scene (both directions).
@@ -151,9 +187,11 @@ class _State:
         rng = expert_rng(self.config.seed, scene_index, pair_index, expert)
         if self.config.finger_width != pair.finger_width:
             pair = dataclasses.replace(pair, finger_width=self.config.finger_width)
+        hits = dict(self.checkers.hits) if self.checkers is not None else {}
         cpu0 = time.process_time()
-        self.outcomes = self.expert(expert).solve_pair(pair, rng)
-        header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0}
+        self.outcomes = self._expert_for(expert, pair).solve_pair(pair, rng)
+        header = {"ok": True, "outcomes": [], "cpu_s": time.process_time() - cpu0,
+                  "shared_cpu_s": self._shared_cpu_s(expert, hits)}
         arrays = {}
         for o in self.outcomes:
             header["outcomes"].append({

@@ -52,7 +52,8 @@ class JobSummary:
     dashboard_url: str | None = None
     removed: list[str] = field(default_factory=list)
     #: where the wall time went (seconds; see docs/benchmarks.md): setup_s (writer, sharding),
-    #: ray_start_s, first_actor_ready_s / all_actors_ready_s (after the pool was created), the
+    #: ray_start_s, first_actor_ready_s / all_actors_ready_s (after the pool was created; absent
+    #: when no actor was ready before the job ended, the local solver having done every task), the
     #: actors' scene_build_s / solve_s (summed over actors), the driver's assemble_s, write_s
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
     #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in

@@ -52,9 +52,12 @@ def test_summary_json_has_the_counts_first_commit_and_phases(dataset):
     firsts = [e for e in manifest["shards"] if e["id"].endswith("-000000")]
     assert firsts and all(e["num_scenes"] <= 1 for e in firsts) and any(e["num_scenes"] == 1 for e in firsts)
     phases = summary["phases"]
-    for name in ("setup_s", "ray_start_s", "first_actor_ready_s", "all_actors_ready_s", "scene_build_s",
-                 "solve_s", "assemble_s", "write_s", "index_s", "tail_idle_s"):
+    for name in ("setup_s", "ray_start_s", "scene_build_s", "solve_s", "assemble_s", "write_s", "index_s", "tail_idle_s"):
         assert phases[name] >= 0.0, name
+    if "first_actor_ready_s" in phases:
+        assert 0.0 <= phases["first_actor_ready_s"] <= phases["all_actors_ready_s"]
+    else:  # no actor was ready before the job ended (a loaded machine): the local solver did every task
+        assert "all_actors_ready_s" not in phases and summary["local_tasks"] > 0
     assert phases["solve_s"] > 0 and 0 < summary["first_commit_s"] <= summary["wall_s"]
 
 

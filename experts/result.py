@@ -26,6 +26,8 @@ START_INVALID = "start_invalid"
 GOAL_INVALID = "goal_invalid"
 #: free of the obstacles, but the certified mesh clearance of the motion is below the margin
 LOW_CLEARANCE = "low_clearance"
+#: the trajectory does not begin at the problem's start configuration (verification)
+START_MISMATCH = "start_mismatch"
 
 #: Every error code, in the order the docs list them.
 ERROR_CODES: tuple[str, ...] = (
@@ -42,6 +44,7 @@ ERROR_CODES: tuple[str, ...] = (
     START_INVALID,
     GOAL_INVALID,
     LOW_CLEARANCE,
+    START_MISMATCH,
 )
 
 #: Number of waypoints of every stored trajectory.

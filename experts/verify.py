@@ -90,6 +90,11 @@ class VerifyConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
 
 
+#: Largest joint difference [rad] between a trajectory's first waypoint and the problem's start
+#: (``start_mismatch`` beyond it; float32 storage rounds a joint by < 3e-7 rad).
+START_TOLERANCE_RAD = 1e-5
+
+
 def within_limits(q: np.ndarray, tol: float = LIMIT_TOLERANCE) -> np.ndarray:
     """bool (B,): every joint of each configuration (B, 7) within REAL_JOINT_LIMITS ± tol."""
     q = np.asarray(q, dtype=np.float64)
@@ -304,6 +309,9 @@ def _report(trajectory, problem, config: VerifyConfig, checkers: dict, symmetric
     if traj.ndim != 2 or traj.shape[1] != 7:
         raise ValueError(f"trajectory must have shape (T, 7), got {traj.shape}")
     codes: list[str] = []
+    start = getattr(problem, "start_config", None)
+    if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
+        codes.append(rc.START_MISMATCH)
     if not np.all(within_limits(traj, config.limit_tolerance_rad)):
         codes.append(rc.JOINT_LIMIT)
     if config.certify:

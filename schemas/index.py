@@ -25,7 +25,7 @@ SPLITS = ("train", "val", "test")
 ERROR_CODES = (
     "env_collision", "self_collision", "joint_limit", "miss_position", "miss_orientation",
     "wrong_volume", "high_jerk", "timeout", "no_ik", "no_plan", "start_invalid", "goal_invalid",
-    "worker_crash",
+    "low_clearance", "start_mismatch", "worker_crash",
 )
 
 #: Parquet key-value metadata key of index.parquet: JSON list of the shard ids it holds.

@@ -80,6 +80,14 @@ def test_joint_limit():
     assert rc.JOINT_LIMIT not in verify(_line(Q0, q), _problem(q))
 
 
+def test_a_trajectory_from_another_start_is_start_mismatch():
+    """A free trajectory to the target that begins elsewhere passes every other check: only the
+    start test rejects it (float32 rounding of a stored start is within the tolerance)."""
+    other = Q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0])
+    assert verify(_line(other, Q1), _problem(Q1)) == (rc.START_MISMATCH,)
+    assert verify(_line(Q0.astype(np.float32).astype(np.float64), Q1), _problem(Q1)) == ()
+
+
 def test_miss_position_and_orientation():
     traj = _line(Q0, Q1)
     target = eef_pose(Q1[None])[0]

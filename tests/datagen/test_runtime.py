@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from core.local_ray import process_cmdline
 from datagen.runtime import RayAddressError, check_address
 
 pytestmark = [pytest.mark.ray]
@@ -91,14 +92,6 @@ def _listening(pids: list[int]) -> list[tuple[str, int]]:
 LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
 
 
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
-
 #: Processes a lean local cluster (datagen.runtime.lean_local_ray) does not start.
 LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py")
 
@@ -121,7 +114,7 @@ def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
         assert info["params"] == "RayParams"
         time.sleep(2)  # agents up
         tree = _descendants(p.pid)
-        cmdlines = [_cmdline(q) for q in tree]
+        cmdlines = [process_cmdline(q) for q in tree]
         assert any("gcs_server" in c for c in cmdlines) and any("raylet" in c for c in cmdlines)
         lean = ray_section.get("include_dashboard") is False
         for name in LEAN_ABSENT:

@@ -101,10 +101,13 @@ class StageTimings:
 class _Scene:
     """Everything built once per obstacle set: fabric, and from one
     :class:`~robot.collision.scene_checks.SceneCheckers` (``checks``) the gripper checker, the
-    verification's screen and the mesh ensemble (lazily)."""
+    verification's screen and the mesh ensemble (lazily); `checks`: one already built for these
+    obstacles at this finger width (the candidates'), used when it serves them."""
 
-    def __init__(self, obstacles, config: HybridExpertConfig, finger_width: float = FINGER_WIDTH):
-        self.checks = SceneCheckers(obstacles, finger_width)
+    def __init__(self, obstacles, config: HybridExpertConfig, finger_width: float = FINGER_WIDTH,
+                 checks: SceneCheckers | None = None):
+        serves = checks is not None and checks.serves(obstacles, finger_width)
+        self.checks = checks if serves else SceneCheckers(obstacles, finger_width)
         self.obstacles = obstacles
         self.config = config
         self.finger_width = self.checks.finger_width
@@ -260,9 +263,7 @@ class HybridExpert:
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
             return last
-        self._last_scene = _Scene(obstacles, self.config, finger_width)
-        if checks is not None and checks.serves(obstacles, finger_width):
-            self._last_scene.checks = checks
+        self._last_scene = _Scene(obstacles, self.config, finger_width, checks)
         return self._last_scene
 
     def warmup(self) -> None:

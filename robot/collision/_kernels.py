@@ -172,15 +172,16 @@ def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
 
 
 @njit(cache=True, fastmath=False)
-def _group_centre(centres, b, s0, s1):
-    """Mean of the sphere centres s0..s1-1 of row b: the centre of that group's bounding sphere."""
+def _group_centre(c, s0, s1):
+    """Mean of the sphere centres s0..s1-1 of one configuration's centres c (S, 3): the centre of
+    that group's bounding sphere."""
     mx = 0.0
     my = 0.0
     mz = 0.0
     for s in range(s0, s1):
-        mx += centres[b, s, 0]
-        my += centres[b, s, 1]
-        mz += centres[b, s, 2]
+        mx += c[s, 0]
+        my += c[s, 1]
+        mz += c[s, 2]
     inv = 1.0 / (s1 - s0)
     return mx * inv, my * inv, mz * inv
 
@@ -191,17 +192,7 @@ def _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy):
     for g in range(group_bound.shape[0]):
         s0 = group_start[g]
         s1 = group_start[g + 1]
-        mx = 0.0
-        my = 0.0
-        mz = 0.0
-        for s in range(s0, s1):
-            mx += c[s, 0]
-            my += c[s, 1]
-            mz += c[s, 2]
-        inv = 1.0 / (s1 - s0)
-        mx *= inv
-        my *= inv
-        mz *= inv
+        mx, my, mz = _group_centre(c, s0, s1)
         for p in range(pk.shape[0]):
             ddx = mx - pc[p, 0]
             ddy = my - pc[p, 1]
@@ -280,7 +271,7 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
         for g in range(g_n):
             s0 = group_start[g]
             s1 = group_start[g + 1]
-            mx, my, mz = _group_centre(centres, b, s0, s1)
+            mx, my, mz = _group_centre(centres[b], s0, s1)
             for p in range(p_n):
                 ddx = mx - pc[p, 0]
                 ddy = my - pc[p, 1]
@@ -435,7 +426,7 @@ def sphere_distance_capped(centres, radii, group_start, group_bound, pk, pc, pr,
             s1 = group_start[g + 1]
             for s in range(s0, s1):
                 out[b, s] = cap
-            mx, my, mz = _group_centre(centres, b, s0, s1)
+            mx, my, mz = _group_centre(centres[b], s0, s1)
             for p in range(p_n):
                 ddx = mx - pc[p, 0]
                 ddy = my - pc[p, 1]

@@ -94,22 +94,18 @@ def make_motion_validator(si, is_valid: ValidityFn, resolution_rad: float, certi
             q = segment_configs(a, b, resolution_rad)
             self.edges_checked += 1
             self.configs_checked += q.shape[0]
-            if edge_check is not None:
+            if edge_check is not None:  # index of an invalid configuration, or -1
                 bad = edge_check(q, bool(last_valid))
-                if bad < 0 and (certify is None or certify(np.vstack([a[None], q]))):
-                    return True
-                if last_valid:  # not certified: no prefix of the edge is known to be free
-                    _set_last_valid(last_valid, max(bad, 0) / q.shape[0])
-                return False
-            ok = np.asarray(is_valid(q), dtype=bool)
+            else:
+                ok = np.asarray(is_valid(q), dtype=bool)
+                bad = -1 if ok.all() else int(np.argmin(ok))
             # certify the polyline through the sampled configurations: short pieces, so one batched
             # distance call usually decides, and bisection runs only near obstacles
-            if ok.all() and (certify is None or certify(np.vstack([a[None], q]))):
+            if bad < 0 and (certify is None or certify(np.vstack([a[None], q]))):
                 return True
-            if ok.all():
-                ok[:] = False  # the edge is not certified: no prefix of it is known to be free
             if last_valid:  # (State*, double) pair: fraction of the last valid configuration
-                _set_last_valid(last_valid, int(np.argmin(ok)) / q.shape[0])
+                # (0 when all are valid but the edge is not certified: no prefix is known free)
+                _set_last_valid(last_valid, max(bad, 0) / q.shape[0])
             return False
 
     return BatchMotionValidator(si)
@@ -228,8 +224,7 @@ class JointPlanner:
         is_valid, edge_check = self.is_valid, self.edge_check
 
         def valid_state(state) -> bool:
-            g = state.__getitem__
-            q = np.array(((g(0), g(1), g(2), g(3), g(4), g(5), g(6)),), dtype=np.float64)
+            q = state_to_array(state)[None]
             # the edge check agrees with is_valid row by row, with one layer less per call
             return edge_check(q, True) < 0 if edge_check is not None else bool(is_valid(q)[0])
 

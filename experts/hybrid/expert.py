@@ -48,6 +48,7 @@ be interrupted in-process: datagen's task-level watchdog covers that.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -113,6 +114,16 @@ class _Scene:
         self.finger_width = self.checks.finger_width
         self.fabric = FabricController(obstacles, config.fabric)
         self._certifier = None
+        self.memo: dict = {}
+
+    def cached(self, key: tuple, compute):
+        """`compute()`'s value, computed once per `key` while :attr:`memo` lives (one solve or pair,
+        :meth:`HybridExpert._scene` clears it): rollouts, smoothings and verifications are pure
+        functions of their inputs, and the rescue pass repeats the first pass's rollouts (and the
+        smoothing of those that reached), so the same work is not done twice (bit-identical)."""
+        if key not in self.memo:
+            self.memo[key] = compute()
+        return self.memo[key]
 
     @property
     def gripper_exact(self) -> GripperChecker:
@@ -162,6 +173,30 @@ def _free(scene: _Scene, q: np.ndarray) -> np.ndarray:
     if ok.any():
         ok[ok] = robot_clearance(scene.fabric, q[ok], scene.finger_width) > 0.0
     return ok
+
+
+def _key(*arrays) -> bytes:
+    """A memo key of arrays (or None): shapes and float64 bytes, so equal inputs give equal keys."""
+    parts = []
+    for a in arrays:
+        if a is None:
+            parts.append(b"-")
+        else:
+            a = np.ascontiguousarray(a, dtype=np.float64)
+            parts.append(repr(a.shape).encode() + a.tobytes())
+    return b"|".join(parts)
+
+
+def _frozen(roll: FabricResult) -> FabricResult:
+    """`roll` with its path made read-only: a memoised rollout is handed out again, so nothing may
+    change it in place."""
+    roll.path.flags.writeable = False
+    return roll
+
+
+def _own_copy(smoothed):
+    """A SmoothedPath handed out of the memo with a trajectory of its own (outcomes own theirs)."""
+    return dataclasses.replace(smoothed, trajectory=smoothed.trajectory.copy())
 
 
 def _rollout_codes(roll: FabricResult, tol) -> tuple[str, ...]:
@@ -259,9 +294,10 @@ class HybridExpert:
         """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
         one scene share it): checkers, fabric and mesh ensemble are built once per scene. `checks`:
         a SceneCheckers already built for this scene (datagen's solver hands the candidates' one);
-        used only if it serves the request."""
+        used only if it serves the request. Its :attr:`_Scene.memo` starts empty (one solve or pair)."""
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
+            last.memo.clear()
             return last
         self._last_scene = _Scene(obstacles, self.config, finger_width, checks)
         return self._last_scene
@@ -479,8 +515,10 @@ class HybridExpert:
         if time.perf_counter() >= deadline:
             return ExpertOutcome.failure(direction, rc.TIMEOUT, plan_time_s=plan_s)
         t = time.perf_counter()
-        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, posture,
-                                                  posture_nullspace=nullspace, finger_width=scene.finger_width)
+        roll: FabricResult = scene.cached(
+            ("rollout", _key(problem.start_config, waypoints, posture), nullspace),
+            lambda: _frozen(scene.fabric.rollout(problem.start_config, waypoints, posture, posture_nullspace=nullspace,
+                                                 finger_width=scene.finger_width)))
         timings.rollout.append(time.perf_counter() - t)
         timings.fabric_steps.append(roll.steps)
         timings.fabric_status.append(roll.status_name)
@@ -520,8 +558,9 @@ class HybridExpert:
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
-            report = verify_report(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                                   ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp)
+            report = scene.cached(("verify", id(problem), _key(traj)), lambda: verify_report(
+                traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
+                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp))
             codes = list(report.codes)
             if not smoothed.valid and rc.ENV_COLLISION not in codes:
                 codes.append(rc.ENV_COLLISION)
@@ -574,11 +613,12 @@ class HybridExpert:
         c = self.config
         ends = knots[[0, -1]]
         sphere_cert = scene.certify_fn(ends)
-        smoothed = smooth_path(knots, is_valid=lambda q: _free(scene, q), config=c.smoothing, certify=sphere_cert)
+        smoothed = _own_copy(scene.cached(("smooth", _key(knots)), lambda: smooth_path(
+            knots, is_valid=lambda q: _free(scene, q), config=c.smoothing, certify=sphere_cert)))
         if smoothed.valid or not (fallback and c.smoothing_mesh_fallback):
             return smoothed
-        return smooth_path(knots, is_valid=within_limits, config=c.smoothing,
-                           certify=_mesh_certify(scene, problem, c.verify, sphere_cert))
+        return _own_copy(scene.cached(("smooth_mesh", id(problem), _key(knots)), lambda: smooth_path(
+            knots, is_valid=within_limits, config=c.smoothing, certify=_mesh_certify(scene, problem, c.verify, sphere_cert))))
 
     @staticmethod
     def _start_code(problem, scene: _Scene) -> str | None:

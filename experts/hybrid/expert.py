@@ -486,8 +486,11 @@ class HybridExpert:
         first = best = None
         for rescue in passes:
             for waypoints_i, posture, nullspace in variants:
+                # only the direction's first outcome can be reported as a failure: later ones need
+                # verification only as far as it decides them (_decisive_codes)
+                complete = first is None and not fresh_plan
                 out = self._follow_once(direction, problem, scene, waypoints_i, posture, plan_s, timings, deadline,
-                                        nullspace, rescue)
+                                        nullspace, rescue, complete)
                 first = first or out
                 if rc.TIMEOUT in out.error_codes:
                     return best, first, True
@@ -503,13 +506,15 @@ class HybridExpert:
         return best, first, False
 
     def _follow_once(self, direction, problem, scene: _Scene, waypoints, posture, plan_s, timings, deadline,
-                     nullspace: bool = True, rescue: bool = False):
+                     nullspace: bool = True, rescue: bool = False, complete: bool = True):
         """One rollout (given waypoints and posture configuration), smoothing and verification.
 
         With `rescue` (pass 2 of :meth:`_follow`), a rollout that stops short of the target (within
         the `convergence_*` reach) is finished by :meth:`_converge`'s certified straight joint
         segment to the IK solution nearest its end, and the smoothing may fall back to
-        verification's certificate (:meth:`_smooth`).
+        verification's certificate (:meth:`_smooth`). `complete`: a failure's codes and metrics
+        must be complete (it may be reported); otherwise only whether it is accepted, and the
+        accepted outcome itself, are exact (:meth:`_smooth_and_verify`).
         """
         c = self.config
         if time.perf_counter() >= deadline:
@@ -532,10 +537,10 @@ class HybridExpert:
         if codes:
             # the rollout did not reach the target (its last waypoint): no need to smooth and verify
             return ExpertOutcome.failure(direction, codes, plan_time_s=plan_s)
-        return self._smooth_and_verify(direction, problem, scene, path, plan_s, timings, deadline, rescue)
+        return self._smooth_and_verify(direction, problem, scene, path, plan_s, timings, deadline, rescue, complete)
 
     def _smooth_and_verify(self, direction, problem, scene: _Scene, path, plan_s, timings, deadline,
-                           fallback: bool = False):
+                           fallback: bool = False, complete: bool = True):
         """Smoothing of the dense joint path (T, 7) to 50 steps and verification of the result.
 
         The smoother's check is the fabric's env spheres only: when the spline through few knots
@@ -558,15 +563,10 @@ class HybridExpert:
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
-            report = scene.cached(("verify", id(problem), _key(traj)), lambda: verify_report(
-                traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp))
-            codes = list(report.codes)
-            if not smoothed.valid and rc.ENV_COLLISION not in codes:
-                codes.append(rc.ENV_COLLISION)
+            codes, min_clearance = self._verify_codes(scene, problem, traj, smoothed.valid, complete and first is None)
             reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
             metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
-            metrics["min_clearance_m"] = report.min_clearance_m
+            metrics["min_clearance_m"] = min_clearance
             timings.verify.append(time.perf_counter() - t)
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj, metrics)
@@ -577,6 +577,54 @@ class HybridExpert:
                 break
             points *= 2
         return first
+
+    def _verify_codes(self, scene: _Scene, problem, traj: np.ndarray, valid: bool, complete: bool):
+        """(error codes, min clearance [m]) of the smoothed trajectory `traj` (50, 7): verification's
+        report (experts.verify.verify_report), plus ``env_collision`` when the smoothing found no
+        valid curve (`valid` False).
+
+        Unless `complete`, only as much as decides the outcome and :meth:`_smooth_and_verify`'s
+        choice to refine (the codes within {self_collision, env_collision} or not), cheapest first
+        (:meth:`_decisive_codes`): an accepted trajectory gets every check, so what is kept is the same."""
+        c = self.config
+        key = ("verify", id(problem), _key(traj))
+        if complete or key in scene.memo or not (c.verify.certify and c.verify.certify_self):
+            report = scene.cached(key, lambda: verify_report(
+                traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
+                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp))
+            codes = list(report.codes)
+            if not valid and rc.ENV_COLLISION not in codes:
+                codes.append(rc.ENV_COLLISION)
+            return codes, report.min_clearance_m
+        return scene.cached(("decisive", id(problem), _key(traj), bool(valid)),
+                            lambda: self._decisive_codes(scene, problem, traj, valid))
+
+    def _decisive_codes(self, scene: _Scene, problem, traj: np.ndarray, valid: bool):
+        """:meth:`_verify_codes` without `complete`: the cheap checks (start, joint limits, goal
+        pose, volume, jerk; any of them fails the trajectory and stops the refinement), then the
+        environment certificate (``low_clearance`` stops the refinement, ``env_collision`` asks
+        for it), then, only for a trajectory still free of every code, the self certificate. The
+        checks and their thresholds are verification's own (experts.verify)."""
+        from experts.verify import START_TOLERANCE_RAD, certified_env, certified_self, goal_codes
+
+        c, v = self.config, self.config.verify
+        env = [] if valid else [rc.ENV_COLLISION]
+        cheap = []
+        start = getattr(problem, "start_config", None)
+        if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
+            cheap.append(rc.START_MISMATCH)
+        if not np.all(within_limits(traj, v.limit_tolerance_rad)):
+            cheap.append(rc.JOINT_LIMIT)
+        cheap.extend(goal_codes(traj, problem, v, c.symmetric_grasp))
+        if cheap:
+            return list(rc.sort_codes(cheap + env)), float("nan")
+        cert = certified_env(traj, problem.obstacles, margin_m=v.clearance_margin_m, spheres=scene.screen,
+                             get_ensemble=lambda: scene.ensemble, max_depth=v.certify_max_depth)
+        if cert.code is not None or env:
+            codes = [] if cert.code is None else [cert.code]
+            return list(rc.sort_codes(codes + [e for e in env if e not in codes])), cert.min_clearance_m
+        code = certified_self(traj, scene.screen, lambda: scene.ensemble, max_depth=v.certify_max_depth)
+        return ([] if code is None else [code]), cert.min_clearance_m
 
     def _converge(self, scene: _Scene, problem, roll: FabricResult, target: np.ndarray) -> np.ndarray | None:
         """The rollout's path (T, 7) extended by a straight joint segment from its last configuration

@@ -320,6 +320,7 @@ class HybridExpert:
         scene.fabric.rollout(q0, eef_pose(q0)[None], posture_config=q0)
         scene.is_valid(q0[None])
         scene.gripper_exact.gripper_collision(eef_pose(q0)[None])
+        GripperChecker(scene.obstacles, margin=0.01, taper_points=q0[None, :3]).state_collision(0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0)
         self._warm = True
 
     # -- stages ----------------------------------------------------------------------------------
@@ -363,7 +364,7 @@ class HybridExpert:
                 waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share, **limits)
             else:
                 waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share,
-                                     **limits)
+                                     state_collision_fn=checker.state_collision, **limits)
             if waypoints is not None:
                 break
         elapsed = time.perf_counter() - t0
@@ -423,7 +424,8 @@ class HybridExpert:
         (`limits`: plan_se3's max_iterations / deadline)."""
         a = self._retreat_poses(scene, start_pose)
         b = self._retreat_poses(scene, goal_pose)
-        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s, **limits)
+        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s,
+                       state_collision_fn=checker.state_collision, **limits)
         if mid is None:
             return None
         return np.concatenate([a[:-1], mid, b[::-1][1:]])

@@ -88,6 +88,57 @@ class GripperChecker:
         """True where the gripper at `T_gripper_in_base` (B, 4, 4) touches an obstacle, bool (B,)."""
         return self.clearance(poses) < self.required_margin(poses)
 
+    def state_collision(self, x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float) -> bool:
+        """:meth:`gripper_collision` of one pose given as position [m] and quaternion (w, x, y, z)
+        (normalised here, as robot.transforms.quat_to_matrix does), in one compiled call: the same
+        arithmetic as ``gripper_collision(make_pose(quat_to_matrix(q), p)[None])[0]`` (the SE(3)
+        planner's single-state validity callback)."""
+        ob = self.obstacles
+        taper = _NO_TAPER if self.taper_points is None else self.taper_points
+        return bool(_state_collides(
+            x, y, z, qw, qx, qy, qz, self.centers, self.radii,
+            ob.box_centers, ob.box_rot, ob.box_half, ob.cyl_centers, ob.cyl_rot, ob.cyl_radius, ob.cyl_half_height,
+            self.margin, taper, self.taper_radius,
+        ))
+
+
+_NO_TAPER = np.empty((0, 3))
+_NO_TAPER.flags.writeable = False
+
+
+@njit(cache=True)
+def _state_collides(x, y, z, qw, qx, qy, qz, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh,
+                    margin, taper, taper_radius):  # pragma: no cover - compiled
+    """One pose's clearance < required margin; the operations (and their order) of quat_to_matrix,
+    make_pose, _clearance and GripperChecker.required_margin, so the same bits."""
+    n = np.sqrt(((qw * qw + qx * qx) + qy * qy) + qz * qz)
+    w, a, b, c = qw / n, qx / n, qy / n, qz / n
+    pose = np.zeros((1, 4, 4))
+    t = pose[0]
+    t[0, 0] = 1 - 2 * (b * b + c * c)
+    t[0, 1] = 2 * (a * b - c * w)
+    t[0, 2] = 2 * (a * c + b * w)
+    t[1, 0] = 2 * (a * b + c * w)
+    t[1, 1] = 1 - 2 * (a * a + c * c)
+    t[1, 2] = 2 * (b * c - a * w)
+    t[2, 0] = 2 * (a * c - b * w)
+    t[2, 1] = 2 * (b * c + a * w)
+    t[2, 2] = 1 - 2 * (a * a + b * b)
+    t[0, 3], t[1, 3], t[2, 3], t[3, 3] = x, y, z, 1.0
+    out = np.empty(1)
+    _clearance(pose, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh, out)
+    required = margin
+    if taper.shape[0] > 0 and margin != 0.0:
+        d = np.inf
+        for k in range(taper.shape[0]):
+            dx, dy, dz = x - taper[k, 0], y - taper[k, 1], z - taper[k, 2]
+            dk = np.sqrt((dx * dx + dy * dy) + dz * dz)
+            if dk < d:
+                d = dk
+        f = d / taper_radius
+        required = margin * min(max(f, 0.0), 1.0)
+    return out[0] < required
+
 
 @njit(cache=True)
 def _clearance(poses, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh, out):  # pragma: no cover

@@ -38,6 +38,8 @@ from experts.termination import Termination
 from robot.transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 CollisionFn = Callable[[np.ndarray], np.ndarray]
+#: one pose's collision from position and quaternion: (x, y, z, qw, qx, qy, qz) -> bool
+StateCollisionFn = Callable[[float, float, float, float, float, float, float], bool]
 
 
 def slerp_poses(p0: np.ndarray, q0: np.ndarray, p1: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -125,6 +127,7 @@ def plan_se3(
     *,
     max_iterations: int | None = None,
     deadline: float | None = None,
+    state_collision_fn: StateCollisionFn | None = None,
 ) -> np.ndarray | None:
     """Plan a collision-free path of the floating gripper from start_pose to goal_pose.
 
@@ -137,13 +140,16 @@ def plan_se3(
         max_iterations: iterations mode: overrides `config.max_iterations`.
         deadline: absolute ``time.perf_counter()`` value the search never passes (iterations mode:
             the safety cap; when it fires the result is None).
+        state_collision_fn: the single sampled states' check from the state's seven numbers
+            (e.g. experts.hybrid.gripper.GripperChecker.state_collision); it must agree with
+            `collision_fn` bit for bit. None: `collision_fn` on the one pose.
 
     Returns:
         `config.waypoints` poses (N, 4, 4) from start to goal, evenly spaced in OMPL's SE(3)
         distance, or None when no exact solution was found (or start/goal are in collision).
     """
     return plan_se3_result(start_pose, goal_pose, collision_fn, config, budget_s, max_iterations=max_iterations,
-                           deadline=deadline).poses
+                           deadline=deadline, state_collision_fn=state_collision_fn).poses
 
 
 def plan_se3_result(
@@ -155,6 +161,7 @@ def plan_se3_result(
     *,
     max_iterations: int | None = None,
     deadline: float | None = None,
+    state_collision_fn: StateCollisionFn | None = None,
 ) -> SE3PlanResult:
     """:func:`plan_se3` with the planner's iteration count and whether the safety cap fired."""
     from ompl import base as ob
@@ -174,7 +181,7 @@ def plan_se3_result(
     if np.any(collision_fn(np.stack([start_pose, goal_pose]))):
         return SE3PlanResult(None)
     ou.setLogLevel(ou.LOG_ERROR)  # AIT*'s setup warns that it defaults to path length (as meant)
-    si, space, keep = _se3_space_information(ob, collision_fn, config)
+    si, space, keep = _se3_space_information(ob, collision_fn, config, state_collision_fn)
     start = ob.State(space)
     goal = ob.State(space)
     _set_state(start(), start_pose)
@@ -209,9 +216,11 @@ def plan_se3_result(
     return SE3PlanResult(poses, n, capped, elapsed)
 
 
-def _se3_space_information(ob, collision_fn: CollisionFn, config: SE3PlannerConfig):
+def _se3_space_information(ob, collision_fn: CollisionFn, config: SE3PlannerConfig,
+                           state_collision_fn: StateCollisionFn | None = None):
     """(SpaceInformation, SE3StateSpace, objects to keep alive) with the config's bounds, rotation
-    weight, the validity checker and the batched motion validator."""
+    weight, the validity checker (`state_collision_fn` on the state's numbers when given) and the
+    batched motion validator."""
     space = ob.SE3StateSpace()
     bounds = ob.RealVectorBounds(3)
     for i in range(3):
@@ -222,9 +231,14 @@ def _se3_space_information(ob, collision_fn: CollisionFn, config: SE3PlannerConf
         space.setSubspaceWeight(1, float(config.rotation_weight))  # SO(3) part of the distance (path cost)
     si = ob.SpaceInformation(space)
 
-    def valid(s) -> bool:
-        p, q = _state_xyzq(s)
-        return not bool(collision_fn(make_pose(quat_to_matrix(q), p)[None])[0])
+    if state_collision_fn is not None:
+        def valid(s) -> bool:
+            r = s.rotation()
+            return not state_collision_fn(s.getX(), s.getY(), s.getZ(), r.w, r.x, r.y, r.z)
+    else:
+        def valid(s) -> bool:
+            p, q = _state_xyzq(s)
+            return not bool(collision_fn(make_pose(quat_to_matrix(q), p)[None])[0])
 
     si.setStateValidityChecker(ob.StateValidityCheckerFn(valid))
     validator = _make_motion_validator(ob, si, collision_fn, config)
@@ -240,10 +254,11 @@ def _solution_poses(og, si, path, config: SE3PlannerConfig, start_pose: np.ndarr
         simplifier = og.PathSimplifier(si)
         simplifier.ropeShortcutPath(path)
     path.interpolate(int(config.waypoints))
-    poses = np.empty((path.getStateCount(), 4, 4))
-    for i in range(path.getStateCount()):
-        p, q = _state_xyzq(path.getState(i))
-        poses[i] = make_pose(quat_to_matrix(q), p)
+    n = path.getStateCount()
+    xyz, quat = np.empty((n, 3)), np.empty((n, 4))
+    for i in range(n):
+        xyz[i], quat[i] = _state_xyzq(path.getState(i))
+    poses = make_pose(quat_to_matrix(quat), xyz)
     poses[0] = start_pose
     poses[-1] = goal_pose
     return poses

@@ -194,6 +194,13 @@ def _frozen(roll: FabricResult) -> FabricResult:
     return roll
 
 
+def _read_only(path: np.ndarray | None) -> np.ndarray | None:
+    """`path` (a memoised value) made read-only."""
+    if path is not None:
+        path.flags.writeable = False
+    return path
+
+
 def _own_copy(smoothed):
     """A SmoothedPath handed out of the memo with a trajectory of its own (outcomes own theirs)."""
     return dataclasses.replace(smoothed, trajectory=smoothed.trajectory.copy())
@@ -534,7 +541,8 @@ class HybridExpert:
         path = roll.path
         if rescue and roll.status not in (COLLISION, DIVERGED):
             # finish on the target itself (a miss, or a settle 5 mm off that leaves the goal volume)
-            done = self._converge(scene, problem, roll, waypoints[-1])
+            done = scene.cached(("converge", id(problem), id(roll), _key(waypoints[-1])),
+                                lambda: _read_only(self._converge(scene, problem, roll, waypoints[-1])))
             path, codes = (path, codes) if done is None else (done, ())
         if codes:
             # the rollout did not reach the target (its last waypoint): no need to smooth and verify

@@ -1,0 +1,116 @@
+"""The Hybrid expert's speed paths give the answers of the plain ones: the fused single-state
+gripper check, the per-scene pybullet distance memo, the per-pair memo of rollouts / smoothings /
+verifications, and the partial ("decisive") verification of outcomes that cannot be reported."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experts import result as rc
+from experts.hybrid.config import SE3PlannerConfig
+from experts.hybrid.expert import HybridExpert, _seed_ompl
+from experts.hybrid.gripper import GripperChecker
+from experts.hybrid.se3_planner import plan_se3
+from experts.smoothing import interpolate_path
+from experts.verify import verify_report
+from robot.collision.pybullet_checker import PybulletChecker
+from robot.primitives import Cuboid, Obstacles
+from robot.transforms import make_pose, quat_to_matrix
+
+from tests.experts.test_hybrid import Q_A, Q_B, _pair, _wall_scene
+
+
+def _random_states(rng, n: int) -> tuple[np.ndarray, np.ndarray]:
+    xyz = rng.uniform([0.3, -0.3, 0.0], [0.7, 0.3, 0.7], size=(n, 3))
+    quat = rng.normal(size=(n, 4)) * rng.uniform(0.5, 2.0, size=(n, 1))  # not normalised: the check normalises
+    return xyz, quat
+
+
+def test_state_collision_is_gripper_collision_bit_for_bit():
+    start, goal, obstacles = _wall_scene()
+    rng = np.random.default_rng(3)
+    xyz, quat = _random_states(rng, 600)
+    for checker in (GripperChecker(obstacles), GripperChecker(obstacles, margin=0.03),
+                    GripperChecker(obstacles, margin=0.03, taper_points=np.stack([start[:3, 3], goal[:3, 3]]),
+                                   taper_radius=0.2)):
+        plain = np.array([checker.gripper_collision(make_pose(quat_to_matrix(q), p)[None])[0] for p, q in zip(xyz, quat)])
+        fused = np.array([checker.state_collision(*p, *q) for p, q in zip(xyz, quat)])
+        assert 60 < plain.sum() < 540  # both outcomes occur
+        assert np.array_equal(plain, fused)
+
+
+def test_plan_se3_with_the_fused_state_check_plans_the_same_path():
+    start, goal, obstacles = _wall_scene()
+    checker = GripperChecker(obstacles, margin=0.01, taper_points=np.stack([start[:3, 3], goal[:3, 3]]))
+    cfg = SE3PlannerConfig(max_iterations=1500, waypoints=60)
+    _seed_ompl(11)
+    plain = plan_se3(start, goal, checker.gripper_collision, cfg)
+    _seed_ompl(11)
+    fused = plan_se3(start, goal, checker.gripper_collision, cfg, state_collision_fn=checker.state_collision)
+    assert plain is not None and np.array_equal(plain, fused)
+
+
+def test_pybullet_distance_rows_are_remembered_per_scene():
+    floor = Obstacles.from_primitives([Cuboid(center=np.array([0.5, 0.0, 0.2]), dims=np.array([0.3, 0.3, 0.3]))])
+    qs = interpolate_path(np.stack([Q_A, Q_B]), 0.2)
+    batch = np.concatenate([qs, qs[::-1], qs[:3]])  # repeats inside one call and across calls
+    memo = PybulletChecker(floor)
+    first = memo.link_distances(batch)
+    again = memo.link_distances(batch)
+    fresh = np.concatenate([PybulletChecker(floor).link_distances(q[None]) for q in batch])
+    assert np.array_equal(first, fresh) and np.array_equal(again, fresh)
+    assert np.array_equal(memo.self_pair_distances(batch), PybulletChecker(floor).self_pair_distances(batch))
+    moved = Obstacles.from_primitives([Cuboid(center=np.array([0.5, 0.3, 0.2]), dims=np.array([0.3, 0.3, 0.3]))])
+    memo.set_obstacles(moved)  # new obstacles: nothing remembered from the old ones
+    assert np.array_equal(memo.link_distances(batch), PybulletChecker(moved).link_distances(batch))
+    assert not np.array_equal(memo.link_distances(batch), fresh)
+
+
+def _trajectories(problem) -> list[np.ndarray]:
+    """50-step trajectories from the start: the straight joint motion to the goal, one ending off the
+    target, one through the floor, one past a joint limit, one with a jerk."""
+    line = np.linspace(Q_A, Q_B, 50)
+    short = np.linspace(Q_A, Q_A + 0.5 * (Q_B - Q_A), 50)
+    floor = line.copy()
+    floor[20:30, 1] += 1.2
+    floor[20:30, 3] += 0.6
+    limit = line.copy()
+    limit[25, 6] = 3.5
+    jerk = line.copy()
+    jerk[25] += 0.2
+    return [line, short, floor, limit, jerk]
+
+
+def test_decisive_codes_decide_as_verification_does():
+    pair = _pair()
+    problem = pair.problem("forward")
+    expert = HybridExpert()
+    expert.warmup()
+    scene = expert._scene(problem.obstacles)
+    c = expert.config
+    seen = set()
+    for traj in _trajectories(problem):
+        for valid in (True, False):
+            full = list(verify_report(traj, problem, config=c.verify, self_screen=scene.screen,
+                                      ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp).codes)
+            if not valid and rc.ENV_COLLISION not in full:
+                full.append(rc.ENV_COLLISION)
+            part, _ = expert._decisive_codes(scene, problem, traj, valid)
+            assert set(part) <= set(full)
+            assert (not part) == (not full)  # accepted exactly when verification accepts
+            within = {rc.SELF_COLLISION, rc.ENV_COLLISION}
+            assert (set(part) <= within) == (set(full) <= within)  # the same choice to refine
+            seen.add(tuple(full))
+    assert () in seen and len(seen) >= 4  # accepted and several failures were exercised
+
+
+def test_solving_a_pair_again_gives_the_same_outcomes():
+    pair = _pair()
+    expert = HybridExpert()
+    once = expert.solve_pair(pair, np.random.default_rng(5))
+    twice = expert.solve_pair(pair, np.random.default_rng(5))  # same scene object: the memo starts empty
+    fresh = HybridExpert().solve_pair(pair, np.random.default_rng(5))
+    for a, b, f in zip(once, twice, fresh):
+        assert a.accepted == b.accepted == f.accepted and a.error_codes == b.error_codes == f.error_codes
+        assert np.array_equal(a.trajectory, b.trajectory) and np.array_equal(a.trajectory, f.trajectory)
+        assert a.metrics == b.metrics or np.allclose(list(a.metrics.values()), list(b.metrics.values()), equal_nan=True)

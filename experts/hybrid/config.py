@@ -339,6 +339,11 @@ class HybridExpertConfig:
             length; the start and the final configuration are kept exactly).
         smoothing_refinements: when the smoothed trajectory fails verification only by a collision,
             smooth again with twice the knots, up to this many times.
+        refine_invalid_smoothing: in pass 1, refine also when the smoothing found no valid curve at
+            all (not even the polyline through its knots is free by the fabric's spheres); False
+            (default): such a rollout is left to the rescue pass, which smooths it with the mesh
+            fallback (and refines that). Measured on cubby + dresser, 40 pairs of bench/experts.py:
+            2 of 24 such pass-1 refinements were accepted, at 16 % of the solve CPU.
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
             reversed instead of planning again (the SE(3) problem is symmetric).
         posture_target: the configuration of the fabric's posture leaf: "start" (the problem's
@@ -395,6 +400,9 @@ class HybridExpertConfig:
         rotation_retry_deg: when the first accepted rollout of pass 1 turns the hand more than this
             [deg], the remaining variants run as well and the accepted one turning least is kept
             (inf: the first accepted is kept).
+        rescue_first_accepted: the rescue pass stops, like pass 1, at its first accepted outcome
+            turning the hand at most `rotation_retry_deg`; False: it runs every variant and keeps
+            the least-turning accepted one (the rule before round 5).
         replan_rotation_deg: the `replans` also run when the outcome kept from the given plan turns
             the hand more than this [deg] (not only when it accepted nothing), and the accepted
             outcome turning least is kept (inf, the default: replans only for failures). Measured
@@ -430,6 +438,8 @@ class HybridExpertConfig:
     rescue_max_rotation_deg: float = 270.0
     goal_posture_first: bool = True
     rotation_retry_deg: float = 150.0
+    rescue_first_accepted: bool = True
+    refine_invalid_smoothing: bool = False
     replan_rotation_deg: float = float("inf")
 
     def __post_init__(self) -> None:
@@ -455,7 +465,7 @@ class HybridExpertConfig:
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be an integer >= 0, got {n!r}")
         for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback",
-                     "goal_posture_first"):
+                     "goal_posture_first", "rescue_first_accepted", "refine_invalid_smoothing"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):

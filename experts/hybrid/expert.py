@@ -29,7 +29,10 @@ one turns the hand more than `rotation_retry_deg`, the others run too and the le
 accepted one is kept. When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
 rescue pass runs them again with a certified straight joint segment that finishes a rollout that
 stopped short of the target (IK nearest its end) and with the smoothing's fallback to
-verification's own certificate, then up to `replans` fresh SE(3) plans (docs/derivations.md §6).
+verification's own certificate (stopping at its first accepted outcome within
+`rotation_retry_deg`: `rescue_first_accepted`), then up to `replans` fresh SE(3) plans
+(docs/derivations.md §6). In pass 1 a rollout whose smoothing finds no free curve at all is not
+refined (`refine_invalid_smoothing`): the rescue pass smooths it with the mesh fallback.
 The first pass alone decides wherever it succeeds, so those trajectories are the same as without
 the rescue. `replan_rotation_deg` (off by default) runs the replans also for an accepted outcome
 turning the hand more than it, keeping the least-turning one.
@@ -486,7 +489,8 @@ class HybridExpert:
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
-        of its accepted outcomes the one turning the hand least is kept. An outcome of pass 2 or of a
+        with `rescue_first_accepted` it stops like pass 1, else of its accepted outcomes the one
+        turning the hand least is kept. An outcome of pass 2 or of a
         `fresh_plan` (a replan) that turns the hand more than `rescue_max_rotation_deg` is not kept.
         """
         c = self.config
@@ -508,7 +512,8 @@ class HybridExpert:
                     continue  # the rescue keeps no spin
                 if out.accepted and (best is None or rot < best.metrics["ee_rotation_deg"]):
                     best = out
-                if best is not None and not rescue and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg:
+                if (best is not None and (not rescue or c.rescue_first_accepted)
+                        and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg):
                     break
             if best is not None:
                 break
@@ -585,6 +590,8 @@ class HybridExpert:
             first = first or fail(rc.sort_codes(codes), traj, metrics)
             if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= path.shape[0]:
                 break
+            if not smoothed.valid and not fallback and c.smoothing_mesh_fallback and not c.refine_invalid_smoothing:
+                break  # no free curve at all: left to the rescue pass (its mesh fallback)
             points *= 2
         return first
 

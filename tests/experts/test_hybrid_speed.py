@@ -114,3 +114,51 @@ def test_solving_a_pair_again_gives_the_same_outcomes():
         assert a.accepted == b.accepted == f.accepted and a.error_codes == b.error_codes == f.error_codes
         assert np.array_equal(a.trajectory, b.trajectory) and np.array_equal(a.trajectory, f.trajectory)
         assert a.metrics == b.metrics or np.allclose(list(a.metrics.values()), list(b.metrics.values()), equal_nan=True)
+
+
+def test_round5_rescue_and_refinement_switches_validate():
+    from experts.exceptions import ExpertConfigError
+    from experts.hybrid.config import HybridExpertConfig
+
+    cfg = HybridExpertConfig()
+    assert cfg.rescue_first_accepted is True and cfg.refine_invalid_smoothing is False
+    for name in ("rescue_first_accepted", "refine_invalid_smoothing"):
+        try:
+            HybridExpertConfig(**{name: 1})
+        except ExpertConfigError as exc:
+            assert name in str(exc)
+        else:  # pragma: no cover - the assertion below fails
+            raise AssertionError(f"{name}=1 was accepted")
+
+
+def _blocked_path():
+    """A joint path from Q_A to Q_B with a box on the hand's way, and its problem."""
+    from experts.smoothing import interpolate_path as dense
+    from robot.kinematics import eef_pose
+
+    path = dense(np.stack([Q_A, Q_B]), 0.01)
+    mid = eef_pose(path[len(path) // 2])[:3, 3]
+    box = Cuboid(center=mid, dims=np.array([0.08, 0.08, 0.08]))
+    import dataclasses
+
+    problem = dataclasses.replace(_pair().problem("forward"), obstacles=Obstacles.from_primitives([box]))
+    return path, problem
+
+
+def test_pass_one_leaves_a_curve_without_free_smoothing_to_the_rescue():
+    import dataclasses
+
+    from experts.hybrid.config import HybridExpertConfig
+    from experts.hybrid.expert import StageTimings
+
+    path, problem = _blocked_path()
+    calls = {}
+    for refine in (False, True):
+        expert = HybridExpert(dataclasses.replace(HybridExpertConfig(), refine_invalid_smoothing=refine))
+        expert.warmup()
+        scene = expert._scene(problem.obstacles)
+        timings = StageTimings()
+        out = expert._smooth_and_verify("forward", problem, scene, path, 0.0, timings, np.inf)
+        assert not out.accepted and "env_collision" in out.error_codes
+        calls[refine] = len(timings.smoothing)
+    assert calls[False] == 1 and calls[True] == 3  # 12, 24, 48 knots before

@@ -241,6 +241,9 @@ class SphereChecker:
         self._mesh_factory = ensemble_factory
         self._chain = None
         self._fused = None
+        # (cap, configuration bytes) -> row of sphere_distances(q, cap): the motion certificates of
+        # one scene (smoothing's, verification's probe and stages) ask for the same configurations
+        self._capped_rows: dict[tuple, np.ndarray] = {}
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all, self._groups, self._pairs = _self_tables(self.model, frozenset(self_collision_ignore))
@@ -400,11 +403,31 @@ class SphereChecker:
         """Per-sphere sdf(centre) − radius [m], (B, S); with `cap`, min(that, cap) (faster: far link
         groups and primitives are culled; what the motion certificate needs)."""
         qb, _ = as_batch(q)
-        c = self._centres(qb)
         if cap is not None:
-            return K.sphere_distance_capped(c, self.model.radii, *self._groups, *self._prims, float(cap))
-        d, _ = K.sphere_distance(c, self.model.radii, *self._prims, False)
+            return self._capped_distances(qb, float(cap))
+        d, _ = K.sphere_distance(self._centres(qb), self.model.radii, *self._prims, False)
         return d
+
+    def _capped_distances(self, qb: np.ndarray, cap: float) -> np.ndarray:
+        """sphere_distances(qb, cap) (B, S), each configuration's row computed once per checker (the
+        kernel's rows are independent of each other; at most 20,000 rows are kept)."""
+        memo = self._capped_rows
+        if len(memo) > 20_000:
+            memo.clear()
+        keys = [(cap, row.tobytes()) for row in qb]
+        rows = [memo.get(k) for k in keys]
+        todo = [i for i, r in enumerate(rows) if r is None]
+        out = np.empty((qb.shape[0], len(self.model.radii)))
+        if todo:
+            fresh = K.sphere_distance_capped(self._centres(np.ascontiguousarray(qb[todo])), self.model.radii,
+                                             *self._groups, *self._prims, cap)
+            out[todo] = fresh
+            for j, i in enumerate(todo):
+                memo[keys[i]] = fresh[j]
+        done = [i for i, r in enumerate(rows) if r is not None]
+        if done:
+            out[done] = np.stack([rows[i] for i in done])
+        return out
 
     def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-sphere distances (B, S) [m] and their gradients w.r.t. the sphere centre (B, S, 3).

@@ -162,3 +162,17 @@ def test_pass_one_leaves_a_curve_without_free_smoothing_to_the_rescue():
         assert not out.accepted and "env_collision" in out.error_codes
         calls[refine] = len(timings.smoothing)
     assert calls[False] == 1 and calls[True] == 3  # 12, 24, 48 knots before
+
+
+def test_capped_sphere_distance_rows_are_remembered():
+    from robot.collision.spheres import SphereChecker
+
+    _, _, obstacles = _wall_scene()
+    qs = interpolate_path(np.stack([Q_A, Q_B]), 0.1)
+    batch = np.concatenate([qs, qs[::2], qs[:1]])
+    memo = SphereChecker(obstacles)
+    first = memo.sphere_distances(batch, cap=0.1)
+    again = memo.sphere_distances(batch[::-1], cap=0.1)[::-1]
+    fresh = np.concatenate([SphereChecker(obstacles).sphere_distances(q[None], cap=0.1) for q in batch])
+    assert np.array_equal(first, fresh) and np.array_equal(again, fresh)
+    assert np.array_equal(memo.sphere_distances(batch, cap=0.05), SphereChecker(obstacles).sphere_distances(batch, cap=0.05))

@@ -177,6 +177,15 @@ class FabricConfig:
             behaviour before issue 14).
         settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
+        stuck_abort_s: a rollout ends (not converged) once the hand origin has stayed farther than
+            `stuck_distance_m` from the last waypoint and has not come `stuck_progress_m` closer to
+            it than its best for this long [s] (simulated); 0: off. Such a rollout cannot pass
+            verification's 1 cm nor the rescue's 10 cm reach; measured on the rollouts of
+            bench/experts.py's cubby, dresser and merged cubby (20 pairs each): at 2 s 52 of 92 far
+            misses stop early (23 % of all rollout steps), 1 of 148 reaching rollouts and none of 61
+            within the rescue's reach would be cut; at 1.5 s 55 far misses (27 %), but 3 reaching
+            ones, and the fidelity bench lost 2 of 240 trajectories (none at 2 s; docs/benchmarks.md).
+        stuck_distance_m / stuck_progress_m: [m], see `stuck_abort_s`.
         max_duration_s: cap on the simulated time of one rollout [s] (the reference's per-waypoint
             timeouts alone allow 300 × 0.5 s).
         self_barrier_gain / self_barrier_metric / self_barrier_cutoff / self_barrier_margin: the
@@ -227,6 +236,9 @@ class FabricConfig:
     energy_metric: str = "pulled_back"
     settle_stall_s: float = 0.25
     max_duration_s: float = 8.0
+    stuck_abort_s: float = 2.0
+    stuck_distance_m: float = 0.1
+    stuck_progress_m: float = 0.01
     self_barrier_gain: float = 10.0
     self_barrier_metric: float = 0.5
     self_barrier_cutoff: float = 0.05
@@ -259,7 +271,9 @@ class FabricConfig:
             settle_stall_s=self.settle_stall_s,
             max_duration_s=self.max_duration_s,
             self_barrier_cutoff=self.self_barrier_cutoff,
+            stuck_progress_m=self.stuck_progress_m,
         )
+        _non_negative("FabricConfig", stuck_abort_s=self.stuck_abort_s, stuck_distance_m=self.stuck_distance_m)
         _non_negative(
             "FabricConfig",
             self_barrier_gain=self.self_barrier_gain,

@@ -116,6 +116,9 @@ class FabricGains(NamedTuple):
     self_barrier_cutoff: float
     self_barrier_margin: float
     posture_damping: float
+    stuck_abort_s: float
+    stuck_distance_m: float
+    stuck_progress_m: float
     energy_pulled_back: bool
 
 
@@ -490,11 +493,21 @@ def _rollout(  # pragma: no cover - compiled
     n_wp = points.shape[0]
     min_clear, max_speed, wp, wp_time, settle_time, best_err, stall = 1e9, 0.0, 0, 0.0, 0.0, 1e9, 0.0
     status, pos_err, rot_err, step, first = NOT_CONVERGED, 0.0, 0.0, 0, not has_qd0
+    stuck_ref, stuck_best, stuck_time = np.inf, np.inf, 0.0
+    stuck_s, stuck_dist, stuck_prog = g.stuck_abort_s, g.stuck_distance_m, g.stuck_progress_m
     while step < max_steps:
         fk_into(q, chain.parents, chain.origins, chain.joint_of, frames)
         hand_points_into(frames, chain.eef, hand_offsets, hp, jh)
         wp, wp_time = _waypoint_progress(hp, points, wp, wp_time, g.lookahead, g.waypoint_timeout_s)
         pos_err, rot_err = _goal_errors(hp, frames[chain.eef], points[n_wp - 1, 0], goal_rot)
+        if stuck_s > 0.0:  # `stuck_abort_s`: far from the target and not getting closer
+            stuck_best = min(stuck_best, pos_err)
+            if pos_err < stuck_ref - stuck_prog:
+                stuck_ref, stuck_time = pos_err, 0.0
+            else:
+                stuck_time += g.dt
+                if stuck_time >= stuck_s and stuck_best > stuck_dist:
+                    break  # NOT_CONVERGED: far from the target and no longer getting closer
         if wp == n_wp - 1:
             done, best_err, stall = _settle(pos_err, rot_err, _max_abs(qd), settle_time, best_err, stall, g)
             if done >= 0:

@@ -176,3 +176,27 @@ def test_capped_sphere_distance_rows_are_remembered():
     fresh = np.concatenate([SphereChecker(obstacles).sphere_distances(q[None], cap=0.1) for q in batch])
     assert np.array_equal(first, fresh) and np.array_equal(again, fresh)
     assert np.array_equal(memo.sphere_distances(batch, cap=0.05), SphereChecker(obstacles).sphere_distances(batch, cap=0.05))
+
+
+def test_a_rollout_stuck_far_from_its_target_stops_early():
+    import dataclasses
+
+    from experts.hybrid.config import FabricConfig
+    from experts.hybrid.fabric import CONVERGED, NOT_CONVERGED, FabricController
+    from robot.kinematics import eef_pose
+
+    wall = Obstacles.from_primitives([Cuboid(center=np.array([0.45, 0.0, 0.4]), dims=np.array([0.04, 1.2, 1.2]))])
+    behind = eef_pose(Q_A).copy()
+    behind[:3, 3] = [0.7, 0.0, 0.4]  # on the far side of the wall: the hand presses against it
+    reach = eef_pose(Q_B)  # in reach in front of the wall
+    on = FabricController(wall)
+    off = FabricController(wall, dataclasses.replace(FabricConfig(), stuck_abort_s=0.0))
+    start = eef_pose(Q_A)
+    through = np.repeat(behind[None], 40, axis=0)  # waypoints straight through the wall
+    through[:, :3, 3] = np.linspace(start[:3, 3], behind[:3, 3], 40)
+    stuck_on, stuck_off = on.rollout(Q_A, through), off.rollout(Q_A, through)
+    assert stuck_on.status == stuck_off.status == NOT_CONVERGED and stuck_off.position_error > 0.1
+    assert stuck_on.steps < stuck_off.steps  # it stopped once it no longer got closer
+    assert np.array_equal(stuck_on.path, stuck_off.path[: stuck_on.steps + 1])  # the same motion until then
+    free_on, free_off = on.rollout(Q_A, reach[None]), off.rollout(Q_A, reach[None])
+    assert free_on.status == CONVERGED and np.array_equal(free_on.path, free_off.path)  # a reaching one: unchanged

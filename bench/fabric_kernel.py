@@ -23,7 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# numba's on-disk cache of experts/hybrid/leaves.py would otherwise record overloads typed with the
+# old module's FabricGains ("fabric_old"), which every later process then fails to unpickle
+# (ModuleNotFoundError: fabric_old): this run compiles into a cache of its own
+os.environ.setdefault("NUMBA_CACHE_DIR", tempfile.mkdtemp(prefix="fabric_kernel_numba_"))
+
+import numpy as np  # noqa: E402
 
 _ROOT = Path(__file__).resolve().parent.parent
 

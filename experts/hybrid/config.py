@@ -177,6 +177,15 @@ class FabricConfig:
             behaviour before issue 14).
         settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
+        stuck_abort_s: a rollout ends (not converged) once the hand origin has stayed farther than
+            `stuck_distance_m` from the last waypoint and has not come `stuck_progress_m` closer to
+            it than its best for this long [s] (simulated); 0: off. Such a rollout cannot pass
+            verification's 1 cm nor the rescue's 10 cm reach; measured on the rollouts of
+            bench/experts.py's cubby, dresser and merged cubby (20 pairs each): at 2 s 52 of 92 far
+            misses stop early (23 % of all rollout steps), 1 of 148 reaching rollouts and none of 61
+            within the rescue's reach would be cut; at 1.5 s 55 far misses (27 %), but 3 reaching
+            ones, and the fidelity bench lost 2 of 240 trajectories (none at 2 s; docs/benchmarks.md).
+        stuck_distance_m / stuck_progress_m: [m], see `stuck_abort_s`.
         max_duration_s: cap on the simulated time of one rollout [s] (the reference's per-waypoint
             timeouts alone allow 300 × 0.5 s).
         self_barrier_gain / self_barrier_metric / self_barrier_cutoff / self_barrier_margin: the
@@ -227,6 +236,9 @@ class FabricConfig:
     energy_metric: str = "pulled_back"
     settle_stall_s: float = 0.25
     max_duration_s: float = 8.0
+    stuck_abort_s: float = 2.0
+    stuck_distance_m: float = 0.1
+    stuck_progress_m: float = 0.01
     self_barrier_gain: float = 10.0
     self_barrier_metric: float = 0.5
     self_barrier_cutoff: float = 0.05
@@ -259,7 +271,9 @@ class FabricConfig:
             settle_stall_s=self.settle_stall_s,
             max_duration_s=self.max_duration_s,
             self_barrier_cutoff=self.self_barrier_cutoff,
+            stuck_progress_m=self.stuck_progress_m,
         )
+        _non_negative("FabricConfig", stuck_abort_s=self.stuck_abort_s, stuck_distance_m=self.stuck_distance_m)
         _non_negative(
             "FabricConfig",
             self_barrier_gain=self.self_barrier_gain,
@@ -339,6 +353,11 @@ class HybridExpertConfig:
             length; the start and the final configuration are kept exactly).
         smoothing_refinements: when the smoothed trajectory fails verification only by a collision,
             smooth again with twice the knots, up to this many times.
+        refine_invalid_smoothing: in pass 1, refine also when the smoothing found no valid curve at
+            all (not even the polyline through its knots is free by the fabric's spheres); False
+            (default): such a rollout is left to the rescue pass, which smooths it with the mesh
+            fallback (and refines that). Measured on cubby + dresser, 40 pairs of bench/experts.py:
+            2 of 24 such pass-1 refinements were accepted, at 16 % of the solve CPU.
         reuse_plan_backward: in `solve_pair`, the backward direction follows the forward SE(3) path
             reversed instead of planning again (the SE(3) problem is symmetric).
         posture_target: the configuration of the fabric's posture leaf: "start" (the problem's
@@ -395,6 +414,9 @@ class HybridExpertConfig:
         rotation_retry_deg: when the first accepted rollout of pass 1 turns the hand more than this
             [deg], the remaining variants run as well and the accepted one turning least is kept
             (inf: the first accepted is kept).
+        rescue_first_accepted: the rescue pass stops, like pass 1, at its first accepted outcome
+            turning the hand at most `rotation_retry_deg`; False: it runs every variant and keeps
+            the least-turning accepted one (the rule before round 5).
         replan_rotation_deg: the `replans` also run when the outcome kept from the given plan turns
             the hand more than this [deg] (not only when it accepted nothing), and the accepted
             outcome turning least is kept (inf, the default: replans only for failures). Measured
@@ -430,6 +452,8 @@ class HybridExpertConfig:
     rescue_max_rotation_deg: float = 270.0
     goal_posture_first: bool = True
     rotation_retry_deg: float = 150.0
+    rescue_first_accepted: bool = True
+    refine_invalid_smoothing: bool = False
     replan_rotation_deg: float = float("inf")
 
     def __post_init__(self) -> None:
@@ -455,7 +479,7 @@ class HybridExpertConfig:
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be an integer >= 0, got {n!r}")
         for name in ("symmetric_grasp", "reuse_plan_backward", "gripper_retreat_always", "smoothing_mesh_fallback",
-                     "goal_posture_first"):
+                     "goal_posture_first", "rescue_first_accepted", "refine_invalid_smoothing"):
             if not isinstance(getattr(self, name), bool):
                 raise ExpertConfigError(f"HybridExpertConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not (isinstance(self.fallback_rollouts, int) and 0 <= self.fallback_rollouts <= 4):

@@ -29,7 +29,10 @@ one turns the hand more than `rotation_retry_deg`, the others run too and the le
 accepted one is kept. When a rollout fails, the fallback variants follow (`fallback_rollouts`); when all of them fail, a
 rescue pass runs them again with a certified straight joint segment that finishes a rollout that
 stopped short of the target (IK nearest its end) and with the smoothing's fallback to
-verification's own certificate, then up to `replans` fresh SE(3) plans (docs/derivations.md §6).
+verification's own certificate (stopping at its first accepted outcome within
+`rotation_retry_deg`: `rescue_first_accepted`), then up to `replans` fresh SE(3) plans
+(docs/derivations.md §6). In pass 1 a rollout whose smoothing finds no free curve at all is not
+refined (`refine_invalid_smoothing`): the rescue pass smooths it with the mesh fallback.
 The first pass alone decides wherever it succeeds, so those trajectories are the same as without
 the rescue. `replan_rotation_deg` (off by default) runs the replans also for an accepted outcome
 turning the hand more than it, keeping the least-turning one.
@@ -48,6 +51,7 @@ be interrupted in-process: datagen's task-level watchdog covers that.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -113,6 +117,16 @@ class _Scene:
         self.finger_width = self.checks.finger_width
         self.fabric = FabricController(obstacles, config.fabric)
         self._certifier = None
+        self.memo: dict = {}
+
+    def cached(self, key: tuple, compute):
+        """`compute()`'s value, computed once per `key` while :attr:`memo` lives (one solve or pair,
+        :meth:`HybridExpert._scene` clears it): rollouts, smoothings and verifications are pure
+        functions of their inputs, and the rescue pass repeats the first pass's rollouts (and the
+        smoothing of those that reached), so the same work is not done twice (bit-identical)."""
+        if key not in self.memo:
+            self.memo[key] = compute()
+        return self.memo[key]
 
     @property
     def gripper_exact(self) -> GripperChecker:
@@ -162,6 +176,37 @@ def _free(scene: _Scene, q: np.ndarray) -> np.ndarray:
     if ok.any():
         ok[ok] = robot_clearance(scene.fabric, q[ok], scene.finger_width) > 0.0
     return ok
+
+
+def _key(*arrays) -> bytes:
+    """A memo key of arrays (or None): shapes and float64 bytes, so equal inputs give equal keys."""
+    parts = []
+    for a in arrays:
+        if a is None:
+            parts.append(b"-")
+        else:
+            a = np.ascontiguousarray(a, dtype=np.float64)
+            parts.append(repr(a.shape).encode() + a.tobytes())
+    return b"|".join(parts)
+
+
+def _frozen(roll: FabricResult) -> FabricResult:
+    """`roll` with its path made read-only: a memoised rollout is handed out again, so nothing may
+    change it in place."""
+    roll.path.flags.writeable = False
+    return roll
+
+
+def _read_only(path: np.ndarray | None) -> np.ndarray | None:
+    """`path` (a memoised value) made read-only."""
+    if path is not None:
+        path.flags.writeable = False
+    return path
+
+
+def _own_copy(smoothed):
+    """A SmoothedPath handed out of the memo with a trajectory of its own (outcomes own theirs)."""
+    return dataclasses.replace(smoothed, trajectory=smoothed.trajectory.copy())
 
 
 def _rollout_codes(roll: FabricResult, tol) -> tuple[str, ...]:
@@ -259,9 +304,10 @@ class HybridExpert:
         """The per-scene objects, reused while the same Obstacles object comes back (the pairs of
         one scene share it): checkers, fabric and mesh ensemble are built once per scene. `checks`:
         a SceneCheckers already built for this scene (datagen's solver hands the candidates' one);
-        used only if it serves the request."""
+        used only if it serves the request. Its :attr:`_Scene.memo` starts empty (one solve or pair)."""
         last = self._last_scene
         if last is not None and last.checks.serves(obstacles, finger_width):
+            last.memo.clear()
             return last
         self._last_scene = _Scene(obstacles, self.config, finger_width, checks)
         return self._last_scene
@@ -284,6 +330,7 @@ class HybridExpert:
         scene.fabric.rollout(q0, eef_pose(q0)[None], posture_config=q0)
         scene.is_valid(q0[None])
         scene.gripper_exact.gripper_collision(eef_pose(q0)[None])
+        GripperChecker(scene.obstacles, margin=0.01, taper_points=q0[None, :3]).state_collision(0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0)
         self._warm = True
 
     # -- stages ----------------------------------------------------------------------------------
@@ -327,7 +374,7 @@ class HybridExpert:
                 waypoints = self._plan_with_retreat(scene, start_pose, goal_pose, checker, share, **limits)
             else:
                 waypoints = plan_se3(start_pose, goal_pose, checker.gripper_collision, self.config.planner, budget_s=share,
-                                     **limits)
+                                     state_collision_fn=checker.state_collision, **limits)
             if waypoints is not None:
                 break
         elapsed = time.perf_counter() - t0
@@ -387,7 +434,8 @@ class HybridExpert:
         (`limits`: plan_se3's max_iterations / deadline)."""
         a = self._retreat_poses(scene, start_pose)
         b = self._retreat_poses(scene, goal_pose)
-        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s, **limits)
+        mid = plan_se3(a[-1], b[-1], checker.gripper_collision, self.config.planner, budget_s=budget_s,
+                       state_collision_fn=checker.state_collision, **limits)
         if mid is None:
             return None
         return np.concatenate([a[:-1], mid, b[::-1][1:]])
@@ -441,7 +489,8 @@ class HybridExpert:
         Pass 2, the rescue (only when pass 1 accepted none, and `smoothing_mesh_fallback` or
         `convergence_candidates` is on): every variant again with the smoothing's fallback to
         verification's certificate and the joint-space convergence of a rollout that stopped short;
-        of its accepted outcomes the one turning the hand least is kept. An outcome of pass 2 or of a
+        with `rescue_first_accepted` it stops like pass 1, else of its accepted outcomes the one
+        turning the hand least is kept. An outcome of pass 2 or of a
         `fresh_plan` (a replan) that turns the hand more than `rescue_max_rotation_deg` is not kept.
         """
         c = self.config
@@ -450,8 +499,11 @@ class HybridExpert:
         first = best = None
         for rescue in passes:
             for waypoints_i, posture, nullspace in variants:
+                # only the direction's first outcome can be reported as a failure: later ones need
+                # verification only as far as it decides them (_decisive_codes)
+                complete = first is None and not fresh_plan
                 out = self._follow_once(direction, problem, scene, waypoints_i, posture, plan_s, timings, deadline,
-                                        nullspace, rescue)
+                                        nullspace, rescue, complete)
                 first = first or out
                 if rc.TIMEOUT in out.error_codes:
                     return best, first, True
@@ -460,27 +512,32 @@ class HybridExpert:
                     continue  # the rescue keeps no spin
                 if out.accepted and (best is None or rot < best.metrics["ee_rotation_deg"]):
                     best = out
-                if best is not None and not rescue and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg:
+                if (best is not None and (not rescue or c.rescue_first_accepted)
+                        and best.metrics["ee_rotation_deg"] <= c.rotation_retry_deg):
                     break
             if best is not None:
                 break
         return best, first, False
 
     def _follow_once(self, direction, problem, scene: _Scene, waypoints, posture, plan_s, timings, deadline,
-                     nullspace: bool = True, rescue: bool = False):
+                     nullspace: bool = True, rescue: bool = False, complete: bool = True):
         """One rollout (given waypoints and posture configuration), smoothing and verification.
 
         With `rescue` (pass 2 of :meth:`_follow`), a rollout that stops short of the target (within
         the `convergence_*` reach) is finished by :meth:`_converge`'s certified straight joint
         segment to the IK solution nearest its end, and the smoothing may fall back to
-        verification's certificate (:meth:`_smooth`).
+        verification's certificate (:meth:`_smooth`). `complete`: a failure's codes and metrics
+        must be complete (it may be reported); otherwise only whether it is accepted, and the
+        accepted outcome itself, are exact (:meth:`_smooth_and_verify`).
         """
         c = self.config
         if time.perf_counter() >= deadline:
             return ExpertOutcome.failure(direction, rc.TIMEOUT, plan_time_s=plan_s)
         t = time.perf_counter()
-        roll: FabricResult = scene.fabric.rollout(problem.start_config, waypoints, posture,
-                                                  posture_nullspace=nullspace, finger_width=scene.finger_width)
+        roll: FabricResult = scene.cached(
+            ("rollout", _key(problem.start_config, waypoints, posture), nullspace),
+            lambda: _frozen(scene.fabric.rollout(problem.start_config, waypoints, posture, posture_nullspace=nullspace,
+                                                 finger_width=scene.finger_width)))
         timings.rollout.append(time.perf_counter() - t)
         timings.fabric_steps.append(roll.steps)
         timings.fabric_status.append(roll.status_name)
@@ -489,15 +546,16 @@ class HybridExpert:
         path = roll.path
         if rescue and roll.status not in (COLLISION, DIVERGED):
             # finish on the target itself (a miss, or a settle 5 mm off that leaves the goal volume)
-            done = self._converge(scene, problem, roll, waypoints[-1])
+            done = scene.cached(("converge", id(problem), id(roll), _key(waypoints[-1])),
+                                lambda: _read_only(self._converge(scene, problem, roll, waypoints[-1])))
             path, codes = (path, codes) if done is None else (done, ())
         if codes:
             # the rollout did not reach the target (its last waypoint): no need to smooth and verify
             return ExpertOutcome.failure(direction, codes, plan_time_s=plan_s)
-        return self._smooth_and_verify(direction, problem, scene, path, plan_s, timings, deadline, rescue)
+        return self._smooth_and_verify(direction, problem, scene, path, plan_s, timings, deadline, rescue, complete)
 
     def _smooth_and_verify(self, direction, problem, scene: _Scene, path, plan_s, timings, deadline,
-                           fallback: bool = False):
+                           fallback: bool = False, complete: bool = True):
         """Smoothing of the dense joint path (T, 7) to 50 steps and verification of the result.
 
         The smoother's check is the fabric's env spheres only: when the spline through few knots
@@ -520,14 +578,10 @@ class HybridExpert:
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj)
             t = time.perf_counter()
-            report = verify_report(traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
-                                   ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp)
-            codes = list(report.codes)
-            if not smoothed.valid and rc.ENV_COLLISION not in codes:
-                codes.append(rc.ENV_COLLISION)
+            codes, min_clearance = self._verify_codes(scene, problem, traj, smoothed.valid, complete and first is None)
             reached = target_pose_for(problem, traj[-1], c.symmetric_grasp)
             metrics = trajectory_metrics(traj, reached, duration_s=smoothed.duration_s)
-            metrics["min_clearance_m"] = report.min_clearance_m
+            metrics["min_clearance_m"] = min_clearance
             timings.verify.append(time.perf_counter() - t)
             if time.perf_counter() >= deadline:
                 return fail(rc.TIMEOUT, traj, metrics)
@@ -536,8 +590,58 @@ class HybridExpert:
             first = first or fail(rc.sort_codes(codes), traj, metrics)
             if not set(codes) <= {rc.SELF_COLLISION, rc.ENV_COLLISION} or points >= path.shape[0]:
                 break
+            if not smoothed.valid and not fallback and c.smoothing_mesh_fallback and not c.refine_invalid_smoothing:
+                break  # no free curve at all: left to the rescue pass (its mesh fallback)
             points *= 2
         return first
+
+    def _verify_codes(self, scene: _Scene, problem, traj: np.ndarray, valid: bool, complete: bool):
+        """(error codes, min clearance [m]) of the smoothed trajectory `traj` (50, 7): verification's
+        report (experts.verify.verify_report), plus ``env_collision`` when the smoothing found no
+        valid curve (`valid` False).
+
+        Unless `complete`, only as much as decides the outcome and :meth:`_smooth_and_verify`'s
+        choice to refine (the codes within {self_collision, env_collision} or not), cheapest first
+        (:meth:`_decisive_codes`): an accepted trajectory gets every check, so what is kept is the same."""
+        c = self.config
+        key = ("verify", id(problem), _key(traj))
+        if complete or key in scene.memo or not (c.verify.certify and c.verify.certify_self):
+            report = scene.cached(key, lambda: verify_report(
+                traj, problem, config=c.verify, ensemble=scene._ensemble, self_screen=scene.screen,
+                ensemble_factory=lambda: scene.ensemble, symmetric_grasp=c.symmetric_grasp))
+            codes = list(report.codes)
+            if not valid and rc.ENV_COLLISION not in codes:
+                codes.append(rc.ENV_COLLISION)
+            return codes, report.min_clearance_m
+        return scene.cached(("decisive", id(problem), _key(traj), bool(valid)),
+                            lambda: self._decisive_codes(scene, problem, traj, valid))
+
+    def _decisive_codes(self, scene: _Scene, problem, traj: np.ndarray, valid: bool):
+        """:meth:`_verify_codes` without `complete`: the cheap checks (start, joint limits, goal
+        pose, volume, jerk; any of them fails the trajectory and stops the refinement), then the
+        environment certificate (``low_clearance`` stops the refinement, ``env_collision`` asks
+        for it), then, only for a trajectory still free of every code, the self certificate. The
+        checks and their thresholds are verification's own (experts.verify)."""
+        from experts.verify import START_TOLERANCE_RAD, certified_env, certified_self, goal_codes
+
+        c, v = self.config, self.config.verify
+        env = [] if valid else [rc.ENV_COLLISION]
+        cheap = []
+        start = getattr(problem, "start_config", None)
+        if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
+            cheap.append(rc.START_MISMATCH)
+        if not np.all(within_limits(traj, v.limit_tolerance_rad)):
+            cheap.append(rc.JOINT_LIMIT)
+        cheap.extend(goal_codes(traj, problem, v, c.symmetric_grasp))
+        if cheap:
+            return list(rc.sort_codes(cheap + env)), float("nan")
+        cert = certified_env(traj, problem.obstacles, margin_m=v.clearance_margin_m, spheres=scene.screen,
+                             get_ensemble=lambda: scene.ensemble, max_depth=v.certify_max_depth)
+        if cert.code is not None or env:
+            codes = [] if cert.code is None else [cert.code]
+            return list(rc.sort_codes(codes + [e for e in env if e not in codes])), cert.min_clearance_m
+        code = certified_self(traj, scene.screen, lambda: scene.ensemble, max_depth=v.certify_max_depth)
+        return ([] if code is None else [code]), cert.min_clearance_m
 
     def _converge(self, scene: _Scene, problem, roll: FabricResult, target: np.ndarray) -> np.ndarray | None:
         """The rollout's path (T, 7) extended by a straight joint segment from its last configuration
@@ -574,11 +678,12 @@ class HybridExpert:
         c = self.config
         ends = knots[[0, -1]]
         sphere_cert = scene.certify_fn(ends)
-        smoothed = smooth_path(knots, is_valid=lambda q: _free(scene, q), config=c.smoothing, certify=sphere_cert)
+        smoothed = _own_copy(scene.cached(("smooth", _key(knots)), lambda: smooth_path(
+            knots, is_valid=lambda q: _free(scene, q), config=c.smoothing, certify=sphere_cert)))
         if smoothed.valid or not (fallback and c.smoothing_mesh_fallback):
             return smoothed
-        return smooth_path(knots, is_valid=within_limits, config=c.smoothing,
-                           certify=_mesh_certify(scene, problem, c.verify, sphere_cert))
+        return _own_copy(scene.cached(("smooth_mesh", id(problem), _key(knots)), lambda: smooth_path(
+            knots, is_valid=within_limits, config=c.smoothing, certify=_mesh_certify(scene, problem, c.verify, sphere_cert))))
 
     @staticmethod
     def _start_code(problem, scene: _Scene) -> str | None:

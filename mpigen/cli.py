@@ -6,7 +6,8 @@ Each command lives in the package that owns it and exposes two functions:
     run(args: argparse.Namespace) -> int
 
 A command is listed only when its module exists, so `mpigen --help` never shows a command that is
-not built yet. Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints
+not built yet. A command line that names a command imports that command's module only (`mpigen
+generate` never imports torch through `training`, ≈ 3 CPU-s a job; `mpigen --help` imports all). Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints
 one line on stderr and exits with code 2; any other `MpigenError` (a job that failed for a reason
 other than its input, e.g. a task beyond its retries) prints one line and exits with code 1.
 
@@ -34,9 +35,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _available() -> dict[str, tuple[str, str]]:
+def _named_command(argv: Sequence[str] | None) -> str | None:
+    """The command `argv` names (its first argument not starting with '-'), if it is one of COMMANDS."""
+    args = sys.argv[1:] if argv is None else argv
+    first = next((a for a in args if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
+
+
+def _available(only: str | None = None) -> dict[str, tuple[str, str]]:
+    """The commands whose module exists (`only`: that command alone, when it names one)."""
     out = {}
     for name, (module, help_) in COMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             found = importlib.util.find_spec(module) is not None
         except ModuleNotFoundError:
@@ -46,14 +57,15 @@ def _available() -> dict[str, tuple[str, str]]:
     return out
 
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+def build_parser(only: str | None = None) -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    """The parser and command modules: every available command's, or only the `only` command's."""
     from mpigen import __version__
 
     parser = argparse.ArgumentParser(prog="mpigen", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"mpigen {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules: dict[str, object] = {}
-    for name, (module_name, help_) in _available().items():
+    for name, (module_name, help_) in _available(only).items():
         module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_, description=help_)
         module.add_arguments(p)
@@ -66,7 +78,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
 def _run(argv: Sequence[str] | None) -> int:
     from mpigen.errors import MpigenError, UsageError
 
-    parser, modules = build_parser()
+    parser, modules = build_parser(_named_command(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad flags, 0 on --help

@@ -57,3 +57,22 @@ def test_main_returns_the_code_in_process_even_after_ompl_was_imported():
 def test_parser_builds():
     parser, modules = build_parser()
     assert parser.prog == "mpigen"
+
+
+def test_a_named_command_imports_only_its_own_module():
+    # `mpigen generate ...` parsed with every command's module imported torch (training/), ≈ 3 CPU-s
+    # of every job's driver; a command line naming a command imports that command's module only
+    code = ("import sys; from mpigen.cli import build_parser, _named_command; "
+            "parser, modules = build_parser(_named_command(['generate', '--num-problems', '8'])); "
+            "parser.parse_args(['generate', '--num-problems', '8']); "
+            "print(sorted(modules), 'torch' in sys.modules, 'training' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["['generate']", "False", "False"]
+    assert _named_command_of(["--no-such-flag"]) is None and _named_command_of(["gen"]) is None
+
+
+def _named_command_of(argv):
+    from mpigen.cli import _named_command
+
+    return _named_command(argv)

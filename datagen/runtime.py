@@ -93,16 +93,34 @@ def check_address(address: str | None) -> None:
                           f"`ray start --head` or leave --address out for a local cluster")
 
 
+#: The reason a lean local cluster gives Ray for running its agents minimal (see lean_local_ray).
+LEAN_MINIMAL_REASON = "mpigen lean local cluster (ray.lean_local): the dashboard's modules are not used"
+
+
 @contextlib.contextmanager
 def lean_local_ray(ray):
-    """While in force, `ray.init` starts a local head node without the autoscaler monitor
-    (`RayParams.no_monitor`: a local cluster of fixed size) and the log monitor
-    (`include_log_monitor`: it forwards worker output to the driver, which log_to_driver turns off). `ray.init` has no arguments for the two processes:
-    its RayParams class is wrapped for the duration (a no-op on a Ray without the fields). GCS,
-    raylet, the dashboard's API server and agents, object store and workers are Ray's own.
-    Pass LEAN_SYSTEM_CONFIG as `_system_config` with it. (Usage stats: `ray.init` already turns
-    them off for a cluster it starts, RAY_USAGE_STATS_ENABLED=0.)"""
+    """While in force, `ray.init` starts a local head node with only what a local job uses.
+
+    - no autoscaler monitor (`RayParams.no_monitor`: a local cluster of fixed size) and no log
+      monitor (`include_log_monitor`: it forwards worker output to the driver, which log_to_driver
+      turns off);
+    - no API server (`Node.start_api_server`: without the dashboard it loads only Ray's
+      UsageStatsHead module, and usage stats are off in a cluster `ray.init` starts; about
+      0.8 CPU-s of imports, and `ray.init` polls the GCS until it registers);
+    - the dashboard agent started `--minimal` (as in a `pip install ray` without the dashboard
+      extras: no HTTP server, no reporter module) and no import of the dashboard's optional
+      dependencies in the driver (`ray._private.utils.get_dashboard_dependency_error`, aiohttp and
+      friends: ≈ 0.3 CPU-s), by reporting them as unavailable.
+
+    `ray.init` has no arguments for these: the three objects are wrapped for the duration and put
+    back afterwards (a no-op on a Ray without them). GCS, raylet, the object store, the runtime-env
+    and (minimal) dashboard agents and the workers are Ray's own. Pass LEAN_SYSTEM_CONFIG as
+    `_system_config` with it. Ray's job-submission and state APIs (`ray job`, `ray list`) need the
+    API server: a job run with the dashboard (`ray.include_dashboard`, `--dashboard`) has them.
+    """
+    import ray._private.node as node
     import ray._private.parameter as parameter
+    import ray._private.utils as utils
 
     base = parameter.RayParams
 
@@ -112,11 +130,22 @@ def lean_local_ray(ray):
             if hasattr(self, "include_log_monitor") and hasattr(self, "no_monitor"):
                 self.include_log_monitor, self.no_monitor = False, True
 
-    parameter.RayParams = LeanRayParams
+    def no_api_server(self, **_):
+        self._webui_url = None  # noqa: SLF001 - what Node.start_api_server sets
+
+    saved = [(parameter, "RayParams", base, LeanRayParams)]
+    if hasattr(node.Node, "start_api_server"):
+        saved.append((node.Node, "start_api_server", node.Node.start_api_server, no_api_server))
+    if hasattr(utils, "get_dashboard_dependency_error"):
+        saved.append((utils, "get_dashboard_dependency_error", utils.get_dashboard_dependency_error,
+                      lambda: ImportError(LEAN_MINIMAL_REASON)))
+    for owner, name, _, lean in saved:
+        setattr(owner, name, lean)
     try:
         yield
     finally:
-        parameter.RayParams = base
+        for owner, name, original, _ in saved:
+            setattr(owner, name, original)
 
 
 def init_ray(config, address: str | None):

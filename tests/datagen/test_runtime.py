@@ -29,9 +29,13 @@ def where():
     return os.getpid()
 
 worker = ray.get(where.remote())
+import ray._private.node as node
 import ray._private.parameter as parameter
+import ray._private.utils as utils
 print(json.dumps({"gcs": ray.get_runtime_context().gcs_address, "worker": worker, "url": url,
-                  "params": parameter.RayParams.__name__}), flush=True)
+                  "params": parameter.RayParams.__name__,
+                  "restored": [node.Node.start_api_server.__name__, utils.get_dashboard_dependency_error.__name__],
+                  "optional_deps": "ray.dashboard.optional_deps" in sys.modules}), flush=True)
 time.sleep(600)
 """
 
@@ -93,14 +97,14 @@ LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "0000000000000000000
 
 
 #: Processes a lean local cluster (datagen.runtime.lean_local_ray) does not start.
-LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py")
+LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py", "dashboard/dashboard.py")
 
 
 @pytest.mark.parametrize("ray_section", [{}, {"include_dashboard": False}], ids=["default", "lean"])
 def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
     """Own cluster on 127.0.0.1 only, gone at once after the driver's SIGKILL; without the dashboard
-    (ray.lean_local) it runs no autoscaler monitor and no log monitor, and init_ray puts Ray's
-    RayParams back."""
+    (ray.lean_local) it runs no autoscaler monitor, no log monitor and no API server, the driver
+    never imports the dashboard's optional dependencies, and init_ray puts Ray's objects back."""
     import json
 
     env = dict(os.environ, RAY_ADDRESS="127.0.0.1:1")  # a plain ray.init() would try to join this
@@ -112,6 +116,8 @@ def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
         info = json.loads(line)
         assert info["gcs"].startswith("127.0.0.1:") and info["gcs"] != "127.0.0.1:1"
         assert info["params"] == "RayParams"
+        assert info["restored"] == ["start_api_server", "get_dashboard_dependency_error"]
+        assert info["optional_deps"] != (ray_section.get("include_dashboard") is False)
         time.sleep(2)  # agents up
         tree = _descendants(p.pid)
         cmdlines = [process_cmdline(q) for q in tree]

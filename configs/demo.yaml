@@ -13,5 +13,5 @@ scenes:
   candidates_per_set: 1
   max_pairs: 1
 split: {train: 0.5, val: 0.25, test: 0.25}
-ray:
-  include_dashboard: true   # started when Ray's dashboard extras are installed (bound to 127.0.0.1)
+# Ray's dashboard: `mpigen generate --dashboard` (or ray: {include_dashboard: true}), bound to
+# 127.0.0.1; without it the demo runs on a lean local cluster (ray.lean_local)

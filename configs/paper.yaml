@@ -25,4 +25,5 @@ split: {train: 0.9, val: 0.05, test: 0.05}
 ray:
   scenes_per_task: 1
   max_retries: 3
-  include_dashboard: true
+  # no include_dashboard: with --address the cluster's head has its own dashboard (docs/cluster.md);
+  # a local try-out of this config runs lean (ray.lean_local) unless `mpigen generate --dashboard`

@@ -171,8 +171,10 @@ class RayConfig:
     pairs_per_task: int | None = None
     # retries of a task whose worker died (ray max_retries)
     max_retries: int = 3
-    # start the Ray dashboard with an in-process cluster (bound to 127.0.0.1)
-    include_dashboard: bool = True
+    # start Ray's dashboard with an in-process local cluster (bound to 127.0.0.1): only when asked
+    # (`mpigen generate --dashboard`, or true here); off, a local job runs on a lean local cluster
+    # (lean_local). A cluster joined with --address has the dashboard its head was started with
+    include_dashboard: bool = False
     # CPUs of an in-process cluster (None: all)
     num_cpus: int | None = None
     # CPUs one task reserves

@@ -13,7 +13,7 @@ from datagen.config import EXPERT_CHOICES
 
 #: The flags of `mpigen generate` (the cluster manifests are tested against these).
 FLAGS = ("--config", "--num-problems", "--expert", "--out", "--seed", "--address", "--resume", "--no-progress",
-         "--summary-json")
+         "--summary-json", "--dashboard")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default: an in-process local Ray on 127.0.0.1")
     parser.add_argument("--resume", action="store_true", help="continue a killed job on the same --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--dashboard", action="store_true",
+                        help="start Ray's dashboard with the in-process local Ray (127.0.0.1:8265; sets "
+                             "ray.include_dashboard; a cluster joined with --address has its own)")
     parser.add_argument("--summary-json", metavar="FILE",
                         help="also write the job summary (counts, first commit, phase timings) as JSON to FILE")
 
@@ -37,7 +40,18 @@ def _is_demo(args: argparse.Namespace) -> bool:
 
 
 def build_config(args: argparse.Namespace):
-    """The JobConfig the flags describe (validated; nothing is written)."""
+    """The JobConfig the flags describe (validated; nothing is written); `--dashboard` turns
+    `ray.include_dashboard` on (runtime only: not part of the dataset's identity)."""
+    cfg = _flag_config(args)
+    if getattr(args, "dashboard", False) and not cfg.ray.include_dashboard:
+        import dataclasses
+
+        cfg = cfg.replace(ray=dataclasses.replace(cfg.ray, include_dashboard=True))
+    return cfg
+
+
+def _flag_config(args: argparse.Namespace):
+    """The JobConfig of --config (or the demo) with the content flags applied."""
     from datagen.config import demo_config, load_job_config
 
     overrides = {"num_problems": args.num_problems, "experts": args.expert, "output": args.out, "seed": args.seed}

@@ -53,6 +53,33 @@ def test_demo_yaml_equals_builtin_demo():
     assert cfg.total_scenes == 8 and cfg.problems_per_scene == 4
 
 
+def test_dashboard_only_when_asked():
+    """Ray's dashboard (and so Ray's full local cluster instead of a lean one) only with
+    `--dashboard` or `ray.include_dashboard: true`: not by default, not for the shipped configs;
+    the flag changes no dataset identity."""
+    import argparse
+
+    from datagen.commands.generate import add_arguments, build_config
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert JobConfig().ray.include_dashboard is False
+    for path in sorted((REPO / "configs").glob("*.yaml")):
+        assert load_job_config(str(path)).ray.include_dashboard is False, path
+    for argv in ([], ["--config", str(REPO / "configs" / "paper.yaml"), "--num-problems", "400"]):
+        plain, asked = build_config(parser.parse_args(argv)), build_config(parser.parse_args([*argv, "--dashboard"]))
+        assert not plain.ray.include_dashboard and asked.ray.include_dashboard
+        assert asked.to_dict(content_only=True) == plain.to_dict(content_only=True)
+        assert asked.ray.lean_local and _only_dashboard_differs(asked, plain)
+
+
+def _only_dashboard_differs(asked, plain) -> bool:
+    """Only include_dashboard differs between the two configs."""
+    import dataclasses
+
+    return dataclasses.replace(asked.ray, include_dashboard=False) == plain.ray and asked.replace(ray=plain.ray) == plain
+
+
 @pytest.mark.parametrize("values, field", [
     ({"split": {"train": "x"}}, "split.train"),
     ({"split": {"train": 0.5}}, "split"),

@@ -100,7 +100,7 @@ LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "0000000000000000000
 LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py", "dashboard/dashboard.py")
 
 
-@pytest.mark.parametrize("ray_section", [{}, {"include_dashboard": False}], ids=["default", "lean"])
+@pytest.mark.parametrize("ray_section", [{"include_dashboard": True}, {}], ids=["dashboard", "lean"])
 def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
     """Own cluster on 127.0.0.1 only, gone at once after the driver's SIGKILL; without the dashboard
     (ray.lean_local) it runs no autoscaler monitor, no log monitor and no API server, the driver
@@ -117,12 +117,12 @@ def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
         assert info["gcs"].startswith("127.0.0.1:") and info["gcs"] != "127.0.0.1:1"
         assert info["params"] == "RayParams"
         assert info["restored"] == ["start_api_server", "get_dashboard_dependency_error"]
-        assert info["optional_deps"] != (ray_section.get("include_dashboard") is False)
+        assert info["optional_deps"] == bool(ray_section.get("include_dashboard"))
         time.sleep(2)  # agents up
         tree = _descendants(p.pid)
         cmdlines = [process_cmdline(q) for q in tree]
         assert any("gcs_server" in c for c in cmdlines) and any("raylet" in c for c in cmdlines)
-        lean = ray_section.get("include_dashboard") is False
+        lean = not ray_section.get("include_dashboard")
         for name in LEAN_ABSENT:
             assert any(name in c for c in cmdlines) != lean, (name, cmdlines)
         sockets = _listening(tree + [p.pid])

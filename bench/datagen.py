@@ -191,6 +191,11 @@ def bench_job(args, kind: str, size: int, out: Path) -> dict:
         job["num_scenes"] = None
     job.update(num_problems=int(size), output=str(out))
     job.setdefault("ray", {}).update(include_dashboard=False, num_cpus=args.cpus)
+    if kind != "paper":  # as `mpigen generate --num-problems N` sizes the default config's shards
+        from datagen.config import JobConfig, job_scenes_per_shard
+
+        cfg = JobConfig.from_mapping(job)
+        job["scenes_per_shard"] = job_scenes_per_shard(cfg.problems_per_scene, cfg.scenes_per_shard)
     out.parent.mkdir(parents=True, exist_ok=True)
     config = out.parent / f"{out.name}.yaml"
     config.write_text(yaml.safe_dump(job))

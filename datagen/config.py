@@ -476,6 +476,26 @@ def load_job_config(path: str | None, overrides: Mapping[str, Any] | None = None
     return JobConfig.from_mapping(values)
 
 
+#: Problems a shard of a `--num-problems` job on the default (demo) config holds, about: a shard write
+#: costs the driver ~0.1 s whatever its size, and the demo's 4 scenes a shard (16 problems) made a
+#: 400-problem job write 28 shards (job_scenes_per_shard).
+JOB_SHARD_PROBLEMS = 256
+
+
+def job_scenes_per_shard(problems_per_scene: int, base: int) -> int:
+    """Scenes a shard of a `--num-problems` job on the default config: about JOB_SHARD_PROBLEMS
+    problems a shard, never fewer scenes than the config's `base` (the demo's 4). The first shard
+    of each split keeps `first_shard_scenes` (1 scene: the first commit comes early). A pure
+    function of the job, so the same command gives the same layout (and --resume keeps the
+    dataset's own, datagen.driver._dataset_layout).
+
+    Args:
+        problems_per_scene: attempted problems a scene (pairs x 2 directions x experts), >= 1.
+        base: the config's scenes_per_shard.
+    """
+    return int(min(MAX_SCENES_PER_SHARD, max(int(base), JOB_SHARD_PROBLEMS // max(1, int(problems_per_scene)))))
+
+
 def demo_config() -> JobConfig:
     """The demo job of `mpigen generate` with no arguments (configs/demo.yaml holds the same):
     8 scenes, one per (scene type, problem type) of the paper's mix, one pair each, both experts,

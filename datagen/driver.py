@@ -168,21 +168,29 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
 
 
 def _dataset_layout(config: JobConfig, log) -> JobConfig:
-    """`config` with the shard layout of the dataset it resumes: a dataset begun before
-    `first_shard_scenes` existed (its manifest's job lacks it) keeps first_shard_scenes = 0, so
-    --resume redoes exactly its missing shards; otherwise `config` unchanged."""
+    """`config` with the shard layout of the dataset it resumes, so --resume redoes exactly its
+    missing shards: the manifest's `scenes_per_shard` (a `--num-problems` job's shard size is
+    derived from the job, datagen.config.job_scenes_per_shard, and was 4 scenes before) and
+    `first_shard_scenes` (0 for a dataset begun before that field existed: its job lacks it).
+    The layout only groups scenes into shards, so the resumed dataset equals an uninterrupted run
+    with the dataset's layout. `config` unchanged when nothing is committed yet."""
     from schemas.layout import MANIFEST_PATH
     from schemas.manifest import Manifest
     from schemas.storage import Location
 
     loc = Location(config.output, dict(config.storage_options) or None)
-    if not config.first_shard_scenes or not loc.exists(MANIFEST_PATH):
+    if not loc.exists(MANIFEST_PATH):
         return config
     manifest = Manifest.loads(loc.read_bytes(MANIFEST_PATH), where=loc.path(MANIFEST_PATH))
-    if not manifest.shards or "first_shard_scenes" in manifest.job:
+    if not manifest.shards:
         return config
-    log("resuming a dataset begun before first_shard_scenes: keeping its layout (first_shard_scenes = 0)")
-    return config.replace(first_shard_scenes=0)
+    layout = {"first_shard_scenes": manifest.job.get("first_shard_scenes", 0),
+              "scenes_per_shard": manifest.job.get("scenes_per_shard", config.scenes_per_shard)}
+    changed = {k: v for k, v in layout.items() if isinstance(v, int) and v != getattr(config, k)}
+    if not changed:
+        return config
+    log("resuming: keeping the dataset's shard layout (" + ", ".join(f"{k} = {v}" for k, v in changed.items()) + ")")
+    return config.replace(**changed)
 
 
 def _num_workers(ray, config: JobConfig) -> int:

@@ -56,13 +56,15 @@ def _flag_config(args: argparse.Namespace):
 
     overrides = {"num_problems": args.num_problems, "experts": args.expert, "output": args.out, "seed": args.seed}
     if args.config is None:
+        from datagen.config import JobConfig, job_scenes_per_shard
+
         base = demo_config().to_dict()
         base.update({k: v for k, v in overrides.items() if v is not None})
-        if args.num_problems is not None:
-            base["num_scenes"] = None
-        from datagen.config import JobConfig
-
-        return JobConfig.from_mapping(base)
+        if args.num_problems is None:
+            return JobConfig.from_mapping(base)
+        base["num_scenes"] = None  # the demo scaled to N problems: shards sized from the job
+        cfg = JobConfig.from_mapping(base)
+        return cfg.replace(scenes_per_shard=job_scenes_per_shard(cfg.problems_per_scene, cfg.scenes_per_shard))
     if args.num_problems is not None:
         overrides["num_scenes"] = None
     cfg = load_job_config(args.config, {k: v for k, v in overrides.items() if k != "num_scenes"})

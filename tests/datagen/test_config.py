@@ -46,6 +46,52 @@ def test_resume_keeps_the_layout_of_a_dataset_begun_before_first_shard_scenes(tm
     assert _dataset_layout(new, log=lambda m: None) == new
 
 
+def test_resume_keeps_the_scenes_per_shard_of_the_dataset(tmp_path):
+    """A dataset begun with another shard size (a `--num-problems` job before its shards were sized
+    from the job: 4 scenes) resumes with its own, so the committed shards stay and only the missing
+    ones are redone; the shard assignment of the resumed job is the dataset's."""
+    from datagen.driver import _dataset_layout
+    from datagen.sharding import job_shards
+    from schemas.synthetic import synthetic_shard
+    from schemas.writer import DatasetWriter
+
+    old = JobConfig(num_problems=400, scenes_per_shard=4, output=str(tmp_path / "old"))
+    writer = DatasetWriter(old.output, job=old.to_dict(content_only=True))
+    writer.start()
+    writer.write_shard(synthetic_shard(0, 0))
+    logged = []
+    resumed = _dataset_layout(old.replace(scenes_per_shard=64), log=logged.append)
+    assert resumed == old and job_shards(resumed) == job_shards(old) and "scenes_per_shard = 4" in logged[0]
+    fresh = JobConfig(num_problems=400, scenes_per_shard=64, output=str(tmp_path / "fresh"))
+    assert _dataset_layout(fresh, log=logged.append) == fresh  # nothing committed: the config's layout
+
+
+def test_num_problems_jobs_size_their_shards_from_the_job():
+    """`mpigen generate --num-problems N` (the demo config scaled up) writes shards of about
+    JOB_SHARD_PROBLEMS problems (the demo's 4 scenes a shard made 28 shards of a 400-problem job);
+    the first shard of each split stays 1 scene (early first commit); explicit configs keep theirs;
+    the problems (ids, splits, scene order) are those of the demo layout."""
+    import argparse
+
+    from datagen.commands.generate import add_arguments, build_config
+    from datagen.config import JOB_SHARD_PROBLEMS, job_scenes_per_shard
+    from datagen.sharding import job_shards
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    cfg = build_config(parser.parse_args(["--num-problems", "400"]))
+    assert cfg.scenes_per_shard == JOB_SHARD_PROBLEMS // 4 == job_scenes_per_shard(4, 4) and cfg.first_shard_scenes == 1
+    shards, demo = job_shards(cfg), job_shards(cfg.replace(scenes_per_shard=4))
+    assert len(shards) == 6 and len(demo) == 28
+    assert sorted(i for s in shards for i in s.scene_indices) == sorted(i for s in demo for i in s.scene_indices)
+    assert {i: s.split for s in shards for i in s.scene_indices} == {i: s.split for s in demo for i in s.scene_indices}
+    assert build_config(parser.parse_args(["--num-problems", "400", "--expert", "global"])).scenes_per_shard == 128
+    assert build_config(parser.parse_args([])).scenes_per_shard == 4  # the demo itself
+    paper = build_config(parser.parse_args(["--config", str(REPO / "configs" / "paper.yaml"), "--num-problems", "400"]))
+    assert paper.scenes_per_shard == 64  # its own
+    assert job_scenes_per_shard(10_000, 4) == 4 and job_scenes_per_shard(1, 4) == JOB_SHARD_PROBLEMS
+
+
 def test_demo_yaml_equals_builtin_demo():
     cfg = load_job_config(str(REPO / "configs" / "demo.yaml"))
     assert cfg.to_dict(content_only=True) == demo_config().to_dict(content_only=True)

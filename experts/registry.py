@@ -21,18 +21,22 @@ from experts.exceptions import ExpertConfigError, UnknownExpertError
 
 
 class ExpertSpec(NamedTuple):
-    """Where an expert lives: module path, class name and config class name (same module)."""
+    """Where an expert lives: module path, class name, config class name (importable from the
+    expert's module too) and the module defining the config (imported alone by config_class, so a
+    job driver validating configs imports no expert, its kernels or numba)."""
 
     module: str
     class_name: str
     config_name: str
+    config_module: str
 
 
 #: name -> spec; read-only.
 EXPERTS: Mapping[str, ExpertSpec] = MappingProxyType(
     {
-        "global": ExpertSpec("experts.global_expert.expert", "GlobalExpert", "GlobalExpertConfig"),
-        "hybrid": ExpertSpec("experts.hybrid.expert", "HybridExpert", "HybridExpertConfig"),
+        "global": ExpertSpec("experts.global_expert.expert", "GlobalExpert", "GlobalExpertConfig",
+                             "experts.global_expert.config"),
+        "hybrid": ExpertSpec("experts.hybrid.expert", "HybridExpert", "HybridExpertConfig", "experts.hybrid.config"),
     }
 )
 
@@ -58,7 +62,7 @@ def expert_class(name: str) -> type:
 def config_class(name: str) -> type:
     """The config dataclass of the expert registered as `name`."""
     spec = _spec(name)
-    return getattr(importlib.import_module(spec.module), spec.config_name)
+    return getattr(importlib.import_module(spec.config_module), spec.config_name)
 
 
 def make_config(name: str, config: Any = None):

@@ -54,11 +54,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from robot.constants import ACCELERATION_LIMITS, VELOCITY_LIMITS
+
+if TYPE_CHECKING:  # scipy.interpolate is imported where a spline is made: the job driver imports
+    from scipy.interpolate import CubicSpline  # SmoothingConfig (≈ 0.5 CPU-s of scipy) and never smooths
 
 #: A batched validity test: (B, 7) configurations [rad] -> bool (B,) True where valid.
 ValidityFn = Callable[[np.ndarray], np.ndarray]
@@ -232,6 +235,8 @@ def _check_curve(curve: Callable[[np.ndarray], np.ndarray], length_bound: float,
 
 
 def _spline(knots: np.ndarray) -> CubicSpline:
+    from scipy.interpolate import CubicSpline
+
     u = chord_params(knots)
     bc = "natural" if knots.shape[0] > 2 else "not-a-knot"
     return CubicSpline(u, knots, axis=0, bc_type=bc)
@@ -265,6 +270,8 @@ def _warp_by_curvature(spline: CubicSpline, config: SmoothingConfig) -> CubicSpl
         return spline
     sigma /= sigma[-1]
     keep = np.concatenate([[True], np.diff(sigma) > 1e-12])
+    from scipy.interpolate import CubicSpline
+
     return CubicSpline(sigma[keep], spline(u[keep]), axis=0, bc_type="natural")
 
 

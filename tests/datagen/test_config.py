@@ -193,3 +193,20 @@ def test_driver_side_imports_no_ompl():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def test_a_job_config_validates_without_the_experts_numerics():
+    """The driver validates the experts' configs (bad input: exit 2 before Ray starts) by their
+    config modules alone: no expert module, no scipy.interpolate (the smoothing splines), no numba
+    (the fabric kernels): ≈ 0.8 CPU-s of every job's driver before."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from datagen.config import load_job_config; "
+            f"cfg = load_job_config({str(REPO / 'configs' / 'paper.yaml')!r}); "
+            "cfg.expert_config('global'); cfg.expert_config('hybrid'); "
+            "print(sorted(m for m in ('scipy.interpolate', 'numba', 'experts.hybrid.expert', "
+            "'experts.global_expert.expert', 'ompl') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -377,10 +377,43 @@ def _add_phase(summary: JobSummary, name: str, seconds: float) -> None:
     summary.phases[name] = summary.phases.get(name, 0.0) + float(seconds)
 
 
+#: Prefix of the reason of a scene its generator rejected (scenes.exceptions.SceneRejected, datagen.solver).
+REJECTED_PREFIX = "scene_rejected"
+
+
+def _resolve_rejected(work: _Work, item_results: list) -> list:
+    """Results, without running them, of the queued work items of the scenes `item_results` found
+    rejected; those items are taken off the queue (a task left empty goes).
+
+    A rejection is a pure function of (job seed, scene index): every other pair range of the scene
+    would build it again (≈ 1–2 CPU-s for a paper-config scene, on each solver that gets a range)
+    only to come back the same. Each copy is the rejected result for its pair range with no work
+    counted; merge_scene_parts gives the scene the same merged result (no rows, the same reason),
+    so the dataset is the same.
+    """
+    rejected = {r.scene_index: r for r in item_results if (r.reason or "").startswith(REJECTED_PREFIX)}
+    if not rejected or not work.queue:
+        return []
+    copies, queue = [], deque()
+    for shard, items, tries in work.queue:
+        for s, lo, hi in items:
+            if s in rejected:
+                copies.append(dataclasses.replace(
+                    rejected[s], pair_lo=int(lo), pair_hi=int(hi), rows=[], trajectories=[], timeouts=0, crashes=0,
+                    scene_rebuilds=0, build_s=0.0, solve_s=0.0, build_cpu_s=0.0, solve_cpu_s=0.0, shared_cpu_s=0.0))
+        stay = tuple(it for it in items if it[0] not in rejected)
+        if stay:
+            queue.append((shard, stay, tries))
+    work.queue = queue
+    work.queued_pairs = sum(_task_pairs(items) for _, items, _ in queue)
+    return copies
+
+
 def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
-    """File a task's item results under their shard and count them."""
+    """File a task's item results under their shard and count them (and resolve the queued pair
+    ranges of a scene they found rejected, _resolve_rejected: a scene lies in one shard)."""
     problems = accepted = 0
-    for r in item_results:
+    for r in [*item_results, *_resolve_rejected(work, item_results)]:
         _add_phase(summary, "scene_build_s", r.build_s)
         _add_phase(summary, "solve_s", r.solve_s)
         _add_phase(summary, "scene_build_cpu_s", r.build_cpu_s)

@@ -70,6 +70,38 @@ def test_whole_scene_tasks_are_cut_by_scenes_first():
     assert cut and head == items[:2] and work.queue[0][1] == items[2:] and work.queued_pairs == 6
 
 
+def test_the_queued_ranges_of_a_rejected_scene_are_resolved_without_running():
+    """A scene split into pair ranges that comes back rejected: its queued ranges are answered at
+    once (a rejection is a pure function of the seed and scene index), the other scenes' stay
+    queued, the shard's pending set empties for it, and the scene merges to what running every range
+    gives (no rows, the same reason)."""
+    import dataclasses
+
+    from datagen.assemble import merge_scene_parts
+    from datagen.driver import _resolve_rejected, _Work
+    from datagen.results import ItemResult
+
+    shard = ShardAssignment("train-000000", "train", (3, 4))
+    items = work_items(shard.scene_indices, 6, 2)  # 3 ranges a scene
+    work = _Work(queue=deque(), pending={shard.shard_id: {(s, lo) for s, lo, _ in items}}, parts={shard.shard_id: {}})
+    for it in items:
+        work.push((shard, (tuple(it),), 1))
+    first, _ = work.take()
+    found = ItemResult(3, 0, 2, reason="scene_rejected:too_few_candidates", scene_type="cubby", build_s=1.5,
+                       build_cpu_s=1.4)
+    copies = _resolve_rejected(work, [found])
+    assert first[1] == ((3, 0, 2),) and [(c.scene_index, c.pair_lo, c.pair_hi) for c in copies] == [(3, 2, 4), (3, 4, 6)]
+    assert all(c.reason == found.reason and c.scene_type == "cubby" and c.build_cpu_s == 0 for c in copies)
+    assert [t[1] for t in work.queue] == [((4, 0, 2),), ((4, 2, 4),), ((4, 4, 6),)] and work.queued_pairs == 6
+    assert _resolve_rejected(work, [ItemResult(4, 0, 2, reason="scene_crash")]) == []  # a crash is not deterministic
+    cfg = JobConfig(num_scenes=5).to_dict()
+    run_all = [dataclasses.replace(found, pair_lo=lo, pair_hi=hi) for lo, hi in ((2, 4), (4, 6))]
+    facts = ("ok", "reason", "scene_type", "scene", "rows", "trajectories", "timeouts", "crashes", "scene_rebuilds")
+    merged, ran = merge_scene_parts([*copies, found], cfg), merge_scene_parts([found, *run_all], cfg)
+    assert [getattr(merged, k) for k in facts] == [getattr(ran, k) for k in facts]
+    assert not merged.ok and merged.rows == [] and merged.reason == found.reason
+
+
 JOB = {
     "num_scenes": 1, "experts": "both", "seed": 7, "scenes_per_shard": 1, "problem_timeout_s": 60.0,
     "scenes": {"order": "round_robin", "candidates_per_set": 2, "max_pairs": 4},

@@ -58,7 +58,7 @@ class JobSummary:
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
     #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in
     #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
-    #: seconds in scene builds / solves), shared_checker_cpu_s (the build CPU of the candidates'
+    #: seconds in scene builds, rejected ones included / solves), shared_checker_cpu_s (the build CPU of the candidates'
     #: checkers the experts reused, datagen.solver), shutdown_s (Ray's shutdown)
     phases: dict[str, float] = field(default_factory=dict)
 

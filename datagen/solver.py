@@ -128,8 +128,9 @@ class _State:
                 finger_width=self.config.finger_width)
             self.handed, self.credited = dict(self.checkers.build_cpu_s), {}
         except SceneRejected as exc:
-            return {"ok": False, "reason": f"scene_rejected:{exc.reason}", "scene_type": getattr(exc, "scene_type", None),
-                    "time_s": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0}, {}
+            return {"ok": False, "reason": f"scene_rejected:{exc.reason}",
+                    "scene_type": getattr(exc, "scene_type", None), "time_s": time.perf_counter() - t0,
+                    "cpu_s": time.process_time() - cpu0}, {}
         record, goals = _scene_record(self.config.seed, scene_index, scene, pairs)
         self.scene_index, self.pairs, self.goals = scene_index, pairs, goals
         header = {"ok": True, "scene_type": scene.scene_type, "problem_type": problem_type,

@@ -7,8 +7,9 @@ Each command lives in the package that owns it and exposes two functions:
 
 A command is listed only when its module exists, so `mpigen --help` never shows a command that is
 not built yet. A command line that names a command imports that command's module only (`mpigen
-generate` never imports torch through `training`, ≈ 3 CPU-s a job; `mpigen --help` imports all). Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints
-one line on stderr and exits with code 2; any other `MpigenError` (a job that failed for a reason
+generate` never imports torch through `training`, ≈ 3 CPU-s a job; `mpigen --help` imports all).
+Bad input (a `UsageError` or `ValueError` raised while parsing or validating) prints one line on
+stderr and exits with code 2; any other `MpigenError` (a job that failed for a reason
 other than its input, e.g. a task beyond its retries) prints one line and exits with code 1.
 
 OMPL 1.7.0 crashes in interpreter teardown after planning correctly; a process that imported

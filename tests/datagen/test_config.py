@@ -123,7 +123,8 @@ def _only_dashboard_differs(asked, plain) -> bool:
     """Only include_dashboard differs between the two configs."""
     import dataclasses
 
-    return dataclasses.replace(asked.ray, include_dashboard=False) == plain.ray and asked.replace(ray=plain.ray) == plain
+    same_ray = dataclasses.replace(asked.ray, include_dashboard=False) == plain.ray
+    return same_ray and asked.replace(ray=plain.ray) == plain
 
 
 @pytest.mark.parametrize("values, field", [

@@ -90,7 +90,8 @@ def test_the_queued_ranges_of_a_rejected_scene_are_resolved_without_running():
     found = ItemResult(3, 0, 2, reason="scene_rejected:too_few_candidates", scene_type="cubby", build_s=1.5,
                        build_cpu_s=1.4)
     copies = _resolve_rejected(work, [found])
-    assert first[1] == ((3, 0, 2),) and [(c.scene_index, c.pair_lo, c.pair_hi) for c in copies] == [(3, 2, 4), (3, 4, 6)]
+    assert first[1] == ((3, 0, 2),)
+    assert [(c.scene_index, c.pair_lo, c.pair_hi) for c in copies] == [(3, 2, 4), (3, 4, 6)]
     assert all(c.reason == found.reason and c.scene_type == "cubby" and c.build_cpu_s == 0 for c in copies)
     assert [t[1] for t in work.queue] == [((4, 0, 2),), ((4, 2, 4),), ((4, 4, 6),)] and work.queued_pairs == 6
     assert _resolve_rejected(work, [ItemResult(4, 0, 2, reason="scene_crash")]) == []  # a crash is not deterministic

@@ -171,8 +171,10 @@ class RayConfig:
     pairs_per_task: int | None = None
     # retries of a task whose worker died (ray max_retries)
     max_retries: int = 3
-    # start the Ray dashboard with an in-process cluster (bound to 127.0.0.1)
-    include_dashboard: bool = True
+    # start Ray's dashboard with an in-process local cluster (bound to 127.0.0.1): only when asked
+    # (`mpigen generate --dashboard`, or true here); off, a local job runs on a lean local cluster
+    # (lean_local). A cluster joined with --address has the dashboard its head was started with
+    include_dashboard: bool = False
     # CPUs of an in-process cluster (None: all)
     num_cpus: int | None = None
     # CPUs one task reserves
@@ -472,6 +474,26 @@ def load_job_config(path: str | None, overrides: Mapping[str, Any] | None = None
         if v is not None:
             values[k] = v
     return JobConfig.from_mapping(values)
+
+
+#: Problems a shard of a `--num-problems` job on the default (demo) config holds, about: a shard write
+#: costs the driver ~0.1 s whatever its size, and the demo's 4 scenes a shard (16 problems) made a
+#: 400-problem job write 28 shards (job_scenes_per_shard).
+JOB_SHARD_PROBLEMS = 256
+
+
+def job_scenes_per_shard(problems_per_scene: int, base: int) -> int:
+    """Scenes a shard of a `--num-problems` job on the default config: about JOB_SHARD_PROBLEMS
+    problems a shard, never fewer scenes than the config's `base` (the demo's 4). The first shard
+    of each split keeps `first_shard_scenes` (1 scene: the first commit comes early). A pure
+    function of the job, so the same command gives the same layout (and --resume keeps the
+    dataset's own, datagen.driver._dataset_layout).
+
+    Args:
+        problems_per_scene: attempted problems a scene (pairs x 2 directions x experts), >= 1.
+        base: the config's scenes_per_shard.
+    """
+    return int(min(MAX_SCENES_PER_SHARD, max(int(base), JOB_SHARD_PROBLEMS // max(1, int(problems_per_scene)))))
 
 
 def demo_config() -> JobConfig:

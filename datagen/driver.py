@@ -58,7 +58,7 @@ class JobSummary:
     #: (shard writes + commits) and index_s, tail_idle_s (actor-seconds idle after the queue ran dry),
     #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in
     #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
-    #: seconds in scene builds / solves), shared_checker_cpu_s (the build CPU of the candidates'
+    #: seconds in scene builds, rejected ones included / solves), shared_checker_cpu_s (the build CPU of the candidates'
     #: checkers the experts reused, datagen.solver), shutdown_s (Ray's shutdown)
     phases: dict[str, float] = field(default_factory=dict)
 
@@ -168,21 +168,29 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
 
 
 def _dataset_layout(config: JobConfig, log) -> JobConfig:
-    """`config` with the shard layout of the dataset it resumes: a dataset begun before
-    `first_shard_scenes` existed (its manifest's job lacks it) keeps first_shard_scenes = 0, so
-    --resume redoes exactly its missing shards; otherwise `config` unchanged."""
+    """`config` with the shard layout of the dataset it resumes, so --resume redoes exactly its
+    missing shards: the manifest's `scenes_per_shard` (a `--num-problems` job's shard size is
+    derived from the job, datagen.config.job_scenes_per_shard, and was 4 scenes before) and
+    `first_shard_scenes` (0 for a dataset begun before that field existed: its job lacks it).
+    The layout only groups scenes into shards, so the resumed dataset equals an uninterrupted run
+    with the dataset's layout. `config` unchanged when nothing is committed yet."""
     from schemas.layout import MANIFEST_PATH
     from schemas.manifest import Manifest
     from schemas.storage import Location
 
     loc = Location(config.output, dict(config.storage_options) or None)
-    if not config.first_shard_scenes or not loc.exists(MANIFEST_PATH):
+    if not loc.exists(MANIFEST_PATH):
         return config
     manifest = Manifest.loads(loc.read_bytes(MANIFEST_PATH), where=loc.path(MANIFEST_PATH))
-    if not manifest.shards or "first_shard_scenes" in manifest.job:
+    if not manifest.shards:
         return config
-    log("resuming a dataset begun before first_shard_scenes: keeping its layout (first_shard_scenes = 0)")
-    return config.replace(first_shard_scenes=0)
+    layout = {"first_shard_scenes": manifest.job.get("first_shard_scenes", 0),
+              "scenes_per_shard": manifest.job.get("scenes_per_shard", config.scenes_per_shard)}
+    changed = {k: v for k, v in layout.items() if isinstance(v, int) and v != getattr(config, k)}
+    if not changed:
+        return config
+    log("resuming: keeping the dataset's shard layout (" + ", ".join(f"{k} = {v}" for k, v in changed.items()) + ")")
+    return config.replace(**changed)
 
 
 def _num_workers(ray, config: JobConfig) -> int:
@@ -369,10 +377,43 @@ def _add_phase(summary: JobSummary, name: str, seconds: float) -> None:
     summary.phases[name] = summary.phases.get(name, 0.0) + float(seconds)
 
 
+#: Prefix of the reason of a scene its generator rejected (scenes.exceptions.SceneRejected, datagen.solver).
+REJECTED_PREFIX = "scene_rejected"
+
+
+def _resolve_rejected(work: _Work, item_results: list) -> list:
+    """Results, without running them, of the queued work items of the scenes `item_results` found
+    rejected; those items are taken off the queue (a task left empty goes).
+
+    A rejection is a pure function of (job seed, scene index): every other pair range of the scene
+    would build it again (≈ 1–2 CPU-s for a paper-config scene, on each solver that gets a range)
+    only to come back the same. Each copy is the rejected result for its pair range with no work
+    counted; merge_scene_parts gives the scene the same merged result (no rows, the same reason),
+    so the dataset is the same.
+    """
+    rejected = {r.scene_index: r for r in item_results if (r.reason or "").startswith(REJECTED_PREFIX)}
+    if not rejected or not work.queue:
+        return []
+    copies, queue = [], deque()
+    for shard, items, tries in work.queue:
+        for s, lo, hi in items:
+            if s in rejected:
+                copies.append(dataclasses.replace(
+                    rejected[s], pair_lo=int(lo), pair_hi=int(hi), rows=[], trajectories=[], timeouts=0, crashes=0,
+                    scene_rebuilds=0, build_s=0.0, solve_s=0.0, build_cpu_s=0.0, solve_cpu_s=0.0, shared_cpu_s=0.0))
+        stay = tuple(it for it in items if it[0] not in rejected)
+        if stay:
+            queue.append((shard, stay, tries))
+    work.queue = queue
+    work.queued_pairs = sum(_task_pairs(items) for _, items, _ in queue)
+    return copies
+
+
 def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
-    """File a task's item results under their shard and count them."""
+    """File a task's item results under their shard and count them (and resolve the queued pair
+    ranges of a scene they found rejected, _resolve_rejected: a scene lies in one shard)."""
     problems = accepted = 0
-    for r in item_results:
+    for r in [*item_results, *_resolve_rejected(work, item_results)]:
         _add_phase(summary, "scene_build_s", r.build_s)
         _add_phase(summary, "solve_s", r.solve_s)
         _add_phase(summary, "scene_build_cpu_s", r.build_cpu_s)

@@ -13,7 +13,7 @@ from datagen.config import EXPERT_CHOICES
 
 #: The flags of `mpigen generate` (the cluster manifests are tested against these).
 FLAGS = ("--config", "--num-problems", "--expert", "--out", "--seed", "--address", "--resume", "--no-progress",
-         "--summary-json")
+         "--summary-json", "--dashboard")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "default: an in-process local Ray on 127.0.0.1")
     parser.add_argument("--resume", action="store_true", help="continue a killed job on the same --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--dashboard", action="store_true",
+                        help="start Ray's dashboard with the in-process local Ray (127.0.0.1:8265; sets "
+                             "ray.include_dashboard; a cluster joined with --address has its own)")
     parser.add_argument("--summary-json", metavar="FILE",
                         help="also write the job summary (counts, first commit, phase timings) as JSON to FILE")
 
@@ -37,18 +40,31 @@ def _is_demo(args: argparse.Namespace) -> bool:
 
 
 def build_config(args: argparse.Namespace):
-    """The JobConfig the flags describe (validated; nothing is written)."""
+    """The JobConfig the flags describe (validated; nothing is written); `--dashboard` turns
+    `ray.include_dashboard` on (runtime only: not part of the dataset's identity)."""
+    cfg = _flag_config(args)
+    if getattr(args, "dashboard", False) and not cfg.ray.include_dashboard:
+        import dataclasses
+
+        cfg = cfg.replace(ray=dataclasses.replace(cfg.ray, include_dashboard=True))
+    return cfg
+
+
+def _flag_config(args: argparse.Namespace):
+    """The JobConfig of --config (or the demo) with the content flags applied."""
     from datagen.config import demo_config, load_job_config
 
     overrides = {"num_problems": args.num_problems, "experts": args.expert, "output": args.out, "seed": args.seed}
     if args.config is None:
+        from datagen.config import JobConfig, job_scenes_per_shard
+
         base = demo_config().to_dict()
         base.update({k: v for k, v in overrides.items() if v is not None})
-        if args.num_problems is not None:
-            base["num_scenes"] = None
-        from datagen.config import JobConfig
-
-        return JobConfig.from_mapping(base)
+        if args.num_problems is None:
+            return JobConfig.from_mapping(base)
+        base["num_scenes"] = None  # the demo scaled to N problems: shards sized from the job
+        cfg = JobConfig.from_mapping(base)
+        return cfg.replace(scenes_per_shard=job_scenes_per_shard(cfg.problems_per_scene, cfg.scenes_per_shard))
     if args.num_problems is not None:
         overrides["num_scenes"] = None
     cfg = load_job_config(args.config, {k: v for k, v in overrides.items() if k != "num_scenes"})

@@ -178,8 +178,12 @@ class FabricConfig:
         settle_stall_s: the settle also ends when the error (position + 0.1 m × rotation [rad]) has
             not improved by 0.1 mm for this long [s]; verification then judges the final pose.
         stuck_abort_s: a rollout ends (not converged) once the hand origin has stayed farther than
-            `stuck_distance_m` from the last waypoint and has not come `stuck_progress_m` closer to
-            it than its best for this long [s] (simulated); 0: off. Such a rollout cannot pass
+            `stuck_distance_m` from the last waypoint, has reached no waypoint (within `lookahead`;
+            passing one on its timeout does not count) and has not come `stuck_progress_m` closer to
+            the last one than its best for this long [s] (simulated); 0: off. A hand that follows a
+            plan leading away from the target first (out of a cubby) reaches waypoints, so it is
+            not stuck: judged on the target distance alone, the stop cut 4 of 1,000 accepted
+            directions of the fidelity bench (3 in cubbies; round 6). Such a rollout cannot pass
             verification's 1 cm nor the rescue's 10 cm reach; measured on the rollouts of
             bench/experts.py's cubby, dresser and merged cubby (20 pairs each): at 2 s 52 of 92 far
             misses stop early (23 % of all rollout steps), 1 of 148 reaching rollouts and none of 61

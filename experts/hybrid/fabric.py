@@ -498,11 +498,15 @@ def _rollout(  # pragma: no cover - compiled
     while step < max_steps:
         fk_into(q, chain.parents, chain.origins, chain.joint_of, frames)
         hand_points_into(frames, chain.eef, hand_offsets, hp, jh)
+        wp_before, time_before = wp, wp_time
         wp, wp_time = _waypoint_progress(hp, points, wp, wp_time, g.lookahead, g.waypoint_timeout_s)
         pos_err, rot_err = _goal_errors(hp, frames[chain.eef], points[n_wp - 1, 0], goal_rot)
-        if stuck_s > 0.0:  # `stuck_abort_s`: far from the target and not getting closer
+        if stuck_s > 0.0:  # `stuck_abort_s`: far from the target, reaching no waypoint, not getting closer
             stuck_best = min(stuck_best, pos_err)
-            if pos_err < stuck_ref - stuck_prog:
+            # a waypoint passed within `lookahead` (not on its timeout): the hand follows the plan,
+            # which may lead away from the target first (out of a cubby), so it is not stuck
+            reached = wp > wp_before and (time_before < g.waypoint_timeout_s or wp > wp_before + 1)
+            if reached or pos_err < stuck_ref - stuck_prog:
                 stuck_ref, stuck_time = pos_err, 0.0
             else:
                 stuck_time += g.dt

@@ -200,3 +200,29 @@ def test_a_rollout_stuck_far_from_its_target_stops_early():
     assert np.array_equal(stuck_on.path, stuck_off.path[: stuck_on.steps + 1])  # the same motion until then
     free_on, free_off = on.rollout(Q_A, reach[None]), off.rollout(Q_A, reach[None])
     assert free_on.status == CONVERGED and np.array_equal(free_on.path, free_off.path)  # a reaching one: unchanged
+
+
+def test_a_rollout_that_follows_a_detour_away_from_its_target_is_not_stuck():
+    """The plan leads the hand away from the target first (twice up 0.4 m and back, as out of a
+    cubby), for longer than `stuck_abort_s`: it reaches waypoint after waypoint, so the stuck stop
+    must not cut it; it converges on exactly the path it takes with the stop off."""
+    import dataclasses
+
+    from experts.hybrid.config import FabricConfig
+    from experts.hybrid.fabric import CONVERGED, FabricController
+    from robot.kinematics import eef_pose
+
+    far = Obstacles.from_primitives([Cuboid(center=np.array([-0.6, 0.6, 0.1]), dims=np.array([0.05, 0.05, 0.05]))])
+    start, goal = eef_pose(Q_A), eef_pose(Q_B)
+    s, g = start[:3, 3], goal[:3, 3]
+    top = s + np.array([0.0, 0.0, 0.4])
+    out_and_back = [np.linspace(s, top, 40), np.linspace(top, s, 40)]
+    points = np.concatenate(out_and_back * 2 + [np.linspace(s, g, 20)])
+    waypoints = np.repeat(goal[None], len(points), axis=0)
+    waypoints[:, :3, 3] = points
+    waypoints[:160, :3, :3] = start[:3, :3]
+    on = FabricController(far)
+    off = FabricController(far, dataclasses.replace(FabricConfig(), stuck_abort_s=0.0))
+    a, b = on.rollout(Q_A, waypoints), off.rollout(Q_A, waypoints)
+    assert b.status == CONVERGED and b.steps * FabricConfig().dt > 1.5 * FabricConfig().stuck_abort_s
+    assert a.status == CONVERGED and np.array_equal(a.path, b.path)

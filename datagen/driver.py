@@ -144,10 +144,15 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
 def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignment], writer: DatasetWriter,
                 summary: JobSummary, progress: bool, log, t0: float) -> None:
     """Start (or join) Ray, run the todo shards' tasks, shut Ray down; the local solver's child
-    (local clusters only, datagen.local_solver) is spawned first, so it warms up while Ray starts."""
-    from datagen.local_solver import start_local_solver
+    (local clusters only, datagen.local_solver) is spawned first and given its first tasks, so it
+    warms up and starts solving while Ray starts."""
+    from datagen.local_solver import local_workers, start_local_solver
 
     local = start_local_solver(config, address)
+    work = None
+    if local is not None:  # the queue is sized for the local cluster's workers (checked once it is up)
+        work = _queue_work(config, todo, local_workers(config))
+        _feed_local(work, local, config, local_workers(config), summary)
     try:
         t_ray = time.monotonic()
         ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing
@@ -157,7 +162,7 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, local)
+            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, local, work)
         finally:
             t_down = time.monotonic()
             shutdown_ray(ray)
@@ -504,25 +509,32 @@ def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
         _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
     for task in reversed(back):  # never done: queued again, in their order, for the actors
         work.push(task, front=True)
-    taking = local.can_take()  # (finds a failed warm-up too)
+    local.can_take()  # (finds a failed warm-up too)
     if local.failed:
-        local.close()
+        for task in reversed(local.give_back()):
+            work.push(task, front=True)
         loop.pool.grow()
         loop.log("the driver's local solver process did not start; a solver actor takes its place")
         return None
-    while taking and work.queue:
-        task, cut = work.take(_limit(work, loop.config, solvers))
-        loop.summary.task_splits += cut
-        local.submit(task)
-        taking = local.can_take()
+    _feed_local(work, local, loop.config, solvers, loop.summary)
     return local
 
 
+def _feed_local(work: _Work, local, config: JobConfig, solvers: int, summary: JobSummary) -> None:
+    """Hand the local solver queued tasks while it can take them (cut by the tail rule over
+    `solvers` solver processes)."""
+    while work.queue and local.can_take():
+        task, cut = work.take(_limit(work, config, solvers))
+        summary.task_splits += cut
+        local.submit(task)
+
+
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
-               progress: bool, log=None, t0: float | None = None, local=None) -> None:
+               progress: bool, log=None, t0: float | None = None, local=None, work: _Work | None = None) -> None:
     """Run the todo shards' work items on a pool of warm solver actors (one of the workers being the
     driver's local solver when given, datagen.local_solver) and commit each shard as its last work
-    item arrives.
+    item arrives. `work`: the queue when the driver built it before Ray was up (the local solver
+    may hold some of its tasks already); None: built here.
 
     Fault tolerance is the driver's: a task whose actor died (worker process, node, or its result
     object lost) goes back to the front of the queue for another actor, at most ray.max_retries
@@ -532,15 +544,17 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
 
     job = config.to_dict()
     workers = _num_workers(ray, config)
+    if work is None:
+        work = _queue_work(config, todo, workers)
     if local is not None and workers < 2:  # the cluster came up smaller than planned
-        local.close()
+        for task in reversed(local.give_back()):  # its tasks, solved or not, go to the one actor
+            work.push(task, front=True)
         local = None
     actor_cls = ray.remote(SolverActor).options(num_cpus=config.ray.cpus_per_task, max_restarts=0,
                                                 max_task_retries=0)
     pool = _ActorPool(ray, actor_cls, job, workers - (local is not None))
     max_in_flight = config.ray.max_in_flight or 2 * workers
     depth = max(1, -(-max_in_flight // workers))
-    work = _queue_work(config, todo, workers)
     done_before = sum(s.num_problems for s in writer.manifest.shards)
     bar = _Progress(max(config.total_scenes * config.problems_per_scene, done_before), done_before, progress)
     loop = _Loop(ray, config, job, pool, writer, summary, bar, log or (lambda msg: None),

@@ -8,6 +8,11 @@ thread of the driver, from the moment it is warm to the end of the job. It takes
 solver actor (the driver starts one actor fewer), so a job runs as many solver processes as
 before, and no extra warm-up is paid.
 
+It takes its first tasks before `ray.init` too (the driver queues the job's work first): they
+wait in its thread behind the warm-up, so the child solves from the moment it is warm, not from
+the moment Ray is up. If the warm-up fails, or the cluster comes up with fewer than 2 workers, it
+gives every task it holds back to the driver (`collect`, `give_back`), unsolved.
+
 It is a `datagen.tasks.SolverProcess` like the actors': the same hard per-problem timeout (SIGKILL
 of the child), the same crash handling, and results that are pure functions of (job config, work
 items), so the driver files them like an actor's and the dataset is the same whoever solved what.
@@ -59,6 +64,9 @@ class LocalSolver:
         self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
 
     def _solve(self, items: list[WorkItem]) -> tuple[list, float]:
+        # runs in the one thread, after `_warm`: a failed warm-up fails every task queued behind it
+        if self.warm.exception() is not None:
+            raise SolverProcessError(f"the local solver's child did not start: {self.warm.exception()}")
         t0 = time.monotonic()
         return solve_items(self.sp, self.job, items), time.monotonic() - t0
 
@@ -68,13 +76,11 @@ class LocalSolver:
         return bool(self.out)
 
     def can_take(self, depth: int = 2) -> bool:
-        """Warm, working and holding fewer than `depth` tasks (finds a failed warm-up too)."""
-        if self.closed or self.failed or len(self.out) >= depth or not self.warm.done():
-            return False
-        if self.warm.exception() is not None:
+        """Working (warm, or warming up: a task waits behind the warm-up) and holding fewer than
+        `depth` tasks; False once its warm-up failed (`failed`; `collect` gives back what it holds)."""
+        if self.warm.done() and self.warm.exception() is not None:
             self.failed = True
-            return False
-        return True
+        return not (self.closed or self.failed or len(self.out) >= depth)
 
     def submit(self, task: tuple) -> None:
         """Queue `task` = (shard, items, tries) behind the ones it holds (only when `can_take`)."""
@@ -87,6 +93,8 @@ class LocalSolver:
         """(done, given_back): the finished tasks at the head of its queue as (task, item results,
         wall s), in order; and, once its child could not start (`failed`), every task it held, not
         done (the driver queues them again; the solver is closed)."""
+        if not self.closed and not self.can_take(depth=len(self.out) + 1) and self.failed:
+            return [], self.give_back()
         done = []
         while self.out and self.out[0][1].done():
             task, future = self.out.popleft()
@@ -102,6 +110,14 @@ class LocalSolver:
             self.solve_s += seconds
             done.append((task, results, seconds))
         return done, []
+
+    def give_back(self) -> list[tuple]:
+        """Close and return every task it holds, in order, solved or not (their results are dropped:
+        the driver queues them again for the actors)."""
+        back = [task for task, _ in self.out]
+        self.close()
+        self.out.clear()
+        return back
 
     def close(self) -> None:
         """Stop: a clean exit of the child when idle; else SIGKILL it and let the thread finish

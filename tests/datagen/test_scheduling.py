@@ -154,10 +154,8 @@ def test_local_solver_closed_mid_solve_stops_at_once_and_leaves_no_child():
     job = JobConfig.from_mapping(dict(JOB, debug_hang_problem_ids=[
         problem_id(7, 0, k, "forward", e) for k in range(4) for e in ("global", "hybrid")])).to_dict()
     local = LocalSolver(job)
-    deadline = time.monotonic() + 300
-    while not local.can_take():
-        assert not local.failed and time.monotonic() < deadline
-        time.sleep(0.1)
+    assert local.can_take()  # a task may wait behind the warm-up
+    local.warm.result(timeout=300)
     shard = ShardAssignment("train-000000", "train", (0,))
     local.submit((shard, ((0, 0, 1),), 1))
     local.submit((shard, ((0, 1, 2),), 1))  # queued behind the first in its thread
@@ -182,6 +180,44 @@ def test_local_solver_whose_child_cannot_start_fails_and_is_closed():
     assert not local.can_take() and local.failed and not local.busy
     local.close()
     assert _solver_children() == []
+
+
+def test_local_solver_gives_back_the_tasks_it_took_before_its_warm_up_failed():
+    """Tasks handed over while the child warms up (before ray.init): a failed warm-up returns them
+    all, unsolved and in order, from `collect` (the driver queues them for the actors)."""
+    from datagen.local_solver import LocalSolver
+
+    job = JobConfig.from_mapping(JOB).to_dict()
+    job["experts"] = "nope"  # the child exits 1 before answering init
+    local = LocalSolver(job)
+    shard = ShardAssignment("train-000000", "train", (0, 1))
+    tasks = [(shard, ((0, 0, 1),), 1), (shard, ((1, 0, 1),), 1)]
+    for task in tasks:
+        assert local.can_take()
+        local.submit(task)
+    assert not local.can_take()  # two held
+    local.warm.exception(timeout=120)
+    deadline = time.monotonic() + 60
+    done, back = local.collect()
+    while not back and time.monotonic() < deadline:
+        time.sleep(0.05)
+        done, back = local.collect()
+    assert done == [] and back == tasks and local.failed and local.closed and not local.busy
+    assert local.collect() == ([], []) and local.tasks == 0 and _solver_children() == []
+
+
+def test_local_solver_give_back_returns_held_tasks_and_closes():
+    """The cluster came up with fewer than 2 workers: `give_back` returns what the local solver
+    holds (solved or not) and leaves no child."""
+    from datagen.local_solver import LocalSolver
+
+    local = LocalSolver(JobConfig.from_mapping(JOB).to_dict())
+    shard = ShardAssignment("train-000000", "train", (0,))
+    task = (shard, ((0, 0, 1),), 1)
+    local.submit(task)
+    assert local.busy
+    assert local.give_back() == [task]
+    assert local.closed and not local.busy and not local.can_take() and _solver_children() == []
 
 
 def test_local_solver_only_on_an_in_process_local_cluster_of_two_workers_or_more():

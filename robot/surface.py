@@ -25,15 +25,12 @@ GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 @lru_cache(maxsize=1)
 def _visual_meshes() -> tuple[tuple[int, np.ndarray], ...]:
     """(link index, triangles (F, 3, 3) in the link frame) per visual mesh."""
-    import trimesh
-
     from robot import urdf
+    from robot.mesh_cache import visual_triangles
 
     out = []
     for m in urdf.meshes("visual"):
-        mesh = trimesh.load(m.filename, force="mesh")
-        mesh.apply_transform(m.origin)
-        tri = np.asarray(mesh.triangles, dtype=np.float64)
+        tri = visual_triangles(m.filename, m.origin)
         tri.flags.writeable = False
         out.append((LINK_NAMES.index(m.link), tri))
     return tuple(out)

@@ -1,7 +1,7 @@
 """Mesh collision checks with python-fcl: BVH models of the URDF collision meshes.
 
 Each link with a collision mesh becomes an `fcl.BVHModel` (OBBRSS) of its triangles (trimesh
-loads the .obj; the URDF mesh origin is applied); obstacles are `fcl.Box` / `fcl.Cylinder`
+loads the .obj, robot.mesh_cache keeps its arrays; the URDF mesh origin is applied); obstacles are `fcl.Box` / `fcl.Cylinder`
 (cylinder axis = local z, as in the dataset contract). Links and obstacles live in two dynamic
 AABB-tree broad-phase managers; a configuration moves the link objects and collides the managers
 (environment) or walks the non-ignored link pairs (self collision).
@@ -30,18 +30,14 @@ __all__ = ["FclChecker", "SELF_COLLISION_IGNORE", "link_meshes"]
 
 @lru_cache(maxsize=1)
 def link_meshes() -> tuple[tuple[str, np.ndarray, np.ndarray], ...]:
-    """(link name, vertices (V, 3), faces (F, 3)) of every collision mesh, in the link frame."""
-    import trimesh
-
+    """(link name, vertices (V, 3), faces (F, 3)) of every collision mesh, in the link frame
+    (trimesh's arrays, through robot.mesh_cache: a process pays no trimesh import once cached)."""
     from robot import urdf
+    from robot.mesh_cache import collision_mesh
 
     out = []
     for m in urdf.meshes("collision"):
-        mesh = trimesh.load(m.filename, force="mesh")
-        mesh.merge_vertices()
-        mesh.apply_transform(m.origin)
-        v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
-        f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+        v, f = collision_mesh(m.filename, m.origin)
         v.flags.writeable = False
         f.flags.writeable = False
         out.append((m.link, v, f))

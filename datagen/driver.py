@@ -47,6 +47,7 @@ class JobSummary:
     task_retries: int = 0  # tasks redone on another solver actor after theirs died
     task_splits: int = 0  # queued tasks cut in two as the queue drained (ray.split_tail)
     local_tasks: int = 0  # tasks the driver's local solver did (ray.local_solver)
+    resolved_ranges: int = 0  # queued pair ranges answered without running (driver._resolve_known)
     wall_s: float = 0.0
     first_commit_s: float | None = None  # seconds from run_job's start to the first commit
     dashboard_url: str | None = None
@@ -386,29 +387,48 @@ def _add_phase(summary: JobSummary, name: str, seconds: float) -> None:
 REJECTED_PREFIX = "scene_rejected"
 
 
-def _resolve_rejected(work: _Work, item_results: list) -> list:
-    """Results, without running them, of the queued work items of the scenes `item_results` found
-    rejected; those items are taken off the queue (a task left empty goes).
+def _resolve_known(work: _Work, item_results: list) -> list:
+    """Results, without running them, of the queued pair ranges that `item_results` already decide;
+    those ranges are taken off the queue (a task left empty goes).
 
-    A rejection is a pure function of (job seed, scene index): every other pair range of the scene
-    would build it again (≈ 1–2 CPU-s for a paper-config scene, on each solver that gets a range)
-    only to come back the same. Each copy is the rejected result for its pair range with no work
-    counted; merge_scene_parts gives the scene the same merged result (no rows, the same reason),
-    so the dataset is the same.
+    - A scene found rejected: every queued range of it. A rejection is a pure function of (job
+      seed, scene index): every other pair range would build the scene again (≈ 1–2 CPU-s for a
+      paper-config scene, on each solver that gets a range) only to come back the same.
+    - A scene built with fewer pairs than `pairs_per_scene` (its candidates allowed no more; the
+      paper config asks for 49): the queued positions past its last pair, which hold no problem.
+      A range that straddles the end is cut there. Otherwise they would be handed out as work (a
+      solver that has not built the scene builds it, to find nothing to solve) and counted as work
+      by the tail rule, which then cuts the real ranges too late (round 6: a 1,000-problem paper job
+      idled one core for ≈ 2 s at its end behind such phantom ranges).
+
+    Each copy is the known result for its pair range with no rows and no work counted;
+    merge_scene_parts gives the scene the same merged result as running every range would (the
+    solver answers a range past the scene's pairs with no rows), so the dataset is the same.
     """
-    rejected = {r.scene_index: r for r in item_results if (r.reason or "").startswith(REJECTED_PREFIX)}
-    if not rejected or not work.queue:
+    known = {}  # scene index -> (a result of it, its first pair position that holds no problem)
+    for r in item_results:
+        if (r.reason or "").startswith(REJECTED_PREFIX):
+            known[r.scene_index] = (r, 0)
+        elif r.ok:
+            known[r.scene_index] = (r, len(r.pair_indices))
+    if not known or not work.queue:
         return []
     copies, queue = [], deque()
     for shard, items, tries in work.queue:
+        stay = []
         for s, lo, hi in items:
-            if s in rejected:
-                copies.append(dataclasses.replace(
-                    rejected[s], pair_lo=int(lo), pair_hi=int(hi), rows=[], trajectories=[], timeouts=0, crashes=0,
-                    scene_rebuilds=0, build_s=0.0, solve_s=0.0, build_cpu_s=0.0, solve_cpu_s=0.0, shared_cpu_s=0.0))
-        stay = tuple(it for it in items if it[0] not in rejected)
+            if s not in known or int(hi) <= known[s][1]:
+                stay.append((s, lo, hi))
+                continue
+            r, n = known[s]
+            if int(lo) < n:  # straddles the scene's last pair: solve up to it
+                stay.append((s, lo, n))
+                lo = n
+            copies.append(dataclasses.replace(
+                r, pair_lo=int(lo), pair_hi=int(hi), rows=[], trajectories=[], timeouts=0, crashes=0,
+                scene_rebuilds=0, build_s=0.0, solve_s=0.0, build_cpu_s=0.0, solve_cpu_s=0.0, shared_cpu_s=0.0))
         if stay:
-            queue.append((shard, stay, tries))
+            queue.append((shard, tuple(stay), tries))
     work.queue = queue
     work.queued_pairs = sum(_task_pairs(items) for _, items, _ in queue)
     return copies
@@ -416,9 +436,11 @@ def _resolve_rejected(work: _Work, item_results: list) -> list:
 
 def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
     """File a task's item results under their shard and count them (and resolve the queued pair
-    ranges of a scene they found rejected, _resolve_rejected: a scene lies in one shard)."""
+    ranges they decide, _resolve_known: a scene lies in one shard)."""
     problems = accepted = 0
-    for r in [*item_results, *_resolve_rejected(work, item_results)]:
+    resolved = _resolve_known(work, item_results)
+    summary.resolved_ranges += len(resolved)
+    for r in [*item_results, *resolved]:
         _add_phase(summary, "scene_build_s", r.build_s)
         _add_phase(summary, "solve_s", r.solve_s)
         _add_phase(summary, "scene_build_cpu_s", r.build_cpu_s)

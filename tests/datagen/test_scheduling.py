@@ -78,7 +78,7 @@ def test_the_queued_ranges_of_a_rejected_scene_are_resolved_without_running():
     import dataclasses
 
     from datagen.assemble import merge_scene_parts
-    from datagen.driver import _resolve_rejected, _Work
+    from datagen.driver import _resolve_known, _Work
     from datagen.results import ItemResult
 
     shard = ShardAssignment("train-000000", "train", (3, 4))
@@ -89,18 +89,53 @@ def test_the_queued_ranges_of_a_rejected_scene_are_resolved_without_running():
     first, _ = work.take()
     found = ItemResult(3, 0, 2, reason="scene_rejected:too_few_candidates", scene_type="cubby", build_s=1.5,
                        build_cpu_s=1.4)
-    copies = _resolve_rejected(work, [found])
+    copies = _resolve_known(work, [found])
     assert first[1] == ((3, 0, 2),)
     assert [(c.scene_index, c.pair_lo, c.pair_hi) for c in copies] == [(3, 2, 4), (3, 4, 6)]
     assert all(c.reason == found.reason and c.scene_type == "cubby" and c.build_cpu_s == 0 for c in copies)
     assert [t[1] for t in work.queue] == [((4, 0, 2),), ((4, 2, 4),), ((4, 4, 6),)] and work.queued_pairs == 6
-    assert _resolve_rejected(work, [ItemResult(4, 0, 2, reason="scene_crash")]) == []  # a crash is not deterministic
+    assert _resolve_known(work, [ItemResult(4, 0, 2, reason="scene_crash")]) == []  # a crash is not deterministic
     cfg = JobConfig(num_scenes=5).to_dict()
     run_all = [dataclasses.replace(found, pair_lo=lo, pair_hi=hi) for lo, hi in ((2, 4), (4, 6))]
     facts = ("ok", "reason", "scene_type", "scene", "rows", "trajectories", "timeouts", "crashes", "scene_rebuilds")
     merged, ran = merge_scene_parts([*copies, found], cfg), merge_scene_parts([found, *run_all], cfg)
     assert [getattr(merged, k) for k in facts] == [getattr(ran, k) for k in facts]
     assert not merged.ok and merged.rows == [] and merged.reason == found.reason
+
+
+def test_queued_positions_past_a_built_scenes_last_pair_are_resolved_without_running():
+    """A scene asked for 8 pairs comes back built with 5: the queued ranges past its fifth pair are
+    answered at once (no rows), the one straddling it is cut to [4, 5), another scene's stay; the
+    merge equals what running every range gives (a range past the pairs has no rows)."""
+    import dataclasses
+
+    from datagen.assemble import merge_scene_parts
+    from datagen.driver import _resolve_known, _Work
+    from datagen.results import ItemResult
+
+    shard = ShardAssignment("train-000000", "train", (3, 4))
+    items = work_items(shard.scene_indices, 8, 2)  # 4 ranges a scene: [0,2) [2,4) [4,6) [6,8)
+    work = _Work(queue=deque(), pending={shard.shard_id: {(s, lo) for s, lo, _ in items}}, parts={shard.shard_id: {}})
+    for it in items:
+        work.push((shard, (tuple(it),), 1))
+    first, _ = work.take()
+    row = {"accepted": True, "problem_id": 1}
+    found = ItemResult(3, 0, 2, scene_type="cubby", problem_type="task", pair_indices=(0, 1, 2, 3, 4),
+                       rows=[row, row], build_s=0.2, build_cpu_s=0.2, solve_s=1.0, solve_cpu_s=1.0)
+    copies = _resolve_known(work, [found])
+    assert [(c.scene_index, c.pair_lo, c.pair_hi) for c in copies] == [(3, 5, 6), (3, 6, 8)]
+    assert all(c.ok and c.rows == [] and c.trajectories == [] and c.solve_cpu_s == 0 and c.pair_indices == found.pair_indices
+               for c in copies)
+    assert [t[1] for t in work.queue] == [((3, 2, 4),), ((3, 4, 5),), ((4, 0, 2),), ((4, 2, 4),), ((4, 4, 6),), ((4, 6, 8),)]
+    assert work.queued_pairs == 2 + 1 + 8
+    assert _resolve_known(work, [dataclasses.replace(found, pair_indices=tuple(range(8)))]) == []  # a full scene
+    cfg = JobConfig(num_scenes=5).to_dict()
+    ran = [found, dataclasses.replace(found, pair_lo=2, pair_hi=4), dataclasses.replace(found, pair_lo=4, pair_hi=5),
+           dataclasses.replace(found, pair_lo=5, pair_hi=6, rows=[]), dataclasses.replace(found, pair_lo=6, pair_hi=8, rows=[])]
+    resolved = [*ran[:3], *copies]
+    facts = ("ok", "reason", "scene_type", "problem_type", "pair_indices", "rows", "trajectories", "pair_lo", "pair_hi")
+    a, b = merge_scene_parts(resolved, cfg), merge_scene_parts(ran, cfg)
+    assert [getattr(a, k) for k in facts] == [getattr(b, k) for k in facts] and len(a.rows) == 6
 
 
 JOB = {

@@ -588,7 +588,13 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
             local = _drive_local(loop, work, local, solvers)
             refs = list(work.in_flight) + list(pool.pings)
             timeout = 0.2 if local is not None else 1.0  # the local solver's results are polled
-            ready = ray.wait(refs, num_returns=1, timeout=timeout)[0] if refs else time.sleep(timeout) or []
+            ready = []
+            if refs:
+                ready = ray.wait(refs, num_returns=1, timeout=timeout)[0]
+            elif local is not None and local.busy:  # only the local solver works: wake when it is done
+                local.wait(timeout=1.0)
+            elif work.queue:
+                time.sleep(timeout)
             for ref in ready:
                 if ref in pool.pings:
                     pool.on_ping(ref)

@@ -27,6 +27,7 @@ import signal
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 
 from datagen.exceptions import SolverProcessError
 
@@ -74,6 +75,13 @@ class LocalSolver:
     def busy(self) -> bool:
         """Holding tasks whose results the driver has not collected yet."""
         return bool(self.out)
+
+    def wait(self, timeout: float) -> None:
+        """Block until the oldest task it holds is done (or `timeout` [s]); at once if it holds none.
+        The driver's loop waits here when no actor has work, so the job's last result is filed the
+        moment it exists, not at the next poll."""
+        if self.out:  # (a failed warm-up fails the task behind it at once)
+            futures_wait([self.out[0][1]], timeout=timeout)
 
     def can_take(self, depth: int = 2) -> bool:
         """Working (warm, or warming up: a task waits behind the warm-up) and holding fewer than

@@ -276,3 +276,24 @@ def test_scheduling_switches_must_be_booleans(field):
 
     with pytest.raises(JobConfigError, match=f"ray.{field}: must be true or false"):
         JobConfig.from_mapping(dict(JOB, ray={field: "yes"}))
+
+
+def test_local_solver_wait_returns_when_its_oldest_task_is_done():
+    """The driver's loop waits on the local solver when no actor has work: `wait` returns at once
+    when it holds nothing, and as soon as its oldest task is done (not at a poll interval)."""
+    from datagen.local_solver import LocalSolver
+
+    local = LocalSolver(JobConfig.from_mapping(JOB).to_dict())
+    try:
+        t0 = time.monotonic()
+        local.wait(timeout=5.0)
+        assert time.monotonic() - t0 < 0.5  # holds nothing
+        local.warm.result(timeout=300)
+        local.submit((ShardAssignment("train-000000", "train", (0,)), ((0, 0, 1),), 1))
+        t0 = time.monotonic()
+        local.wait(timeout=300.0)  # woken by the task's end, not by the timeout
+        assert local.out[0][1].done() and time.monotonic() - t0 < 300.0
+        done, back = local.collect()
+        assert back == [] and len(done) == 1 and done[0][1][0].rows
+    finally:
+        local.close()

@@ -5,12 +5,16 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) from quaternions (..., 4) in (w, x, y, z); normalises first."""
     q = np.asarray(q, dtype=np.float64)
+    if q.size == 4 and np.isfinite(q).all():  # one quaternion (scene generation: one box at a time)
+        return _quat_to_matrix_one(q.reshape(4)).reshape(q.shape[:-1] + (3, 3))
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
     r = np.empty(q.shape[:-1] + (3, 3))
@@ -26,9 +30,24 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return r
 
 
+def _quat_to_matrix_one(q: np.ndarray) -> np.ndarray:
+    """quat_to_matrix of one (4,) quaternion in Python floats, bit for bit the batched form (numpy's
+    norm of 4 values sums them left to right; tests/robot/test_transforms.py)."""
+    w, x, y, z = q.tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = (q / n).tolist()
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     """Quaternions (..., 4) in (w, x, y, z) with w ≥ 0 from rotation matrices (..., 3, 3)."""
     r = np.asarray(r, dtype=np.float64)
+    if r.size == 9 and np.isfinite(r).all():  # one matrix (scene generation converts thousands, one by one)
+        return _matrix_to_quat_one(r.reshape(3, 3)).reshape(r.shape[:-2] + (4,))
     m = r.reshape(-1, 3, 3)
     tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
     cand = np.stack(
@@ -55,6 +74,30 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     q[q[:, 0] < 0] *= -1
     return q.reshape(r.shape[:-2] + (4,))
+
+
+def _matrix_to_quat_one(m: np.ndarray) -> np.ndarray:
+    """matrix_to_quat of one (3, 3) matrix in Python floats: the same IEEE operations in the same
+    order as the batched form (sums left to right, numpy's norm of 4 values sequential, the first
+    largest candidate), so the result is bit for bit the same (tests/robot/test_transforms.py)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    tr = m00 + m11 + m22
+    cand = (1 + tr, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22)
+    k = max(range(4), key=cand.__getitem__)
+    s = math.sqrt(max(cand[k], 1e-300)) * 2
+    if k == 0:
+        q = (s / 4, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif k == 1:
+        q = ((m21 - m12) / s, s / 4, (m01 + m10) / s, (m02 + m20) / s)
+    elif k == 2:
+        q = ((m02 - m20) / s, (m01 + m10) / s, s / 4, (m12 + m21) / s)
+    else:
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, s / 4)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    q = np.array(q) / n
+    if q[0] < 0:
+        q *= -1
+    return q
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:

@@ -112,7 +112,13 @@ def lean_local_ray(ray):
       dependencies in the driver (`ray._private.utils.get_dashboard_dependency_error`, aiohttp and
       friends: ≈ 0.3 CPU-s), by reporting them as unavailable.
 
-    `ray.init` has no arguments for these: the three objects are wrapped for the duration and put
+    - the head waits for its raylet to register by polling the GCS's node table every 10 ms
+      (`ray._private.services.get_node`, `_registered_then_get_node`): Ray's own call sleeps until
+      its next 1 s retry, while the raylet registers ≈ 0.6 s after it is asked (later when the
+      cores are busy, as with the driver's local solver warming up and solving beside it), so
+      `ray.init` took 1.6 s or, on a busy box, 2.5 s; it takes ≈ 1.0 s (round 6).
+
+    `ray.init` has no arguments for these: the four objects are wrapped for the duration and put
     back afterwards (a no-op on a Ray without them). GCS, raylet, the object store, the runtime-env
     and (minimal) dashboard agents and the workers are Ray's own. Pass LEAN_SYSTEM_CONFIG as
     `_system_config` with it. Ray's job-submission and state APIs (`ray job`, `ray list`) need the
@@ -120,6 +126,8 @@ def lean_local_ray(ray):
     """
     import ray._private.node as node
     import ray._private.parameter as parameter
+    import ray._private.services as services
+    import ray._private.state as state
     import ray._private.utils as utils
 
     base = parameter.RayParams
@@ -136,6 +144,12 @@ def lean_local_ray(ray):
     saved = [(parameter, "RayParams", base, LeanRayParams)]
     if hasattr(node.Node, "start_api_server"):
         saved.append((node.Node, "start_api_server", node.Node.start_api_server, no_api_server))
+    if (hasattr(services, "get_node") and hasattr(services, "_get_gcs_client_options")
+            and hasattr(state, "GlobalState") and hasattr(state.GlobalState, "node_table")):
+        original = services.get_node
+        saved.append((services, "get_node", original,
+                      lambda gcs_address, node_id: _registered_then_get_node(services, state, original,
+                                                                             gcs_address, node_id)))
     if hasattr(utils, "get_dashboard_dependency_error"):
         saved.append((utils, "get_dashboard_dependency_error", utils.get_dashboard_dependency_error,
                       lambda: ImportError(LEAN_MINIMAL_REASON)))
@@ -146,6 +160,27 @@ def lean_local_ray(ray):
     finally:
         for owner, name, original, _ in saved:
             setattr(owner, name, original)
+
+
+#: How often lean_local_ray's node wait looks at the GCS's node table [s], and for how long [s].
+NODE_POLL_S, NODE_WAIT_S = 0.01, 30.0
+
+
+def _registered_then_get_node(services, state, original, gcs_address: str, node_id: str):
+    """Ray's `services.get_node` once `node_id` is in the GCS's node table (polled every
+    NODE_POLL_S, at most NODE_WAIT_S; then Ray's call answers at once). Any error of the poll
+    leaves the wait to Ray's own call."""
+    try:
+        gs = state.GlobalState()
+        gs._initialize_global_state(services._get_gcs_client_options(gcs_address))  # noqa: SLF001
+        deadline = time.monotonic() + NODE_WAIT_S
+        while time.monotonic() < deadline:
+            if any(row.get("NodeID") == node_id for row in gs.node_table()):
+                break
+            time.sleep(NODE_POLL_S)
+    except Exception:  # noqa: BLE001 - Ray internals: fall back to Ray's own wait
+        pass
+    return original(gcs_address, node_id)
 
 
 def init_ray(config, address: str | None):

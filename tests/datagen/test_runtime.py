@@ -31,10 +31,19 @@ def where():
 worker = ray.get(where.remote())
 import ray._private.node as node
 import ray._private.parameter as parameter
+import ray._private.services as services
+import ray._private.state as state
 import ray._private.utils as utils
-print(json.dumps({"gcs": ray.get_runtime_context().gcs_address, "worker": worker, "url": url,
+from datagen.runtime import _registered_then_get_node
+gcs, node_id = ray.get_runtime_context().gcs_address, ray.get_runtime_context().get_node_id()
+t0 = time.monotonic()
+polled = _registered_then_get_node(services, state, services.get_node, gcs, node_id)
+print(json.dumps({"gcs": gcs, "worker": worker, "url": url,
                   "params": parameter.RayParams.__name__,
-                  "restored": [node.Node.start_api_server.__name__, utils.get_dashboard_dependency_error.__name__],
+                  "restored": [node.Node.start_api_server.__name__, utils.get_dashboard_dependency_error.__name__,
+                               services.get_node.__module__ + "." + services.get_node.__name__],
+                  "node_wait": [polled == services.get_node(gcs, node_id), polled.get("node_id") == node_id,
+                                time.monotonic() - t0],
                   "optional_deps": "ray.dashboard.optional_deps" in sys.modules}), flush=True)
 time.sleep(600)
 """
@@ -104,7 +113,8 @@ LEAN_ABSENT = ("log_monitor.py", "autoscaler/_private/monitor.py", "dashboard/da
 def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
     """Own cluster on 127.0.0.1 only, gone at once after the driver's SIGKILL; without the dashboard
     (ray.lean_local) it runs no autoscaler monitor, no log monitor and no API server, the driver
-    never imports the dashboard's optional dependencies, and init_ray puts Ray's objects back."""
+    never imports the dashboard's optional dependencies, and init_ray puts Ray's objects back (the
+    node wait among them, which answers as Ray's get_node does)."""
     import json
 
     env = dict(os.environ, RAY_ADDRESS="127.0.0.1:1")  # a plain ray.init() would try to join this
@@ -116,7 +126,9 @@ def test_own_loopback_cluster_gone_after_driver_sigkill(ray_section):
         info = json.loads(line)
         assert info["gcs"].startswith("127.0.0.1:") and info["gcs"] != "127.0.0.1:1"
         assert info["params"] == "RayParams"
-        assert info["restored"] == ["start_api_server", "get_dashboard_dependency_error"]
+        assert info["restored"] == ["start_api_server", "get_dashboard_dependency_error", "ray._private.services.get_node"]
+        same, right_node, seconds = info["node_wait"]  # the node wait of lean_local_ray, on a live cluster:
+        assert same and right_node and seconds < 5.0  # Ray's answer, at once for a registered node
         assert info["optional_deps"] == bool(ray_section.get("include_dashboard"))
         time.sleep(2)  # agents up
         tree = _descendants(p.pid)

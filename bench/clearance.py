@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import os
 import sys
@@ -40,16 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from _profiling import bench_experts  # bench/ (still on sys.path)
+
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-
-
-def _bench_experts():
-    """bench/experts.py loaded under another name (it shares its name with the experts package)."""
-    spec = importlib.util.spec_from_file_location("bench_experts", _HERE / "experts.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def setting(name: str, expert: str):
@@ -127,7 +120,7 @@ def main(argv=None) -> int:
 
     from experts.metrics import is_smooth_paper
 
-    be = _bench_experts()
+    be = bench_experts()
     problems = be.build_problem_set(args.per_type, args.job_seed, args.pairs_per_scene)
     if args.scene_types:
         keep = args.scene_types.split(",")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import os
 import pstats
 import sys
@@ -22,18 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from _profiling import bench_experts, stat_rows, watched, write_and_exit  # bench/ (still on sys.path)
+
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-
-
-def _bench_experts():
-    """bench/experts.py as a module (its name shadows the experts package, so loaded by path)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_experts", _HERE / "experts.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 WATCH = ("solve", "is_valid", "checkMotion", "valid_state", "_finish", "_near_ik", "shortcut", "smooth_path",
          "verify_report", "in_collision", "done")
@@ -54,21 +45,12 @@ def profile_type(expert, pairs, seed: int, top: int) -> dict:
     cpu = time.process_time() - c0
     stats = pstats.Stats(prof)
     total = max(stats.total_tt, 1e-12)
-    rows = []
-    for (file, line, fn), (cc, nc, tt, ct, _) in stats.stats.items():
-        rows.append({"function": f"{Path(file).name}:{line}({fn})", "name": fn, "calls": nc, "own_s": tt, "cum_s": ct})
-    watched = {}
-    for name in WATCH:
-        hits = [r for r in rows if r["name"] == name]
-        if hits:
-            best = max(hits, key=lambda r: r["cum_s"])
-            watched[name] = {"calls": best["calls"], "cum_pct": 100 * best["cum_s"] / total,
-                             "own_pct": 100 * best["own_s"] / total, "function": best["function"]}
+    rows = stat_rows(stats)
     by_own = sorted(rows, key=lambda r: -r["own_s"])[:top]
     by_cum = sorted(rows, key=lambda r: -r["cum_s"])[:top]
     return {"pairs": len(pairs), "accepted": accepted, "cpu_s": cpu, "profiled_s": total,
             "accepted_per_cpu_hour": 3600 * accepted / cpu if cpu > 0 else float("nan"),
-            "watched": watched, "top_own": by_own, "top_cum": by_cum}
+            "watched": watched(rows, WATCH, total), "top_own": by_own, "top_cum": by_cum}
 
 
 def main(argv=None) -> int:
@@ -82,7 +64,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from experts.registry import get_expert
 
-    problems = _bench_experts().build_problem_set(args.pairs, args.job_seed, 1)
+    problems = bench_experts().build_problem_set(args.pairs, args.job_seed, 1)
     expert = get_expert("global", None)
     if hasattr(expert, "warmup"):
         expert.warmup()
@@ -98,12 +80,7 @@ def main(argv=None) -> int:
         print("\ntop own time:")
         for row in r["top_own"]:
             print(f"  {100 * row['own_s'] / r['profiled_s']:5.1f} %  {row['calls']:8d}  {row['function']}")
-    result["load_after"] = os.getloadavg()
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(f"\nload {result['load_before']} -> {result['load_after']}")
-    sys.stdout.flush()
-    os._exit(0)  # ompl 1.7.0 crashes in interpreter teardown
+    write_and_exit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import os
 import pstats
 import sys
@@ -29,6 +28,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from _profiling import bench_experts, stat_rows, watched, write_and_exit  # bench/ (still on sys.path)
 
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
@@ -43,32 +44,6 @@ STAGES = {
 }
 INNER = ("solve", "valid", "checkMotion", "gripper_collision", "clearance", "getClosestPoints", "certified_env",
          "smooth_path", "certify", "_free", "robot_clearance", "_step_batch", "with_ends")
-
-
-def _bench_experts():
-    """bench/experts.py as a module (its name shadows the experts package, so loaded by path)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_experts", _HERE / "experts.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _rows(stats: pstats.Stats) -> list[dict]:
-    return [{"function": f"{Path(file).name}:{line}({fn})", "name": fn, "calls": nc, "own_s": tt, "cum_s": ct}
-            for (file, line, fn), (_, nc, tt, ct, _) in stats.stats.items()]
-
-
-def _watched(rows: list[dict], names, total: float) -> dict:
-    out = {}
-    for name in names:
-        hits = [r for r in rows if r["name"] == name]
-        if hits:
-            best = max(hits, key=lambda r: r["cum_s"])
-            out[name] = {"calls": best["calls"], "cum_pct": 100 * best["cum_s"] / total,
-                         "own_pct": 100 * best["own_s"] / total, "function": best["function"]}
-    return out
 
 
 def _stage_table(rows: list[dict], total: float) -> dict:
@@ -111,12 +86,12 @@ def profile_type(expert, pairs, seed: int, top: int) -> dict:
             k[key] += row[key]
     stats = pstats.Stats(prof)
     total = max(stats.total_tt, 1e-12)
-    rows = _rows(stats)
+    rows = stat_rows(stats)
     cpu = sum(r["cpu_s"] for r in per_pair)
     accepted = sum(sum(r["accepted"]) for r in per_pair)
     return {"pairs": len(pairs), "accepted": accepted, "cpu_s": cpu, "profiled_s": total,
             "accepted_per_cpu_hour": 3600 * accepted / cpu if cpu > 0 else float("nan"),
-            "stages": _stage_table(rows, total), "inner": _watched(rows, INNER, total),
+            "stages": _stage_table(rows, total), "inner": watched(rows, INNER, total),
             "by_outcome": classes, "per_pair": per_pair,
             "top_own": sorted(rows, key=lambda r: -r["own_s"])[:top]}
 
@@ -152,7 +127,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from experts.registry import get_expert
 
-    problems = _bench_experts().build_problem_set(args.pairs, args.job_seed, args.pairs_per_scene)
+    problems = bench_experts().build_problem_set(args.pairs, args.job_seed, args.pairs_per_scene)
     expert = get_expert("hybrid", None)
     expert.warmup()
     result = {"load_before": os.getloadavg(), "types": {}}
@@ -160,12 +135,7 @@ def main(argv=None) -> int:
         r = profile_type(expert, problems[st], args.seed, args.top)
         result["types"][st] = r
         _print(st, r)
-    result["load_after"] = os.getloadavg()
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
-    print(f"\nload {result['load_before']} -> {result['load_after']}")
-    sys.stdout.flush()
-    os._exit(0)  # ompl 1.7.0 crashes in interpreter teardown
+    write_and_exit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from robot.collision.pairs import MESH_SELF_COLLISION_IGNORE
+from robot.collision.row_memo import RowMemo
 from robot.constants import FINGER_WIDTH, urdf_path
 from robot.kinematics import as_batch, check_finger_width
 from robot.primitives import Obstacles
@@ -117,10 +118,9 @@ class PybulletChecker:
         self.finger_width = check_finger_width(finger_width)
         self._c = shared_client()
         self._bodies: list[int] = []
-        # (kind, max_distance, configuration bytes) -> row of link_distances / self_pair_distances:
-        # the certificates of one scene ask for the same configurations again (a path's ends, the
-        # rescue re-certifying what smoothing certified); pybullet's answer depends only on these
-        self._rows: dict[tuple, np.ndarray] = {}
+        # rows of link_distances / self_pair_distances by (kind, max_distance) and configuration:
+        # pybullet's answer depends only on these (and the obstacles, which clear it)
+        self._rows = RowMemo(limit=50_000)
         self.obstacles = Obstacles()
         names = {v: k for k, v in self._c.link_index.items()}
         links = self._c.collision_links
@@ -342,7 +342,7 @@ class PybulletChecker:
         if bool(self._bodies):
             col = self._link_column
             robot, client, closest = self._c.robot, self._c.client, p.getClosestPoints
-            for i, key in self._unseen(qb, out, "link", max_distance):
+            for i, key in self._rows.fill(qb, out, ("link", float(max_distance))):
                 self._set(qb[i])
                 row = out[i]
                 for body in self._bodies:
@@ -351,24 +351,8 @@ class PybulletChecker:
                         d = pt[8] + MESH_MARGIN
                         if d < row[c]:
                             row[c] = d
-                self._rows[key] = row.copy()
+                self._rows.put(key, row)
         return out
-
-    def _unseen(self, qb: np.ndarray, out: np.ndarray, kind: str, max_distance: float):
-        """(index, memo key) of the configurations of `qb` (B, 7) not measured before; the rows of
-        those measured before are copied into `out` (B, K) here. The memo is dropped when it holds
-        more than 50,000 rows (and with the obstacles)."""
-        if len(self._rows) > 50_000:
-            self._rows.clear()
-        todo = []
-        for i, qi in enumerate(qb):
-            key = (kind, float(max_distance), qi.tobytes())
-            row = self._rows.get(key)
-            if row is None:
-                todo.append((i, key))
-            else:
-                out[i] = row
-        return todo
 
     def self_pair_distances(self, q: np.ndarray, max_distance: float = 0.2) -> np.ndarray:
         """Per self-tested link pair, the hull-hull distance [m] (negative = penetration), (B, P).
@@ -382,12 +366,12 @@ class PybulletChecker:
         qb, _ = as_batch(q)
         out = np.full((len(qb), len(self._self_pairs)), float(max_distance))
         robot, client, closest, pairs = self._c.robot, self._c.client, p.getClosestPoints, self._self_pairs
-        for i, key in self._unseen(qb, out, "self", max_distance):
+        for i, key in self._rows.fill(qb, out, ("self", float(max_distance))):
             self._set(qb[i])
             row = out[i]
             for k, (a, b) in enumerate(pairs):
                 pts = closest(robot, robot, max_distance, linkIndexA=a, linkIndexB=b, physicsClientId=client)
                 if pts:
                     row[k] = min(min(pt[8] for pt in pts) + 2 * MESH_MARGIN, max_distance)
-            self._rows[key] = row.copy()
+            self._rows.put(key, row)
         return out

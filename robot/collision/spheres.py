@@ -33,6 +33,7 @@ import numpy as np
 
 from robot.collision import _kernels as K
 from robot.collision.pairs import SPHERE_SELF_COLLISION_IGNORE
+from robot.collision.row_memo import RowMemo
 from robot.constants import FINGER_WIDTH, data_path
 from robot.kinematics import EEF_INDEX, LINK_NAMES, as_batch, check_finger_width, fk
 from robot.primitives import Obstacles
@@ -241,9 +242,9 @@ class SphereChecker:
         self._mesh_factory = ensemble_factory
         self._chain = None
         self._fused = None
-        # (cap, configuration bytes) -> row of sphere_distances(q, cap): the motion certificates of
-        # one scene (smoothing's, verification's probe and stages) ask for the same configurations
-        self._capped_rows: dict[tuple, np.ndarray] = {}
+        # rows of sphere_distances(q, cap) by cap and configuration: the motion certificates of one
+        # scene (smoothing's, verification's probe and stages) ask for the same configurations
+        self._capped_rows = RowMemo(limit=20_000)
         self.model = model or SphereModel.load()
         self._prims = _primitive_arrays(obstacles)
         self._all, self._groups, self._pairs = _self_tables(self.model, frozenset(self_collision_ignore))
@@ -411,22 +412,15 @@ class SphereChecker:
     def _capped_distances(self, qb: np.ndarray, cap: float) -> np.ndarray:
         """sphere_distances(qb, cap) (B, S), each configuration's row computed once per checker (the
         kernel's rows are independent of each other; at most 20,000 rows are kept)."""
-        memo = self._capped_rows
-        if len(memo) > 20_000:
-            memo.clear()
-        keys = [(cap, row.tobytes()) for row in qb]
-        rows = [memo.get(k) for k in keys]
-        todo = [i for i, r in enumerate(rows) if r is None]
         out = np.empty((qb.shape[0], len(self.model.radii)))
+        todo = self._capped_rows.fill(qb, out, cap)
         if todo:
-            fresh = K.sphere_distance_capped(self._centres(np.ascontiguousarray(qb[todo])), self.model.radii,
+            idx = [i for i, _ in todo]
+            fresh = K.sphere_distance_capped(self._centres(np.ascontiguousarray(qb[idx])), self.model.radii,
                                              *self._groups, *self._prims, cap)
-            out[todo] = fresh
-            for j, i in enumerate(todo):
-                memo[keys[i]] = fresh[j]
-        done = [i for i, r in enumerate(rows) if r is not None]
-        if done:
-            out[done] = np.stack([rows[i] for i in done])
+            out[idx] = fresh
+            for (_, key), row in zip(todo, fresh):
+                self._capped_rows.put(key, row)
         return out
 
     def sphere_distance_gradients(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

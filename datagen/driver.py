@@ -152,8 +152,9 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
     local = start_local_solver(config, address)
     work = None
     if local is not None:  # the queue is sized for the local cluster's workers (checked once it is up)
-        work = _queue_work(config, todo, local_workers(config))
-        _feed_local(work, local, config, local_workers(config), summary)
+        workers = local_workers(config)
+        work = _queue_work(config, todo, workers)
+        _feed_local(work, local, config, workers, summary)
     try:
         t_ray = time.monotonic()
         ray, url = init_ray(config, address)  # before anything is written: a bad address writes nothing

@@ -83,12 +83,16 @@ class LocalSolver:
         if self.out:  # (a failed warm-up fails the task behind it at once)
             futures_wait([self.out[0][1]], timeout=timeout)
 
+    def _warm_failed(self) -> bool:
+        """Whether its child could not start (sets `failed` once the warm-up has failed)."""
+        if self.warm.done() and self.warm.exception() is not None:
+            self.failed = True
+        return self.failed
+
     def can_take(self, depth: int = 2) -> bool:
         """Working (warm, or warming up: a task waits behind the warm-up) and holding fewer than
         `depth` tasks; False once its warm-up failed (`failed`; `collect` gives back what it holds)."""
-        if self.warm.done() and self.warm.exception() is not None:
-            self.failed = True
-        return not (self.closed or self.failed or len(self.out) >= depth)
+        return not (self._warm_failed() or self.closed or len(self.out) >= depth)
 
     def submit(self, task: tuple) -> None:
         """Queue `task` = (shard, items, tries) behind the ones it holds (only when `can_take`)."""
@@ -101,7 +105,7 @@ class LocalSolver:
         """(done, given_back): the finished tasks at the head of its queue as (task, item results,
         wall s), in order; and, once its child could not start (`failed`), every task it held, not
         done (the driver queues them again; the solver is closed)."""
-        if not self.closed and not self.can_take(depth=len(self.out) + 1) and self.failed:
+        if not self.closed and self._warm_failed():
             return [], self.give_back()
         done = []
         while self.out and self.out[0][1].done():
@@ -110,10 +114,7 @@ class LocalSolver:
                 results, seconds = future.result()
             except SolverProcessError:
                 self.failed = True
-                back = [task, *(t for t, _ in self.out)]
-                self.out.clear()
-                self.close()
-                return done, back
+                return done, [task, *self.give_back()]
             self.tasks += 1
             self.solve_s += seconds
             done.append((task, results, seconds))

@@ -25,6 +25,7 @@ in seconds with one line instead of Ray's endless reconnect loop.
 from __future__ import annotations
 
 import contextlib
+import functools
 import socket
 import time
 from types import MappingProxyType
@@ -110,8 +111,7 @@ def lean_local_ray(ray):
     - the dashboard agent started `--minimal` (as in a `pip install ray` without the dashboard
       extras: no HTTP server, no reporter module) and no import of the dashboard's optional
       dependencies in the driver (`ray._private.utils.get_dashboard_dependency_error`, aiohttp and
-      friends: ≈ 0.3 CPU-s), by reporting them as unavailable.
-
+      friends: ≈ 0.3 CPU-s), by reporting them as unavailable;
     - the head waits for its raylet to register by polling the GCS's node table every 10 ms
       (`ray._private.services.get_node`, `_registered_then_get_node`): Ray's own call sleeps until
       its next 1 s retry, while the raylet registers ≈ 0.6 s after it is asked (later when the
@@ -146,10 +146,8 @@ def lean_local_ray(ray):
         saved.append((node.Node, "start_api_server", node.Node.start_api_server, no_api_server))
     if (hasattr(services, "get_node") and hasattr(services, "_get_gcs_client_options")
             and hasattr(state, "GlobalState") and hasattr(state.GlobalState, "node_table")):
-        original = services.get_node
-        saved.append((services, "get_node", original,
-                      lambda gcs_address, node_id: _registered_then_get_node(services, state, original,
-                                                                             gcs_address, node_id)))
+        saved.append((services, "get_node", services.get_node,
+                      functools.partial(_registered_then_get_node, services, state, services.get_node)))
     if hasattr(utils, "get_dashboard_dependency_error"):
         saved.append((utils, "get_dashboard_dependency_error", utils.get_dashboard_dependency_error,
                       lambda: ImportError(LEAN_MINIMAL_REASON)))

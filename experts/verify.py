@@ -308,12 +308,7 @@ def _report(trajectory, problem, config: VerifyConfig, checkers: dict, symmetric
     traj = np.asarray(trajectory, dtype=np.float64)
     if traj.ndim != 2 or traj.shape[1] != 7:
         raise ValueError(f"trajectory must have shape (T, 7), got {traj.shape}")
-    codes: list[str] = []
-    start = getattr(problem, "start_config", None)
-    if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
-        codes.append(rc.START_MISMATCH)
-    if not np.all(within_limits(traj, config.limit_tolerance_rad)):
-        codes.append(rc.JOINT_LIMIT)
+    codes = start_and_limit_codes(traj, problem, config)
     if config.certify:
         collision, min_clearance = _certified_codes(traj, problem, config, **checkers, self_collides=self_collides)
     else:
@@ -324,6 +319,19 @@ def _report(trajectory, problem, config: VerifyConfig, checkers: dict, symmetric
     codes.extend(collision)
     codes.extend(goal_codes(traj, problem, config, symmetric_grasp))
     return VerifyReport(rc.sort_codes(codes), min_clearance)
+
+
+def start_and_limit_codes(traj: np.ndarray, problem, config: VerifyConfig) -> list[str]:
+    """``start_mismatch`` when the trajectory (T, 7) does not begin at the problem's start
+    configuration (within START_TOLERANCE_RAD on every joint), ``joint_limit`` when a waypoint
+    leaves the joint limits (widened by ``config.limit_tolerance_rad``)."""
+    codes: list[str] = []
+    start = getattr(problem, "start_config", None)
+    if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
+        codes.append(rc.START_MISMATCH)
+    if not np.all(within_limits(traj, config.limit_tolerance_rad)):
+        codes.append(rc.JOINT_LIMIT)
+    return codes
 
 
 def verify_batch(

@@ -622,16 +622,11 @@ class HybridExpert:
         environment certificate (``low_clearance`` stops the refinement, ``env_collision`` asks
         for it), then, only for a trajectory still free of every code, the self certificate. The
         checks and their thresholds are verification's own (experts.verify)."""
-        from experts.verify import START_TOLERANCE_RAD, certified_env, certified_self, goal_codes
+        from experts.verify import certified_env, certified_self, goal_codes, start_and_limit_codes
 
         c, v = self.config, self.config.verify
         env = [] if valid else [rc.ENV_COLLISION]
-        cheap = []
-        start = getattr(problem, "start_config", None)
-        if start is not None and np.abs(traj[0] - np.asarray(start, dtype=np.float64)).max() > START_TOLERANCE_RAD:
-            cheap.append(rc.START_MISMATCH)
-        if not np.all(within_limits(traj, v.limit_tolerance_rad)):
-            cheap.append(rc.JOINT_LIMIT)
+        cheap = start_and_limit_codes(traj, problem, v)
         cheap.extend(goal_codes(traj, problem, v, c.symmetric_grasp))
         if cheap:
             return list(rc.sort_codes(cheap + env)), float("nan")

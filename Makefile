@@ -11,9 +11,14 @@ $(BIN)/python:
 	$(BIN)/pip install -q --upgrade pip
 
 # torch is pinned here (the CPU wheel on this machine's disk); pyproject carries a range.
+# The editable install leaves the packages as source; byte-compile them as a wheel install does, so
+# a process started where PYTHONDONTWRITEBYTECODE=1 (this machine) does not compile every module
+# again (≈ 0.1 CPU-s in each solver process; a stale file is compiled in memory, as ever).
+PACKAGES := core mpigen robot scenes experts datagen schemas training
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e ".[test]"
+	$(BIN)/python -m compileall -q $(PACKAGES)
 	touch $(STAMP)
 
 demo: $(STAMP)

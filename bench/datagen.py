@@ -21,6 +21,10 @@ charged back to the experts' side, phase shared_checker_cpu_s: an expert alone b
 kind of Ray process: `cpu_s_by_ray_process`); and the 3.27 M job's core-hours and wall time on --nodes x --cores from the measured
 per-problem core time. The load average is recorded with every figure: rerun on an idle machine.
 
+The packages are byte-compiled first (`--no-compile` leaves them be), as `make` and a wheel
+install do: this machine sets PYTHONDONTWRITEBYTECODE=1, under which an editable install compiles
+every module in every process (recorded under machine.PYTHONDONTWRITEBYTECODE).
+
 Results: bench/results/datagen.json (or --results; + a markdown table on stdout). Writes datasets
 under --tmp (default /tmp/mpigen-bench) and deletes them unless --keep.
 """
@@ -387,6 +391,21 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
+#: The packages of pyproject.toml's [tool.setuptools.packages.find] (the Makefile's PACKAGES).
+PACKAGES = ("core", "mpigen", "robot", "scenes", "experts", "datagen", "schemas", "training")
+
+
+def _byte_compile() -> None:
+    """Byte-compile the packages (as `make` and a wheel install do): the jobs' processes then
+    measure the code, not the compiler (with PYTHONDONTWRITEBYTECODE=1, as here, an editable
+    install compiles every module in every process, ≈ 0.1 CPU-s a solver process)."""
+    import compileall
+
+    repo = Path(__file__).resolve().parent.parent
+    for name in PACKAGES:
+        compileall.compile_dir(str(repo / name), quiet=1)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--num-trajectories", type=int, default=PAPER_TRAJECTORIES)
@@ -407,12 +426,18 @@ def main() -> int:
     p.add_argument("--tmp", type=Path, default=Path("/tmp/mpigen-bench"))
     p.add_argument("--keep", action="store_true")
     p.add_argument("--results", type=Path, default=Path(__file__).resolve().parent / "results" / "datagen.json")
+    p.add_argument("--no-compile", action="store_true",
+                   help="leave the packages as they are (default: byte-compile them first, as a wheel install does)")
     args = p.parse_args()
+    if not args.no_compile:
+        _byte_compile()
     if args.tmp.exists():
         shutil.rmtree(args.tmp)
     args.tmp.mkdir(parents=True)
     results = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                           "load_avg_at_start": os.getloadavg()}, "args": {k: str(v) for k, v in vars(args).items()}}
+                           "load_avg_at_start": os.getloadavg(),
+                           "PYTHONDONTWRITEBYTECODE": os.environ.get("PYTHONDONTWRITEBYTECODE", "")},
+               "args": {k: str(v) for k, v in vars(args).items()}}
     if not args.skip_jobs:
         results["jobs"] = []
         for kind in [k for k in args.job_configs.split(",") if k]:

@@ -18,16 +18,21 @@ import time
 from collections import deque
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from schemas.writer import DatasetWriter
-
-from datagen.assemble import assemble_shard, merge_scene_parts
 from datagen.config import JobConfig
 from datagen.exceptions import DatagenError
 from datagen.lease import holds_writer_lease
-from datagen.sharding import ShardAssignment, job_shards, pairs_per_task, tail_pairs, work_items
-from datagen.repair import uncommit_damaged_shards
+from datagen.sharding import ShardAssignment, job_shards, pairs_per_task, scene_mix_entry, tail_pairs, work_items
+from datagen.tail import TaskCosts, longest_first, tail_depth
 from datagen.runtime import init_ray, shutdown_ray
+
+if TYPE_CHECKING:
+    from schemas.writer import DatasetWriter
+
+# The shard writer (zarr, pyarrow.compute), datagen.assemble and datagen.repair are imported in the
+# functions that use them: run_job spawns the local solver's child first, so that child starts its
+# ≈ 1 s warm-up while the driver imports them (≈ 0.2 s) and starts Ray.
 
 
 @dataclass
@@ -46,6 +51,7 @@ class JobSummary:
     scene_rebuilds: int = 0  # scene builds redone on a fresh solver process after it died
     task_retries: int = 0  # tasks redone on another solver actor after theirs died
     task_splits: int = 0  # queued tasks cut in two as the queue drained (ray.split_tail)
+    longest_first: int = 0  # tasks handed out ahead of queue order, longest predicted first (datagen.tail)
     local_tasks: int = 0  # tasks the driver's local solver did (ray.local_solver)
     resolved_ranges: int = 0  # queued pair ranges answered without running (driver._resolve_known)
     wall_s: float = 0.0
@@ -115,25 +121,40 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         DatasetExistsError: the output holds a dataset and resume is False (nothing is written).
         DatagenError: a task failed beyond its retries.
     """
+    from datagen.local_solver import start_local_solver
+
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.monotonic()
-    if resume:
-        config = _dataset_layout(config, log)
-        uncommit_damaged_shards(config, log)  # a committed shard failing its checksums is regenerated
-    shards = job_shards(config)
-    writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume,
-                           storage_options=dict(config.storage_options) or None)
-    committed = writer.committed()
-    todo = [p for p in shards if p.shard_id not in committed]
-    summary = JobSummary(output=config.output, shards_planned=len(shards), shards_skipped=len(shards) - len(todo),
-                         removed=list(writer.removed))
-    if summary.removed:
-        log(f"removed {len(summary.removed)} uncommitted leftovers of an earlier run")
-    if summary.shards_skipped:
-        log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
-    summary.phases["setup_s"] = time.monotonic() - t0
-    if todo:
-        _run_on_ray(config, address, todo, writer, summary, progress, log, t0)
+    # a fresh job solves every shard: its local solver (if any) is spawned before anything else
+    # (a resumed one once its missing shards are known), and closed however the job ends
+    local = None if resume else start_local_solver(config, address)
+    try:
+        from schemas.writer import DatasetWriter
+
+        if resume:
+            from datagen.repair import uncommit_damaged_shards
+
+            config = _dataset_layout(config, log)
+            uncommit_damaged_shards(config, log)  # a committed shard failing its checksums is regenerated
+        shards = job_shards(config)
+        writer = DatasetWriter(config.output, job=config.to_dict(content_only=True), resume=resume,
+                               storage_options=dict(config.storage_options) or None)
+        committed = writer.committed()
+        todo = [p for p in shards if p.shard_id not in committed]
+        summary = JobSummary(output=config.output, shards_planned=len(shards),
+                             shards_skipped=len(shards) - len(todo), removed=list(writer.removed))
+        if summary.removed:
+            log(f"removed {len(summary.removed)} uncommitted leftovers of an earlier run")
+        if summary.shards_skipped:
+            log(f"resuming: {summary.shards_skipped} of {len(shards)} shards already committed")
+        summary.phases["setup_s"] = time.monotonic() - t0
+        if todo:
+            if local is None:
+                local = start_local_solver(config, address)
+            _run_on_ray(config, address, todo, writer, summary, progress, log, t0, local)
+    finally:
+        if local is not None:
+            local.close()
     writer.start()
     t_index = time.monotonic()
     writer.write_index()
@@ -143,13 +164,12 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
 
 
 def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignment], writer: DatasetWriter,
-                summary: JobSummary, progress: bool, log, t0: float) -> None:
-    """Start (or join) Ray, run the todo shards' tasks, shut Ray down; the local solver's child
-    (local clusters only, datagen.local_solver) is spawned first and given its first tasks, so it
-    warms up and starts solving while Ray starts."""
-    from datagen.local_solver import local_workers, start_local_solver
+                summary: JobSummary, progress: bool, log, t0: float, local=None) -> None:
+    """Start (or join) Ray, run the todo shards' tasks, shut Ray down. `local`: the driver's local
+    solver (local clusters only, datagen.local_solver), spawned before and given its first tasks
+    here, so it warms up and starts solving while Ray starts."""
+    from datagen.local_solver import local_workers
 
-    local = start_local_solver(config, address)
     work = None
     if local is not None:  # the queue is sized for the local cluster's workers (checked once it is up)
         workers = local_workers(config)
@@ -294,6 +314,7 @@ class _Work:
     parts: dict[str, dict[int, list]]
     in_flight: dict = field(default_factory=dict)
     by_id: dict[str, ShardAssignment] = field(default_factory=dict)
+    complete: list[str] = field(default_factory=list)  # shards whose last work item is back, to commit
     queued_pairs: int = 0  # pair positions of the queued tasks
 
     def push(self, task: tuple, front: bool = False) -> None:
@@ -301,10 +322,15 @@ class _Work:
         (self.queue.appendleft if front else self.queue.append)(task)
         self.queued_pairs += _task_pairs(task[1])
 
-    def take(self, limit: int | None = None) -> tuple:
-        """Pop the first queued task, cut to at most `limit` pairs (None: whole); the rest goes back
-        to the front of the queue, and a pair range cut in two adds its second half to the shard's
-        pending items. Returns (task, whether it was cut)."""
+    def take(self, limit: int | None = None, index: int = 0) -> tuple:
+        """Pop the queued task at `index` (0: the first), cut to at most `limit` pairs (None:
+        whole); the rest goes back to the front of the queue, and a pair range cut in two adds its
+        second half to the shard's pending items. Returns (task, whether it was cut)."""
+        if index:
+            self.queue.rotate(-index)
+            task = self.queue.popleft()
+            self.queue.rotate(index)
+            self.queue.appendleft(task)
         shard, items, tries = self.queue.popleft()
         self.queued_pairs -= _task_pairs(items)
         if limit is None or _task_pairs(items) <= limit:
@@ -346,16 +372,34 @@ def _limit(work: _Work, config: JobConfig, workers: int) -> int | None:
     return tail_pairs(work.queued_pairs, workers) if config.ray.split_tail else None
 
 
+def _next_task(work: _Work, config: JobConfig, solvers: int, costs: TaskCosts | None, summary: JobSummary):
+    """Take the task to hand out next: at the end of the queue the longest predicted one
+    (datagen.tail.longest_first, with `costs`; ray.split_tail), cut by the tail rule over
+    `solvers` solver processes (_limit)."""
+    index = longest_first(work.queue, costs, solvers) if costs is not None and config.ray.split_tail else 0
+    task, cut = work.take(_limit(work, config, solvers), index)
+    summary.task_splits += cut
+    summary.longest_first += index > 0
+    return task
+
+
+def _scene_types(config: JobConfig):
+    """scene index -> its scene type before it is built (the round_robin mix decides it), else None."""
+    if config.scenes.order != "round_robin":
+        return lambda scene_index: None
+    entries = config.scenes.mix_entries()
+    return lambda scene_index: scene_mix_entry(entries, scene_index)[0]
+
+
 def _submit(work: _Work, pool: _ActorPool, max_in_flight: int, depth: int, config: JobConfig,
-            summary: JobSummary, solvers: int) -> None:
-    """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding (cut to
-    the tail rule's size over `solvers` solver processes, see _limit)."""
+            summary: JobSummary, solvers: int, costs: TaskCosts | None = None) -> None:
+    """Hand queued tasks to ready actors while fewer than `max_in_flight` are outstanding (the
+    next task by _next_task; at the end of the queue one per actor, datagen.tail.tail_depth)."""
     while work.queue and len(work.in_flight) < max_in_flight:
-        a = pool.pick(depth)
+        a = pool.pick(tail_depth(len(work.queue), solvers, depth) if config.ray.split_tail else depth)
         if a is None:
             return
-        (shard, items, tries), cut = work.take(_limit(work, config, solvers))
-        summary.task_splits += cut
+        shard, items, tries = _next_task(work, config, solvers, costs, summary)
         pool.load[a] += 1
         ref = pool.actors[a].solve.remote([tuple(it) for it in items])
         work.in_flight[ref] = (a, pool.actors[a], shard, items, tries)
@@ -435,10 +479,14 @@ def _resolve_known(work: _Work, item_results: list) -> list:
     return copies
 
 
-def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log) -> None:
+def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary, bar: _Progress, log,
+            costs: TaskCosts | None = None) -> None:
     """File a task's item results under their shard and count them (and resolve the queued pair
-    ranges they decide, _resolve_known: a scene lies in one shard)."""
+    ranges they decide, _resolve_known: a scene lies in one shard); `costs` learns their times."""
     problems = accepted = 0
+    if costs is not None:
+        for r in item_results:
+            costs.record(r.scene_type, r.pair_lo, r.pair_hi, r.build_s + r.solve_s)
     resolved = _resolve_known(work, item_results)
     summary.resolved_ranges += len(resolved)
     for r in [*item_results, *resolved]:
@@ -449,6 +497,8 @@ def _record(work: _Work, shard_id: str, item_results: list, summary: JobSummary,
         _add_phase(summary, "shared_checker_cpu_s", r.shared_cpu_s)
         work.parts[shard_id].setdefault(r.scene_index, []).append(r)
         work.pending[shard_id].discard((r.scene_index, r.pair_lo))
+        if not work.pending[shard_id] and shard_id not in work.complete:
+            work.complete.append(shard_id)
         problems += len(r.rows)
         accepted += r.accepted
         summary.timeouts += r.timeouts
@@ -467,6 +517,8 @@ def _commit_if_complete(work: _Work, shard_id: str, job: dict, writer: DatasetWr
     """Write and commit shard `shard_id` once its last work item is back."""
     if work.pending[shard_id]:
         return
+    from datagen.assemble import assemble_shard, merge_scene_parts
+
     t_assemble = time.monotonic()
     results = {i: merge_scene_parts(ps, job) for i, ps in work.parts.pop(shard_id).items()}
     summary.failed_scenes += sum(1 for r in results.values() if not r.ok)
@@ -494,6 +546,7 @@ class _Loop:
     bar: _Progress
     log: object
     t0: float
+    costs: TaskCosts | None = None  # seconds per pair position by scene type (datagen.tail)
     dry_at: dict = field(default_factory=dict)  # actor slot -> when it last went idle with the queue empty
 
 
@@ -513,8 +566,7 @@ def _collect(loop: _Loop, work: _Work, ref) -> None:
         return
     if not work.queue and pool.load[a] == 0:
         loop.dry_at[a] = time.monotonic()
-    _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
-    _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
+    _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log, loop.costs)
 
 
 def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
@@ -528,8 +580,7 @@ def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
     for (shard, _, _), item_results, seconds in done:
         _add_phase(loop.summary, "local_solve_s", seconds)
         loop.summary.local_tasks += 1
-        _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log)
-        _commit_if_complete(work, shard.shard_id, loop.job, loop.writer, loop.summary, loop.t0)
+        _record(work, shard.shard_id, item_results, loop.summary, loop.bar, loop.log, loop.costs)
     for task in reversed(back):  # never done: queued again, in their order, for the actors
         work.push(task, front=True)
     local.can_take()  # (finds a failed warm-up too)
@@ -539,17 +590,32 @@ def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
         loop.pool.grow()
         loop.log("the driver's local solver process did not start; a solver actor takes its place")
         return None
-    _feed_local(work, local, loop.config, solvers, loop.summary)
+    _feed_local(work, local, loop.config, solvers, loop.summary, loop.costs)
     return local
 
 
-def _feed_local(work: _Work, local, config: JobConfig, solvers: int, summary: JobSummary) -> None:
-    """Hand the local solver queued tasks while it can take them (cut by the tail rule over
-    `solvers` solver processes)."""
-    while work.queue and local.can_take():
-        task, cut = work.take(_limit(work, config, solvers))
-        summary.task_splits += cut
-        local.submit(task)
+#: Tasks the driver's local solver holds (one solving, one queued behind it), as an actor does.
+LOCAL_DEPTH = 2
+#: Seconds the driver's loop waits for a result while the local solver holds fewer than
+#: LOCAL_DEPTH tasks and more are queued (the end of a job, datagen.tail.tail_depth: its next task
+#: waits on the driver noticing it is done); 0.2 s otherwise.
+LOCAL_TAIL_POLL_S = 0.005
+
+
+def _feed_local(work: _Work, local, config: JobConfig, solvers: int, summary: JobSummary,
+                costs: TaskCosts | None = None) -> None:
+    """Hand the local solver queued tasks while it can take them (the next task by _next_task; at
+    the end of the queue one at a time, datagen.tail.tail_depth)."""
+    while work.queue and local.can_take(tail_depth(len(work.queue), solvers, LOCAL_DEPTH)
+                                        if config.ray.split_tail else LOCAL_DEPTH):
+        local.submit(_next_task(work, config, solvers, costs, summary))
+
+
+def _commit_complete(loop: _Loop, work: _Work) -> None:
+    """Write and commit every shard whose last work item is back (the driver's loop calls it after
+    handing out the next tasks, so no solver waits on a shard write)."""
+    while work.complete:
+        _commit_if_complete(work, work.complete.pop(0), loop.job, loop.writer, loop.summary, loop.t0)
 
 
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
@@ -581,14 +647,18 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     done_before = sum(s.num_problems for s in writer.manifest.shards)
     bar = _Progress(max(config.total_scenes * config.problems_per_scene, done_before), done_before, progress)
     loop = _Loop(ray, config, job, pool, writer, summary, bar, log or (lambda msg: None),
-                 time.monotonic() if t0 is None else t0)
+                 time.monotonic() if t0 is None else t0, TaskCosts(_scene_types(config)))
     try:
         while work.queue or work.in_flight or (local is not None and local.busy):
             solvers = len(pool.actors) + (local is not None)
-            _submit(work, pool, max_in_flight, depth, config, summary, solvers)
+            _submit(work, pool, max_in_flight, depth, config, summary, solvers, loop.costs)
             local = _drive_local(loop, work, local, solvers)
+            _commit_complete(loop, work)
             refs = list(work.in_flight) + list(pool.pings)
-            timeout = 0.2 if local is not None else 1.0  # the local solver's results are polled
+            if local is None:
+                timeout = 1.0
+            else:  # the local solver's results are polled: often while its next task waits on it
+                timeout = LOCAL_TAIL_POLL_S if work.queue and local.held < LOCAL_DEPTH else 0.2
             ready = []
             if refs:
                 ready = ray.wait(refs, num_returns=1, timeout=timeout)[0]
@@ -601,6 +671,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
                     pool.on_ping(ref)
                 else:
                     _collect(loop, work, ref)
+        _commit_complete(loop, work)
         end = time.monotonic()
         summary.phases["tail_idle_s"] = sum(end - t for t in loop.dry_at.values())
     finally:

@@ -76,6 +76,11 @@ class LocalSolver:
         """Holding tasks whose results the driver has not collected yet."""
         return bool(self.out)
 
+    @property
+    def held(self) -> int:
+        """Tasks it holds whose results the driver has not collected yet."""
+        return len(self.out)
+
     def wait(self, timeout: float) -> None:
         """Block until the oldest task it holds is done (or `timeout` [s]); at once if it holds none.
         The driver's loop waits here when no actor has work, so the job's last result is filed the

@@ -41,9 +41,15 @@ ADDRESS_PROBE_TIMEOUT_S = 1.0
 
 #: Ray system config of a lean local cluster (lean_local_ray): actors get their workers when they are
 #: created (the raylet prestarts one per CPU otherwise; with the driver's local solver one of them
-#: idles all job long), no metrics export, no task events (the state API's task table).
+#: idles all job long), no metrics export, no task events (the state API's task table), and local
+#: socket connections retried every 10 ms (1,000 tries) instead of every 1,000 ms (10 tries): the
+#: same 10 s budget, but a raylet whose object-store thread is not listening yet at its first try
+#: (the cores busy with the local solver's warm-up) no longer sleeps a whole second before
+#: registering (Ray's logs: 11 of 60 local starts here had that 1.0 s gap).
 LEAN_SYSTEM_CONFIG = MappingProxyType({"prestart_worker_first_driver": False, "enable_metrics_collection": False,
-                                       "task_events_report_interval_ms": 0})
+                                       "task_events_report_interval_ms": 0,
+                                       "raylet_client_connect_timeout_milliseconds": 10,
+                                       "raylet_client_num_connect_attempts": 1000})
 
 
 class RayAddressError(UsageError):

@@ -13,7 +13,11 @@ stderr and exits with code 2; any other `MpigenError` (a job that failed for a r
 other than its input, e.g. a task beyond its retries) prints one line and exits with code 1.
 
 OMPL 1.7.0 crashes in interpreter teardown after planning correctly; a process that imported
-`ompl` therefore leaves through `os._exit` after flushing, so the exit code survives.
+`ompl` therefore leaves through `os._exit` after flushing, so the exit code survives. A command
+module may also set `EXIT_WITHOUT_TEARDOWN = True` when its `run` leaves nothing for the teardown
+to finish (`generate`: every shard is committed or removed, the index written and the lease
+released before it returns); it then leaves the same way, without unloading Ray, pyarrow and zarr
+(≈ 0.15 s of a 2-core job's wall, with every core idle).
 """
 
 from __future__ import annotations
@@ -110,16 +114,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     return _run(argv)
 
 
+def _skips_teardown(argv: Sequence[str] | None) -> bool:
+    """Whether the process leaves through os._exit: it imported ompl, or the command it ran
+    declares EXIT_WITHOUT_TEARDOWN (see the module docstring)."""
+    if any(name == "ompl" or name.startswith("ompl.") for name in sys.modules):
+        return True
+    name = _named_command(argv)
+    module = sys.modules.get(COMMANDS[name][0]) if name is not None else None
+    return bool(getattr(module, "EXIT_WITHOUT_TEARDOWN", False))
+
+
 def entry(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point: run, flush, and leave with the exit code.
 
-    Leaves through os._exit when ompl was imported (see the module docstring), so the code survives.
+    Leaves through os._exit (after flushing the streams and logging's handlers) when ompl was
+    imported or the command declares EXIT_WITHOUT_TEARDOWN (see the module docstring), so the code
+    survives and no teardown is paid for.
     """
     code = main(argv)
+    if _skips_teardown(argv):
+        import logging
+
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     sys.stdout.flush()
     sys.stderr.flush()
-    if any(name == "ompl" or name.startswith("ompl.") for name in sys.modules):
-        os._exit(code)
     raise SystemExit(code)
 
 

@@ -45,6 +45,20 @@ def test_exit_code_survives_ompl_teardown():
     assert out.returncode == 2
 
 
+def test_generate_leaves_without_the_interpreter_teardown_and_keeps_its_exit_code(tmp_path):
+    # `generate` declares EXIT_WITHOUT_TEARDOWN: atexit handlers (the teardown's first step) never
+    # run, while a command without it (stats) tears down as usual; both keep their exit code
+    probe = "import atexit; atexit.register(print, 'TEARDOWN'); from mpigen.cli import entry; entry({argv!r})"
+    gen = subprocess.run([sys.executable, "-c", probe.format(argv=["generate", "--config", str(tmp_path / "no.yaml")])],
+                         capture_output=True, text=True, timeout=120)
+    assert gen.returncode == 2, gen.stderr
+    assert gen.stderr.count("\n") == 1 and "TEARDOWN" not in gen.stdout
+    stats = subprocess.run([sys.executable, "-c", probe.format(argv=["stats", str(tmp_path / "none")])],
+                           capture_output=True, text=True, timeout=120)
+    assert stats.returncode == 2, stats.stderr
+    assert "TEARDOWN" in stats.stdout
+
+
 def test_main_returns_the_code_in_process_even_after_ompl_was_imported():
     import ompl.base  # noqa: F401  (the process keeps running: only entry() leaves via os._exit)
 

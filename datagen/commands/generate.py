@@ -11,6 +11,11 @@ import argparse
 
 from datagen.config import EXPERT_CHOICES
 
+#: `mpigen generate` leaves through os._exit once `run` returned (mpigen.cli): the job's shards are
+#: committed or removed, its index written and its lease released by then, so the interpreter's
+#: teardown of Ray, pyarrow and zarr (≈ 0.15 s, every core idle) would finish nothing.
+EXIT_WITHOUT_TEARDOWN = True
+
 #: The flags of `mpigen generate` (the cluster manifests are tested against these).
 FLAGS = ("--config", "--num-problems", "--expert", "--out", "--seed", "--address", "--resume", "--no-progress",
          "--summary-json", "--dashboard")
@@ -75,8 +80,6 @@ def _flag_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from datagen.driver import run_job
-    from datagen.stats import dataset_stats, format_report
-
     from datagen.runtime import check_address
 
     config = build_config(args)
@@ -93,5 +96,7 @@ def run(args: argparse.Namespace) -> int:
         from pathlib import Path
 
         Path(args.summary_json).write_text(json.dumps(summary.to_json(), indent=1))
+    from datagen.stats import dataset_stats, format_report  # (after the job: its imports do not delay the start)
+
     print(format_report(dataset_stats(config.output, dict(config.storage_options) or None)))
     return 0

@@ -166,7 +166,7 @@ def test_cut_tasks_and_the_local_solver_give_the_same_dataset(tmp_path):
     on = _generate(tmp_path, "on", {"pairs_per_task": 4})
     off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "local_solver": False})
     assert on["task_splits"] > 0 and on["local_tasks"] > 0 and on["phases"]["local_solve_s"] > 0
-    assert off["task_splits"] == 0 and off["local_tasks"] == 0
+    assert off["task_splits"] == 0 and off["local_tasks"] == 0 and off["longest_first"] == 0
     assert on["problems"] == off["problems"] == 16
     assert differences(tmp_path / "on", tmp_path / "off") == []
 

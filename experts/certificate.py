@@ -154,25 +154,41 @@ def certified_self(traj: np.ndarray, self_screen, get_ensemble: Callable[[], obj
 
     Stage 1: per link pair of `self_screen` (a SphereChecker testing the mesh checkers' pairs,
     experts.verify.self_screen_checker), the smallest sphere gap; stage 2, for the segments left
-    open: pybullet's hull-hull distance per pair. A pair's distance shrinks along a segment by at
-    most Σ_{r_a < j ≤ r_b} |Δq_j| R_j (robot.collision.certify.relative_reach). A checked
-    configuration with two hulls in contact, or a segment still open after `max_depth` halvings,
-    gives ``self_collision``.
+    open: pybullet's hull-hull distance of the pairs stage 1 left open on some of them (the others
+    are proven apart along every open segment: the spheres contain the hulls; round 7: 2.3 of the
+    44 pairs on average in cubbies, where all 44 were queried before). A pair's distance shrinks
+    along a segment by at most Σ_{r_a < j ≤ r_b} |Δq_j| R_j (robot.collision.certify.relative_reach).
+    A checked configuration with two hulls in contact, or a segment still open after `max_depth`
+    halvings, gives ``self_collision``.
     """
     from robot.collision.certify import self_mesh_distance_fn, self_sphere_distance_fn
 
     traj = np.atleast_2d(np.asarray(traj, dtype=np.float64))
     sfn, sreach = self_sphere_distance_fn(self_screen)
     if traj.shape[0] == 1:
-        if np.all(sfn(traj) >= 0):
+        open_pairs = sfn(traj)[0] < 0
+        if not open_pairs.any():
             return None
-        mfn, _ = self_mesh_distance_fn(get_ensemble().pybullet)
+        pyb = get_ensemble().pybullet
+        mfn, _ = self_mesh_distance_fn(pyb, columns=_mesh_pair_columns(self_screen, pyb, open_pairs))
         return None if np.all(mfn(traj) >= 0) else rc.SELF_COLLISION
     from robot.collision.certify import certify_polyline
 
     stage1 = certify_polyline(traj, sfn, sreach, 0.0, max_depth=3, stop_on_violation=False)
     if stage1.certified:
         return None
-    mfn, mreach = self_mesh_distance_fn(get_ensemble().pybullet)
+    pyb = get_ensemble().pybullet
+    columns = _mesh_pair_columns(self_screen, pyb, stage1.open_parts.any(axis=0))
+    mfn, mreach = self_mesh_distance_fn(pyb, columns=columns)
     stage2, _ = _mesh_stage(stage1.open_a, stage1.open_b, mfn, mreach, 0.0, max_depth)
     return None if stage2.certified else rc.SELF_COLLISION
+
+
+def _mesh_pair_columns(self_screen, pybullet_checker, open_groups: np.ndarray) -> np.ndarray:
+    """Indices into the pybullet checker's ``self_pair_rows`` of the link pairs the sphere stage
+    did not prove apart: those of `open_groups` (bool per pair group of `self_screen`), plus any
+    pair the spheres do not test at all."""
+    groups = self_screen.self_pair_groups[0]
+    proven = {tuple(sorted(map(int, g))) for g, is_open in zip(groups, open_groups) if not is_open}
+    rows = pybullet_checker.self_pair_rows
+    return np.array([k for k, r in enumerate(rows) if tuple(sorted(map(int, r))) not in proven], dtype=np.int64)

@@ -35,7 +35,7 @@ Parts and distances (both are lower bounds of the true mesh distance, so either 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -159,6 +159,9 @@ class Certificate:
         open_a, open_b: (U, 7) segments left uncertified (empty when certified, or when a checked
             configuration fell below `required`, which ends the search: ``violated``).
         violated: some checked configuration has clearance < required.
+        open_parts: (U, K) bool, per open segment the parts whose certified clearance over it is
+            below `required` (the others are proven clear along it: a finer stage need not ask
+            about them there).
     """
 
     certified: bool
@@ -168,6 +171,7 @@ class Certificate:
     open_a: np.ndarray
     open_b: np.ndarray
     violated: bool
+    open_parts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
 
 
 def certify_segments(
@@ -228,18 +232,22 @@ def _bisect(qa, qb, da, db, req, distance_fn, reach, max_depth: int, stop_on_vio
     """The bisection loop of :func:`certify_segments` (segments (B, 7), end distances (B, K),
     requirements (B, K)); one batched distance call per level for every open segment."""
     best_lb = np.inf
-    held_a, held_b = [], []  # segments left open because an end is below `required`
+    held_a, held_b, held_parts = [], [], []  # segments left open because an end is below `required`
+    parts = np.zeros((0, reach.shape[0]), dtype=bool)
     for depth in range(max_depth + 1):
         if not stop_on_violation:
             bad = np.any((da < req) | (db < req), axis=1)
             if bad.any():
                 held_a.append(qa[bad])
                 held_b.append(qb[bad])
+                held_parts.append(segment_lower_bound(da[bad], db[bad], motion_bound(qa[bad], qb[bad], reach))
+                                  < req[bad])
                 qa, qb, da, db, req = qa[~bad], qb[~bad], da[~bad], db[~bad], req[~bad]
         lb = segment_lower_bound(da, db, motion_bound(qa, qb, reach))
         ok = np.all(lb >= req, axis=1)
         if ok.any():
             best_lb = min(best_lb, float(lb[ok].min()))
+        parts = (lb < req)[~ok]
         qa, qb, da, db, req = qa[~ok], qb[~ok], da[~ok], db[~ok], req[~ok]
         if qa.shape[0] == 0 or depth == max_depth:
             break
@@ -257,7 +265,8 @@ def _bisect(qa, qb, da, db, req, distance_fn, reach, max_depth: int, stop_on_vio
     open_b = np.concatenate(held_b + [qb]) if held_b else qb
     if open_a.shape[0] == 0:
         return Certificate(True, low, best_lb, checked, _EMPTY, _EMPTY, False)
-    return Certificate(False, low, -np.inf, checked, open_a, open_b, below)
+    open_parts = np.concatenate(held_parts + [parts]) if held_parts else parts
+    return Certificate(False, low, -np.inf, checked, open_a, open_b, below, open_parts)
 
 
 def certify_polyline(path: np.ndarray, distance_fn: DistanceFn, reach: np.ndarray, required: float,
@@ -273,7 +282,7 @@ def certify_polyline(path: np.ndarray, distance_fn: DistanceFn, reach: np.ndarra
     cert = certify_segments(path[:-1], path[1:], distance_fn, reach, required, da=d[:-1], db=d[1:],
                             max_depth=max_depth, stop_on_violation=stop_on_violation, weight=weight)
     return Certificate(cert.certified, cert.min_checked_m, cert.lower_bound_m, cert.num_checked + path.shape[0],
-                       cert.open_a, cert.open_b, cert.violated)
+                       cert.open_a, cert.open_b, cert.violated, cert.open_parts)
 
 
 def sphere_distance_fn(checker, cap: float = 0.1) -> DistanceFn:
@@ -330,15 +339,20 @@ def self_sphere_distance_fn(checker) -> tuple[DistanceFn, np.ndarray]:
     return fn, reach
 
 
-def self_mesh_distance_fn(pybullet_checker, max_distance: float = 0.2) -> tuple[DistanceFn, np.ndarray]:
+def self_mesh_distance_fn(pybullet_checker, max_distance: float = 0.2,
+                          columns: np.ndarray | None = None) -> tuple[DistanceFn, np.ndarray]:
     """Per self-tested link pair, pybullet's hull-hull distance (B, P) [m] (capped at `max_distance`)
-    and the pair reach rows (P, 7) (:func:`relative_reach` of the link meshes' reach)."""
+    and the pair reach rows (P, 7) (:func:`relative_reach` of the link meshes' reach). `columns`:
+    only those pairs (indices into ``self_pair_rows``), in that order (default all)."""
     links = pybullet_checker.self_pair_rows
+    if columns is not None:
+        columns = np.asarray(columns, dtype=np.int64).reshape(-1)
+        links = links[columns]
     table = reach_table().link
     reach = relative_reach(links, table[links[:, 0]], table[links[:, 1]])
 
     def fn(q: np.ndarray) -> np.ndarray:
-        return pybullet_checker.self_pair_distances(q, max_distance)
+        return pybullet_checker.self_pair_distances(q, max_distance, columns=columns)
 
     return fn, reach
 

@@ -354,22 +354,33 @@ class PybulletChecker:
                 self._rows.put(key, row)
         return out
 
-    def self_pair_distances(self, q: np.ndarray, max_distance: float = 0.2) -> np.ndarray:
+    def self_pair_distances(self, q: np.ndarray, max_distance: float = 0.2,
+                            columns: np.ndarray | None = None) -> np.ndarray:
         """Per self-tested link pair, the hull-hull distance [m] (negative = penetration), (B, P).
 
-        Columns follow :attr:`self_pair_rows`. Both hulls' mesh margins are added back (true hull
+        Columns follow :attr:`self_pair_rows` (`columns`: only those pairs, indices into it, in that
+        order; the values are the full query's). Both hulls' mesh margins are added back (true hull
         surfaces: ``self_collision`` flags a pair exactly where this is < 0); a pair with nothing
         within `max_distance` reads max_distance.
         """
         import pybullet as p
 
         qb, _ = as_batch(q)
-        out = np.full((len(qb), len(self._self_pairs)), float(max_distance))
+        everything = columns is None
+        cols = range(len(self._self_pairs)) if everything else [int(c) for c in np.asarray(columns).reshape(-1)]
+        out = np.full((len(qb), len(cols)), float(max_distance))
         robot, client, closest, pairs = self._c.robot, self._c.client, p.getClosestPoints, self._self_pairs
-        for i, key in self._rows.fill(qb, out, ("self", float(max_distance))):
+        full_tag = ("self", float(max_distance))
+        for i, key in self._rows.fill(qb, out, full_tag if everything else (*full_tag, tuple(cols))):
+            if not everything:
+                known = self._rows.get((full_tag, key[1]))  # the configuration's full row, if asked before
+                if known is not None:
+                    out[i] = known[cols]
+                    continue
             self._set(qb[i])
             row = out[i]
-            for k, (a, b) in enumerate(pairs):
+            for k, c in enumerate(cols):
+                a, b = pairs[c]
                 pts = closest(robot, robot, max_distance, linkIndexA=a, linkIndexB=b, physicsClientId=client)
                 if pts:
                     row[k] = min(min(pt[8] for pt in pts) + 2 * MESH_MARGIN, max_distance)

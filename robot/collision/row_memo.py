@@ -43,6 +43,10 @@ class RowMemo:
                 out[i] = row
         return todo
 
+    def get(self, key: tuple) -> np.ndarray | None:
+        """The row remembered under `key` ((tag, configuration bytes)), or None (not a copy: read only)."""
+        return self._rows.get(key)
+
     def put(self, key: tuple, row: np.ndarray) -> None:
         """Remember `row` (copied) under a key `fill` returned."""
         self._rows[key] = np.array(row, copy=True)

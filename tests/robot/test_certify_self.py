@@ -89,3 +89,87 @@ def test_free_motions_are_certified_self_free(ensemble):
         assert certified or not sampled  # never free where a fine sampling finds a contact
         agree += certified == sampled
     assert agree == 6  # and, on these, no motion a fine sampling calls free is rejected
+
+
+def test_self_pair_distances_of_some_pairs_equal_the_full_query(ensemble):
+    """The mesh stage's restricted query (round 7): the same values as the full query's columns,
+    asked first (computed) or after it (read from the full row)."""
+    from robot.collision.pybullet_checker import PybulletChecker
+
+    rng = np.random.default_rng(5)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    q = rng.uniform(lo, hi, size=(12, 7))
+    cols = np.array([7, 0, 31, 43])
+    fresh = PybulletChecker(Obstacles())
+    some = fresh.self_pair_distances(q, 0.2, columns=cols)
+    full = fresh.self_pair_distances(q, 0.2)
+    assert some.shape == (12, 4) and full.shape == (12, len(fresh.self_pair_rows))
+    np.testing.assert_array_equal(some, full[:, cols])
+    np.testing.assert_array_equal(fresh.self_pair_distances(q, 0.2, columns=cols[::-1]), full[:, cols[::-1]])
+    assert fresh.self_pair_distances(q, 0.2, columns=np.zeros(0, dtype=int)).shape == (12, 0)
+
+
+def test_open_parts_name_exactly_the_parts_a_segment_is_still_open_for():
+    """certify_segments with stop_on_violation=False: per open segment, the parts whose certified
+    clearance is below the requirement; the other parts' lower bound over it is ≥ the requirement."""
+    from robot.collision.certify import certify_segments, segment_lower_bound
+
+    reach = np.eye(3, 7)  # part k moves with joint k at 1 m/rad
+
+    def fn(q):  # part 0 far, part 1 touching near q0 = 0.5, part 2 below zero at q1 > 0.9
+        return np.stack([np.full(len(q), 5.0), np.abs(q[:, 0] - 0.5) - 1e-3, 1.0 - q[:, 1] - 0.1], axis=1)
+
+    qa = np.zeros((3, 7))
+    qb = np.zeros((3, 7))
+    qb[0, 0] = 1.0  # crosses part 1's contact
+    qb[1, 1] = 1.0  # ends where part 2 is below zero (held open)
+    qb[2, 2] = 0.1  # free for every part
+    cert = certify_segments(qa, qb, fn, reach, 0.0, max_depth=4, stop_on_violation=False)
+    assert not cert.certified and cert.open_parts.shape == (cert.open_a.shape[0], 3)
+    lb = segment_lower_bound(fn(cert.open_a), fn(cert.open_b), motion_bound(cert.open_a, cert.open_b, reach))
+    np.testing.assert_array_equal(cert.open_parts, lb < 0)
+    assert not cert.open_parts[:, 0].any() and cert.open_parts[:, 1].any() and cert.open_parts[:, 2].any()
+
+
+def test_the_mesh_stage_asks_only_about_the_pairs_the_spheres_left_open(ensemble):
+    """The finger-clips-the-base segment: stage 2 queries a few of the 44 pairs, finds the contact,
+    and over random motions its verdict is the all-pairs stage's wherever that one certifies, and
+    never free where a fine sampling finds a contact."""
+    from experts.certificate import _mesh_stage
+    from robot.collision.certify import certify_polyline
+
+    asked = []
+    pyb = ensemble.pybullet
+    original = pyb.self_pair_distances
+
+    def spy(q, max_distance=0.2, columns=None):
+        asked.append(None if columns is None else len(columns))
+        return original(q, max_distance, columns=columns)
+
+    screen = self_screen_checker(Obstacles())
+    pyb.self_pair_distances = spy
+    try:
+        assert certified_self(np.stack([QA, QB]), screen, lambda: ensemble) == rc.SELF_COLLISION
+        assert asked and all(n is not None and 0 < n < len(pyb.self_pair_rows) for n in asked)
+    finally:
+        pyb.self_pair_distances = original
+    sfn, sreach = self_sphere_distance_fn(screen)
+    mfn, mreach = self_mesh_distance_fn(pyb)
+    rng = np.random.default_rng(11)
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    staged = 0
+    for _ in range(10):
+        a = rng.uniform(lo, hi)
+        b = np.clip(a + rng.normal(size=7) * 0.4, lo, hi)
+        traj = a + np.linspace(0.0, 1.0, 30)[:, None] * (b - a)
+        stage1 = certify_polyline(traj, sfn, sreach, 0.0, max_depth=3, stop_on_violation=False)
+        if stage1.certified:
+            continue
+        staged += 1
+        every_pair = _mesh_stage(stage1.open_a, stage1.open_b, mfn, mreach, 0.0, 14)[0].certified
+        free = certified_self(traj, screen, lambda: ensemble) is None
+        assert free or not every_pair  # certified by all pairs -> certified by the open ones
+        if free:
+            assert not collision_codes(interpolate_path(traj, np.radians(0.5)), Obstacles(), ensemble=ensemble,
+                                       env=False)
+    assert staged >= 3

@@ -52,6 +52,8 @@ Everything is deterministic: the same path gives the same trajectory.
 
 from __future__ import annotations
 
+import sys
+import types
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -331,14 +333,55 @@ class _SplinePath:
         return self(s, 2)
 
 
+class _DeferredPyplot(types.ModuleType):
+    """Stands in for matplotlib.pyplot inside toppra (`_import_toppra`): the real module is imported
+    on the first attribute asked for (only toppra's plotting helpers ask)."""
+
+    def __getattr__(self, name: str):
+        import importlib
+
+        return getattr(importlib.import_module("matplotlib.pyplot"), name)
+
+
+def _import_toppra():
+    """(toppra.algorithm, toppra.constraint), without importing matplotlib.
+
+    toppra.algorithm imports matplotlib.pyplot at module level for its plotting helpers: ≈ 0.3 CPU-s
+    in every solver process, none of which plots. While toppra is imported for the first time
+    (and matplotlib is not imported yet), `matplotlib` and `matplotlib.pyplot` in sys.modules are
+    placeholders; they are removed right after, so toppra keeps a `_DeferredPyplot` (the real
+    pyplot on first use) and any later `import matplotlib.pyplot` is the real one.
+    """
+    if "toppra.algorithm" not in sys.modules and "matplotlib" not in sys.modules:
+        placeholders = {"matplotlib": types.ModuleType("matplotlib"),
+                        "matplotlib.pyplot": _DeferredPyplot("matplotlib.pyplot")}
+        placeholders["matplotlib"].pyplot = placeholders["matplotlib.pyplot"]
+        sys.modules.update(placeholders)
+        try:
+            import toppra.algorithm  # noqa: F401
+        finally:
+            for name, module in placeholders.items():
+                if sys.modules.get(name) is module:
+                    del sys.modules[name]
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    return algo, constraint
+
+
+def warm_up() -> None:
+    """Import what retiming uses (toppra, and scipy.interpolate through it; `_import_toppra`), so
+    that an expert's warm-up pays it and no solve's clock does."""
+    _import_toppra()
+
+
 def _toppra_solve(path: _SplinePath, vmax: np.ndarray, amax: np.ndarray, gridpoints: int):
     """toppra's rest-to-rest time-optimal parameterisation of `path` under |q̇| ≤ vmax, |q̈| ≤ amax
     (constraints on `gridpoints` + 1 path points, interpolation discretisation): the timed path
     (callable q(t), q̇(t) by order) or None when TOPP-RA finds none."""
     import logging
 
-    import toppra.algorithm as algo
-    import toppra.constraint as constraint
+    algo, constraint = _import_toppra()
 
     # quiet without toppra.setup_logging, which adds a handler on every call; a failed
     # parameterisation is handled by the caller (min_jerk fallback), not reported by toppra

@@ -209,6 +209,15 @@ class GlobalExpert:
         self.config = config or GlobalExpertConfig()
         self._last_scene: _Scene | None = None
 
+    def warmup(self) -> None:
+        """Import OMPL and the retiming's libraries (toppra, scipy.interpolate: ≈ 0.3 CPU-s), so the
+        first solve's clock (its `total_time_s`, its time budget) does not pay for them."""
+        from ompl import base, geometric, util  # noqa: F401
+
+        from experts.smoothing import warm_up
+
+        warm_up()
+
     # -- helpers ---------------------------------------------------------------------------------
     def _scene(self, obstacles, finger_width: float = FINGER_WIDTH, checks: SceneCheckers | None = None) -> _Scene:
         """Checkers for `obstacles`, reused while the same object comes back (the pairs of one scene

@@ -320,7 +320,12 @@ class HybridExpert:
         """
         if self._warm:
             return
+        from ompl import base, geometric, util  # noqa: F401 - imported for the cost: the SE(3) planner's
+
+        from experts.smoothing import warm_up
         from robot.primitives import Cuboid, Obstacles
+
+        warm_up()  # the retiming's libraries (toppra, scipy.interpolate)
 
         from robot.constants import NEUTRAL_CONFIG
 

@@ -228,3 +228,30 @@ def test_config_validation():
         SmoothingConfig(toppra_acceleration_scale=0.0)
     with pytest.raises(ValueError, match="toppra_cruise_fraction"):
         SmoothingConfig(toppra_cruise_fraction=1.0)
+
+
+def test_toppra_retiming_runs_without_importing_matplotlib():
+    """toppra imports matplotlib.pyplot for its plots (≈ 0.3 CPU-s a solver process): a process
+    that retimes with toppra never imports matplotlib, and a later import of pyplot is the real
+    one, which toppra's own reference then forwards to."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from experts.smoothing import SmoothingConfig, smooth_path\n"
+        "from robot.constants import NEUTRAL_CONFIG\n"
+        "path = np.stack([NEUTRAL_CONFIG, NEUTRAL_CONFIG + 0.3, NEUTRAL_CONFIG + np.r_[0.5, 0, 0, 0, 0, 0, 0.2]])\n"
+        "out = smooth_path(path, config=SmoothingConfig(retiming='toppra'))\n"
+        "assert 'toppra.algorithm' in sys.modules, 'toppra not used'\n"
+        "assert 'matplotlib' not in sys.modules, sorted(m for m in sys.modules if m.startswith('matplotlib'))\n"
+        "import matplotlib\n"
+        "matplotlib.use('Agg')\n"
+        "import matplotlib.pyplot as plt\n"
+        "import toppra.algorithm.algorithm as a\n"
+        "assert type(plt).__name__ == 'module' and a.plt.figure is plt.figure\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

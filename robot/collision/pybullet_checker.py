@@ -75,7 +75,10 @@ def _client_for(pid: int) -> _Client:
     import pybullet as p
 
     cid = p.connect(p.DIRECT)
-    robot = p.loadURDF(str(urdf_path()), basePosition=[0, 0, 0], useFixedBase=True, physicsClientId=cid)
+    # collision shapes only: the visual meshes are never drawn from this client (robot.render loads
+    # its own), and parsing them was ≈ 0.2 of the 0.28 CPU-s a process paid for the robot
+    robot = p.loadURDF(str(urdf_path()), basePosition=[0, 0, 0], useFixedBase=True,
+                       flags=p.URDF_IGNORE_VISUAL_SHAPES, physicsClientId=cid)
     link_index = {p.getBodyInfo(robot, physicsClientId=cid)[0].decode(): -1}
     arm, fingers = [], []
     for j in range(p.getNumJoints(robot, physicsClientId=cid)):

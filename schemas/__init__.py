@@ -2,8 +2,9 @@
 
 Depends only on numpy, zarr, pyarrow and fsspec. See schemas/SCHEMA.md.
 
-The names below are imported on first use (PEP 562): `import schemas.ids` (a solver child, the
-driver's first steps) loads that module alone, not pyarrow and the manifest with it.
+The names below are imported on first use (PEP 562): `import schemas.ids` or `schemas.storage`
+(the driver's lease, before the job starts) loads that module and what it needs, not pyarrow and
+the manifest with it.
 """
 
 from __future__ import annotations

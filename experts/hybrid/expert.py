@@ -323,12 +323,10 @@ class HybridExpert:
         from ompl import base, geometric, util  # noqa: F401 - imported for the cost: the SE(3) planner's
 
         from experts.smoothing import warm_up
+        from robot.constants import NEUTRAL_CONFIG
         from robot.primitives import Cuboid, Obstacles
 
         warm_up()  # the retiming's libraries (toppra, scipy.interpolate)
-
-        from robot.constants import NEUTRAL_CONFIG
-
         q0 = np.asarray(NEUTRAL_CONFIG, dtype=np.float64)
         box = Cuboid(center=np.array([2.0, 2.0, 2.0]), dims=np.array([0.1, 0.1, 0.1]))
         scene = _Scene(Obstacles.from_primitives([box]), self.config)

@@ -75,15 +75,21 @@ def test_self_crossing_between_3deg_samples_is_caught(ensemble):
     assert rc.SELF_COLLISION not in verify(traj, problem, config=VerifyConfig(certify_self=False), ensemble=ensemble)
 
 
+def _random_motion(rng: np.random.Generator, scale: float, steps: int) -> np.ndarray:
+    """A straight joint motion (steps, 7) from a random in-limit start, each joint moved by
+    N(0, scale) [rad] (clipped into the limits)."""
+    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
+    a = rng.uniform(lo, hi)
+    b = np.clip(a + rng.normal(size=7) * scale, lo, hi)
+    return a + np.linspace(0.0, 1.0, steps)[:, None] * (b - a)
+
+
 def test_free_motions_are_certified_self_free(ensemble):
     screen = self_screen_checker(Obstacles())
     rng = np.random.default_rng(1)
-    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
     agree = 0
     for _ in range(6):
-        a = rng.uniform(lo, hi)
-        b = np.clip(a + rng.normal(size=7) * 0.6, lo, hi)
-        traj = a + np.linspace(0.0, 1.0, 50)[:, None] * (b - a)
+        traj = _random_motion(rng, 0.6, 50)
         sampled = bool(collision_codes(interpolate_path(traj, np.radians(0.5)), Obstacles(), ensemble=ensemble, env=False))
         certified = certified_self(traj, screen, lambda: ensemble) is not None
         assert certified or not sampled  # never free where a fine sampling finds a contact
@@ -156,12 +162,9 @@ def test_the_mesh_stage_asks_only_about_the_pairs_the_spheres_left_open(ensemble
     sfn, sreach = self_sphere_distance_fn(screen)
     mfn, mreach = self_mesh_distance_fn(pyb)
     rng = np.random.default_rng(11)
-    lo, hi = REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1]
     staged = 0
     for _ in range(10):
-        a = rng.uniform(lo, hi)
-        b = np.clip(a + rng.normal(size=7) * 0.4, lo, hi)
-        traj = a + np.linspace(0.0, 1.0, 30)[:, None] * (b - a)
+        traj = _random_motion(rng, 0.4, 30)
         stage1 = certify_polyline(traj, sfn, sreach, 0.0, max_depth=3, stop_on_violation=False)
         if stage1.certified:
             continue

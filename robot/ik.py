@@ -4,7 +4,10 @@ rule (:func:`posture_ik_many`, :func:`ranked_ik`): the collision-free solution n
 configuration in a weighted joint metric over a dense, even q7 sweep (docs/scenes.md).
 
 The derivation (frames, and which joint angle comes from which geometric relation) is in
-:mod:`robot.ik_closed_form`; refinement of near-miss branches in :mod:`robot.ik_refine`.
+:mod:`robot.ik_closed_form`; refinement of near-miss branches in :mod:`robot.ik_refine`. The hot part
+of :func:`ik_batch` (closed form, wrap, limits, FK check) runs in the numba kernel
+:mod:`robot._ik_kernels`, which follows the numpy steps of :mod:`robot.ik_closed_form` (the tests
+hold it to them).
 
 Verification: FK of each in-limit branch must reproduce the pose within 1e-6 m and 1e-5 rad. A branch
 that misses by less than a coarse bound (1 cm / 0.1 rad; near singularities the closed form loses
@@ -23,11 +26,15 @@ returned. On random inputs the closed form alone is accurate to ~1e-11 m / rad.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from robot.constants import DOF, NEUTRAL_CONFIG, REAL_JOINT_LIMITS
-from robot.ik_closed_form import BRANCHES, closed_form, within_limits, wrap_into_limits
+from robot._ik_kernels import STATE_NEAR, STATE_VERIFIED, drop_duplicates, ik_branches
+from robot.ik_closed_form import BRANCHES, _geometry, within_limits, wrap_into_limits
 from robot.ik_refine import newton_refine, pose_error
+from robot.kinematics import eef_path
 
 __all__ = [
     "BRANCHES",
@@ -132,43 +139,48 @@ def ik_batch(poses: np.ndarray, q7: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     q7 = _check_q7(q7)
     k = q7.shape[1]
     flat_poses = np.repeat(poses, k, axis=0)  # (P·K, 4, 4)
-    sols = wrap_into_limits(closed_form(flat_poses, q7.reshape(-1)))  # (P·K, 8, 7)
+    sols, state = _branches(flat_poses, q7.reshape(-1))  # (P·K, 8, 7), (P·K, 8)
     sols = sols.reshape(-1, DOF)
-    valid = within_limits(sols)
-    idx = np.flatnonzero(valid)
-    if idx.size:
-        target = flat_poses[idx // BRANCHES]
-        dp, dr = pose_error(sols[idx], target)
-        good = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE)
-        near = ~good & (dp < _REFINE_POSITION) & (dr < _REFINE_ROTATION)
-        valid[idx[~good]] = False
-        fix = idx[near]
-        if fix.size:
-            refined = wrap_into_limits(newton_refine(sols[fix], target[near]))
-            dp, dr = pose_error(refined, target[near])
-            ok = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE) & within_limits(refined)
-            sols[fix] = refined
-            valid[fix[ok]] = True
+    state = state.reshape(-1)
+    valid = state == STATE_VERIFIED
+    fix = np.flatnonzero(state == STATE_NEAR)
+    if fix.size:
+        target = flat_poses[fix // BRANCHES]
+        refined = wrap_into_limits(newton_refine(sols[fix], target))
+        dp, dr = pose_error(refined, target)
+        ok = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE) & within_limits(refined)
+        sols[fix] = refined
+        valid[fix[ok]] = True
     sols = sols.reshape(p * k, BRANCHES, DOF)
     valid = valid.reshape(p * k, BRANCHES)
-    _drop_duplicates(sols, valid)
+    drop_duplicates(sols, valid, _DUPLICATE_TOL)
     sols[~valid] = np.nan
     return sols.reshape(p, k, BRANCHES, DOF), valid.reshape(p, k, BRANCHES)
 
 
-def _drop_duplicates(sols: np.ndarray, valid: np.ndarray) -> None:
-    """Invalidate, in place, branches equal to an earlier valid branch: sols (N, 8, 7), valid (N, 8)."""
-    rows = np.flatnonzero(valid.sum(axis=1) >= 2)
-    if rows.size == 0:
-        return
-    s, v = sols[rows], valid[rows]
-    later, earlier = np.tril_indices(BRANCHES, k=-1)  # the 28 pairs (i, j) with j < i
-    with np.errstate(invalid="ignore"):
-        same = np.abs(s[:, later] - s[:, earlier]).max(-1) < _DUPLICATE_TOL  # (R, 28)
-    same &= v[:, later] & v[:, earlier]
-    if same.any():
-        r, pair = np.nonzero(same)
-        valid[rows[r], later[pair]] = False
+@lru_cache(maxsize=1)
+def _kernel_constants() -> tuple:
+    """The closed form's geometry and the FK path to `right_gripper`, as the kernel's arguments."""
+    g = _geometry()
+    path = eef_path()
+    origins = np.ascontiguousarray(np.stack([origin for _, _, origin in path]))
+    revolute = np.array([typ == "revolute" for _, typ, _ in path], dtype=np.bool_)
+    lo = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0])
+    hi = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
+    return (np.ascontiguousarray(g.c), np.ascontiguousarray(g.t), np.ascontiguousarray(g.tool_inv), g.shoulder,
+            np.ascontiguousarray(g.a), g.q4_ab[0], g.q4_ab[1], g.q4_k0, g.psi, lo, hi, origins, revolute,
+            POSITION_TOLERANCE, ROTATION_TOLERANCE, _REFINE_POSITION, _REFINE_ROTATION)
+
+
+def _branches(poses: np.ndarray, q7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The closed-form branches of poses (N, 4, 4) at q7 (N,), wrapped into the limits, and their
+    verdicts (N, 8) int8 (robot._ik_kernels: rejected, verified, near)."""
+    n = poses.shape[0]
+    sols = np.empty((n, BRANCHES, DOF))
+    state = np.empty((n, BRANCHES), dtype=np.int8)
+    ik_branches(np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(q7, dtype=np.float64),
+                *_kernel_constants(), sols, state)
+    return sols, state
 
 
 def ik(pose: np.ndarray, q7: np.ndarray | float) -> np.ndarray:
@@ -460,17 +472,20 @@ def posture_ik_many(
     sols, valid = ik_batch(poses, q7)
     sols = sols.reshape(p, -1, DOF)
     valid = valid.reshape(p, -1)
-    dist = np.where(valid, posture_distance(np.nan_to_num(sols), ref[:, None], weights), np.inf)
+    # distances of the valid branches only (the rest rank last, at inf); blocks of the ranking are
+    # gathered as the checks reach them (most poses are settled by their first block)
+    rows, cols = np.nonzero(valid)
+    dist = np.full(valid.shape, np.inf)
+    dist[rows, cols] = posture_distance(sols[rows, cols], ref[rows], weights)
     order = np.argsort(dist, axis=1, kind="stable")
-    sols = np.take_along_axis(sols, order[..., None], axis=1)
-    ranked = np.isfinite(np.take_along_axis(dist, order, axis=1))
+    ranked = np.take_along_axis(valid, order, axis=1)
     configs = np.full((p, DOF), np.nan)
     found = np.zeros(p, dtype=bool)
     for r in range(0, sols.shape[1], chunk):
         todo = np.flatnonzero(~found & ranked[:, r])
         if todo.size == 0:
             break
-        block, ok = sols[todo, r:r + chunk], ranked[todo, r:r + chunk]
+        block, ok = sols[todo[:, None], order[todo, r:r + chunk]], ranked[todo, r:r + chunk]
         free = np.zeros_like(ok)
         free[ok] = ~_collision_mask(checker, block[ok])
         hit = free.any(axis=1)

@@ -87,6 +87,19 @@ def _chain() -> tuple[tuple[int, int, str, np.ndarray, np.ndarray, float | None]
     return tuple(steps)
 
 
+@lru_cache(maxsize=1)
+def eef_path() -> tuple[tuple[int, str, np.ndarray], ...]:
+    """(child index, joint type, origin 4×4) of each step from the base to `right_gripper`, base
+    first: the steps of :func:`_chain` on that path (the finger branches left out)."""
+    steps = {child: (parent, typ, origin) for parent, child, typ, origin, _, _ in _chain()}
+    path, link = [], EEF_INDEX
+    while link != 0:
+        parent, typ, origin = steps[link]
+        path.append((link, typ, origin))
+        link = parent
+    return tuple(reversed(path))
+
+
 def as_batch(q: np.ndarray, name: str = "q") -> tuple[np.ndarray, bool]:
     """Validate configurations: returns ((B, 7) float64, was_single). Raises ValueError on bad input."""
     arr = np.asarray(q, dtype=np.float64)

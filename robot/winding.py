@@ -28,7 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from robot.kinematics import EEF_INDEX, _chain, as_batch, eef_pose
+from robot.kinematics import as_batch, eef_path, eef_pose
 from robot.transforms import matrix_to_quat, rotation_angle
 
 __all__ = ["hand_quaternion_lift", "line_hand_rotation", "min_hand_rotation"]
@@ -48,13 +48,7 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _eef_steps() -> tuple[tuple[np.ndarray, bool], ...]:
     """(quaternion of the step's fixed origin rotation (4,), revolute?) per step from the base to
     `right_gripper` (the URDF chain of robot.kinematics, finger branches left out)."""
-    steps = {child: (parent, typ, origin) for parent, child, typ, origin, _, _ in _chain()}
-    path, link = [], EEF_INDEX
-    while link != 0:
-        parent, typ, origin = steps[link]
-        path.append((matrix_to_quat(origin[:3, :3]), typ == "revolute"))
-        link = parent
-    return tuple(reversed(path))
+    return tuple((matrix_to_quat(origin[:3, :3]), typ == "revolute") for _, typ, origin in eef_path())
 
 
 def hand_quaternion_lift(q: np.ndarray) -> np.ndarray:

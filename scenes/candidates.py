@@ -216,10 +216,13 @@ def task_candidates(
     """Up to n task-oriented candidates in `region` (None: any region of the scene).
 
     Each round draws ``config.batch`` poses, keeps those where the floating gripper is free, solves
-    collision-free IK for them at once (by ``config.ik_rule``: the posture rule nearest
-    NEUTRAL_CONFIG by default) and keeps the ensemble-verified solutions; at most
+    collision-free IK for them (by ``config.ik_rule``: the posture rule nearest NEUTRAL_CONFIG by
+    default) and keeps the ensemble-verified solutions, in pose order; at most
     ``config.max_rounds`` rounds. Every candidate's position lies in its region's box, so inside its
     support volume. Without `checks`, the candidates are checked at `finger_width` [m per finger].
+
+    The ensemble checks only as many of a round's solutions as the set still needs
+    (:func:`_first_verified`): the candidates are those of checking them all.
     """
     from robot.ik import collision_free_ik_many
 
@@ -245,12 +248,27 @@ def task_candidates(
                 scene.obstacles, poses, rng, retries=cfg.ik_retries, checker=checks.fast
             )
         poses, which, configs = poses[found], which[found], configs[found]
-        ok = checks.verified(configs)
-        for pose, r, q in zip(poses[ok], which[ok], configs[ok]):
-            if len(out) >= n:
-                break
-            out.append(_task_candidate(scene, q, pose, int(r)))
+        for i in _first_verified(checks, configs, n - len(out)):
+            out.append(_task_candidate(scene, configs[i], poses[i], int(which[i])))
     return out
+
+
+def _first_verified(checks: CandidateChecks, q: np.ndarray, need: int) -> np.ndarray:
+    """Indices of the first `need` configurations of q (B, 7) the ensemble verifies, in order.
+
+    The mesh ensemble costs milliseconds a configuration against microseconds for the screens and
+    the IK before it, and a set usually needs fewer candidates than a round finds (one, with the
+    default config's single pair a scene): configurations are verified `need − found` at a time,
+    in order, until enough pass. Each verdict depends on its configuration alone, so the
+    candidates are those of verifying the whole round and keeping the first `need`.
+    """
+    keep: list[int] = []
+    start = 0
+    while len(keep) < need and start < len(q):
+        stop = start + need - len(keep)
+        keep.extend(start + np.flatnonzero(checks.verified(q[start:stop])))
+        start = stop
+    return np.asarray(keep, dtype=np.int64)
 
 
 def _task_candidate(scene: Scene, q: np.ndarray, pose: np.ndarray, region: int) -> Candidate:
@@ -327,9 +345,6 @@ def neutral_candidates(
         poses = eef_pose(q)
         keep = checks.arm_free(q) & checks.gripper_free(poses)
         q, poses = q[keep], poses[keep]
-        ok = checks.verified(q)
-        for qi, pose in zip(q[ok], poses[ok]):
-            if len(out) >= n:
-                break
-            out.append(Candidate(qi, pose, kind="neutral"))
+        for i in _first_verified(checks, q, n - len(out)):
+            out.append(Candidate(q[i], poses[i], kind="neutral"))
     return out

@@ -108,6 +108,74 @@ def test_every_in_limit_branch_is_returned():
     assert np.all(dist[found] < 1e-6), np.sort(dist[found])[-5:]
 
 
+def _numpy_branches(poses: np.ndarray, q7: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """robot.ik_closed_form's numpy derivation with robot.ik_refine's FK check: the reference the
+    numba kernel (robot._ik_kernels) must reproduce -> sols (N, 8, 7), state (N, 8)."""
+    from robot._ik_kernels import STATE_NEAR, STATE_VERIFIED
+    from robot.ik import _REFINE_POSITION, _REFINE_ROTATION, POSITION_TOLERANCE, ROTATION_TOLERANCE
+    from robot.ik_closed_form import closed_form, within_limits, wrap_into_limits
+    from robot.ik_refine import pose_error
+
+    sols = wrap_into_limits(closed_form(poses, q7)).reshape(-1, 7)
+    state = np.zeros(len(sols), np.int8)
+    idx = np.flatnonzero(within_limits(sols))
+    dp, dr = pose_error(sols[idx], poses[idx // 8])
+    good = (dp <= POSITION_TOLERANCE) & (dr <= ROTATION_TOLERANCE)
+    near = ~good & (dp < _REFINE_POSITION) & (dr < _REFINE_ROTATION)
+    state[idx[good]], state[idx[near]] = STATE_VERIFIED, STATE_NEAR
+    return sols.reshape(-1, 8, 7), state.reshape(-1, 8)
+
+
+def test_kernel_reproduces_the_numpy_derivation():
+    """robot._ik_kernels.ik_branches against the numpy steps of robot.ik_closed_form and the FK check:
+    the same roots (NaN pattern), the same angles to 1e-9 rad (rounding, amplified near the
+    singularities), the same verdicts; on reachable, out-of-reach, shoulder-singular (q2 = 0) and
+    wrist-limit poses."""
+    from robot.ik import _branches
+
+    rng = np.random.default_rng(21)
+    q = _random_configs(rng, 4000)
+    q[:300, 1] = 0.0
+    q[300:600, 5] = REAL_JOINT_LIMITS[5, 0]
+    poses = eef_pose(q)
+    poses[600:1400, :3, 3] *= 1.7  # out of reach
+    q7 = np.where(rng.random(len(q)) < 0.5, q[:, 6], rng.uniform(LO[6], HI[6], len(q)))
+    ref, ref_state = _numpy_branches(poses, q7)
+    got, state = _branches(poses, q7)
+    assert np.array_equal(np.isnan(got), np.isnan(ref))
+    finite = np.isfinite(ref)
+    assert np.abs(got[finite] - ref[finite]).max() < 1e-9
+    assert np.array_equal(state, ref_state)
+    assert set(np.unique(state)) >= {0, 1}  # both verdicts occur
+
+
+def test_duplicate_branches_are_reported_once():
+    """robot._ik_kernels.drop_duplicates: a valid branch within 1e-9 rad of an earlier valid one is
+    dropped (judged on the validity before any drop, so a chain of three keeps only the first);
+    invalid branches neither drop nor are dropped; rows are independent."""
+    from robot._ik_kernels import drop_duplicates
+
+    rng = np.random.default_rng(5)
+    sols = rng.uniform(-2, 2, (200, 8, 7))
+    valid = rng.random((200, 8)) < 0.8
+    sols[:50, 3] = sols[:50, 1] + 1e-10
+    sols[:50, 5] = sols[:50, 3] + 1e-10  # 2e-10 from branch 1, 1e-10 from branch 3
+    sols[50:100, 6] = sols[50:100, 2] + 1e-8  # not a duplicate
+    valid[:50, [1, 3, 5]] = True
+    valid[100:150, 0] = False
+    sols[100:150, 4] = sols[100:150, 0]  # equal to an invalid branch: kept
+    valid[100:150, 4] = True
+    want = valid.copy()
+    for r in range(len(sols)):
+        for i in range(8):
+            want[r, i] &= not any(valid[r, j] and np.abs(sols[r, i] - sols[r, j]).max() < 1e-9 for j in range(i))
+    got = valid.copy()
+    drop_duplicates(sols, got, 1e-9)
+    assert np.array_equal(got, want)
+    assert not got[:50, [3, 5]].any() and got[:50, 1].all()
+    assert np.array_equal(got[50:100, 6], valid[50:100, 6]) and got[100:150, 4].all()
+
+
 @pytest.mark.parametrize(
     "joint, value",
     [(1, 0.0), (1, 1e-8), (3, REAL_JOINT_LIMITS[3, 1]), (3, REAL_JOINT_LIMITS[3, 0]), (5, REAL_JOINT_LIMITS[5, 0]), (5, np.pi)],

@@ -14,11 +14,14 @@ $(BIN)/python:
 # The editable install leaves the packages as source; byte-compile them as a wheel install does, so
 # a process started where PYTHONDONTWRITEBYTECODE=1 (this machine) does not compile every module
 # again (≈ 0.1 CPU-s in each solver process; a stale file is compiled in memory, as ever).
+# `mpigen warmup` compiles the solver's numba kernels into numba's cache (≈ 45 s once), so the first
+# job loads them instead of compiling them in every solver process (first commit ≈ 3 s, not ≈ 45 s).
 PACKAGES := core mpigen robot scenes experts datagen schemas training
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e ".[test]"
 	$(BIN)/python -m compileall -q $(PACKAGES)
+	$(BIN)/mpigen warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

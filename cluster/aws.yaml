@@ -41,6 +41,7 @@ setup_commands:
   - python3.11 -m venv ~/venv
   - ~/venv/bin/pip install -q torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
   - ~/venv/bin/pip install -q -e "/home/ubuntu/mpigen[s3]"
+  - ~/venv/bin/mpigen warmup                 # numba kernels into the cache once (~45 s), not in every first task
 
 head_start_ray_commands:
   - ~/venv/bin/ray stop

@@ -548,6 +548,7 @@ class _Loop:
     t0: float
     costs: TaskCosts | None = None  # seconds per pair position by scene type (datagen.tail)
     dry_at: dict = field(default_factory=dict)  # actor slot -> when it last went idle with the queue empty
+    hinted_cold: bool = False  # the local solver's cold numba cache was reported (LocalSolver.cold_cache_hint)
 
 
 def _collect(loop: _Loop, work: _Work, ref) -> None:
@@ -577,6 +578,9 @@ def _drive_local(loop: _Loop, work: _Work, local, solvers: int):
     if local is None:
         return None
     done, back = local.collect()
+    if not loop.hinted_cold and (hint := local.cold_cache_hint()) is not None:
+        loop.hinted_cold = True
+        loop.log(hint)
     for (shard, _, _), item_results, seconds in done:
         _add_phase(loop.summary, "local_solve_s", seconds)
         loop.summary.local_tasks += 1

@@ -34,6 +34,11 @@ from datagen.exceptions import SolverProcessError
 from datagen.tasks import STARTUP_TIMEOUT_S, SolverProcess, WorkItem, solve_items
 
 
+#: Warm-up seconds above which the kernels were compiled rather than loaded (cold ≈ 23 s, warm
+#: ≈ 0.8 s for the demo job's experts on the 2-core dev VM).
+COLD_WARMUP_S = 8.0
+
+
 class LocalSolver:
     """One driver-owned solver child that solves tasks like a solver actor.
 
@@ -60,9 +65,19 @@ class LocalSolver:
         self.tasks = 0
         self.solve_s = 0.0
 
-    def _warm(self) -> None:
+    def _warm(self) -> float:
+        """Start the child and warm it up; returns the warm-up's seconds (`cold_cache_hint`)."""
         self.sp.start()
-        self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
+        reply, _ = self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
+        return float(reply.get("time_s", 0.0))
+
+    def cold_cache_hint(self) -> str | None:
+        """Once the warm-up is done: a line for the user when it took over COLD_WARMUP_S (numba
+        compiled the kernels: its cache was cold, e.g. a fresh install), else None."""
+        if not self.warm.done() or self.warm.exception() is not None or self.warm.result() <= COLD_WARMUP_S:
+            return None
+        return (f"the solver's warm-up took {self.warm.result():.0f} s: numba compiled its kernels (its cache "
+                f"is cold, as after an install); run `mpigen warmup` once so later jobs only load them")
 
     def _solve(self, items: list[WorkItem]) -> tuple[list, float]:
         # runs in the one thread, after `_warm`: a failed warm-up fails every task queued behind it

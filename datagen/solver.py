@@ -58,8 +58,9 @@ def hang_forever() -> None:
         libc.pause()
 
 
-class _State:
-    """What one solver process holds: the job config, experts, and the current scene."""
+class SolverState:
+    """What one solver process holds: the job config, experts, and the current scene (datagen.warmup
+    runs one in the calling process)."""
 
     def __init__(self, config_dict: dict):
         from datagen.config import JobConfig
@@ -262,7 +263,7 @@ def serve(read_fd: int, write_fd: int) -> int:
         if op == "exit":
             return 0
         if op == "init":
-            state = _State(header["config"])
+            state = SolverState(header["config"])
             send(write_fd, {"ok": True, "pid": os.getpid()})
         elif op == "warmup":
             send(write_fd, state.warmup())

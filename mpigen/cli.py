@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("datagen.commands.generate", "generate a dataset on Ray (no arguments: the demo job)"),
     "stats": ("datagen.commands.stats", "statistics of a dataset's committed shards"),
     "validate": ("datagen.commands.validate", "check a dataset: schema, checksums, re-verification"),
+    "warmup": ("datagen.commands.warmup", "compile the solver's numba kernels ahead of the first job"),
     "render": ("mpigen.render", "render a PNG of the robot, a scene or a trajectory"),
     "plan": ("experts.commands.plan", "run an expert on problems from a JSON file"),
     "train": ("training.commands.train", "train the MπNets policy from a dataset"),

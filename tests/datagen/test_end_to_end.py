@@ -204,14 +204,14 @@ def test_stored_volumes_match_the_scenes(dataset):
     none; each stored trajectory's final hand is inside its goal volume and outside its negatives
     (verify accepted it on exactly that test), and the volumes equal a fresh rebuild of the scene."""
     from datagen.config import JobConfig
-    from datagen.solver import _State
+    from datagen.solver import SolverState
     from experts.verify import points_in_cuboid
     from robot.kinematics import eef_pose
     from schemas.reader import open_dataset
 
     out, _ = dataset
     ds = open_dataset(out)
-    state = _State(JobConfig.from_mapping(ds.job).to_dict())
+    state = SolverState(JobConfig.from_mapping(ds.job).to_dict())
     with_goal = 0
     for e in ds.shards():
         shard = ds.open_shard(e)

@@ -66,12 +66,12 @@ def test_old_dataset_reads_as_0025():
 def test_solver_plans_with_the_job_width():
     """A solver process of a 0.04 job hands the width to the expert (checkers built at 0.04) and its
     accepted trajectories verify with the fingers open."""
-    from datagen.solver import _State
+    from datagen.solver import SolverState
     from experts.verify import verify
 
     cfg = JobConfig.from_mapping({"num_scenes": 1, "experts": "global", "seed": 3, "finger_width": 0.04,
                                   "scenes": {"order": "round_robin", "candidates_per_set": 2, "max_pairs": 1}})
-    state = _State(cfg.to_dict())
+    state = SolverState(cfg.to_dict())
     head, _ = state.build_scene(0)
     assert head["ok"], head
     pair = state.pairs[0]

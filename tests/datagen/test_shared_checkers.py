@@ -55,9 +55,9 @@ def _count_ensembles(monkeypatch) -> list:
 
 
 def test_solver_builds_one_ensemble_per_scene_for_the_candidates_and_both_experts(monkeypatch):
-    from datagen.solver import _State
+    from datagen.solver import SolverState
 
-    state = _State(_job())
+    state = SolverState(_job())
     built = _count_ensembles(monkeypatch)
     head, _ = state.build_scene(0)
     assert head["ok"], head
@@ -85,10 +85,10 @@ def test_shared_checkers_give_the_outcomes_of_the_experts_own(expert):
     """Same trajectories and error codes whether the expert gets the candidates' checkers (the
     solver) or builds its own (a fresh expert on the same pair, as bench/experts.py runs it)."""
     from datagen.sharding import expert_rng
-    from datagen.solver import _State
+    from datagen.solver import SolverState
     from experts.registry import get_expert
 
-    state = _State(_job(experts=expert))
+    state = SolverState(_job(experts=expert))
     head, _ = state.build_scene(0)
     assert head["ok"], head
     pair = dataclasses.replace(state.pairs[0], finger_width=state.config.finger_width)

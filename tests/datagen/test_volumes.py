@@ -31,10 +31,10 @@ def _line(a, b, n=50):
 
 def test_encode_goal_volumes_of_a_real_cubby_scene():
     from datagen.config import demo_config
-    from datagen.solver import GOAL_PREFIX, _State
+    from datagen.solver import GOAL_PREFIX, SolverState
     from schemas.records import SceneRecord
 
-    state = _State(demo_config().to_dict())
+    state = SolverState(demo_config().to_dict())
     head, arrays = state.build_scene(1)  # demo scene 1: a cubby task scene
     assert head["ok"] and head["scene_type"] == "cubby"
     scene = SceneRecord.from_arrays(arrays)

@@ -7,6 +7,8 @@ solver process at once, so its first trajectory is committed after ≈ 35 s inst
 (docs/benchmarks.md, round 8). `warm_solver` runs the work of a first task in this process (a
 solver's warm-up, one scene of every scene type of the job's mix, one pair of each with every
 expert) so that every later process loads the kernels instead; `mpigen warmup` is its command.
+The training loader's kernels (training/) are not among them: they compile on its first sample
+(≈ 5 s once).
 
 `kernel_stats` reads numba's own counters (`Dispatcher.stats`): how many signatures were compiled
 (cache misses) and how many were loaded from the cache (hits) in this process.
@@ -76,8 +78,9 @@ def warm_solver(config: JobConfig) -> WarmupReport:
     """Run a first task's work for `config` in this process (see the module docstring).
 
     The scenes are drawn in round-robin order of the job's mix (one of each (scene type, problem
-    type) entry); their
-    results are discarded and nothing is written. Returns the report with `kernel_stats()`.
+    type) entry); their results are discarded and nothing is written. It runs without the job's
+    hard per-problem timeout (no child process): the experts' own `time_limit_s` bound each solve.
+    Returns the report with `kernel_stats()`.
     """
     from datagen.solver import SolverState
 

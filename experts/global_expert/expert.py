@@ -196,6 +196,41 @@ class _Scene:
         return ok
 
 
+#: Candidates checked at a time while looking for the least-turning free one (_free_within_slack).
+SLACK_SCAN_BLOCK = 8
+
+
+def _free_within_slack(cand: np.ndarray, rot: np.ndarray, valid, slack: float) -> tuple[np.ndarray, np.ndarray]:
+    """The free rows of `cand` (K, 7) whose `rot` (K,) is within `slack` of the least `rot` among
+    the free rows, in `cand`'s order, with their `rot`; `valid` ((n, 7) -> (n,) bool) is asked
+    only what the answer needs: candidates in order of `rot`, SLACK_SCAN_BLOCK at a time, until a
+    free one sets the least, then the unchecked rest within `slack` of it in one call.
+
+    The same rows as checking every candidate (`valid` is per row) and keeping the free ones with
+    rot ≤ min(rot[free]) + slack; the spin rule's goals (`_despin_goals`) check ≈ half of their
+    200 candidates this way on the cubby problems of bench/experts.py.
+    """
+    n = cand.shape[0]
+    ok = np.zeros(n, dtype=bool)
+    checked = np.zeros(n, dtype=bool)
+    order = np.argsort(rot, kind="stable")
+    least = None
+    for lo in range(0, n, SLACK_SCAN_BLOCK):
+        block = order[lo:lo + SLACK_SCAN_BLOCK]
+        ok[block], checked[block] = valid(cand[block]), True
+        if ok[block].any():
+            least = float(rot[block][ok[block]].min())
+            break
+    if least is None:
+        return cand[:0], rot[:0]
+    window = rot <= least + slack
+    rest = np.flatnonzero(window & ~checked)
+    if rest.size:
+        ok[rest] = valid(cand[rest])
+    keep = ok & window
+    return cand[keep], rot[keep]
+
+
 class GlobalExpert:
     """The Global expert (registered as ``global``).
 
@@ -435,12 +470,13 @@ class GlobalExpert:
         c = self.config
         cand, _ = ranked_ik(twins(pose, c.symmetric_grasp), start, q7_samples=c.ik_q7_samples)
         cand = cand[:c.ik_retries]
-        free = cand[scene.strictly_valid(cand, register=False)] if cand.shape[0] else cand
+        free, rot = _free_within_slack(cand, measure(start, cand) if cand.shape[0] else np.zeros(0),
+                                       lambda q: scene.strictly_valid(q, register=False),
+                                       np.radians(c.goal_rotation_slack_deg))
         if free.shape[0] == 0:
             return free
-        rot = measure(start, free)
         found: list[np.ndarray] = []
-        for q in free[rot <= rot.min() + np.radians(c.goal_rotation_slack_deg)]:
+        for q in free:
             if all(np.abs(q - f).max() > 0.2 for f in found):
                 found.append(q)
             if len(found) >= c.ik_goals:

@@ -56,3 +56,36 @@ def test_spinning_trajectories_are_planned_again():
         assert _hand_rotation_deg(new.trajectory) >= np.degrees(min_hand_rotation(new.trajectory[0], new.trajectory[-1]))[0] - 1.0
         assert verify(new.trajectory, problem, symmetric_grasp=True) == ()
         np.testing.assert_allclose(new.trajectory[0], problem.start_config, atol=1e-12)
+
+
+def test_the_slack_window_is_found_with_fewer_checks_and_the_same_rows():
+    """`_free_within_slack` against the rule it replaces (check every candidate, keep the free ones
+    within `slack` of the least-turning free one), on random candidates, rotations and validity:
+    the same rows in the same order, and never more validity questions than candidates."""
+    from experts.global_expert.expert import _free_within_slack
+
+    rng = np.random.default_rng(7)
+    saved = 0
+    for trial in range(300):
+        n = int(rng.integers(0, 60))
+        cand = rng.normal(size=(n, 7))
+        rot = np.round(rng.uniform(0, 6, size=n), 1)  # ties on purpose
+        free = rng.uniform(size=n) < rng.uniform(0.05, 1.0)
+        slack = float(rng.uniform(0, 3))
+        asked = []
+
+        def valid(q):
+            asked.append(len(q))
+            rows = [int(np.flatnonzero((cand == r).all(axis=1))[0]) for r in q]
+            return free[rows]
+
+        got, got_rot = _free_within_slack(cand, rot, valid, slack)
+        if free.any():
+            want = free & (rot <= rot[free].min() + slack)
+        else:
+            want = np.zeros(n, dtype=bool)
+        np.testing.assert_array_equal(got, cand[want])
+        np.testing.assert_array_equal(got_rot, rot[want])
+        assert sum(asked) <= n
+        saved += n - sum(asked)
+    assert saved > 0  # the point of it: candidates beyond the window are not checked

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from datagen.config import demo_config, load_job_config
-    from datagen.warmup import warm_solver
+    from datagen.warmup import SCENE_TRIES, warm_solver
 
     overrides = {"experts": args.expert} if args.expert else None
     if args.config:
@@ -35,6 +35,6 @@ def run(args: argparse.Namespace) -> int:
           f"({', '.join(report.experts)}) in {report.seconds:.1f} s: {k.kernels} numba kernels, "
           f"{k.compiled} signatures compiled, {k.loaded} loaded from the cache")
     if report.missed:
-        print(f"no scene built for {', '.join(report.missed)} (rejected {len(report.missed)} x); "
+        print(f"no scene built for {', '.join(report.missed)} ({SCENE_TRIES} scenes each, all rejected); "
               "their kernels compile on first use")
     return 0

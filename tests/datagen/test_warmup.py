@@ -70,3 +70,22 @@ def test_a_cold_warm_up_is_reported_once_it_is_done():
     assert solver(exc=RuntimeError("no child")).cold_cache_hint() is None
     hint = solver(23.4).cold_cache_hint()
     assert "23 s" in hint and "mpigen warmup" in hint
+
+
+def test_a_mix_entry_whose_scenes_are_all_rejected_is_reported(tmp_path, capsys):
+    """Dressers of at least 9 drawers never fit (too_many_cuboids / no layout): the entry is
+    reported as missed, nothing is solved, and the command still succeeds."""
+    from datagen.config import JobConfig
+    from datagen.warmup import warm_solver
+
+    mapping = {"experts": "global", "scenes": {"mix": {"dresser/neutral": 1.0}, "candidates_per_set": 1,
+                                               "max_pairs": 1, "types": {"dresser": {"min_drawers": 9}}}}
+    report = warm_solver(JobConfig.from_mapping(mapping))
+    assert report.entries == () and report.missed == ("dresser/neutral",) and report.problems == 0
+    config = tmp_path / "job.yaml"
+    config.write_text("experts: global\nscenes: {mix: {dresser/neutral: 1.0}, candidates_per_set: 1, max_pairs: 1, "
+                      "types: {dresser: {min_drawers: 9}}}\n")
+    assert _run(["warmup", "--config", str(config)]) == 0
+    out = capsys.readouterr().out
+    assert "warmed 0 scene entries x 1 experts (global)" in out
+    assert "no scene built for dresser/neutral (4 scenes each, all rejected)" in out

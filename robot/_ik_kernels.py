@@ -3,9 +3,10 @@
 FK check of every in-limit branch against its pose.
 
 The numpy functions of :mod:`robot.ik_closed_form` stay the reference the tests hold this kernel to
-(tests/robot/test_ik.py: the same branches to 1e-12 rad, the same verdicts). Per (pose, q7) item the
-numpy version spends its time in small batched 3×3 products and temporaries, about 2.5 ms per
-1,000 items; the kernel does it in registers, about 10× less (bench/robot.py, `ik_batch`).
+(tests/robot/test_ik.py: the same roots and verdicts, angles within 1e-9 rad; measured 1.3e-11).
+Per (pose, q7) item the numpy version spent its time in small batched 3×3 products and
+temporaries; the kernel does it in registers, ≈ 12× less for these steps and 4.1× for the whole
+`ik_batch` with its Newton refinement and duplicate drop (bench/robot.py, docs/benchmarks.md round 8).
 
 Everything is float64, `fastmath=False`, serial (one item per outer iteration). Shapes: poses
 (N, 4, 4), q7 (N,); geometry: c (7, 3, 3), t (7, 3), tool_inv (4, 4), shoulder (3,), a (3,),
@@ -230,7 +231,8 @@ def ik_branches(poses, q7, c, t, tool_inv, shoulder, a, q4_a, q4_b, q4_k0, psi, 
 
 @njit(cache=True, fastmath=False)
 def drop_duplicates(sols, valid, tol):
-    """robot.ik._drop_duplicates in place: in each row of sols (N, 8, 7), a valid branch within
+    """Duplicate branches dropped in place (the numpy rule it replaced in robot.ik): in each row of
+    sols (N, 8, 7), a valid branch within
     `tol` (max-norm) of an earlier valid branch is invalidated; "valid" is the row's validity
     before any is dropped (a branch equal to a dropped one is dropped too)."""
     n, m, dof = sols.shape

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot.kinematics import eef_jacobian, eef_pose
+from robot.kinematics import EEF_INDEX, eef_jacobian_of, eef_pose, fk
 
 __all__ = ["newton_refine", "pose_error", "rotation_log"]
 
@@ -61,11 +61,12 @@ def newton_refine(q: np.ndarray, poses: np.ndarray, steps: int = _NEWTON_STEPS) 
     q = q.copy()
     eye = np.eye(6)
     for _ in range(steps):  # a fixed, small number of steps, each over the whole batch
-        cur = eef_pose(q)
+        frames = fk(q)  # one FK gives the pose and the Jacobian
+        cur = frames[:, EEF_INDEX]
         e = np.concatenate(
             [poses[:, :3, 3] - cur[:, :3, 3], rotation_log(poses[:, :3, :3] @ np.swapaxes(cur[:, :3, :3], -1, -2))], -1
         )
-        jac = eef_jacobian(q)
+        jac = eef_jacobian_of(frames)
         jjt = jac @ np.swapaxes(jac, -1, -2) + _NEWTON_DAMPING * eye
         q += np.einsum("bji,bj->bi", jac, np.linalg.solve(jjt, e[..., None])[..., 0])
     return q

@@ -178,7 +178,12 @@ def point_jacobian(frames: np.ndarray, link: int, points: np.ndarray) -> np.ndar
 def eef_jacobian(q: np.ndarray) -> np.ndarray:
     """Geometric Jacobian of `right_gripper` in the base frame, (B, 6, 7): rows (v_xyz, ω_xyz)."""
     qb, _ = as_batch(q)
-    frames = fk(qb)
+    return eef_jacobian_of(fk(qb))
+
+
+def eef_jacobian_of(frames: np.ndarray) -> np.ndarray:
+    """:func:`eef_jacobian` from the frames (B, L, 4, 4) :func:`fk` gave (the pose is
+    frames[:, EEF_INDEX]: one FK for both)."""
     p = frames[:, EEF_INDEX, :3, 3][:, None]
     jv = point_jacobian(frames, EEF_INDEX, p)[:, 0]
     jw = np.swapaxes(frames[:, 1 : DOF + 1, :3, 2], -1, -2)

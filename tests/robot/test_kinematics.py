@@ -13,6 +13,7 @@ from robot.kinematics import (
     EEF_INDEX,
     LINK_NAMES,
     eef_jacobian,
+    eef_jacobian_of,
     eef_pose,
     fk,
     fk_torch,
@@ -113,6 +114,15 @@ def test_jacobian_matches_finite_differences():
         w = np.einsum("bij,bkj->bik", dr, eef_pose(q)[:, :3, :3])
         omega = np.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1)
         assert np.allclose(jac[:, 3:, i], omega, atol=1e-6)
+
+
+def test_jacobian_and_pose_from_one_fk_are_those_of_their_own():
+    """newton_refine takes the pose and the Jacobian from one FK: bit for bit what eef_pose and
+    eef_jacobian give."""
+    q = _random_q(np.random.default_rng(5), 16)
+    frames = fk(q)
+    assert np.array_equal(eef_jacobian_of(frames), eef_jacobian(q))
+    assert np.array_equal(frames[:, EEF_INDEX], eef_pose(q))
 
 
 def test_point_jacobian_of_points_on_link5():

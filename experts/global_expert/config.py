@@ -61,7 +61,14 @@ class GlobalExpertConfig:
             records `timeout`) or "time" (`planner_budget_s`, `min_time_s`,
             `convergence_patience_s`, `retreat_after_s`; the path depends on the machine's load).
         max_iterations: iterations mode: AIT* budget in termination checks (first attempt and
-            retreat attempt together).
+            retreat attempt together). 6,000 (10,000 before round 9): on 1,000 Global directions
+            of the fidelity bench's paper mix, 698 of the 700 successful plans of a direction
+            needed at most 4,000 checks (first solution and convergence; p99 3,072), while the
+            failing attempts, whose checks get slower as AIT*'s graph grows (2-7 s for 10,000
+            against 0.2-0.5 s for 2,000), were most of the Global's time: a few of the hardest
+            pairs took 10-30 s each. 6,000 with 4 `plan_attempts` (more seeds, each searching less)
+            and `retry_budget_share` take the same 1,000 directions in half the CPU and accept 996
+            of them instead of 994 (docs/benchmarks.md, round 9).
         min_iterations: iterations mode: once a solution exists, keep improving at least this long.
         convergence_patience_iterations: iterations mode: stop when the best cost has not improved
             by `convergence_epsilon` for this many checks.
@@ -71,6 +78,15 @@ class GlobalExpertConfig:
             the later ones run the plain attempt and then the retreat fallback. On the paper mix
             the retreat's search succeeds with some seeds and not with others: 6 of the 13
             no_plan directions of 1,000 were planned with another seed (3 attempts; 2 left one).
+            4 since round 9, with the smaller `max_iterations`.
+        retry_budget_share: the second chances, AIT* runs for a direction that already has an
+            outcome (the certified retry's and the spin rule's plans), search with this share of
+            the plan budget (`max_iterations`, or `planner_budget_s` in time mode) per attempt
+            (1: the full budget). Measured on 1,000 Global directions of the fidelity bench (paper
+            mix, `max_iterations` 10,000): their successful searches needed at most 1,276
+            (certified retry) and 3,507 (spin rule) checks, while their failing ones ran all
+            10,000, and those failures were 89 s of the 269 s the Global spent; 0.67 of 6,000 is
+            about 4,000 checks.
         backward_after_no_plan: solve_pair: when the forward plan fails, the backward direction is
             still planned on its own (its goal set, IK solutions of the start pose nearest the
             pair's goal configuration, is another problem); off: both directions record the
@@ -135,11 +151,12 @@ class GlobalExpertConfig:
     retreat_first_clearance_m: float = 0.005
     retreat_distance_m: float = 0.15
     termination: str = "iterations"
-    max_iterations: int = 10000
+    max_iterations: int = 6000
     min_iterations: int = 0
     convergence_patience_iterations: int = 500
     retreat_after_iterations: int = 2000
-    plan_attempts: int = 3
+    plan_attempts: int = 4
+    retry_budget_share: float = 0.67
     backward_after_no_plan: bool = True
     bridge_backward: bool = True
     reverse_sibling: bool = True
@@ -191,6 +208,8 @@ class GlobalExpertConfig:
             v, low = getattr(self, name), 1 if name in ("max_iterations", "convergence_patience_iterations") else 0
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
                 raise ExpertConfigError(f"GlobalExpertConfig.{name} must be an integer >= {low}, got {v!r}")
+        if not (isinstance(self.retry_budget_share, (int, float)) and 0 < self.retry_budget_share <= 1):
+            raise ExpertConfigError(f"GlobalExpertConfig.retry_budget_share must be in (0, 1], got {self.retry_budget_share!r}")
         if not self.rewire_factor > 0:
             raise ExpertConfigError(f"GlobalExpertConfig.rewire_factor must be positive, got {self.rewire_factor!r}")
         if self.checker not in PLANNING_CHECKERS:

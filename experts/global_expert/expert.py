@@ -501,7 +501,8 @@ class GlobalExpert:
             if best <= c.spin_replan_deg or time.perf_counter() >= deadline:
                 break
             goals = self._despin_goals(problem.goal.pose, start, scene, measure)
-            plan = self._plan(start, goals, scene, rng, deadline, attempts=1) if goals.shape[0] else None
+            plan = (self._plan(start, goals, scene, rng, deadline, attempts=1, share=c.retry_budget_share)
+                    if goals.shape[0] else None)
             if plan is None or plan.path is None or time.perf_counter() >= deadline:
                 continue
             other = self._shortcut_and_smooth(plan.path, scene, rng, deadline)
@@ -528,7 +529,7 @@ class GlobalExpert:
         c = self.config
         cert = self._certifier(scene).with_ends(raw_path[[0, -1]])
         if not cert(interpolate_path(raw_path, c.collision_resolution_rad)):
-            plan = self._plan(raw_path[0], raw_path[-1:], scene, rng, deadline, certify=True)
+            plan = self._plan(raw_path[0], raw_path[-1:], scene, rng, deadline, certify=True, share=c.retry_budget_share)
             if plan.path is None:
                 return None
             raw_path = plan.path
@@ -594,34 +595,38 @@ class GlobalExpert:
         return self._finish(direction, plan.path, problem, scene, plan, time.perf_counter() - t0, deadline, rng)
 
     def _plan(self, start, goals, scene, rng, deadline, certify: bool | None = None,
-              attempts: int | None = None) -> PlanResult:
+              attempts: int | None = None, share: float = 1.0) -> PlanResult:
         """:meth:`_plan_once`, again with a fresh seed (up to `attempts`, None: `plan_attempts`, in
         all) while it finds no path before the deadline; later attempts never retreat first (the
-        plain attempt, then the retreat fallback). Time and iterations are summed over the attempts."""
-        plan = self._plan_once(start, goals, scene, rng, deadline, certify)
+        plain attempt, then the retreat fallback). Time and iterations are summed over the attempts.
+        `share`: of the plan budget, per attempt (`retry_budget_share` for the second chances)."""
+        plan = self._plan_once(start, goals, scene, rng, deadline, certify, share=share)
         for _ in range((self.config.plan_attempts if attempts is None else attempts) - 1):
             if plan.path is not None or plan.hit_deadline or time.perf_counter() >= deadline:
                 break
-            again = self._plan_once(start, goals, scene, rng, deadline, certify, retreat_first=False)
+            again = self._plan_once(start, goals, scene, rng, deadline, certify, retreat_first=False, share=share)
             plan = dataclasses.replace(again, time_s=plan.time_s + again.time_s,
                                        iterations=plan.iterations + again.iterations)
         return plan
 
     def _plan_once(self, start, goals, scene, rng, deadline, certify: bool | None = None,
-                   retreat_first: bool = True) -> PlanResult:
+                   retreat_first: bool = True, share: float = 1.0) -> PlanResult:
         """AIT* from start to any goal; on no solution after `retreat_after_s`, the retreat fallback.
 
         Fallback (start or goals with little clearance, deep in a pocket or drawer): the hand backs
         out along its approach axis (:func:`experts.global_expert.retreat.retreat_path`) from the start
         and from every goal; AIT* then plans between the retreat ends with the rest of the budget and
         the retreat segments are joined to its path. `certify`: AIT* edges certified (None:
-        `certify_edges`).
+        `certify_edges`). `share`: the budget is this share of `max_iterations` (time mode:
+        `planner_budget_s`), the plain attempt's give-up point staying where it is.
         """
         c = self.config
         t0 = time.perf_counter()
         start = np.asarray(start, dtype=np.float64)
         by_iterations = c.termination == "iterations"  # budgets in AIT* termination checks, else seconds
         budget = c.max_iterations if by_iterations else c.planner_budget_s
+        if share < 1.0:
+            budget = max(1, int(round(budget * share))) if by_iterations else budget * share
         after = c.retreat_after_iterations if by_iterations else c.retreat_after_s
         give_up = after if c.retreat and after < budget else None
         if give_up and retreat_first and c.retreat_first_clearance_m > 0:

@@ -192,6 +192,44 @@ def test_no_plan_is_tried_again_with_a_fresh_seed_and_no_retreat_first():
     assert runs[2] == [None, 300, None]  # then plain (give-up 300 checks) + retreat
 
 
+def test_second_chances_search_a_share_of_the_budget():
+    """retry_budget_share: the certified retry's and the spin rule's AIT* runs search that share of
+    `max_iterations` per attempt (the plain attempt's give-up point unchanged); first plans the
+    whole budget."""
+    import time
+
+    from experts.smoothing import SmoothedPath
+
+    goal, start = Q0, _q(Q0[0] - 1.5)
+    cfg = dataclasses.replace(CONFIG, max_iterations=1000, retreat_after_iterations=300, time_limit_s=120.0,
+                              retreat_first_clearance_m=0.0, plan_attempts=1, retry_budget_share=0.6)
+    expert = get_expert("global", cfg)
+    scene = expert._scene(Obstacles.from_primitives(_mold(goal)))
+    budgets, run = [], expert._run_planner
+    expert._run_planner = lambda sc, a, b, budget, *rest, **k: budgets.append((budget, k.get("give_up_s"))) or run(
+        sc, a, b, budget, *rest, **k)
+    rng, deadline = np.random.default_rng(0), time.perf_counter() + 120.0
+    assert expert._plan(start, goal[None], scene, rng, deadline).path is None
+    assert budgets[0] == (1000, 300) and 690 <= budgets[1][0] <= 700  # plain, then the retreat with the rest
+    budgets.clear()
+    assert expert._plan(start, goal[None], scene, rng, deadline, share=0.6).path is None
+    assert budgets[0] == (600, 300) and 290 <= budgets[1][0] <= 300
+    shares, plan = [], expert._plan
+    expert._plan = lambda *a, **k: shares.append((k.get("share"), k.get("attempts"))) or plan(*a, **k)
+    assert expert._certified_retry(np.stack([start, goal]), scene, rng, deadline) is None  # through the mould
+    # the spin rule: an accepted trajectory turning the hand ~330° (joint 7 from one limit to the other)
+    q7 = np.linspace(-2.85, 2.85, 50)
+    spin = np.repeat(Q0[None], 50, axis=0)
+    spin[:, 6] = q7
+    pose_goal = Candidate(config=spin[-1], pose=eef_pose(spin[-1][None])[0], kind="task")
+    problem = PlanningProblem(start_config=spin[0], goal=pose_goal, obstacles=Obstacles.from_primitives([TABLE]))
+    free_scene = expert._scene(problem.obstacles)
+    expert._despin(spin[0], problem, free_scene, rng, deadline, SmoothedPath(spin, 2.0, "spline", 0, True, "toppra"), None)
+    assert shares[0] == (0.6, None) and shares[1:] and all(s == (0.6, 1) for s in shares[1:])
+    with pytest.raises(Exception, match="retry_budget_share"):
+        GlobalExpertConfig(retry_budget_share=0.0)
+
+
 def test_start_and_goal_invalid():
     pair = _wall_pair()
     bad = pair.start.config.copy()

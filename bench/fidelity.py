@@ -15,7 +15,9 @@ Per expert, over the accepted trajectories:
 - the paper's smooth % (both SPARC < −1.6, the paper's inverted rule: experts/metrics.py), over all
   accepted and on cubby, next to the paper's figures (Hybrid 99.22, Global 56.86 on cubby);
 - success per scene type (accepted / attempted directions) and accepted trajectories per core-hour
-  (accepted / summed process CPU time of the solves; also per wall-hour of the solves, one process).
+  (accepted / summed process CPU time of the solves; also per wall-hour of the solves, one process),
+  in all and per scene type; the CPU share of the costliest 1 % and 5 % of the directions (the
+  tail that a few pairs a type, as in bench/experts.py, do not meet).
 
 EE path and hand rotation are measured twice: with our metrics (robot.kinematics) and with an
 independent pybullet forward kinematics of pybullet_data's panda.urdf (panda_link8 · 0.1 m along z
@@ -202,9 +204,17 @@ def summarize(records: list[dict], expert: str) -> dict:
     success = {}
     for st in SCENE_TYPES:
         rows = [r for r in mine if r["scene_type"] == st]
+        st_cpu = sum(r["cpu_s"] for r in rows)
         success[st] = {"attempted": len(rows), "accepted": sum(r["accepted"] for r in rows),
-                       "pct": 100.0 * sum(r["accepted"] for r in rows) / len(rows) if rows else None}
+                       "pct": 100.0 * sum(r["accepted"] for r in rows) / len(rows) if rows else None,
+                       # issue 11's per-type rate on the paper mix (CPU of the solves)
+                       "accepted_per_core_hour": 3600.0 * sum(r["accepted"] for r in rows) / st_cpu if st_cpu > 0 else None}
     cpu = sum(r["cpu_s"] for r in mine)
+    # the tail: the share of the CPU the costliest 1 % and 5 % of the directions took
+    costs = np.sort([r["cpu_s"] for r in mine])[::-1]
+    tail = {f"top_{p}pct_cpu_share": float(costs[:max(1, len(costs) * p // 100)].sum() / cpu) if cpu > 0 else None
+            for p in (1, 5)}
+    tail["median_cpu_s"] = float(np.median(costs)) if len(costs) else None
     wall = sum(r["wall_s"] for r in mine)
     pb_path = [r["pybullet"]["ee_path_length_m"] for r in acc]
     pb_rot = [r["pybullet"]["ee_rotation_deg"] for r in acc]
@@ -235,6 +245,7 @@ def summarize(records: list[dict], expert: str) -> dict:
         "success_per_scene_type": success,
         "accepted_per_core_hour": 3600.0 * len(acc) / cpu if cpu > 0 else None,
         "accepted_per_wall_hour": 3600.0 * len(acc) / wall if wall > 0 else None,
+        "cpu_tail": tail,
     }
 
 
@@ -297,6 +308,13 @@ def markdown(result: dict) -> str:
         s[n]["accepted_per_core_hour"] is not None
         and s[n]["accepted_per_core_hour"] >= T["accepted_per_core_hour_min"]) for n in names], "—", "≥ 10,000")
     row("accepted per wall-hour (1 process)", [_f(s[n]["accepted_per_wall_hour"], 0) for n in names])
+    row("accepted per core-hour: tabletop / cubby / merged cubby / dresser", [" / ".join(
+        _f(s[n]["success_per_scene_type"][st].get("accepted_per_core_hour"), 0) for st in SCENE_TYPES)
+        for n in names], "—", "issue 11: ≥ 25,000 each")
+    row("CPU share of the costliest 1 % / 5 % of directions (median CPU s)", [
+        f"{_f(100 * s[n]['cpu_tail']['top_1pct_cpu_share'], 0)} % / {_f(100 * s[n]['cpu_tail']['top_5pct_cpu_share'], 0)} %"
+        f" ({_f(s[n]['cpu_tail']['median_cpu_s'], 3)})" if s[n]["cpu_tail"]["top_1pct_cpu_share"] is not None else "-"
+        for n in names])
     la = result["loadavg"]
     lines.append("")
     lines.append(f"seed {result['seed']}, {result['info']['scenes']} scenes ({result['info']['rejected_scenes']} "

@@ -204,11 +204,11 @@ def summarize(records: list[dict], expert: str) -> dict:
     success = {}
     for st in SCENE_TYPES:
         rows = [r for r in mine if r["scene_type"] == st]
-        st_cpu = sum(r["cpu_s"] for r in rows)
-        success[st] = {"attempted": len(rows), "accepted": sum(r["accepted"] for r in rows),
-                       "pct": 100.0 * sum(r["accepted"] for r in rows) / len(rows) if rows else None,
+        n_acc, st_cpu = sum(r["accepted"] for r in rows), sum(r["cpu_s"] for r in rows)
+        success[st] = {"attempted": len(rows), "accepted": n_acc,
+                       "pct": 100.0 * n_acc / len(rows) if rows else None,
                        # issue 11's per-type rate on the paper mix (CPU of the solves)
-                       "accepted_per_core_hour": 3600.0 * sum(r["accepted"] for r in rows) / st_cpu if st_cpu > 0 else None}
+                       "accepted_per_core_hour": 3600.0 * n_acc / st_cpu if st_cpu > 0 else None}
     cpu = sum(r["cpu_s"] for r in mine)
     # the tail: the share of the CPU the costliest 1 % and 5 % of the directions took
     costs = np.sort([r["cpu_s"] for r in mine])[::-1]

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from experts import result as rc
+from experts.exceptions import ExpertConfigError
 from experts.global_expert.config import GlobalExpertConfig
 from experts.problem_file import parse_problems
 from experts.registry import get_expert, with_budget
@@ -226,7 +227,7 @@ def test_second_chances_search_a_share_of_the_budget():
     free_scene = expert._scene(problem.obstacles)
     expert._despin(spin[0], problem, free_scene, rng, deadline, SmoothedPath(spin, 2.0, "spline", 0, True, "toppra"), None)
     assert shares[0] == (0.6, None) and shares[1:] and all(s == (0.6, 1) for s in shares[1:])
-    with pytest.raises(Exception, match="retry_budget_share"):
+    with pytest.raises(ExpertConfigError, match="retry_budget_share"):
         GlobalExpertConfig(retry_budget_share=0.0)
 
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from experts.ompl_spaces import real_vector_space
 from experts.termination import TERMINATION_MODES, Termination, TerminationRule
 from robot.constants import REAL_JOINT_LIMITS
 
@@ -214,12 +215,7 @@ class JointPlanner:
         ob, _, _ = _ompl()
         lo = np.minimum(REAL_JOINT_LIMITS[:, 0] + self.bound_margin_rad, endpoints.min(axis=0))
         hi = np.maximum(REAL_JOINT_LIMITS[:, 1] - self.bound_margin_rad, endpoints.max(axis=0))
-        space = ob.RealVectorStateSpace(DOF)
-        bounds = ob.RealVectorBounds(DOF)
-        for i in range(DOF):
-            bounds.setLow(i, float(lo[i]))
-            bounds.setHigh(i, float(hi[i]))
-        space.setBounds(bounds)
+        space = real_vector_space(DOF, lo, hi)  # made in C++: AIT*'s distance calls never reach Python
         si = ob.SpaceInformation(space)
         is_valid, edge_check = self.is_valid, self.edge_check
 

@@ -111,7 +111,7 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
                 ray_kinds: dict[int, str] | None = None) -> None:
     """Update `seen` (pid -> CPU seconds, user + system) with every live process under `root`
     (from /proc; a process that ended since the last call keeps its last reading), `kinds`
-    (pid -> "solver" for datagen.solver children, "driver" for `root`, "ray" for the rest) and
+    (pid -> "solver" for datagen.solver children and the zygote (datagen.zygote) with its forks, "driver" for `root`, "ray" for the rest) and
     `ray_kinds` (pid -> ray_process_kind of the "ray" ones)."""
     tick = os.sysconf("SC_CLK_TCK")
     parent, cpu = {}, {}
@@ -137,7 +137,7 @@ def _tree_cpu_s(root: int, seen: dict[int, float], kinds: dict[int, str] | None 
                 cmd = process_cmdline(p)  # shows its parent's command line (or none) for a moment
                 if not cmd and p != root:
                     continue
-                kinds[p] = "driver" if p == root else "solver" if "datagen.solver" in cmd else "ray"
+                kinds[p] = "driver" if p == root else "solver" if ("datagen.solver" in cmd or "datagen.zygote" in cmd) else "ray"
                 if ray_kinds is not None:
                     if kinds[p] == "ray":
                         ray_kinds[p] = ray_process_kind(cmd)

@@ -192,6 +192,11 @@ class RayConfig:
     # no workers prestarted beyond the actors', no metrics, task events or usage stats. Off (or with
     # the dashboard, which shows them): Ray's defaults
     lean_local: bool = True
+    # with an in-process local cluster of >= 2 workers: one solver process warms up (imports, numba
+    # caches, the experts' warm-up: ~1.4 CPU-s) and every solver process of the job, the local
+    # solver's, the actors' and their replacements after a kill, is forked from it, warm
+    # (datagen.zygote). Off: each spawns and warms its own
+    solver_zygote: bool = True
 
     def __post_init__(self):
         _int("ray.max_in_flight", self.max_in_flight, 1, allow_none=True, hi=MAX_IN_FLIGHT)
@@ -201,7 +206,7 @@ class RayConfig:
         _int("ray.max_retries", self.max_retries, 0, hi=MAX_RETRIES)
         _int("ray.num_cpus", self.num_cpus, 1, allow_none=True, hi=MAX_CPUS)
         _float("ray.cpus_per_task", self.cpus_per_task, 0.0, hi=float(MAX_CPUS), strict_lo=True)
-        for name in ("include_dashboard", "split_tail", "local_solver", "lean_local"):
+        for name in ("include_dashboard", "split_tail", "local_solver", "lean_local", "solver_zygote"):
             if not isinstance(getattr(self, name), bool):
                 raise _fail(f"ray.{name}", f"must be true or false, got {getattr(self, name)!r}")
 

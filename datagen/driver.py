@@ -53,6 +53,8 @@ class JobSummary:
     task_splits: int = 0  # queued tasks cut in two as the queue drained (ray.split_tail)
     longest_first: int = 0  # tasks handed out ahead of queue order, longest predicted first (datagen.tail)
     local_tasks: int = 0  # tasks the driver's local solver did (ray.local_solver)
+    forked_solvers: int = 0  # solver processes forked warm from the job's zygote (ray.solver_zygote)
+                             # by the local solver and the actors as they started (not counting restarts)
     resolved_ranges: int = 0  # queued pair ranges answered without running (driver._resolve_known)
     wall_s: float = 0.0
     first_commit_s: float | None = None  # seconds from run_job's start to the first commit
@@ -66,7 +68,8 @@ class JobSummary:
     #: local_solve_s (the local solver's tasks, wall; its scene builds and solves are in
     #: scene_build_s / solve_s too), scene_build_cpu_s / solve_cpu_s (the solver children's CPU
     #: seconds in scene builds, rejected ones included / solves), shared_checker_cpu_s (the build CPU of the candidates'
-    #: checkers the experts reused, datagen.solver), shutdown_s (Ray's shutdown)
+    #: checkers the experts reused, datagen.solver), shutdown_s (Ray's shutdown), zygote_warmup_s
+    #: (the solver zygote's warm-up, datagen.zygote, when it had one)
     phases: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
@@ -122,12 +125,15 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         DatagenError: a task failed beyond its retries.
     """
     from datagen.local_solver import start_local_solver
+    from datagen.zygote import start_zygote
 
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t0 = time.monotonic()
-    # a fresh job solves every shard: its local solver (if any) is spawned before anything else
-    # (a resumed one once its missing shards are known), and closed however the job ends
-    local = None if resume else start_local_solver(config, address)
+    # a fresh job solves every shard: its solver zygote and local solver (if any) are spawned
+    # before anything else (a resumed one's once its missing shards are known), and closed however
+    # the job ends
+    zygote = None if resume else start_zygote(config, address)
+    local = None if resume else start_local_solver(config, address, zygote)
     try:
         from schemas.writer import DatasetWriter
 
@@ -150,9 +156,14 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
         summary.phases["setup_s"] = time.monotonic() - t0
         if todo:
             if local is None:
-                local = start_local_solver(config, address)
-            _run_on_ray(config, address, todo, writer, summary, progress, log, t0, local)
+                zygote = start_zygote(config, address)
+                local = start_local_solver(config, address, zygote)
+            _run_on_ray(config, address, todo, writer, summary, progress, log, t0, local, zygote)
     finally:
+        if zygote is not None:  # first: a local solver still waiting for it to warm up stops waiting
+            zygote.close()
+            if zygote.ready_s is not None:
+                summary.phases["zygote_warmup_s"] = zygote.ready_s
         if local is not None:
             local.close()
     writer.start()
@@ -164,10 +175,11 @@ def run_job(config: JobConfig, *, address: str | None = None, resume: bool = Fal
 
 
 def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignment], writer: DatasetWriter,
-                summary: JobSummary, progress: bool, log, t0: float, local=None) -> None:
+                summary: JobSummary, progress: bool, log, t0: float, local=None, zygote=None) -> None:
     """Start (or join) Ray, run the todo shards' tasks, shut Ray down. `local`: the driver's local
     solver (local clusters only, datagen.local_solver), spawned before and given its first tasks
-    here, so it warms up and starts solving while Ray starts."""
+    here, so it warms up and starts solving while Ray starts. `zygote`: the job's solver zygote
+    (local clusters only, datagen.zygote): the actors fork their solvers from it."""
     from datagen.local_solver import local_workers
 
     work = None
@@ -184,7 +196,8 @@ def _run_on_ray(config: JobConfig, address: str | None, todo: list[ShardAssignme
             log(f"Ray dashboard: {url}")
         try:
             writer.start()
-            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, local, work)
+            _run_tasks(ray, config, todo, writer, summary, progress, log, t0, local, work,
+                       zygote=None if zygote is None else zygote.path)
         finally:
             t_down = time.monotonic()
             shutdown_ray(ray)
@@ -246,20 +259,21 @@ class _ActorPool:
     """Solver actors, each used only once it answered its first call (so work never waits on an
     actor that cannot be placed, e.g. after its node died), replaced when it dies."""
 
-    def __init__(self, ray, actor_cls, job: dict, size: int):
-        self.ray, self.actor_cls, self.job = ray, actor_cls, job
+    def __init__(self, ray, actor_cls, job: dict, size: int, zygote: str | None = None):
+        self.ray, self.actor_cls, self.job, self.zygote = ray, actor_cls, job, zygote
         self.actors: list = [None] * size
         self.ready = [False] * size
         self.load = [0] * size
         self.pings: dict = {}  # ObjectRef of an actor's first call -> its slot
         self.replaced = 0
+        self.forks = 0  # the actors' solver children forked from the zygote, as they started
         self.t0 = time.monotonic()
         self.ready_at: list[float | None] = [None] * size  # seconds after creation each slot was first ready
         for i in range(size):
             self._create(i)
 
     def _create(self, i: int) -> None:
-        self.actors[i] = self.actor_cls.remote(self.job)
+        self.actors[i] = self.actor_cls.remote(self.job, self.zygote)
         self.ready[i] = False
         self.pings[self.actors[i].stats.remote()] = i
 
@@ -280,7 +294,8 @@ class _ActorPool:
     def on_ping(self, ref) -> None:
         i = self.pings.pop(ref)
         try:
-            self.ray.get(ref)
+            stats = self.ray.get(ref)
+            self.forks += int(stats.get("forks", 0))
             self.ready[i] = True
             if self.ready_at[i] is None:
                 self.ready_at[i] = time.monotonic() - self.t0
@@ -623,11 +638,13 @@ def _commit_complete(loop: _Loop, work: _Work) -> None:
 
 
 def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: DatasetWriter, summary: JobSummary,
-               progress: bool, log=None, t0: float | None = None, local=None, work: _Work | None = None) -> None:
+               progress: bool, log=None, t0: float | None = None, local=None, work: _Work | None = None,
+               zygote: str | None = None) -> None:
     """Run the todo shards' work items on a pool of warm solver actors (one of the workers being the
     driver's local solver when given, datagen.local_solver) and commit each shard as its last work
     item arrives. `work`: the queue when the driver built it before Ray was up (the local solver
-    may hold some of its tasks already); None: built here.
+    may hold some of its tasks already); None: built here. `zygote`: the socket of the job's
+    solver zygote (datagen.zygote) the actors fork their solvers from, or None.
 
     Fault tolerance is the driver's: a task whose actor died (worker process, node, or its result
     object lost) goes back to the front of the queue for another actor, at most ray.max_retries
@@ -636,6 +653,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
     from datagen.tasks import SolverActor
 
     job = config.to_dict()
+    entry_local = local  # (the loop drops `local` when it is done or gives up)
     workers = _num_workers(ray, config)
     if work is None:
         work = _queue_work(config, todo, workers)
@@ -645,7 +663,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
         local = None
     actor_cls = ray.remote(SolverActor).options(num_cpus=config.ray.cpus_per_task, max_restarts=0,
                                                 max_task_retries=0)
-    pool = _ActorPool(ray, actor_cls, job, workers - (local is not None))
+    pool = _ActorPool(ray, actor_cls, job, workers - (local is not None), zygote)
     max_in_flight = config.ray.max_in_flight or 2 * workers
     depth = max(1, -(-max_in_flight // workers))
     done_before = sum(s.num_problems for s in writer.manifest.shards)
@@ -679,6 +697,7 @@ def _run_tasks(ray, config: JobConfig, todo: list[ShardAssignment], writer: Data
         end = time.monotonic()
         summary.phases["tail_idle_s"] = sum(end - t for t in loop.dry_at.values())
     finally:
+        summary.forked_solvers += pool.forks + (entry_local.sp.forks if entry_local is not None else 0)
         ready = [t for t in pool.ready_at if t is not None]
         if ready:
             summary.phases["first_actor_ready_s"], summary.phases["all_actors_ready_s"] = min(ready), max(ready)

@@ -47,6 +47,8 @@ class LocalSolver:
 
     Args:
         job: JobConfig.to_dict() of the job.
+        zygote: the job's datagen.zygote.SolverZygote: the child is forked from it once it is warm
+            (None: spawned, and warmed up here).
 
     Attributes:
         failed: its child could not be started (or warmed up): the driver closes it and gives its
@@ -54,9 +56,10 @@ class LocalSolver:
         tasks: tasks it finished; solve_s: their wall seconds.
     """
 
-    def __init__(self, job: dict):
+    def __init__(self, job: dict, zygote=None):
         self.job = job
-        self.sp = SolverProcess(job)
+        self.zygote = zygote
+        self.sp = SolverProcess(job, zygote=None if zygote is None else zygote.path)
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpigen-local-solver")
         self.warm: Future = self.executor.submit(self._warm)
         self.out: deque = deque()  # (task, future) in submission order
@@ -66,7 +69,13 @@ class LocalSolver:
         self.solve_s = 0.0
 
     def _warm(self) -> float:
-        """Start the child and warm it up; returns the warm-up's seconds (`cold_cache_hint`)."""
+        """Start the child and warm it up; returns the warm-up's seconds (`cold_cache_hint`): the
+        zygote's, when the child is forked from it (its own warm-up is then a no-op)."""
+        if self.zygote is not None and self.zygote.wait_ready(STARTUP_TIMEOUT_S):
+            self.sp.start()
+            self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
+            return float(self.zygote.ready_s)
+        self.sp.zygote = None  # no warm zygote: spawn and warm up a child of our own
         self.sp.start()
         reply, _ = self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
         return float(reply.get("time_s", 0.0))
@@ -157,6 +166,8 @@ class LocalSolver:
         self.sp.retire()
         for _, future in self.out:
             future.cancel()  # the queued ones never start
+        if not self.warm.done() and self.zygote is not None:
+            self.zygote.close()  # the thread may be waiting for the zygote's warm-up: it stops now
         if not self.warm.done() or any(not f.done() for _, f in self.out):
             # only signal from here: the thread reaps the child (and closes its pipes) itself
             proc = self.sp.proc
@@ -166,12 +177,13 @@ class LocalSolver:
         self.sp.close()
 
 
-def start_local_solver(config, address: str | None) -> LocalSolver | None:
+def start_local_solver(config, address: str | None, zygote=None) -> LocalSolver | None:
     """A LocalSolver for a datagen.config.JobConfig run on an in-process local cluster (address
-    None) with `ray.local_solver` on and at least 2 workers (`local_workers`); else None."""
+    None) with `ray.local_solver` on and at least 2 workers (`local_workers`); else None.
+    `zygote`: the job's datagen.zygote.SolverZygote, if any."""
     if address is not None or not config.ray.local_solver or local_workers(config) < 2:
         return None
-    return LocalSolver(config.to_dict())
+    return LocalSolver(config.to_dict(), zygote=zygote)
 
 
 def local_workers(config) -> int:

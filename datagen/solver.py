@@ -43,7 +43,7 @@ import numpy as np
 from datagen.protocol import FrameEOF, recv, send
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
@@ -65,7 +65,9 @@ class SolverState:
     def __init__(self, config_dict: dict):
         from datagen.config import JobConfig
 
+        self.config_dict = config_dict
         self.config = JobConfig.from_mapping(config_dict)
+        self.warm_s: float | None = None  # the warm-up's seconds, once done (it runs once)
         self.experts = {}
         self.scene_index = None
         self.pairs = []
@@ -84,7 +86,9 @@ class SolverState:
 
     def warmup(self) -> dict:
         """Import the scene builders and construct (and warm up) every expert of the job, so the
-        first problem pays none of it."""
+        first problem pays none of it. Once: a state forked warm (datagen.zygote) answers at once."""
+        if self.warm_s is not None:
+            return {"ok": True, "time_s": 0.0}
         import scenes.generate  # noqa: F401 - imported for its side effect: the import cost
 
         t0 = time.perf_counter()
@@ -92,7 +96,8 @@ class SolverState:
             e = self.expert(name)
             if hasattr(e, "warmup"):
                 e.warmup()
-        return {"ok": True, "time_s": time.perf_counter() - t0}
+        self.warm_s = time.perf_counter() - t0
+        return {"ok": True, "time_s": self.warm_s}
 
     def _problem_mix(self, scene_index: int):
         """The scenes.config.ProblemMix scene `scene_index` is drawn from (its mix entry under round_robin)."""
@@ -252,8 +257,9 @@ def _scene_record(seed: int, scene_index: int, scene, pairs):
     return record, goals
 
 
-def serve(read_fd: int, write_fd: int) -> int:
-    state = None
+def serve(read_fd: int, write_fd: int, state: SolverState | None = None) -> int:
+    """Answer requests until `exit` or the pipe closes. `state`: a warm one (a child the zygote
+    forked, datagen.zygote); an `init` with its config keeps it, another config replaces it."""
     while True:
         try:
             header, _ = recv(read_fd)
@@ -263,7 +269,8 @@ def serve(read_fd: int, write_fd: int) -> int:
         if op == "exit":
             return 0
         if op == "init":
-            state = SolverState(header["config"])
+            if state is None or state.config_dict != header["config"]:
+                state = SolverState(header["config"])
             send(write_fd, {"ok": True, "pid": os.getpid()})
         elif op == "warmup":
             send(write_fd, state.warmup())
@@ -277,7 +284,7 @@ def serve(read_fd: int, write_fd: int) -> int:
 
 
 def main(argv: list[str]) -> int:
-    _die_with_parent()
+    die_with_parent()
     read_fd, write_fd = int(argv[0]), int(argv[1])
     try:
         code = serve(read_fd, write_fd)

@@ -61,11 +61,16 @@ class SolverProcess:
 
     Args:
         config: the job config as a dict (JobConfig.to_dict()).
+        zygote: the Unix socket of the job's solver zygote on this machine (datagen.zygote): each
+            child is forked warm from it; None, or once the zygote cannot be reached, a fresh
+            `python -m datagen.solver` is spawned.
     """
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, zygote: str | None = None):
         self.config = config
-        self.proc: subprocess.Popen | None = None
+        self.zygote = zygote
+        self.forks = 0  # children the zygote forked for this object
+        self.proc = None  # subprocess.Popen, or datagen.zygote.ForkedChild
         self.restarts = 0  # kills (timeouts, crashes) of this object's children
         self.starts = 0  # children started successfully
         self.failed_starts = 0  # children that died or hung before answering `init`
@@ -81,6 +86,9 @@ class SolverProcess:
     def _spawn(self) -> None:
         if self.retired:
             raise SolverProcessError("the solver process was retired: no new child starts")
+        self.scene = None
+        if self.zygote is not None and self._fork():
+            return
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self.proc = subprocess.Popen(
@@ -89,7 +97,23 @@ class SolverProcess:
         os.close(to_child_r)
         os.close(from_child_w)
         self._w, self._r = to_child_w, from_child_r
-        self.scene = None
+        self._debug_kill()
+
+    def _fork(self) -> bool:
+        """A child forked warm by the zygote (False, and the zygote forgotten, when it cannot be
+        reached: this object spawns its children from then on)."""
+        from datagen.zygote import fork_solver
+
+        try:
+            self._r, self._w, self.proc = fork_solver(self.zygote, STARTUP_TIMEOUT_S)
+        except (OSError, FrameEOF, FrameTimeout):
+            self.zygote = None
+            return False
+        self.forks += 1
+        self._debug_kill()
+        return True
+
+    def _debug_kill(self) -> None:
         if self.debug_kill_next_start:
             self.debug_kill_next_start = False
             self.proc.send_signal(signal.SIGKILL)
@@ -334,11 +358,12 @@ class SolverActor:
 
     Args:
         config: JobConfig.to_dict() of the job.
+        zygote: the job's solver zygote socket on this machine (datagen.zygote), or None.
     """
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, zygote: str | None = None):
         self.config = config
-        self.sp = SolverProcess(config)
+        self.sp = SolverProcess(config, zygote=zygote if zygote and os.path.exists(zygote) else None)
         self.tasks = 0
         try:
             self.sp.start()
@@ -354,7 +379,8 @@ class SolverActor:
     def stats(self) -> dict:
         """Starts, failed starts, kills and tasks of this actor's solver (for tests and benchmarks)."""
         return {"pid": os.getpid(), "solver_pid": self.sp.proc.pid if self.sp.proc else None,
-                "starts": self.sp.starts, "failed_starts": self.sp.failed_starts, "kills": self.sp.restarts,
+                "starts": self.sp.starts, "forks": self.sp.forks, "failed_starts": self.sp.failed_starts,
+                "kills": self.sp.restarts,
                 "tasks": self.tasks}
 
     def shutdown(self) -> None:

@@ -159,14 +159,18 @@ def _generate(tmp, name: str, ray: dict) -> dict:
 @pytest.mark.ray
 @pytest.mark.slow
 def test_cut_tasks_and_the_local_solver_give_the_same_dataset(tmp_path):
-    """One task a scene on the actors only, against the same scenes cut into pair ranges by the tail
-    rule and partly solved by the driver's local solver: every array and index column equal."""
+    """One task a scene on the actors only, each spawning its own solver, against the same scenes cut
+    into pair ranges by the tail rule and partly solved by the driver's local solver, every solver
+    forked from the job's zygote: every array and index column equal."""
     from tests.datagen.dataset_diff import differences
 
     on = _generate(tmp_path, "on", {"pairs_per_task": 4})
-    off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "local_solver": False})
+    off = _generate(tmp_path, "off", {"pairs_per_task": 4, "split_tail": False, "local_solver": False,
+                                      "solver_zygote": False})
     assert on["task_splits"] > 0 and on["local_tasks"] > 0 and on["phases"]["local_solve_s"] > 0
+    assert on["forked_solvers"] == 2 and on["phases"]["zygote_warmup_s"] > 0  # the local solver's and the actor's
     assert off["task_splits"] == 0 and off["local_tasks"] == 0 and off["longest_first"] == 0
+    assert off["forked_solvers"] == 0 and "zygote_warmup_s" not in off["phases"]
     assert on["problems"] == off["problems"] == 16
     assert differences(tmp_path / "on", tmp_path / "off") == []
 
@@ -270,7 +274,7 @@ def test_local_solver_only_on_an_in_process_local_cluster_of_two_workers_or_more
     assert local_workers(config(num_cpus=4)) == 4 and local_workers(config(num_cpus=4, cpus_per_task=2.0)) == 2
 
 
-@pytest.mark.parametrize("field", ["split_tail", "local_solver", "lean_local"])
+@pytest.mark.parametrize("field", ["split_tail", "local_solver", "lean_local", "solver_zygote"])
 def test_scheduling_switches_must_be_booleans(field):
     from datagen.config import JobConfigError
 

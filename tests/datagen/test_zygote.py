@@ -1,0 +1,156 @@
+"""The solver zygote (datagen.zygote): solver children forked warm from one process answer exactly
+as spawned ones, are killed and replaced like them, die with their client, and a zygote that is
+gone means spawned children again. Real solver processes, real scenes, real OMPL; no Ray here
+(tests/datagen/test_scheduling.py runs whole jobs with and without it)."""
+
+from __future__ import annotations
+
+import os
+import select
+import subprocess
+import sys
+import time
+
+import pytest
+
+from datagen.config import JobConfig
+from datagen.protocol import FrameEOF
+from datagen.tasks import SolverProcess, WorkItem, solve_items
+from datagen.zygote import SolverZygote, fork_solver, start_zygote
+from schemas.ids import problem_id
+from tests.datagen.test_solver_kills import _same_arrays, _strip
+
+pytestmark = pytest.mark.slow
+
+JOB = {
+    "num_scenes": 2, "experts": "global", "seed": 11, "problem_timeout_s": 60.0,
+    "scenes": {"order": "round_robin", "candidates_per_set": 2, "max_pairs": 2},
+}
+ITEMS = [WorkItem(0, 0, 4), WorkItem(1, 0, 4)]
+
+
+def _config(**changes) -> dict:
+    return JobConfig.from_mapping(dict(JOB, **changes)).to_dict()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return False
+    try:
+        return not select.select([fd], [], [], 0)[0]
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture(scope="module")
+def spawned():
+    cfg = _config()
+    with SolverProcess(cfg) as sp:
+        return solve_items(sp, cfg, ITEMS)
+
+
+@pytest.fixture()
+def zygote():
+    z = SolverZygote(_config())
+    assert z.wait_ready(300) and z.ready_s > 0
+    yield z
+    z.close()
+
+
+def test_forked_children_answer_bit_for_bit_as_spawned_ones(spawned, zygote):
+    cfg = _config()
+    with SolverProcess(cfg, zygote=zygote.path) as sp:
+        forked = solve_items(sp, cfg, ITEMS)
+        assert sp.forks == 1 and sp.starts == 1 and sp.restarts == 0
+        # forked from the zygote: a child of it, not of this process
+        assert open(f"/proc/{sp.proc.pid}/stat").read().split()[3] == str(zygote.proc.pid)
+    for a, b in zip(forked, spawned):
+        assert a.ok and _strip(a.rows) == _strip(b.rows)
+        assert a.trajectories and _same_arrays(a, b)
+
+
+def test_a_crashed_or_hung_fork_is_killed_and_replaced_by_another_fork(spawned, zygote):
+    """A child killed while building (and its replacement killed while starting), then a solve that
+    hangs in a C call past the hard timeout: each replacement is forked warm; every row is kept."""
+    cfg = _config(debug_kill_scene_builds=[0], problem_timeout_s=3.0,
+                  debug_hang_problem_ids=[problem_id(11, 1, spawned[1].pair_indices[0], "forward", "global")])
+    with SolverProcess(cfg, zygote=zygote.path) as sp:
+        results = solve_items(sp, cfg, ITEMS)
+        assert sp.failed_starts == 1 and sp.restarts == 2  # the scene-0 build and the hung solve
+        assert sp.forks == 4 and sp.zygote == zygote.path  # the first, two after the build kill, one after the hang
+    assert _strip(results[0].rows) == _strip(spawned[0].rows) and results[0].scene_rebuilds == 1
+    rows = results[1].rows
+    assert [r["error_codes"] for r in rows[:2]] == [["timeout"], ["timeout"]]
+    assert _strip(rows[2:]) == _strip(spawned[1].rows[2:])
+
+
+def test_without_a_zygote_children_are_spawned_again(spawned):
+    z = SolverZygote(_config())
+    assert z.wait_ready(300)
+    path = z.path
+    z.close()
+    assert not os.path.exists(path)
+    cfg = _config()
+    with SolverProcess(cfg, zygote=path) as sp:
+        results = solve_items(sp, cfg, ITEMS[:1])
+        assert sp.forks == 0 and sp.starts == 1 and sp.zygote is None
+    assert _strip(results[0].rows) == _strip(spawned[0].rows)
+
+
+def test_a_zygote_that_dies_warming_up_leaves_clients_to_spawn():
+    cfg = _config()
+    cfg["experts"] = "nope"  # the zygote's own config check fails: it exits before it is warm
+    z = SolverZygote(cfg)
+    try:
+        assert not z.wait_ready(120) and z.failed
+        with pytest.raises((OSError, FrameEOF)):
+            fork_solver(z.path, 30)
+    finally:
+        z.close()
+
+
+def test_a_forked_child_dies_with_its_client(zygote):
+    """A client process that got a fork and is SIGKILLed: the fork ends too (its watchdog sees the
+    connection close), as a spawned child dies with its parent."""
+    client = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from datagen.zygote import fork_solver; "
+         f"r, w, child = fork_solver({zygote.path!r}, 60); print(child.pid, flush=True); time.sleep(600)"],
+        stdout=subprocess.PIPE, text=True)
+    pid = int(client.stdout.readline())
+    assert _alive(pid)
+    client.kill()
+    client.wait()
+    deadline = time.monotonic() + 10
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(pid)
+    assert zygote.proc.poll() is None  # the zygote lives on for the next client
+
+
+def test_zygote_only_for_in_process_local_clusters_of_two_workers_or_more():
+    def config(**ray):
+        return JobConfig.from_mapping(dict(JOB, ray=ray))
+
+    assert config().ray.solver_zygote  # on by default
+    assert start_zygote(config(num_cpus=2), "127.0.0.1:6379") is None  # joining a cluster: never
+    assert start_zygote(config(num_cpus=2, solver_zygote=False), None) is None
+    assert start_zygote(config(num_cpus=1), None) is None
+    z = start_zygote(config(num_cpus=2), None)
+    try:
+        assert isinstance(z, SolverZygote) and os.path.exists(z.path)
+    finally:
+        z.close()
+
+
+def test_no_unix_socket_means_no_zygote(tmp_path, monkeypatch):
+    """A temporary directory too deep for a Unix socket path (107 bytes): the job goes on without a
+    zygote (every solver spawned), nothing left behind."""
+    import tempfile
+
+    deep = tmp_path / ("d" * 120)
+    deep.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(deep))
+    assert start_zygote(JobConfig.from_mapping(dict(JOB, ray={"num_cpus": 2})), None) is None
+    assert list(deep.iterdir()) == []

@@ -154,3 +154,41 @@ def test_no_unix_socket_means_no_zygote(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(deep))
     assert start_zygote(JobConfig.from_mapping(dict(JOB, ray={"num_cpus": 2})), None) is None
     assert list(deep.iterdir()) == []
+
+
+@pytest.mark.ray
+def test_a_killed_driver_leaves_no_zygote_and_no_fork_behind(tmp_path):
+    """`mpigen generate` on a local cluster (zygote on) SIGKILLed after its first commit: the
+    zygote, the forks (the local solver's and the actor's) and Ray are gone within seconds, and
+    --resume finishes the dataset."""
+    import yaml
+
+    from core.local_ray import process_cmdline
+    from tests.datagen.conftest import committed_shards, descendants, kill_after_commits
+
+    job = dict(JOB, num_scenes=10, scenes_per_shard=1, experts="both",
+               ray={"include_dashboard": False, "num_cpus": 2})
+    config = tmp_path / "job.yaml"
+    config.write_text(yaml.safe_dump(job))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mpigen", "generate", "--config", str(config), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    kinds: dict[int, str] = {}
+    deadline = time.monotonic() + 240
+    def zygotes() -> int:
+        return sum("datagen.zygote" in c for c in kinds.values())
+
+    while (committed_shards(out) < 1 or zygotes() < 3) and proc.poll() is None and time.monotonic() < deadline:
+        for q in descendants(proc.pid):  # the forks are the zygote's children: seen while alive
+            kinds[q] = kinds.get(q) or process_cmdline(q)
+        time.sleep(0.05)
+    kill_after_commits(proc, lambda: committed_shards(out))
+    tree = set(kinds)
+    assert zygotes() >= 3  # the zygote and two forks: the local solver's and the actor's
+    deadline = time.monotonic() + 15
+    while any(_alive(q) for q in tree):
+        assert time.monotonic() < deadline, {q: kinds[q] for q in tree if _alive(q)}
+        time.sleep(0.2)
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert committed_shards(out) == 10

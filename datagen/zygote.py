@@ -19,8 +19,9 @@ connection and then serves datagen.solver's requests on it (`datagen.solver.serv
 state: an `init` with the same config keeps it). A client that cannot connect, or gets no hello
 (the zygote died), spawns a cold child as before (`SolverProcess` falls back by itself).
 
-Lifetimes: the zygote dies with the driver (PR_SET_PDEATHSIG) and exits when the driver's pipe
-closes; its children are reaped by the kernel (SIGCHLD ignored). A forked child is not the
+Lifetimes: the zygote dies with the driver (PR_SET_PDEATHSIG, as SIGTERM so that it removes its
+socket and directory first) and exits when the driver's pipe closes; its children are reaped by
+the kernel (SIGCHLD ignored). A forked child is not the
 client's child, so PR_SET_PDEATHSIG cannot tie it to the client: a watchdog thread waits for the
 client's end of the connection to close (POLLRDHUP) and ends the child then, even mid-solve, as
 the death signal ends a spawned child. The client kills it on a timeout through a pidfd
@@ -216,6 +217,7 @@ def _child(conn: socket.socket, state) -> None:
     from datagen.solver import serve
 
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the zygote's clean-up is not the fork's
     fd = conn.detach()
     code = 1
     try:
@@ -260,19 +262,42 @@ def serve_zygote(read_fd: int, write_fd: int, listen_fd: int) -> int:
         conn.close()
 
 
+def _terminate(signum, frame) -> None:
+    raise SystemExit(0)
+
+
+def _remove_socket(path: str) -> None:
+    """Remove the zygote's socket and its private directory (SolverZygote's mkdtemp)."""
+    folder = os.path.dirname(path)
+    for remove, p in ((os.unlink, path), (os.rmdir, folder)):
+        if p == folder and not os.path.basename(folder).startswith("mpigen-zygote-"):
+            continue
+        try:
+            remove(p)
+        except OSError:
+            pass
+
+
 def main(argv: list[str]) -> int:
     from datagen.solver import die_with_parent
 
-    die_with_parent()
+    # the driver's death ends the zygote through SIGTERM, not SIGKILL: it removes its socket first
+    signal.signal(signal.SIGTERM, _terminate)
+    die_with_parent(signal.SIGTERM)
+    listen_fd = int(argv[2])
+    probe = socket.socket(fileno=listen_fd)
+    path = probe.getsockname()
+    probe.detach()
     try:
-        code = serve_zygote(int(argv[0]), int(argv[1]), int(argv[2]))
-    except FrameEOF:
+        code = serve_zygote(int(argv[0]), int(argv[1]), listen_fd)
+    except (FrameEOF, SystemExit):
         code = 0
     except BaseException:  # noqa: BLE001 - report, then die without OMPL teardown
         import traceback
 
         traceback.print_exc()
         code = 1
+    _remove_socket(path)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

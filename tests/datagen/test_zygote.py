@@ -159,13 +159,17 @@ def test_no_unix_socket_means_no_zygote(tmp_path, monkeypatch):
 @pytest.mark.ray
 def test_a_killed_driver_leaves_no_zygote_and_no_fork_behind(tmp_path):
     """`mpigen generate` on a local cluster (zygote on) SIGKILLed after its first commit: the
-    zygote, the forks (the local solver's and the actor's) and Ray are gone within seconds, and
-    --resume finishes the dataset."""
+    zygote, the forks (the local solver's and the actor's) and Ray are gone within seconds, the
+    zygote's socket directory too, and --resume finishes the dataset."""
     import yaml
 
     from core.local_ray import process_cmdline
     from tests.datagen.conftest import committed_shards, descendants, kill_after_commits
 
+    import glob
+    import tempfile
+
+    sockets_before = set(glob.glob(os.path.join(tempfile.gettempdir(), "mpigen-zygote-*")))
     job = dict(JOB, num_scenes=10, scenes_per_shard=1, experts="both",
                ray={"include_dashboard": False, "num_cpus": 2})
     config = tmp_path / "job.yaml"
@@ -189,6 +193,8 @@ def test_a_killed_driver_leaves_no_zygote_and_no_fork_behind(tmp_path):
     while any(_alive(q) for q in tree):
         assert time.monotonic() < deadline, {q: kinds[q] for q in tree if _alive(q)}
         time.sleep(0.2)
+    # the zygote removed its socket and directory on its way out (its death signal is a SIGTERM)
+    assert set(glob.glob(os.path.join(tempfile.gettempdir(), "mpigen-zygote-*"))) <= sockets_before
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert committed_shards(out) == 10

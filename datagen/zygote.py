@@ -254,7 +254,12 @@ def serve_zygote(read_fd: int, write_fd: int, listen_fd: int) -> int:
             conn, _ = listener.accept()
         except OSError:
             continue
-        if os.fork() == 0:
+        try:
+            pid = os.fork()
+        except OSError:  # no fork now (e.g. a process limit): this client spawns its own child
+            conn.close()
+            continue
+        if pid == 0:
             listener.close()
             for fd in (read_fd, write_fd):
                 os.close(fd)

@@ -196,6 +196,8 @@ def start_zygote(config, address: str | None) -> SolverZygote | None:
 
     if address is not None or not config.ray.solver_zygote or local_workers(config) < 2:
         return None
+    if not (hasattr(os, "pidfd_open") and hasattr(signal, "pidfd_send_signal")):  # Linux >= 5.3 only
+        return None
     try:
         return SolverZygote(config.to_dict())
     except OSError:  # no Unix socket here (e.g. a temporary directory past the 107-byte path limit)

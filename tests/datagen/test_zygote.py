@@ -198,3 +198,32 @@ def test_a_killed_driver_leaves_no_zygote_and_no_fork_behind(tmp_path):
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert committed_shards(out) == 10
+
+
+def test_local_solver_on_a_zygote_closed_mid_solve_kills_its_fork():
+    """The driver's local solver with its child forked from the zygote: close() while that child
+    hangs in a solve kills the fork (through its pidfd), starts no replacement and returns at once."""
+    from datagen.local_solver import LocalSolver
+    from datagen.sharding import ShardAssignment
+
+    cfg = _config(debug_hang_problem_ids=[problem_id(11, 0, k, "forward", "global") for k in range(4)])
+    z = SolverZygote(cfg)
+    local = LocalSolver(cfg, zygote=z)
+    try:
+        assert local.warm.result(timeout=300) == z.ready_s > 0  # the zygote's warm-up, not its own
+        assert local.sp.forks == 1
+        pid = local.sp.proc.pid
+        local.submit((ShardAssignment("train-000000", "train", (0,)), ((0, 0, 1),), 1))
+        time.sleep(3.0)  # the scene is built, the solve hangs
+        assert local.busy and _alive(pid)
+        t0 = time.monotonic()
+        local.close()
+        assert time.monotonic() - t0 < 30
+        assert local.sp.proc is None and local.tasks == 0 and local.sp.forks == 1
+        deadline = time.monotonic() + 10
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(pid)
+    finally:
+        local.close()
+        z.close()

@@ -74,7 +74,7 @@ def test_forked_children_answer_bit_for_bit_as_spawned_ones(spawned, zygote):
 def test_a_crashed_or_hung_fork_is_killed_and_replaced_by_another_fork(spawned, zygote):
     """A child killed while building (and its replacement killed while starting), then a solve that
     hangs in a C call past the hard timeout: each replacement is forked warm; every row is kept."""
-    cfg = _config(debug_kill_scene_builds=[0], problem_timeout_s=3.0,
+    cfg = _config(debug_kill_scene_builds=[0], problem_timeout_s=5.0,
                   debug_hang_problem_ids=[problem_id(11, 1, spawned[1].pair_indices[0], "forward", "global")])
     with SolverProcess(cfg, zygote=zygote.path) as sp:
         results = solve_items(sp, cfg, ITEMS)

@@ -30,19 +30,6 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 REPO = _HERE.parent
 
 
-def _python_made_space(dim, low=None, high=None):
-    """The joint space as OMPL's Python bindings construct it (a boost.python wrapper object)."""
-    from ompl import base as ob
-
-    space = ob.RealVectorStateSpace(dim)
-    bounds = ob.RealVectorBounds(dim)
-    for i in range(dim):
-        bounds.setLow(i, float(low[i]))
-        bounds.setHigh(i, float(high[i]))
-    space.setBounds(bounds)
-    return space
-
-
 def _pairs(seed: int, count: int):
     """The first `count` (scene index, scene type, pair) of the paper mix on `seed`, 2 pairs a scene."""
     from datagen.config import load_job_config
@@ -80,6 +67,7 @@ def main(argv=None) -> int:
 
     import experts.global_expert.ompl_joint as ompl_joint
     from datagen.config import load_job_config
+    from experts.ompl_spaces import python_made_real_vector_space
     from datagen.sharding import expert_rng
     from experts.registry import get_expert
 
@@ -87,7 +75,7 @@ def main(argv=None) -> int:
     expert = get_expert("global", job.expert_config("global"))
     expert.warmup()
     made_in_cpp = ompl_joint.real_vector_space
-    builders = {"python_made": _python_made_space, "cpp_made": made_in_cpp}
+    builders = {"python_made": python_made_real_vector_space, "cpp_made": made_in_cpp}
     cpu = {k: {} for k in builders}
     same, load0 = 0, os.getloadavg()
     pairs = _pairs(args.seed, args.pairs)

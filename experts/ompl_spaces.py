@@ -26,26 +26,14 @@ def _ob():
     return ob
 
 
-def real_vector_space(dim: int, low=None, high=None):
-    """A C++-made ``ompl.base.RealVectorStateSpace`` of `dim` (≥ 3) dimensions, with bounds
-    `low`/`high` ((dim,) sequences) when given; see the module docstring for why not
-    ``ob.RealVectorStateSpace(dim)``."""
-    dim = int(dim)
-    if dim < 3:
-        raise ValueError(f"real_vector_space needs dim >= 3 (it grows SE(3)'s 3-D translation space), got {dim}")
+def _bounded(space, dim: int, low, high):
+    """`space` with bounds `low`/`high` ((dim,) sequences) set, when given."""
     if (low is None) != (high is None):
         raise ValueError("real_vector_space: give both low and high, or neither")
-    ob = _ob()
-    # SE3StateSpace's C++ constructor adds a RealVectorStateSpace(3) made in C++; the shared pointer
-    # keeps it alive after the SE(3) space is dropped. Growing it leaves the SE(3) space unusable,
-    # and it is never used.
-    space = ob.SE3StateSpace().getSubspace(0)
-    for _ in range(dim - 3):
-        space.addDimension(0.0, 1.0)
     if low is not None:
         if len(low) != dim or len(high) != dim:
             raise ValueError(f"real_vector_space: low and high need {dim} values, got {len(low)} and {len(high)}")
-        bounds = ob.RealVectorBounds(dim)
+        bounds = _ob().RealVectorBounds(dim)
         for i in range(dim):
             bounds.setLow(i, float(low[i]))
             bounds.setHigh(i, float(high[i]))
@@ -53,4 +41,27 @@ def real_vector_space(dim: int, low=None, high=None):
     return space
 
 
-__all__ = ["real_vector_space"]
+def real_vector_space(dim: int, low=None, high=None):
+    """A C++-made ``ompl.base.RealVectorStateSpace`` of `dim` (≥ 3) dimensions, with bounds
+    `low`/`high` ((dim,) sequences) when given; see the module docstring for why not
+    ``ob.RealVectorStateSpace(dim)``."""
+    dim = int(dim)
+    if dim < 3:
+        raise ValueError(f"real_vector_space needs dim >= 3 (it grows SE(3)'s 3-D translation space), got {dim}")
+    # SE3StateSpace's C++ constructor adds a RealVectorStateSpace(3) made in C++; the shared pointer
+    # keeps it alive after the SE(3) space is dropped. Growing it leaves the SE(3) space unusable,
+    # and it is never used.
+    space = _ob().SE3StateSpace().getSubspace(0)
+    for _ in range(dim - 3):
+        space.addDimension(0.0, 1.0)
+    return _bounded(space, dim, low, high)
+
+
+def python_made_real_vector_space(dim: int, low=None, high=None):
+    """The same space constructed from Python, ``ob.RealVectorStateSpace(dim)``: a boost.python
+    wrapper (every virtual call looks for a Python override). The reference that
+    tests/experts/test_ompl_spaces.py and bench/ompl_spaces.py hold :func:`real_vector_space` to."""
+    return _bounded(_ob().RealVectorStateSpace(int(dim)), int(dim), low, high)
+
+
+__all__ = ["python_made_real_vector_space", "real_vector_space"]

@@ -9,24 +9,10 @@ pytest.importorskip("ompl")
 
 import experts.global_expert.ompl_joint as ompl_joint  # noqa: E402
 from experts.global_expert.ompl_joint import JointPlanner  # noqa: E402
-from experts.ompl_spaces import real_vector_space  # noqa: E402
+from experts.ompl_spaces import python_made_real_vector_space, real_vector_space  # noqa: E402
 from robot.collision.spheres import SphereChecker  # noqa: E402
 from robot.primitives import Cuboid, Obstacles  # noqa: E402
 from robot.constants import REAL_JOINT_LIMITS  # noqa: E402
-from experts.verify import within_limits  # noqa: E402
-
-
-def _python_made_space(dim, low=None, high=None):
-    """The space as OMPL's Python bindings construct it: a boost.python wrapper object."""
-    from ompl import base as ob
-
-    space = ob.RealVectorStateSpace(dim)
-    bounds = ob.RealVectorBounds(dim)
-    for i in range(dim):
-        bounds.setLow(i, float(low[i]))
-        bounds.setHigh(i, float(high[i]))
-    space.setBounds(bounds)
-    return space
 
 
 def test_dimension_bounds_and_distance_are_a_real_vector_space():
@@ -61,10 +47,7 @@ def test_aitstar_plans_bit_for_bit_as_in_a_python_made_space(monkeypatch):
     checker = SphereChecker(wall)
 
     def is_valid(q):
-        q = np.atleast_2d(q)
-        ok = within_limits(q)
-        ok[ok] = ~checker.in_collision(q[ok])
-        return ok
+        return checker.free(q, REAL_JOINT_LIMITS[:, 0], REAL_JOINT_LIMITS[:, 1])
 
     start = np.array([-1.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.78])
     goal = np.array([1.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.78])
@@ -75,7 +58,7 @@ def test_aitstar_plans_bit_for_bit_as_in_a_python_made_space(monkeypatch):
         return JointPlanner(is_valid).plan(start, goal[None], **kw)
 
     ours = [plan() for _ in range(2)]
-    monkeypatch.setattr(ompl_joint, "real_vector_space", _python_made_space)
+    monkeypatch.setattr(ompl_joint, "real_vector_space", python_made_real_vector_space)
     theirs = plan()
     for r in ours:
         assert r.path is not None and theirs.path is not None

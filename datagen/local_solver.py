@@ -71,14 +71,11 @@ class LocalSolver:
     def _warm(self) -> float:
         """Start the child and warm it up; returns the warm-up's seconds (`cold_cache_hint`): the
         zygote's, when the child is forked from it (its own warm-up is then a no-op)."""
-        if self.zygote is not None and self.zygote.wait_ready(STARTUP_TIMEOUT_S):
-            self.sp.start()
-            self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
-            return float(self.zygote.ready_s)
-        self.sp.zygote = None  # no warm zygote: spawn and warm up a child of our own
+        if self.zygote is None or not self.zygote.wait_ready(STARTUP_TIMEOUT_S):
+            self.sp.zygote = None  # no warm zygote: spawn and warm up a child of our own
         self.sp.start()
         reply, _ = self.sp.request({"op": "warmup"}, STARTUP_TIMEOUT_S)
-        return float(reply.get("time_s", 0.0))
+        return float(self.zygote.ready_s) if self.sp.forks else float(reply.get("time_s", 0.0))
 
     def cold_cache_hint(self) -> str | None:
         """Once the warm-up is done: a line for the user when it took over COLD_WARMUP_S (numba

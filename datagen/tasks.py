@@ -363,7 +363,7 @@ class SolverActor:
 
     def __init__(self, config: dict, zygote: str | None = None):
         self.config = config
-        self.sp = SolverProcess(config, zygote=zygote if zygote and os.path.exists(zygote) else None)
+        self.sp = SolverProcess(config, zygote=zygote)  # (it spawns when the zygote cannot be reached)
         self.tasks = 0
         try:
             self.sp.start()

@@ -49,6 +49,8 @@ from pathlib import Path
 
 from datagen.protocol import FrameEOF, FrameTimeout, recv, send
 
+#: Name prefix of the private directory of a zygote's socket (tempfile.mkdtemp).
+SOCKET_DIR_PREFIX = "mpigen-zygote-"
 #: Connections the zygote's socket queues while it warms up (a node's actors connect at once).
 BACKLOG = 256
 
@@ -121,15 +123,15 @@ class SolverZygote:
     """
 
     def __init__(self, job: dict):
-        self._dir = tempfile.mkdtemp(prefix="mpigen-zygote-")
-        self.path = str(Path(self._dir) / "solver.sock")
+        folder = tempfile.mkdtemp(prefix=SOCKET_DIR_PREFIX)
+        self.path = str(Path(folder) / "solver.sock")
         listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             listener.bind(self.path)
             listener.listen(BACKLOG)
         except OSError:
             listener.close()
-            os.rmdir(self._dir)
+            os.rmdir(folder)
             raise
         to_r, to_w = os.pipe()
         from_r, from_w = os.pipe()
@@ -181,11 +183,7 @@ class SolverZygote:
                 os.close(fd)
             except OSError:
                 pass
-        for p in (self.path, self._dir):
-            try:
-                os.rmdir(p) if p == self._dir else os.unlink(p)
-            except OSError:
-                pass
+        _remove_socket(self.path)
 
 
 def start_zygote(config, address: str | None) -> SolverZygote | None:
@@ -276,11 +274,11 @@ def _terminate(signum, frame) -> None:
 def _remove_socket(path: str) -> None:
     """Remove the zygote's socket and its private directory (SolverZygote's mkdtemp)."""
     folder = os.path.dirname(path)
-    for remove, p in ((os.unlink, path), (os.rmdir, folder)):
-        if p == folder and not os.path.basename(folder).startswith("mpigen-zygote-"):
-            continue
+    mine = os.path.basename(folder).startswith(SOCKET_DIR_PREFIX)
+    for remove, p in ((os.unlink, path), (os.rmdir, folder if mine else None)):
         try:
-            remove(p)
+            if p is not None:
+                remove(p)
         except OSError:
             pass
 

@@ -68,7 +68,10 @@ class GlobalExpertConfig:
             against 0.2-0.5 s for 2,000), were most of the Global's time: a few of the hardest
             pairs took 10-30 s each. 6,000 with 4 `plan_attempts` (more seeds, each searching less)
             and `retry_budget_share` take the same 1,000 directions in half the CPU and accept 996
-            of them instead of 994 (docs/benchmarks.md, round 9).
+            of them instead of 994 (docs/benchmarks.md, round 9). Re-checked in round 10, when
+            the slowing checks turned out to be mostly the Python-made joint space's override
+            lookups (experts.ompl_spaces): 10,000 accepts the same directions on two paper-mix
+            seeds for 1.3-1.5x the CPU, so 6,000 stays.
         min_iterations: iterations mode: once a solution exists, keep improving at least this long.
         convergence_patience_iterations: iterations mode: stop when the best cost has not improved
             by `convergence_epsilon` for this many checks.

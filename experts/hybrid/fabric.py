@@ -570,21 +570,19 @@ def _robot_clearance(  # pragma: no cover - compiled
     parents, origins, joint_of, out,
 ):
     frames = np.empty((parents.shape[0], 4, 4))
-    ps = np.empty(3)
-    g = np.empty(3)
     n_box = box_c.shape[0]
     for b in range(qs.shape[0]):
         fk_into(qs[b], parents, origins, joint_of, frames)
         best = 1e9
         for si in range(sph_frame.shape[0]):
             f = sph_frame[si]
-            transform_point(frames[f], sph_center[si], ps)
+            p0, p1, p2 = transform_point(frames, f, sph_center, si)
             for o in range(n_box):
-                d = box_distance(ps, box_c[o], box_r[o], box_h[o], g) - sph_radius[si]
+                d = box_distance(p0, p1, p2, box_c, box_r, box_h, o)[0] - sph_radius[si]
                 if d < best:
                     best = d
             for o in range(cyl_c.shape[0]):
-                d = cylinder_distance(ps, cyl_c[o], cyl_r[o], cyl_rad[o], cyl_hh[o], g) - sph_radius[si]
+                d = cylinder_distance(p0, p1, p2, cyl_c, cyl_r, cyl_rad, cyl_hh, o)[0] - sph_radius[si]
                 if d < best:
                     best = d
         out[b] = best

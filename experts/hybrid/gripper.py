@@ -144,18 +144,16 @@ def _state_collides(x, y, z, qw, qx, qy, qz, centers, radii, box_c, box_r, box_h
 def _clearance(poses, centers, radii, box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh, out):  # pragma: no cover
     n_box = box_c.shape[0]
     n_cyl = cyl_c.shape[0]
-    p = np.empty(3)
-    g = np.empty(3)
     for b in range(poses.shape[0]):
         best = 1e9
         for s in range(centers.shape[0]):
-            transform_point(poses[b], centers[s], p)
+            p0, p1, p2 = transform_point(poses, b, centers, s)
             for o in range(n_box):
-                d = box_distance(p, box_c[o], box_r[o], box_h[o], g) - radii[s]
+                d = box_distance(p0, p1, p2, box_c, box_r, box_h, o)[0] - radii[s]
                 if d < best:
                     best = d
             for o in range(n_cyl):
-                d = cylinder_distance(p, cyl_c[o], cyl_r[o], cyl_rad[o], cyl_hh[o], g) - radii[s]
+                d = cylinder_distance(p0, p1, p2, cyl_c, cyl_r, cyl_rad, cyl_hh, o)[0] - radii[s]
                 if d < best:
                     best = d
         out[b] = best

@@ -34,53 +34,64 @@ MIN_DISTANCE = 1e-4
 
 
 @njit(cache=True, inline="always")
-def transform_point(t, local, out):  # pragma: no cover - compiled
-    """out (3,) = T · local: the point `local` (3,) of a frame T (4, 4) (or (3, 4)) in the base frame."""
-    for a in range(3):
-        out[a] = t[a, 0] * local[0] + t[a, 1] * local[1] + t[a, 2] * local[2] + t[a, 3]
+def transform_point(t, k, local, i):  # pragma: no cover - compiled
+    """T_k · local_i (x, y, z): point i of `local` (N, 3) in frame k of `t` (F, 4, 4) (or (F, 3, 4)),
+    in the base frame.
 
-
-@njit(cache=True, inline="always")
-def _to_local(p, center, rot):  # pragma: no cover - compiled
-    """The point p (3,) in the frame of a primitive (centre (3,), `R_prim_in_base` (3, 3)): R^T (p - c)."""
-    d0 = p[0] - center[0]
-    d1 = p[1] - center[1]
-    d2 = p[2] - center[2]
-    return (rot[0, 0] * d0 + rot[1, 0] * d1 + rot[2, 0] * d2,
-            rot[0, 1] * d0 + rot[1, 1] * d1 + rot[2, 1] * d2,
-            rot[0, 2] * d0 + rot[1, 2] * d1 + rot[2, 2] * d2)
-
-
-@njit(cache=True, inline="always")
-def _to_base(rot, g0, g1, g2, grad):  # pragma: no cover - compiled
-    """grad (3,) = R g: a direction from the primitive's frame back to the base frame."""
-    for a in range(3):
-        grad[a] = rot[a, 0] * g0 + rot[a, 1] * g1 + rot[a, 2] * g2
-
-
-@njit(cache=True, inline="always")
-def box_distance(p, center, rot, half, grad):  # pragma: no cover - compiled
-    """Signed distance from p (3,) to a box (centre (3,), `R_box_in_base` (3, 3), half sides (3,)).
-
-    Writes the unit gradient (base frame) into grad (3,); returns the distance [m] (< 0 inside).
-    The distance itself is the sphere checker's (robot.collision._kernels.box_sdf), so the fabric and
-    the checkers agree to the bit. No allocation: this runs for every sphere-obstacle pair of every
-    fabric step.
+    Scalars in and out, arrays read in place by index: in the fabric's per-sphere and per-pair loops
+    numba kept an atomic reference-count update (NRT incref/decref, ≈ 7 ns each here) of every small
+    scratch array handed to an inlined helper, and of every row view (``t[k]``), which cost more than
+    the arithmetic (round 11: half of a rollout step's time).
     """
-    l0, l1, l2 = _to_local(p, center, rot)
-    d, g0, g1, g2 = box_sdf(l0, l1, l2, half[0], half[1], half[2], True)
-    _to_base(rot, g0, g1, g2, grad)
-    return d
+    x = t[k, 0, 0] * local[i, 0] + t[k, 0, 1] * local[i, 1] + t[k, 0, 2] * local[i, 2] + t[k, 0, 3]
+    y = t[k, 1, 0] * local[i, 0] + t[k, 1, 1] * local[i, 1] + t[k, 1, 2] * local[i, 2] + t[k, 1, 3]
+    z = t[k, 2, 0] * local[i, 0] + t[k, 2, 1] * local[i, 1] + t[k, 2, 2] * local[i, 2] + t[k, 2, 3]
+    return x, y, z
 
 
 @njit(cache=True, inline="always")
-def cylinder_distance(p, center, rot, radius, half_height, grad):  # pragma: no cover - compiled
-    """Signed distance from p (3,) to a cylinder (axis = local z, robot.collision._kernels.cylinder_sdf);
-    unit gradient (base frame) into grad (3,)."""
-    l0, l1, l2 = _to_local(p, center, rot)
-    d, g0, g1, g2 = cylinder_sdf(l0, l1, l2, radius, half_height, True)
-    _to_base(rot, g0, g1, g2, grad)
-    return d
+def _to_local(p0, p1, p2, center, rot, o):  # pragma: no cover - compiled
+    """The point p in the frame of primitive o (centres (O, 3), `R_prim_in_base` (O, 3, 3)): R^T (p - c)."""
+    d0 = p0 - center[o, 0]
+    d1 = p1 - center[o, 1]
+    d2 = p2 - center[o, 2]
+    return (rot[o, 0, 0] * d0 + rot[o, 1, 0] * d1 + rot[o, 2, 0] * d2,
+            rot[o, 0, 1] * d0 + rot[o, 1, 1] * d1 + rot[o, 2, 1] * d2,
+            rot[o, 0, 2] * d0 + rot[o, 1, 2] * d1 + rot[o, 2, 2] * d2)
+
+
+@njit(cache=True, inline="always")
+def _to_base(rot, o, g0, g1, g2):  # pragma: no cover - compiled
+    """R_o g: a direction from primitive o's frame back to the base frame."""
+    return (rot[o, 0, 0] * g0 + rot[o, 0, 1] * g1 + rot[o, 0, 2] * g2,
+            rot[o, 1, 0] * g0 + rot[o, 1, 1] * g1 + rot[o, 1, 2] * g2,
+            rot[o, 2, 0] * g0 + rot[o, 2, 1] * g1 + rot[o, 2, 2] * g2)
+
+
+@njit(cache=True, inline="always")
+def box_distance(p0, p1, p2, center, rot, half, o):  # pragma: no cover - compiled
+    """(signed distance [m] (< 0 inside), unit gradient gx, gy, gz (base frame)) of the point p to box
+    o of the packed arrays (centres (O, 3), `R_box_in_base` (O, 3, 3), half sides (O, 3);
+    :class:`experts.hybrid.obstacles.PackedObstacles`).
+
+    The distance itself is the sphere checker's (robot.collision._kernels.box_sdf), so the fabric and
+    the checkers agree to the bit. No allocation, no arrays but the packed ones (see
+    :func:`transform_point`): this runs for every sphere-obstacle pair of every fabric step.
+    """
+    l0, l1, l2 = _to_local(p0, p1, p2, center, rot, o)
+    d, g0, g1, g2 = box_sdf(l0, l1, l2, half[o, 0], half[o, 1], half[o, 2], True)
+    gx, gy, gz = _to_base(rot, o, g0, g1, g2)
+    return d, gx, gy, gz
+
+
+@njit(cache=True, inline="always")
+def cylinder_distance(p0, p1, p2, center, rot, radius, half_height, o):  # pragma: no cover - compiled
+    """:func:`box_distance` for cylinder o of the packed arrays (centres (O, 3), rotations (O, 3, 3),
+    radii (O,), half heights (O,); axis = local z, robot.collision._kernels.cylinder_sdf)."""
+    l0, l1, l2 = _to_local(p0, p1, p2, center, rot, o)
+    d, g0, g1, g2 = cylinder_sdf(l0, l1, l2, radius[o], half_height[o], True)
+    gx, gy, gz = _to_base(rot, o, g0, g1, g2)
+    return d, gx, gy, gz
 
 
 @njit(cache=True)
@@ -160,7 +171,7 @@ def clipped_rate(jac, r, jac_prev, r_prev, qd, dt, clip):  # pragma: no cover - 
 def hand_points_into(frames, eef, hand_offsets, hp, jh):  # pragma: no cover - compiled
     """The three hand points hp (3, 3) [m] of frame `eef` and their Jacobians jh (9, 7) (row 3k + axis)."""
     for k in range(3):
-        transform_point(frames[eef], hand_offsets[k], hp[k])
+        hp[k, 0], hp[k, 1], hp[k, 2] = transform_point(frames, eef, hand_offsets, k)
         point_jacobian_into(frames, 7, hp[k], jh[3 * k : 3 * k + 3])
 
 
@@ -249,45 +260,12 @@ def proximity_damping_force(m, x, xd, g):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi):  # pragma: no cover - compiled
-    """(distance [m] of ps (3,) to obstacle oi's centre, radius of its bounding sphere [m]).
-
-    The arrays are those of :class:`PackedObstacles`; obstacle oi is box oi, or cylinder oi − C.
-    """
-    n_box = box_c.shape[0]
-    if oi < n_box:
-        bc0 = ps[0] - box_c[oi, 0]
-        bc1 = ps[1] - box_c[oi, 1]
-        bc2 = ps[2] - box_c[oi, 2]
-        bound = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
-    else:
-        ci = oi - n_box
-        bc0 = ps[0] - cyl_c[ci, 0]
-        bc1 = ps[1] - cyl_c[ci, 1]
-        bc2 = ps[2] - cyl_c[ci, 2]
-        bound = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
-    return np.sqrt(bc0 * bc0 + bc1 * bc1 + bc2 * bc2), bound
-
-
-@njit(cache=True, inline="always")
-def obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, pair, had_prev, g):  # pragma: no cover - compiled
-    """One sphere-obstacle barrier (docs/derivations.md (5)): x [m], J = gradᵀ js written to jx (1, 7).
-
-    J̇q̇ from row `pair` of jx_prev (S·O, 7) when had_prev (the row is then overwritten with J).
-    """
-    xd = 0.0
-    for j in range(7):
-        jx[0, j] = grad[0] * js[0, j] + grad[1] * js[1, j] + grad[2] * js[2, j]
-        xd += jx[0, j] * qd[j]
-    curv = 0.0
-    if had_prev:
-        curv = clipped_rate(jx, 0, jx_prev, pair, qd, g.dt, g.curvature_clip)
-    for j in range(7):
-        jx_prev[pair, j] = jx[0, j]
-    m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
-    if m == 0.0:
-        return
-    accumulate(mm, rhs, jx, 0, m, 1.0, fl + m * curv, proximity_damping_force(m, x, xd, g))
+def centre_distance(p0, p1, p2, centers, o):  # pragma: no cover - compiled
+    """Distance [m] of the point p to centre o of `centers` (O, 3)."""
+    d0 = p0 - centers[o, 0]
+    d1 = p1 - centers[o, 1]
+    d2 = p2 - centers[o, 2]
+    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 @njit(cache=True)
@@ -296,47 +274,88 @@ def obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cle
 
     Pairs whose bounding-sphere distance or clearance minus the margin reaches `barrier_cutoff` are
     off (and forget their previous Jacobian, row si·O + oi of jx_prev (S·O, 7) / have_prev (S, O)).
-    Collided: a sphere penetrates deeper than `collision_abort`. The NamedTuples are unpacked once
-    here: reading a member inside the pair loop costs more than the pair's arithmetic in numba.
+    Collided: a sphere penetrates deeper than `collision_abort`. Obstacle oi is box oi, or cylinder
+    oi − B. Per sphere, the pairs within the cut-off are listed first (boxes, then cylinders), then
+    their leaves (docs/derivations.md (5)) are summed in that order.
+
+    Written for numba's reference counting: the NamedTuples are unpacked once (reading a member
+    inside the pair loop costs more than the pair's arithmetic), the boxes and the cylinders have a
+    loop each, and the helpers get scalars and the packed arrays only. A helper handed an array
+    inside a branch, or one with branches of its own, made numba keep an atomic reference-count
+    update (NRT incref/decref, ≈ 7 ns each here) of its array arguments on every pair: round 11
+    counted ≈ 13,000 per rollout step, a third of its time (docs/benchmarks.md, round 11).
     """
     box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh = obs
     frame, joints, center, radius = sph
     n_box = box_c.shape[0]
     n_obs = n_box + cyl_c.shape[0]
-    ps = np.empty(3)
-    js = np.empty((3, 7))
-    grad = np.empty(3)
-    jx = np.empty((1, 7))
+    bound = np.empty(n_obs)  # bounding-sphere radius of each obstacle [m]
+    for oi in range(n_box):
+        bound[oi] = np.sqrt(box_h[oi, 0] ** 2 + box_h[oi, 1] ** 2 + box_h[oi, 2] ** 2)
+    for ci in range(n_obs - n_box):
+        bound[n_box + ci] = np.sqrt(cyl_rad[ci] ** 2 + cyl_hh[ci] ** 2)
+    # the sphere's pairs within the cut-off: obstacle, clearance [m], unit normal (base frame)
+    near, near_clear, near_n = np.empty(n_obs, dtype=np.int64), np.empty(n_obs), np.empty((n_obs, 3))
+    ps, js, jx = np.empty(3), np.empty((3, 7)), np.empty((1, 7))
     collided = False
     for si in range(frame.shape[0]):
-        transform_point(frames[frame[si]], center[si], ps)
-        jac_done = False
-        for oi in range(n_obs):
-            dc, bound = obstacle_bound(ps, box_c, box_h, cyl_c, cyl_rad, cyl_hh, oi)
-            lower = dc - bound - radius[si]
-            if lower - g.barrier_margin >= g.barrier_cutoff:
+        p0, p1, p2 = transform_point(frames, frame[si], center, si)
+        r = radius[si]
+        k = 0
+        for oi in range(n_box):
+            if centre_distance(p0, p1, p2, box_c, oi) - bound[oi] - r - g.barrier_margin >= g.barrier_cutoff:
                 have_prev[si, oi] = False
                 continue
-            # signed distance and normal, written here: behind a helper function numba runs this 2x slower
-            if oi < n_box:
-                dist = box_distance(ps, box_c[oi], box_r[oi], box_h[oi], grad)
-            else:
-                ci = oi - n_box
-                dist = cylinder_distance(ps, cyl_c[ci], cyl_r[ci], cyl_rad[ci], cyl_hh[ci], grad)
-            clear = dist - radius[si]
-            if clear < min_clear:
-                min_clear = clear
-            if clear < -g.collision_abort:
-                collided = True
+            dist, near_n[k, 0], near_n[k, 1], near_n[k, 2] = box_distance(p0, p1, p2, box_c, box_r, box_h, oi)
+            near[k], near_clear[k] = oi, dist - r
+            k += 1
+        for ci in range(n_obs - n_box):
+            if centre_distance(p0, p1, p2, cyl_c, ci) - bound[n_box + ci] - r - g.barrier_margin >= g.barrier_cutoff:
+                have_prev[si, n_box + ci] = False
+                continue
+            dist, near_n[k, 0], near_n[k, 1], near_n[k, 2] = cylinder_distance(p0, p1, p2, cyl_c, cyl_r, cyl_rad,
+                                                                              cyl_hh, ci)
+            near[k], near_clear[k] = n_box + ci, dist - r
+            k += 1
+        jac_done = False
+        for u in range(k):
+            oi, clear = near[u], near_clear[u]
+            min_clear = min(min_clear, clear)
+            collided = collided or clear < -g.collision_abort
             x = clear - g.barrier_margin
             if x >= g.barrier_cutoff:
                 have_prev[si, oi] = False
                 continue
             if not jac_done:
+                ps[0], ps[1], ps[2] = p0, p1, p2
                 point_jacobian_into(frames, joints[si], ps, js)
                 jac_done = True
-            obstacle_leaf(mm, rhs, x, grad, js, qd, jx, jx_prev, si * n_obs + oi, have_prev[si, oi], g)
+            # J = n · js (row 0 of jx), ẋ = J q̇, J̇ q̇ from the previous step's J (clipped)
+            pair = si * n_obs + oi
+            xd = 0.0
+            for j in range(7):
+                jx[0, j] = near_n[u, 0] * js[0, j] + near_n[u, 1] * js[1, j] + near_n[u, 2] * js[2, j]
+                xd += jx[0, j] * qd[j]
+            curv = 0.0
+            if have_prev[si, oi]:
+                for j in range(7):
+                    curv += (jx[0, j] - jx_prev[pair, j]) * qd[j]
+                curv /= g.dt
+                curv = min(g.curvature_clip, max(-g.curvature_clip, curv))
+            for j in range(7):
+                jx_prev[pair, j] = jx[0, j]
             have_prev[si, oi] = True
+            m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
+            if m == 0.0:
+                continue
+            # accumulate(mm, rhs, jx, 0, m, 1.0, fl + m curv, damping), written out (see above)
+            geometry, forcing = fl + m * curv, proximity_damping_force(m, x, xd, g)
+            for i in range(7):
+                ji = jx[0, i]
+                rhs[i, 0] += ji * 1.0 * geometry
+                rhs[i, 1] += ji * forcing
+                for j in range(7):
+                    mm[i, j] += m * ji * jx[0, j]
     return min_clear, collided
 
 
@@ -351,7 +370,7 @@ def self_barriers(mm, rhs, frames, qd, sph, self_a, self_b, cs, js_all, js_step,
     radius = sph.radius
     joints = sph.joints
     for si in range(sph.frame.shape[0]):
-        transform_point(frames[sph.frame[si]], center[si], cs[si])
+        cs[si, 0], cs[si, 1], cs[si, 2] = transform_point(frames, sph.frame[si], center, si)
     jx = np.empty((1, 7))
     for pi in range(self_a.shape[0]):
         sa = self_a[pi]

@@ -150,25 +150,32 @@ def cylinder_sdf(lx, ly, lz, radius, half_height, want_grad):
 
 
 @njit(cache=True, fastmath=False)
-def _prim_sdf(x, y, z, kind, centre, rot, size, out_grad, want_grad):
-    """Signed distance of point (x, y, z) to one primitive; gradient (base frame) into out_grad."""
-    dx = x - centre[0]
-    dy = y - centre[1]
-    dz = z - centre[2]
+def _prim_sdf(x, y, z, pk, pc, pr, ps, p, want_grad):
+    """(d, gx, gy, gz): signed distance of point (x, y, z) to primitive p of the packed arrays (kinds
+    (P,), centres (P, 3), rotations (P, 3, 3), sizes (P, 3)) and its gradient in the base frame
+    (zeros without `want_grad`).
+
+    The arrays are read in place by index and the gradient comes back as scalars: a row view
+    (``pc[p]``) or a scratch array per call costs numba atomic reference-count updates (NRT
+    incref/decref, ≈ 7 ns each here), more than this function's arithmetic (round 11).
+    """
+    dx = x - pc[p, 0]
+    dy = y - pc[p, 1]
+    dz = z - pc[p, 2]
     # local = R^T (p - c)
-    lx = rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz
-    ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
-    lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
-    if kind == PRIM_BOX:
-        d, gx, gy, gz = box_sdf(lx, ly, lz, size[0], size[1], size[2], want_grad)
+    lx = pr[p, 0, 0] * dx + pr[p, 1, 0] * dy + pr[p, 2, 0] * dz
+    ly = pr[p, 0, 1] * dx + pr[p, 1, 1] * dy + pr[p, 2, 1] * dz
+    lz = pr[p, 0, 2] * dx + pr[p, 1, 2] * dy + pr[p, 2, 2] * dz
+    if pk[p] == PRIM_BOX:
+        d, gx, gy, gz = box_sdf(lx, ly, lz, ps[p, 0], ps[p, 1], ps[p, 2], want_grad)
     else:
-        d, gx, gy, gz = cylinder_sdf(lx, ly, lz, size[0], size[1], want_grad)
-    if want_grad:
-        # back to the base frame: R g
-        out_grad[0] = rot[0, 0] * gx + rot[0, 1] * gy + rot[0, 2] * gz
-        out_grad[1] = rot[1, 0] * gx + rot[1, 1] * gy + rot[1, 2] * gz
-        out_grad[2] = rot[2, 0] * gx + rot[2, 1] * gy + rot[2, 2] * gz
-    return d
+        d, gx, gy, gz = cylinder_sdf(lx, ly, lz, ps[p, 0], ps[p, 1], want_grad)
+    if not want_grad:
+        return d, 0.0, 0.0, 0.0
+    # back to the base frame: R g
+    return (d, pr[p, 0, 0] * gx + pr[p, 0, 1] * gy + pr[p, 0, 2] * gz,
+            pr[p, 1, 0] * gx + pr[p, 1, 1] * gy + pr[p, 1, 2] * gz,
+            pr[p, 2, 0] * gx + pr[p, 2, 1] * gy + pr[p, 2, 2] * gz)
 
 
 @njit(cache=True, fastmath=False)
@@ -186,9 +193,9 @@ def _group_centre(c, s0, s1):
     return mx * inv, my * inv, mz * inv
 
 @njit(cache=True, fastmath=False)
-def _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy):
+def _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb):
     """True where a sphere of one configuration's centres c (S, 3) penetrates a primitive (sdf < radius);
-    far link groups are culled by their bounding spheres. dummy (3,) is scratch."""
+    far link groups are culled by their bounding spheres."""
     for g in range(group_bound.shape[0]):
         s0 = group_start[g]
         s1 = group_start[g + 1]
@@ -201,10 +208,10 @@ def _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy):
             if ddx * ddx + ddy * ddy + ddz * ddz > reach * reach:
                 continue
             # exact test of the group's bounding sphere (tight for large, flat primitives)
-            if _prim_sdf(mx, my, mz, pk[p], pc[p], pr[p], ps[p], dummy, False) >= group_bound[g]:
+            if _prim_sdf(mx, my, mz, pk, pc, pr, ps, p, False)[0] >= group_bound[g]:
                 continue
             for s in range(s0, s1):
-                if _prim_sdf(c[s, 0], c[s, 1], c[s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) < radii[s]:
+                if _prim_sdf(c[s, 0], c[s, 1], c[s, 2], pk, pc, pr, ps, p, False)[0] < radii[s]:
                     return True
     return False
 
@@ -214,9 +221,8 @@ def env_any(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
     """True per row of centres (B, S, 3) where a sphere penetrates a primitive (sdf < radius)."""
     b_n = centres.shape[0]
     out = np.zeros(b_n, dtype=np.bool_)
-    dummy = np.zeros(3)
     for b in range(b_n):
-        out[b] = _env_row(centres[b], radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy)
+        out[b] = _env_row(centres[b], radii, group_start, group_bound, pk, pc, pr, ps, pb)
     return out
 
 
@@ -233,7 +239,6 @@ def sphere_distance(centres, radii, pk, pc, pr, ps, pb, want_grad):
     p_n = pk.shape[0]
     dist = np.full((b_n, s_n), np.inf)
     grad = np.zeros((b_n, s_n, 3))
-    g = np.zeros(3)
     for b in range(b_n):
         for s in range(s_n):
             x = centres[b, s, 0]
@@ -247,13 +252,13 @@ def sphere_distance(centres, radii, pk, pc, pr, ps, pb, want_grad):
                 lower = np.sqrt(ex * ex + ey * ey + ez * ez) - pb[p]
                 if lower >= best:
                     continue
-                d = _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], g, want_grad)
+                d, gx, gy, gz = _prim_sdf(x, y, z, pk, pc, pr, ps, p, want_grad)
                 if d < best:
                     best = d
                     if want_grad:
-                        grad[b, s, 0] = g[0]
-                        grad[b, s, 1] = g[1]
-                        grad[b, s, 2] = g[2]
+                        grad[b, s, 0] = gx
+                        grad[b, s, 1] = gy
+                        grad[b, s, 2] = gz
             dist[b, s] = best - radii[s]
     return dist, grad
 
@@ -265,7 +270,6 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
     g_n = group_bound.shape[0]
     p_n = pk.shape[0]
     out = np.full(b_n, np.inf)
-    dummy = np.zeros(3)
     for b in range(b_n):
         best = np.inf
         for g in range(g_n):
@@ -280,7 +284,7 @@ def min_distance(centres, radii, group_start, group_bound, pk, pc, pr, ps, pb):
                 if lower > best:
                     continue
                 for s in range(s0, s1):
-                    d = _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk[p], pc[p], pr[p], ps[p], dummy, False) - radii[s]
+                    d = _prim_sdf(centres[b, s, 0], centres[b, s, 1], centres[b, s, 2], pk, pc, pr, ps, p, False)[0] - radii[s]
                     if d < best:
                         best = d
         out[b] = best
@@ -338,11 +342,10 @@ def pairs_overlap(centres, radii, group_start, group_bound, gpair_a, gpair_b, pa
 
 @njit(cache=True, fastmath=False)
 def _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii, group_start,
-              group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps, pb, frames, tmp, c, gm,
-              dummy):
+              group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps, pb, frames, tmp, c, gm):
     """Row b of q (B, 7): every joint within [lo, hi] (NaN is outside), no listed sphere pair
     overlapping (:func:`pairs_overlap`), no sphere penetrating a primitive (:func:`env_any`).
-    frames, tmp, c (S, 3), gm (G, 3), dummy (3,) are scratch."""
+    frames, tmp, c (S, 3), gm (G, 3) are scratch."""
     for j in range(q.shape[1]):
         v = q[b, j]
         if not (v >= lo[j] and v <= hi[j]):
@@ -350,7 +353,7 @@ def _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link,
     _centres_row(q, b, parents, children, kinds, origins, shifts, sph_link, sph_local, frames, tmp, c)
     if _pairs_row(c, radii, group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, gm):
         return False
-    return not _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb, dummy)
+    return not _env_row(c, radii, group_start, group_bound, pk, pc, pr, ps, pb)
 
 
 @njit(cache=True, fastmath=False)
@@ -365,11 +368,10 @@ def free_rows(q, lo, hi, n_frames, parents, children, kinds, origins, shifts, sp
     tmp = np.zeros((3, 4))
     c = np.empty((sph_link.shape[0], 3))
     gm = np.zeros((group_bound.shape[0], 3))
-    dummy = np.zeros(3)
     for b in range(b_n):
         out[b] = _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii,
                            group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps,
-                           pb, frames, tmp, c, gm, dummy)
+                           pb, frames, tmp, c, gm)
     return out
 
 
@@ -388,7 +390,6 @@ def first_invalid(q, coarse_first, lo, hi, n_frames, parents, children, kinds, o
     tmp = np.zeros((3, 4))
     c = np.empty((sph_link.shape[0], 3))
     gm = np.zeros((group_bound.shape[0], 3))
-    dummy = np.zeros(3)
     step = 1
     if coarse_first:
         while step * 2 <= b_n:
@@ -399,7 +400,7 @@ def first_invalid(q, coarse_first, lo, hi, n_frames, parents, children, kinds, o
                 continue  # visited at the coarser level
             if not _row_free(q, b, lo, hi, parents, children, kinds, origins, shifts, sph_link, sph_local, radii,
                              group_start, group_bound, gpair_a, gpair_b, pair_start, pair_a, pair_b, pk, pc, pr, ps,
-                             pb, frames, tmp, c, gm, dummy):
+                             pb, frames, tmp, c, gm):
                 return b
         step //= 2
     return -1
@@ -419,7 +420,6 @@ def sphere_distance_capped(centres, radii, group_start, group_bound, pk, pc, pr,
     g_n = group_bound.shape[0]
     p_n = pk.shape[0]
     out = np.empty((b_n, s_n))
-    dummy = np.zeros(3)
     for b in range(b_n):
         for g in range(g_n):
             s0 = group_start[g]
@@ -443,7 +443,7 @@ def sphere_distance_capped(centres, radii, group_start, group_bound, pk, pc, pr,
                     ez = z - pc[p, 2]
                     if np.sqrt(ex * ex + ey * ey + ez * ez) - pb[p] >= best:
                         continue
-                    d = _prim_sdf(x, y, z, pk[p], pc[p], pr[p], ps[p], dummy, False)
+                    d = _prim_sdf(x, y, z, pk, pc, pr, ps, p, False)[0]
                     if d < best:
                         out[b, s] = d - radii[s]
     return out

@@ -48,19 +48,21 @@ def test_primitive_distances_match_sdf_and_gradients_are_unit_normals():
     box = Cuboid(center=np.array([0.4, 0.1, 0.3]), dims=np.array([0.2, 0.3, 0.1]), quat=np.array([0.9, 0.1, 0.3, -0.2]))
     cyl = Cylinder(center=np.array([0.2, -0.3, 0.5]), radius=0.07, height=0.3, quat=np.array([0.8, -0.3, 0.1, 0.4]))
     pts = rng.uniform(-0.2, 0.2, size=(300, 3))
-    g = np.empty(3)
+    # the packed layout of experts.hybrid.obstacles (one primitive, index 0)
     for prim, fn, args in (
-        (box, box_distance, (box.center, quat_to_matrix(box.quat), box.dims / 2)),
-        (cyl, cylinder_distance, (cyl.center, quat_to_matrix(cyl.quat), cyl.radius, cyl.height / 2)),
+        (box, box_distance, (box.center[None], quat_to_matrix(box.quat)[None], (box.dims / 2)[None], 0)),
+        (cyl, cylinder_distance, (cyl.center[None], quat_to_matrix(cyl.quat)[None], np.array([cyl.radius]),
+                                  np.array([cyl.height / 2]), 0)),
     ):
         ref = prim.sdf(pts + prim.center)
         for p, d_ref in zip(pts + prim.center, ref):
-            d = fn(p, *args, g)
+            d, *g = fn(*p, *args)
+            g = np.array(g)
             assert d == pytest.approx(d_ref, abs=1e-9)
             assert np.linalg.norm(g) == pytest.approx(1.0, abs=1e-9)
             # the gradient is the direction of steepest increase: a small step along it adds ~h
             h = 1e-4
-            assert fn(p + h * g, *args, np.empty(3)) - d == pytest.approx(h, abs=2e-5)
+            assert fn(*(p + h * g), *args)[0] - d == pytest.approx(h, abs=2e-5)
 
 
 def test_converges_to_reachable_poses_in_free_space():

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-quick bench clean
+.PHONY: demo test test-quick bench kernels clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -42,6 +42,12 @@ bench: $(STAMP)
 	$(BIN)/python bench/datagen.py
 	$(BIN)/python bench/loader.py
 	$(BIN)/python bench/train.py
+
+# numba caches a kernel by its own source file only (not the modules it inlines): after editing a
+# kernel module, drop every cached kernel and compile them again (CONTRIBUTING.md)
+kernels: $(STAMP)
+	find $(PACKAGES) -name '*.nbi' -delete -o -name '*.nbc' -delete
+	$(BIN)/mpigen warmup
 
 clean:
 	rm -rf $(VENV) data build *.egg-info

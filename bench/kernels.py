@@ -9,9 +9,10 @@ The scenes are the first `--scenes` dresser scenes of the paper mix on the fidel
 
 - ``fabric``: :meth:`experts.hybrid.fabric.FabricController.rollout` from each pair's start to its
   target pose (one waypoint, posture on the start), per integration step;
-- ``sphere_capped`` / ``in_collision`` / ``min_distance``: robot.collision.spheres.SphereChecker's
-  ``sphere_distances(cap=0.1)`` (the motion certificate's sphere stage), ``in_collision`` (the
-  planners' check) and ``min_distance``, per configuration, over the rollouts' configurations;
+- ``sphere_capped`` / ``free`` / ``in_collision`` / ``min_distance``: robot.collision.spheres.SphereChecker's
+  ``sphere_distances(cap=0.1)`` (the motion certificate's sphere stage), ``free`` (the fused check
+  of the planners' validity callbacks: limits, self and environment), ``in_collision`` and
+  ``min_distance``, per configuration, over the rollouts' configurations;
 - ``gripper``: experts.hybrid.gripper.GripperChecker.clearance (the SE(3) planner's check), per pose,
   over the rollouts' hand poses.
 
@@ -72,6 +73,7 @@ def measure(seed: int, scenes: int, reps: int) -> dict:
     from experts.hybrid.gripper import GripperChecker
     from robot.collision import _kernels as K
     from robot.collision.spheres import SphereChecker
+    from robot.constants import REAL_JOINT_LIMITS
     from robot.kinematics import eef_pose
 
     digest = hashlib.blake2b(digest_size=16)
@@ -95,7 +97,9 @@ def measure(seed: int, scenes: int, reps: int) -> dict:
         outputs = [r.path for r in results]
         # the certificate's kernel itself: SphereChecker.sphere_distances(cap=) memoises rows per checker
         capped_args = (spheres.model.radii, *spheres._groups, *spheres._prims, 0.1)
+        low, high = np.ascontiguousarray(REAL_JOINT_LIMITS[:, 0]), np.ascontiguousarray(REAL_JOINT_LIMITS[:, 1])
         for name, fn in (("sphere_capped", lambda: K.sphere_distance_capped(spheres._centres(q), *capped_args)),
+                         ("free", lambda: spheres.free(q, low, high)),
                          ("in_collision", lambda: spheres.in_collision(q)),
                          ("min_distance", lambda: spheres.min_distance(q)),
                          ("gripper", lambda: gripper.clearance(poses))):

@@ -43,6 +43,23 @@ SCENE_BUILD_ATTEMPTS = 3
 _DEBUG_KILL_DELAY_S = 0.05
 
 
+#: Thread pools of the numerical libraries in a solver child: one thread each. A job runs one solver
+#: per core, and the solvers' matrices are small (7 x 7, a few hundred knots): OpenBLAS's worker
+#: threads only spin after each call, on the cores the other solvers need (round 11: 2-4 % of a
+#: solver's samples in `blas_thread_server`; the same records with one thread). A value the user
+#: set in the environment is kept.
+SOLVER_THREAD_LIMITS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def solver_env(environ=None) -> dict[str, str]:
+    """The environment a solver child (or the solver zygote) starts with: `environ` (default
+    os.environ) with SOLVER_THREAD_LIMITS where it does not set them."""
+    env = dict(os.environ if environ is None else environ)
+    for key, value in SOLVER_THREAD_LIMITS.items():
+        env.setdefault(key, value)
+    return env
+
+
 class WorkItem(NamedTuple):
     """One scene's share of a task: pair positions [pair_lo, pair_hi) of the built scene's pairs
     (positions past the scene's actual pair count are empty)."""
@@ -93,7 +110,7 @@ class SolverProcess:
         from_child_r, from_child_w = os.pipe()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "datagen.solver", str(to_child_r), str(from_child_w)],
-            pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL, close_fds=True)
+            pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL, close_fds=True, env=solver_env())
         os.close(to_child_r)
         os.close(from_child_w)
         self._w, self._r = to_child_w, from_child_r

@@ -136,9 +136,12 @@ class SolverZygote:
         to_r, to_w = os.pipe()
         from_r, from_w = os.pipe()
         try:
+            from datagen.tasks import solver_env  # the forks inherit its environment
+
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "datagen.zygote", str(to_r), str(from_w), str(listener.fileno())],
-                pass_fds=(to_r, from_w, listener.fileno()), stdin=subprocess.DEVNULL, close_fds=True)
+                pass_fds=(to_r, from_w, listener.fileno()), stdin=subprocess.DEVNULL, close_fds=True,
+                env=solver_env())
         finally:
             listener.close()  # the zygote holds the listening socket now: it closes when the zygote dies
             os.close(to_r)

@@ -149,33 +149,34 @@ def cylinder_sdf(lx, ly, lz, radius, half_height, want_grad):
     return d, gx, gy, gz
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, inline="always")
 def _prim_sdf(x, y, z, pk, pc, pr, ps, p, want_grad):
     """(d, gx, gy, gz): signed distance of point (x, y, z) to primitive p of the packed arrays (kinds
     (P,), centres (P, 3), rotations (P, 3, 3), sizes (P, 3)) and its gradient in the base frame
     (zeros without `want_grad`).
 
-    The arrays are read in place by index and the gradient comes back as scalars: a row view
-    (``pc[p]``) or a scratch array per call costs numba atomic reference-count updates (NRT
-    incref/decref, ≈ 7 ns each here), more than this function's arithmetic (round 11).
+    Inlined, straight-line reads of the arrays by index, the gradient back as scalars: a row view
+    (``pc[p]``), a scratch array, or an array argument of a function numba does not inline costs
+    atomic reference-count updates (NRT incref/decref, ≈ 7 ns each here), more than this
+    function's arithmetic (round 11). Only the scalar distance functions sit behind the branch.
     """
     dx = x - pc[p, 0]
     dy = y - pc[p, 1]
     dz = z - pc[p, 2]
+    r00, r01, r02 = pr[p, 0, 0], pr[p, 0, 1], pr[p, 0, 2]
+    r10, r11, r12 = pr[p, 1, 0], pr[p, 1, 1], pr[p, 1, 2]
+    r20, r21, r22 = pr[p, 2, 0], pr[p, 2, 1], pr[p, 2, 2]
+    s0, s1, s2 = ps[p, 0], ps[p, 1], ps[p, 2]
     # local = R^T (p - c)
-    lx = pr[p, 0, 0] * dx + pr[p, 1, 0] * dy + pr[p, 2, 0] * dz
-    ly = pr[p, 0, 1] * dx + pr[p, 1, 1] * dy + pr[p, 2, 1] * dz
-    lz = pr[p, 0, 2] * dx + pr[p, 1, 2] * dy + pr[p, 2, 2] * dz
+    lx = r00 * dx + r10 * dy + r20 * dz
+    ly = r01 * dx + r11 * dy + r21 * dz
+    lz = r02 * dx + r12 * dy + r22 * dz
     if pk[p] == PRIM_BOX:
-        d, gx, gy, gz = box_sdf(lx, ly, lz, ps[p, 0], ps[p, 1], ps[p, 2], want_grad)
+        d, gx, gy, gz = box_sdf(lx, ly, lz, s0, s1, s2, want_grad)
     else:
-        d, gx, gy, gz = cylinder_sdf(lx, ly, lz, ps[p, 0], ps[p, 1], want_grad)
-    if not want_grad:
-        return d, 0.0, 0.0, 0.0
-    # back to the base frame: R g
-    return (d, pr[p, 0, 0] * gx + pr[p, 0, 1] * gy + pr[p, 0, 2] * gz,
-            pr[p, 1, 0] * gx + pr[p, 1, 1] * gy + pr[p, 1, 2] * gz,
-            pr[p, 2, 0] * gx + pr[p, 2, 1] * gy + pr[p, 2, 2] * gz)
+        d, gx, gy, gz = cylinder_sdf(lx, ly, lz, s0, s1, want_grad)
+    # back to the base frame: R g (zeros without want_grad)
+    return (d, r00 * gx + r01 * gy + r02 * gz, r10 * gx + r11 * gy + r12 * gz, r20 * gx + r21 * gy + r22 * gz)
 
 
 @njit(cache=True, fastmath=False)

@@ -227,3 +227,26 @@ def test_local_solver_on_a_zygote_closed_mid_solve_kills_its_fork():
     finally:
         local.close()
         z.close()
+
+
+def _environ(pid: int) -> dict[str, str]:
+    with open(f"/proc/{pid}/environ", "rb") as f:
+        items = [kv.split(b"=", 1) for kv in f.read().split(b"\0") if b"=" in kv]
+    return {k.decode(): v.decode() for k, v in items}
+
+
+def test_solver_children_run_one_blas_thread_unless_the_user_says_otherwise(monkeypatch, zygote):
+    from datagen.tasks import SOLVER_THREAD_LIMITS, solver_env
+
+    outer = os.environ.get("OPENBLAS_NUM_THREADS")  # what the zygote fixture started with
+    # the rule: the limits where the environment is silent, the user's value where it is not
+    assert solver_env({"OPENBLAS_NUM_THREADS": "4"})["OPENBLAS_NUM_THREADS"] == "4"
+    assert {k: solver_env({})[k] for k in SOLVER_THREAD_LIMITS} == SOLVER_THREAD_LIMITS
+    # a spawned child and the zygote (whose forks keep its environment) start with it
+    for key in SOLVER_THREAD_LIMITS:
+        monkeypatch.delenv(key, raising=False)
+    with SolverProcess(_config()) as sp:
+        sp.start()
+        env = _environ(sp.proc.pid)
+    assert {k: env.get(k) for k in SOLVER_THREAD_LIMITS} == SOLVER_THREAD_LIMITS
+    assert _environ(zygote.proc.pid).get("OPENBLAS_NUM_THREADS") == (outer or "1")

@@ -5,7 +5,8 @@ force f_i in `m_i ẍ + f_i = 0`; :mod:`experts.hybrid.fabric` pulls them back t
 functions here are the task-space parts only (docs/derivations.md gives the equations):
 
 * :func:`box_distance` / :func:`cylinder_distance`: signed distance [m] from a point to a primitive and
-  its unit gradient (the outward surface normal at the closest point), base frame.
+  its unit gradient (the outward surface normal at the closest point), base frame; scalars in and
+  out, the primitive read by index from the packed arrays (experts.hybrid.obstacles).
 * :func:`barrier_leaf`: obstacle / joint-limit barrier on a distance x > 0: active only while
   approaching (ẋ < 0); metric m = λ w(x) / x with w(x) = (1 − x/x_c)² below the cut-off x_c, and the
   geometry ẍ = k ẋ² / x^p (pushes away, homogeneous of degree 2 in ẋ).
@@ -17,8 +18,15 @@ step, in this order: :func:`reset_pullback`, :func:`hand_attractors`, :func:`pos
 :func:`obstacle_barriers`, :func:`self_barriers`, :func:`limit_barriers`. Each adds its terms to the
 metric `mm` (7, 7) and the right-hand side `rhs` (7, 2) (column 0 the geometry Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇),
 column 1 the forcing) through the one accumulate step :func:`accumulate` (or
-:func:`accumulate_diagonal` for J = ±e_j); gains come as :class:`experts.hybrid.fabric.FabricGains`
-`g`. docs/derivations.md §8 maps them to the equations.
+:func:`accumulate_diagonal` for J = ±e_j; :func:`obstacle_barriers` writes the same sum out in its
+pair loop); gains come as :class:`experts.hybrid.fabric.FabricGains` `g`. docs/derivations.md §8
+maps them to the equations.
+
+numba and reference counts: an inlined helper handed an array inside a branch, one with branches
+of its own, a function numba does not inline, or a row view (``a[i]``) each make numba update
+the array's reference count (an atomic NRT incref/decref, ≈ 7 ns) per call. In the per-sphere and
+per-pair loops the helpers therefore take scalars and the packed arrays with an index, and return
+scalars (CONTRIBUTING.md; docs/benchmarks.md, round 11).
 """
 
 from __future__ import annotations

@@ -115,21 +115,42 @@ def shutdown_ray(ray) -> None:
             reaper.wait()
 
 
-def _reap(targets: list[tuple[int, int]]) -> None:
-    """Block until stdin closes (the driver ended), then SIGKILL the targets still alive."""
+#: Seconds the targets get after the SIGTERM before the SIGKILL (a process that cleans up on
+#: SIGTERM, like datagen's solver zygote removing its socket directory, gets to finish).
+REAP_GRACE_S = 2.0
+
+
+def _reap(targets: list[tuple[int, int]], grace_s: float = REAP_GRACE_S) -> None:
+    """Block until stdin closes (the driver ended), then SIGTERM the targets still alive, and
+    SIGKILL those alive `grace_s` later.
+
+    The targets are every descendant of the driver when Ray started, so also processes of the
+    caller's that end themselves on the driver's death and clean up on the way (the solver
+    zygote); a SIGKILL first raced with that clean-up (round 11: a zygote's socket directory left
+    behind in 2 of 5 runs of tests/datagen/test_zygote.py's killed-driver test).
+    """
     import signal
+    import time
 
     try:
         while sys.stdin.buffer.read(1):
             pass
     except OSError:
         pass
-    for pid, started in targets:
-        if _start_time(pid) == started:
+    alive = [(pid, started) for pid, started in targets if _start_time(pid) == started]
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        alive = [(pid, started) for pid, started in alive if _start_time(pid) == started]
+        for pid, _ in alive:
             try:
-                os.kill(pid, signal.SIGKILL)
+                os.kill(pid, sig)
             except (ProcessLookupError, PermissionError):
                 pass
+        deadline = time.monotonic() + grace_s
+        while sig == signal.SIGTERM and time.monotonic() < deadline:
+            alive = [(pid, started) for pid, started in alive if _start_time(pid) == started]
+            if not alive:
+                return
+            time.sleep(0.05)
 
 
 if __name__ == "__main__":

@@ -228,6 +228,7 @@ def _child(conn: socket.socket, state) -> None:
         threading.Thread(target=_die_with_client, args=(fd,), daemon=True, name="mpigen-die-with-client").start()
         code = serve(fd, fd, state)
     except BaseException:  # noqa: BLE001 - report, then die without OMPL teardown
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         import traceback
 
         traceback.print_exc()
@@ -252,6 +253,9 @@ def serve_zygote(read_fd: int, write_fd: int, listen_fd: int) -> int:
     while True:
         ready, _, _ = select.select([listener, read_fd], [], [])
         if read_fd in ready:  # the driver closed its pipe (or sent something: it only ever closes)
+            # a dead driver also sends the death signal, often just after the EOF: it must not cut
+            # the socket's removal short (main)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
             return 0
         try:
             conn, _ = listener.accept()
@@ -271,6 +275,9 @@ def serve_zygote(read_fd: int, write_fd: int, listen_fd: int) -> int:
 
 
 def _terminate(signum, frame) -> None:
+    """SIGTERM (the driver died): leave the serving loop; a second one is ignored, so that it does
+    not interrupt the clean-up."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise SystemExit(0)
 
 
@@ -301,6 +308,7 @@ def main(argv: list[str]) -> int:
     except (FrameEOF, SystemExit):
         code = 0
     except BaseException:  # noqa: BLE001 - report, then die without OMPL teardown
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         import traceback
 
         traceback.print_exc()

@@ -37,6 +37,7 @@ test-quick: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/robot.py
 	$(BIN)/python bench/scenes.py
+	$(BIN)/python bench/kernels.py
 	$(BIN)/python bench/experts.py --quick
 	$(BIN)/python bench/plan.py --quick
 	$(BIN)/python bench/datagen.py

@@ -137,7 +137,7 @@ def _reap(targets: list[tuple[int, int]], grace_s: float = REAP_GRACE_S) -> None
             pass
     except OSError:
         pass
-    alive = [(pid, started) for pid, started in targets if _start_time(pid) == started]
+    alive = targets
     for sig in (signal.SIGTERM, signal.SIGKILL):
         alive = [(pid, started) for pid, started in alive if _start_time(pid) == started]
         for pid, _ in alive:

@@ -228,7 +228,6 @@ def _child(conn: socket.socket, state) -> None:
         threading.Thread(target=_die_with_client, args=(fd,), daemon=True, name="mpigen-die-with-client").start()
         code = serve(fd, fd, state)
     except BaseException:  # noqa: BLE001 - report, then die without OMPL teardown
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         import traceback
 
         traceback.print_exc()

@@ -18,14 +18,15 @@ step, in this order: :func:`reset_pullback`, :func:`hand_attractors`, :func:`pos
 :func:`obstacle_barriers`, :func:`self_barriers`, :func:`limit_barriers`. Each adds its terms to the
 metric `mm` (7, 7) and the right-hand side `rhs` (7, 2) (column 0 the geometry Σ Jᵢᵀ (fᵢ + Mᵢ J̇ᵢ q̇),
 column 1 the forcing) through the one accumulate step :func:`accumulate` (or
-:func:`accumulate_diagonal` for J = ±e_j; :func:`obstacle_barriers` writes the same sum out in its
-pair loop); gains come as :class:`experts.hybrid.fabric.FabricGains` `g`. docs/derivations.md §8
-maps them to the equations.
+:func:`accumulate_diagonal` for J = ±e_j); gains come as :class:`experts.hybrid.fabric.FabricGains`
+`g`. docs/derivations.md §8 maps them to the equations.
 
-numba and reference counts: an inlined helper handed an array inside a branch, one with branches
-of its own, a function numba does not inline, or a row view (``a[i]``) each make numba update
-the array's reference count (an atomic NRT incref/decref, ≈ 7 ns) per call. In the per-sphere and
-per-pair loops the helpers therefore take scalars and the packed arrays with an index, and return
+numba and reference counts (round 11, gdb counts of NRT incref/decref, ≈ 7 ns each): these made
+numba update an array's reference count on every call in the per-pair loops, where straight-line
+inlined helpers (:func:`accumulate`, :func:`clipped_rate`) did not: an inlined helper with
+branches or early returns of its own, the two arms of one if/else each handing small scratch
+arrays to an inlined helper, a function numba does not inline, a row view (``a[i]``). The point
+and primitive helpers therefore take scalars and the packed arrays with an index, and return
 scalars (CONTRIBUTING.md; docs/benchmarks.md, round 11).
 """
 
@@ -288,10 +289,12 @@ def obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cle
 
     Written for numba's reference counting: the NamedTuples are unpacked once (reading a member
     inside the pair loop costs more than the pair's arithmetic), the boxes and the cylinders have a
-    loop each, and the helpers get scalars and the packed arrays only. A helper handed an array
-    inside a branch, or one with branches of its own, made numba keep an atomic reference-count
-    update (NRT incref/decref, ≈ 7 ns each here) of its array arguments on every pair: round 11
-    counted ≈ 13,000 per rollout step, a third of its time (docs/benchmarks.md, round 11).
+    loop each, the distances take scalars and the packed arrays, and the barrier is written with
+    straight-line helpers only. The box/cylinder choice inside one loop (scratch arrays handed to
+    inlined distances in both arms) and a barrier helper with early returns made numba keep an
+    atomic reference-count update (NRT incref/decref, ≈ 7 ns each here) of their array arguments
+    on every pair: round 11 counted ≈ 13,000 per rollout step, a third of its time (module
+    docstring; docs/benchmarks.md, round 11).
     """
     box_c, box_r, box_h, cyl_c, cyl_r, cyl_rad, cyl_hh = obs
     frame, joints, center, radius = sph
@@ -344,26 +347,14 @@ def obstacle_barriers(mm, rhs, frames, qd, sph, obs, jx_prev, have_prev, min_cle
             for j in range(7):
                 jx[0, j] = near_n[u, 0] * js[0, j] + near_n[u, 1] * js[1, j] + near_n[u, 2] * js[2, j]
                 xd += jx[0, j] * qd[j]
-            curv = 0.0
-            if have_prev[si, oi]:
-                for j in range(7):
-                    curv += (jx[0, j] - jx_prev[pair, j]) * qd[j]
-                curv /= g.dt
-                curv = min(g.curvature_clip, max(-g.curvature_clip, curv))
+            curv = clipped_rate(jx, 0, jx_prev, pair, qd, g.dt, g.curvature_clip) if have_prev[si, oi] else 0.0
             for j in range(7):
                 jx_prev[pair, j] = jx[0, j]
             have_prev[si, oi] = True
             m, fl = barrier_leaf(x, xd, g.barrier_gain, g.barrier_power, g.barrier_metric, g.barrier_cutoff)
             if m == 0.0:
                 continue
-            # accumulate(mm, rhs, jx, 0, m, 1.0, fl + m curv, damping), written out (see above)
-            geometry, forcing = fl + m * curv, proximity_damping_force(m, x, xd, g)
-            for i in range(7):
-                ji = jx[0, i]
-                rhs[i, 0] += ji * 1.0 * geometry
-                rhs[i, 1] += ji * forcing
-                for j in range(7):
-                    mm[i, j] += m * ji * jx[0, j]
+            accumulate(mm, rhs, jx, 0, m, 1.0, fl + m * curv, proximity_damping_force(m, x, xd, g))
     return min_clear, collided
 
 

@@ -159,6 +159,9 @@ def _prim_sdf(x, y, z, pk, pc, pr, ps, p, want_grad):
     (``pc[p]``), a scratch array, or an array argument of a function numba does not inline costs
     atomic reference-count updates (NRT incref/decref, ≈ 7 ns each here), more than this
     function's arithmetic (round 11). Only the scalar distance functions sit behind the branch.
+    The arithmetic is experts.hybrid.leaves' `_to_local` / `_to_base`, written out: calling such
+    array-taking inlined helpers from here (around the branch) brought the reference counts
+    back (gdb: 209 instead of 93 per configuration of `free_rows`; capped distances 3x slower).
     """
     dx = x - pc[p, 0]
     dy = y - pc[p, 1]
